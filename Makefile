@@ -1,0 +1,42 @@
+# Entry points. Each target creates .venv with python3 -m venv and installs
+# what it needs when missing, so they work on a fresh machine with Python 3.11.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+TSTAMP  := $(VENV)/.installed-test
+BSTAMP  := $(VENV)/.installed-bench
+
+.PHONY: serve test bench reproduce demo clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e .
+	touch $@
+
+$(TSTAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+$(BSTAMP): $(TSTAMP)
+	$(BIN)/pip install -q -e '.[bench]'
+	touch $@
+
+serve: $(STAMP)
+	$(BIN)/rehab serve
+
+demo: $(STAMP)
+	$(BIN)/rehab demo
+
+test: $(TSTAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(BSTAMP)
+	$(BIN)/python -m bench
+
+reproduce: $(STAMP)
+	$(BIN)/rehab reproduce
+
+clean:
+	rm -rf $(VENV) build *.egg-info

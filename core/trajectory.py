@@ -1,0 +1,243 @@
+"""Exercise trajectories: each gives q_d, qd_d, qdd_d consistently (rad, rad/s, rad/s^2).
+
+Every trajectory is a small immutable object with ``evaluate(t)`` returning three
+arrays of shape ``(len(t), 3)``; derivatives are analytic, not differenced.
+``duration`` is the natural length of the exercise (``inf`` for periodic ones).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from core.clinical import clinical_to_joint
+from core.params import as_joint_vector
+
+Array = np.ndarray
+
+
+class Trajectory:
+    """Base class: subclasses implement :meth:`evaluate`."""
+
+    duration: float = float("inf")
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        """Return ``(q_d, qd_d, qdd_d)``, each of shape ``(n, 3)`` for ``n`` times."""
+        raise NotImplementedError  # abstract
+
+    def __call__(self, t: float) -> tuple[Array, Array, Array]:
+        q, qd, qdd = self.evaluate(np.array([t], dtype=float))
+        return q[0], qd[0], qdd[0]
+
+
+def _times(t: Array | float) -> Array:
+    return np.atleast_1d(np.asarray(t, dtype=float))
+
+
+@dataclass(frozen=True)
+class Step(Trajectory):
+    """Constant set-point ``target`` from ``t0`` on (``initial`` before), as in Fig. 4a."""
+
+    target: Sequence[float] | Array = (1.0, 0.0, 0.0)
+    t0: float = 0.0
+    initial: Sequence[float] | Array = (0.0, 0.0, 0.0)
+    duration: float = float("inf")
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        t = _times(t)
+        target = as_joint_vector(self.target, "target")
+        initial = as_joint_vector(self.initial, "initial")
+        q = np.where((t >= self.t0)[:, None], target, initial)
+        z = np.zeros_like(q)
+        return q, z, z.copy()
+
+
+@dataclass(frozen=True)
+class Sine(Trajectory):
+    """``q_d = offset + amplitude sin(omega t + phase)`` per joint.
+
+    Defaults are Simulink's Sine Wave block (amplitude 1, 1 rad/s, phase 0) on
+    the hip only: the paper does not state its sinusoid (Figs. 4b, 6b, 9).
+    """
+
+    amplitude: Sequence[float] | Array = (1.0, 0.0, 0.0)
+    omega: float | Sequence[float] = 1.0
+    offset: Sequence[float] | Array = (0.0, 0.0, 0.0)
+    phase: float | Sequence[float] = 0.0
+    duration: float = float("inf")
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        t = _times(t)[:, None]
+        A = as_joint_vector(self.amplitude, "amplitude")
+        w = as_joint_vector(self.omega, "omega")
+        ph = as_joint_vector(self.phase, "phase")
+        arg = w * t + ph
+        q = as_joint_vector(self.offset, "offset") + A * np.sin(arg)
+        return q, A * w * np.cos(arg), -A * w**2 * np.sin(arg)
+
+
+def _min_jerk(s: Array) -> tuple[Array, Array, Array]:
+    """Minimum-jerk blend 10s^3 - 15s^4 + 6s^5 and its first two derivatives in s."""
+    s = np.clip(s, 0.0, 1.0)
+    return (s**3 * (10 - 15 * s + 6 * s**2), 30 * s**2 * (1 - s) ** 2, 60 * s * (1 - s) * (1 - 2 * s))
+
+
+@dataclass(frozen=True)
+class Waypoints(Trajectory):
+    """Rest-to-rest minimum-jerk segments through ``positions`` (k, 3) at ``times`` (k,).
+
+    Velocity and acceleration are zero at every knot, so the pieces join with
+    continuous position, velocity and acceleration. Holds are repeated knots.
+    Before the first knot and after the last the position is held.
+    """
+
+    times: Array = field(default_factory=lambda: np.array([0.0, 1.0]))
+    positions: Array = field(default_factory=lambda: np.zeros((2, 3)))
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times, dtype=float)
+        p = np.asarray(self.positions, dtype=float)
+        if t.ndim != 1 or p.shape != (t.size, 3) or t.size < 1:
+            raise ValueError(f"positions: expected shape ({t.size}, 3) matching times, got {p.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+            raise ValueError("times/positions: values must be finite")
+        if np.any(np.diff(t) < 0):
+            raise ValueError("times: must be non-decreasing")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "positions", p)
+
+    @property
+    def duration(self) -> float:  # type: ignore[override]
+        return float(self.times[-1])
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        t = _times(t)
+        kt, kp = self.times, self.positions
+        q = np.empty((t.size, 3))
+        qd = np.zeros((t.size, 3))
+        qdd = np.zeros((t.size, 3))
+        idx = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, max(kt.size - 2, 0))
+        if kt.size == 1:
+            q[:] = kp[0]
+            return q, qd, qdd
+        t0, t1 = kt[idx], kt[idx + 1]
+        T = t1 - t0
+        moving = T > 0
+        Ts = np.where(moving, T, 1.0)
+        s = np.where(moving, (t - t0) / Ts, 1.0)
+        f, df, ddf = _min_jerk(s)
+        dq = kp[idx + 1] - kp[idx]
+        q[:] = kp[idx] + f[:, None] * dq
+        inside = (moving & (t > t0) & (t < t1))[:, None]
+        qd[:] = np.where(inside, df[:, None] * dq / Ts[:, None], 0.0)
+        qdd[:] = np.where(inside, ddf[:, None] * dq / Ts[:, None] ** 2, 0.0)
+        return q, qd, qdd
+
+
+def MinimumJerk(start: Sequence[float], end: Sequence[float], duration: float, t0: float = 0.0) -> Waypoints:
+    """Point-to-point minimum-jerk move (Flash & Hogan 1985) from ``start`` to ``end``."""
+    if not duration > 0:
+        raise ValueError(f"duration: must be positive, got {duration}")
+    a, b = as_joint_vector(start, "start"), as_joint_vector(end, "end")
+    if t0 > 0:
+        return Waypoints(np.array([0.0, t0, t0 + duration]), np.stack([a, a, b]))
+    return Waypoints(np.array([t0, t0 + duration]), np.stack([a, b]))
+
+
+def RomCycle(low: Sequence[float], high: Sequence[float], period: float, *, cycles: int,
+             hold: float = 0.0, warmup_cycles: int = 0, start: Sequence[float] | None = None,
+             lead_in: float | None = None) -> Waypoints:
+    """Range-of-motion cycles between joint poses ``low`` and ``high`` (rad).
+
+    Each cycle: minimum-jerk move low -> high, hold ``hold`` s, move back, hold
+    ``hold`` s; ``period`` [s] includes both holds. During the first
+    ``warmup_cycles`` the excursion grows linearly, cycle k reaching
+    ``(k + 1) / (warmup_cycles + 1)`` of the range. A minimum-jerk lead-in of
+    ``lead_in`` s (default half a period) brings the leg from ``start``
+    (default ``low``) to ``low`` first.
+    """
+    low_v, high_v = as_joint_vector(low, "low"), as_joint_vector(high, "high")
+    if not period > 0:
+        raise ValueError(f"period: must be positive, got {period}")
+    if hold < 0 or 2 * hold >= period:
+        raise ValueError(f"hold: must be in [0, period/2), got {hold} for period {period}")
+    if cycles < 1:
+        raise ValueError(f"cycles: must be at least 1, got {cycles}")
+    if warmup_cycles < 0:
+        raise ValueError(f"warmup_cycles: must be non-negative, got {warmup_cycles}")
+    move = period / 2 - hold
+    start_v = low_v if start is None else as_joint_vector(start, "start")
+    lead = period / 2 if lead_in is None else float(lead_in)
+    times, poses = [0.0], [start_v]
+    t = 0.0
+    if lead > 0 and not np.allclose(start_v, low_v):
+        t += lead
+        times.append(t)
+        poses.append(low_v)
+    for k in range(cycles):
+        frac = min(1.0, (k + 1) / (warmup_cycles + 1))
+        peak = low_v + frac * (high_v - low_v)
+        for target in (peak, low_v):
+            t += move
+            times.append(t)
+            poses.append(target)
+            if hold > 0:
+                t += hold
+                times.append(t)
+                poses.append(target)
+    return Waypoints(np.array(times), np.stack(poses))
+
+
+#: Normative sagittal-plane joint angles over one gait cycle (percent, clinical degrees):
+#: hip flexion, knee flexion, ankle dorsiflexion. Key points read off the
+#: normative adult curves in D. A. Winter, *Biomechanics and Motor Control of
+#: Human Movement*, 4th ed., Wiley 2009 (Ch. 4, natural cadence), and J. Perry,
+#: J. M. Burnfield, *Gait Analysis*, 2nd ed., 2010; interpolated by a periodic
+#: cubic spline. These are approximations for a passive exercise pattern, not
+#: measured data.
+GAIT_KEYPOINTS = {
+    "hip": ([0, 10, 30, 50, 60, 70, 85], [30, 28, 10, -10, -5, 10, 32]),
+    "knee": ([0, 15, 40, 60, 73, 85], [5, 18, 5, 40, 62, 40]),
+    "ankle": ([0, 7, 30, 48, 62, 75, 90], [0, -6, 6, 10, -18, -5, 0]),
+}
+
+
+@dataclass(frozen=True)
+class Gait(Trajectory):
+    """Gait-like periodic pattern from :data:`GAIT_KEYPOINTS`, in joint coordinates.
+
+    ``scale`` shrinks the normative excursions about their mean (0 < scale <= 1),
+    ``period`` is one gait cycle [s] (slower than walking for passive exercise).
+    """
+
+    period: float = 4.0
+    scale: float = 1.0
+    duration: float = float("inf")
+
+    def __post_init__(self) -> None:
+        if not self.period > 0:
+            raise ValueError(f"period: must be positive, got {self.period}")
+        if not 0 < self.scale <= 1:
+            raise ValueError(f"scale: must be in (0, 1], got {self.scale}")
+
+    def _splines(self) -> list[CubicSpline]:
+        out = []
+        for name in ("hip", "knee", "ankle"):
+            pct, deg = GAIT_KEYPOINTS[name]
+            x = np.append(np.asarray(pct, float), 100.0) / 100.0 * self.period
+            y = np.append(np.asarray(deg, float), deg[0])
+            y = y.mean() + self.scale * (y - y.mean()) if self.scale != 1 else y
+            out.append(CubicSpline(x, np.radians(y), bc_type="periodic"))
+        return out
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        t = _times(t)
+        tm = np.mod(t, self.period)
+        clin = np.stack([s(tm) for s in self._splines()], axis=1)
+        dclin = np.stack([s(tm, 1) for s in self._splines()], axis=1)
+        ddclin = np.stack([s(tm, 2) for s in self._splines()], axis=1)
+        sign = np.array([1.0, -1.0, 1.0])  # knee flexion = -theta2
+        return clinical_to_joint(clin), dclin * sign, ddclin * sign
