@@ -1,0 +1,75 @@
+"""Dependencies shared by the routers: the store session, the current user, the runner manager.
+
+Authentication: ``Authorization: Bearer <token>`` (OAuth2 password flow at
+``POST /api/v1/auth/token``) or the HttpOnly cookie ``rehab_session`` set by
+``POST /api/v1/auth/token?cookie=true``. A cookie-authenticated request that
+changes something (POST, PUT, PATCH, DELETE) must also carry the header
+``X-Requested-With`` (any value): a cross-site form cannot set it, so the
+cookie cannot be used for cross-site request forgery.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Iterator
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import OAuth2PasswordBearer
+from sqlalchemy.orm import Session as DB
+
+from app import crud
+from app.models import User
+from app.security import COOKIE_NAME
+
+oauth2_scheme = OAuth2PasswordBearer(tokenUrl="/api/v1/auth/token", auto_error=False)
+UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
+
+
+def get_db(request: Request) -> Iterator[DB]:
+    """A store session for one request."""
+    with request.app.state.sessionmaker() as db:
+        yield db
+
+
+def token_from(request: Request, bearer: str | None) -> tuple[str | None, bool]:
+    """The presented token and whether it came from the cookie."""
+    if bearer:
+        return bearer, False
+    cookie = request.cookies.get(COOKIE_NAME)
+    return (cookie, True) if cookie else (None, False)
+
+
+def current_user(request: Request, bearer: Annotated[str | None, Depends(oauth2_scheme)],
+                 db: Annotated[DB, Depends(get_db)]) -> User:
+    """The authenticated therapist, else 401."""
+    token, from_cookie = token_from(request, bearer)
+    user = crud.user_for_token(db, token) if token and len(token) < 512 else None
+    if user is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated",
+                            headers={"WWW-Authenticate": "Bearer"})
+    if from_cookie and request.method in UNSAFE and "x-requested-with" not in request.headers:
+        raise HTTPException(status.HTTP_403_FORBIDDEN,
+                            "cookie-authenticated requests that change data need the X-Requested-With header")
+    request.state.user = user
+    return user
+
+
+def admin_user(user: Annotated[User, Depends(current_user)]) -> User:
+    """The authenticated therapist if an administrator, else 403."""
+    if not user.is_admin:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "administrator rights needed")
+    return user
+
+
+def manager(request: Request) -> Any:
+    """The :class:`app.runner.RunnerManager`."""
+    return request.app.state.manager
+
+
+def settings(request: Request) -> Any:
+    """The :class:`app.settings.Settings`."""
+    return request.app.state.settings
+
+
+DBDep = Annotated[DB, Depends(get_db)]
+UserDep = Annotated[User, Depends(current_user)]
+AdminDep = Annotated[User, Depends(admin_user)]

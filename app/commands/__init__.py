@@ -1,0 +1,1 @@
+"""Subcommands of ``rehab``: one module each, defining ``add_parser(subparsers)`` (see :mod:`app.cli`)."""

@@ -1,0 +1,343 @@
+"""Storage operations (no HTTP here): accounts, audit, patients, prescriptions,
+sessions with compare-and-set state transitions, events, sample chunks, comparisons."""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from sqlalchemy import func, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session as DB
+
+from app import samples, states
+from app.errors import Conflict, NotFound
+from app.models import (AuditEntry, AuthToken, Comparison, Patient, Prescription, SampleChunk, Session,
+                        SessionEvent, User, utcnow)
+from app.security import hash_password, new_token, token_digest
+
+
+# ---------------------------------------------------------------- users and tokens
+def create_user(db: DB, username: str, password: str, is_admin: bool = False) -> User:
+    """Create an account; :class:`Conflict` if the username exists."""
+    user = User(username=username, password_hash=hash_password(password), is_admin=is_admin)
+    db.add(user)
+    try:
+        db.commit()
+    except IntegrityError:
+        db.rollback()
+        raise Conflict(f"username {username!r} already exists") from None
+    return user
+
+
+def user_by_name(db: DB, username: str) -> User | None:
+    """Account by username."""
+    return db.scalar(select(User).where(User.username == username))
+
+
+def count_users(db: DB) -> int:
+    """Number of accounts."""
+    return int(db.scalar(select(func.count(User.id))) or 0)
+
+
+def issue_token(db: DB, user: User, ttl_s: int) -> str:
+    """Store a new token's digest and return the token."""
+    token = new_token()
+    db.add(AuthToken(token_hash=token_digest(token), user_id=user.id, expires_at=utcnow() + timedelta(seconds=ttl_s)))
+    db.commit()
+    return token
+
+
+def user_for_token(db: DB, token: str) -> User | None:
+    """The active user a live token belongs to, else ``None``."""
+    row = db.scalar(select(AuthToken).where(AuthToken.token_hash == token_digest(token)))
+    if row is None or row.revoked or row.expires_at < utcnow():
+        return None
+    user = db.get(User, row.user_id)
+    return user if user is not None and user.is_active else None
+
+
+def revoke_token(db: DB, token: str) -> None:
+    """Revoke a token (logout)."""
+    db.execute(update(AuthToken).where(AuthToken.token_hash == token_digest(token)).values(revoked=True))
+    db.commit()
+
+
+# ---------------------------------------------------------------- audit
+def audit(db: DB, user: User | None, action: str, entity_type: str, entity_id: int | None,
+          detail: dict[str, Any] | None = None, commit: bool = True) -> None:
+    """Record who did what to which entity."""
+    db.add(AuditEntry(user_id=user.id if user else None, username=user.username if user else None, action=action,
+                      entity_type=entity_type, entity_id=entity_id, detail=detail))
+    if commit:
+        db.commit()
+
+
+def list_audit(db: DB, entity_type: str | None, entity_id: int | None, offset: int, limit: int
+               ) -> tuple[int, Sequence[AuditEntry]]:
+    """Audit entries, newest first."""
+    q = select(AuditEntry)
+    if entity_type:
+        q = q.where(AuditEntry.entity_type == entity_type)
+    if entity_id is not None:
+        q = q.where(AuditEntry.entity_id == entity_id)
+    total = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = db.scalars(q.order_by(AuditEntry.id.desc()).offset(offset).limit(limit)).all()
+    return int(total), rows
+
+
+# ---------------------------------------------------------------- patients
+def create_patient(db: DB, values: dict[str, Any], user: User) -> Patient:
+    """Store a patient; :class:`Conflict` on a duplicate code."""
+    p = Patient(**values, created_by=user.id)
+    db.add(p)
+    try:
+        db.flush()
+    except IntegrityError:
+        db.rollback()
+        raise Conflict(f"patient code {values.get('code')!r} already exists") from None
+    audit(db, user, "create", "patient", p.id, {"code": p.code}, commit=False)
+    db.commit()
+    return p
+
+
+def get_patient(db: DB, patient_id: int) -> Patient:
+    """Patient by id or :class:`NotFound`."""
+    p = db.get(Patient, patient_id)
+    if p is None:
+        raise NotFound(f"patient {patient_id} not found")
+    return p
+
+
+def list_patients(db: DB, q: str | None, offset: int, limit: int) -> tuple[int, Sequence[Patient]]:
+    """Patients whose code contains ``q`` (case-insensitive)."""
+    stmt = select(Patient)
+    if q:
+        esc = q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+        stmt = stmt.where(func.lower(Patient.code).like(f"%{esc.lower()}%", escape="\\"))
+    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
+    rows = db.scalars(stmt.order_by(Patient.code).offset(offset).limit(limit)).all()
+    return int(total), rows
+
+
+# ---------------------------------------------------------------- prescriptions
+def create_prescription(db: DB, patient: Patient, spec: dict[str, Any], derived: dict[str, Any], user: User
+                        ) -> Prescription:
+    """Store a validated prescription."""
+    p = Prescription(patient_id=patient.id, exercise_type=spec["exercise_type"], controller=spec["controller"],
+                     spec=spec, derived=derived, created_by=user.id)
+    db.add(p)
+    db.flush()
+    audit(db, user, "create", "prescription", p.id, {"patient_id": patient.id}, commit=False)
+    db.commit()
+    return p
+
+
+def get_prescription(db: DB, pid: int) -> Prescription:
+    """Prescription by id or :class:`NotFound`."""
+    p = db.get(Prescription, pid)
+    if p is None:
+        raise NotFound(f"prescription {pid} not found")
+    return p
+
+
+def list_prescriptions(db: DB, patient_id: int | None, offset: int, limit: int) -> tuple[int, Sequence[Prescription]]:
+    """Prescriptions, newest first."""
+    stmt = select(Prescription)
+    if patient_id is not None:
+        stmt = stmt.where(Prescription.patient_id == patient_id)
+    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
+    return int(total), db.scalars(stmt.order_by(Prescription.id.desc()).offset(offset).limit(limit)).all()
+
+
+# ---------------------------------------------------------------- sessions
+def create_session(db: DB, prescription: Prescription, user: User) -> Session:
+    """A scheduled session of ``prescription``."""
+    s = Session(patient_id=prescription.patient_id, prescription_id=prescription.id, state=states.SCHEDULED,
+                created_by=user.id)
+    db.add(s)
+    db.flush()
+    add_event(db, s.id, "state", f"session scheduled by {user.username}", t=0.0, user_id=user.id,
+              data={"state": states.SCHEDULED}, commit=False)
+    audit(db, user, "create", "session", s.id, {"prescription_id": prescription.id}, commit=False)
+    db.commit()
+    return s
+
+
+def get_session(db: DB, sid: int) -> Session:
+    """Session by id or :class:`NotFound`."""
+    s = db.get(Session, sid)
+    if s is None:
+        raise NotFound(f"session {sid} not found")
+    return s
+
+
+def list_sessions(db: DB, patient_id: int | None, state: str | None, date_from: datetime | None,
+                  date_to: datetime | None, offset: int, limit: int) -> tuple[int, Sequence[Session]]:
+    """Sessions filtered by patient, state and creation date, newest first."""
+    stmt = select(Session)
+    if patient_id is not None:
+        stmt = stmt.where(Session.patient_id == patient_id)
+    if state:
+        stmt = stmt.where(Session.state == state)
+    if date_from is not None:
+        stmt = stmt.where(Session.created_at >= date_from)
+    if date_to is not None:
+        stmt = stmt.where(Session.created_at <= date_to)
+    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
+    return int(total), db.scalars(stmt.order_by(Session.id.desc()).offset(offset).limit(limit)).all()
+
+
+def transition(db: DB, sid: int, action: str, **values: Any) -> Session:
+    """Compare-and-set state change; :class:`Conflict` (409) if the current state does not allow ``action``."""
+    sources, target = states.TRANSITIONS[action]
+    s = get_session(db, sid)
+    res = db.execute(update(Session).where(Session.id == sid, Session.state.in_(sources))
+                     .values(state=target, **values))
+    if res.rowcount != 1:
+        db.rollback()
+        db.refresh(s)
+        raise Conflict(f"cannot {action.replace('_', ' ')} a session that is {s.state}")
+    db.commit()
+    db.refresh(s)
+    return s
+
+
+def set_session_fields(db: DB, sid: int, **values: Any) -> None:
+    """Update columns of a session without a state change."""
+    db.execute(update(Session).where(Session.id == sid).values(**values))
+    db.commit()
+
+
+def latched_sessions(db: DB, patient_id: int) -> list[int]:
+    """Ids of the patient's sessions with an emergency stop still latched."""
+    return list(db.scalars(select(Session.id).where(Session.patient_id == patient_id,
+                                                    Session.estop_latched.is_(True))).all())
+
+
+def mark_interrupted(db: DB) -> list[int]:
+    """On start: every session left running or paused by a dead process becomes interrupted."""
+    ids = list(db.scalars(select(Session.id).where(Session.state.in_(states.LIVE))).all())
+    for sid in ids:
+        last_t = db.scalar(select(func.max(SampleChunk.t1)).where(SampleChunk.session_id == sid))
+        db.execute(update(Session).where(Session.id == sid, Session.state.in_(states.LIVE))
+                   .values(state=states.INTERRUPTED, ended_at=utcnow(), sim_t=float(last_t or 0.0),
+                           end_reason="the service stopped while the session was live"))
+        add_event(db, sid, "state", "session interrupted: the service stopped while it was live; "
+                  f"samples are kept up to t={float(last_t or 0.0):.3f} s", t=float(last_t or 0.0),
+                  data={"state": states.INTERRUPTED}, commit=False)
+    db.commit()
+    return ids
+
+
+# ---------------------------------------------------------------- events
+def add_event(db: DB, sid: int, kind: str, message: str, *, t: float | None = None, cause: str | None = None,
+              data: dict[str, Any] | None = None, user_id: int | None = None, commit: bool = True) -> SessionEvent:
+    """Append a session event."""
+    ev = SessionEvent(session_id=sid, kind=kind, message=message[:4000], t=t, cause=cause, data=data, user_id=user_id)
+    db.add(ev)
+    if commit:
+        db.commit()
+    return ev
+
+
+def list_events(db: DB, sid: int, kind: str | None, offset: int, limit: int) -> tuple[int, Sequence[SessionEvent]]:
+    """A session's events in order."""
+    stmt = select(SessionEvent).where(SessionEvent.session_id == sid)
+    if kind:
+        stmt = stmt.where(SessionEvent.kind == kind)
+    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
+    return int(total), db.scalars(stmt.order_by(SessionEvent.id).offset(offset).limit(limit)).all()
+
+
+# ---------------------------------------------------------------- samples
+def add_chunk(db: DB, sid: int, seq: int, first_index: int, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
+    """Queue one sample chunk (the caller commits)."""
+    db.add(SampleChunk(session_id=sid, seq=seq, t0=float(t[0]), t1=float(t[-1]), n=int(t.size),
+                       first_index=first_index, data=samples.encode(t, arrays)))
+
+
+def sample_count(db: DB, sid: int) -> int:
+    """Number of stored samples of a session."""
+    return int(db.scalar(select(func.coalesce(func.sum(SampleChunk.n), 0)).where(SampleChunk.session_id == sid)) or 0)
+
+
+def iter_chunks(db: DB, sid: int, first: int = 0, last: int | None = None, t_from: float | None = None,
+                t_to: float | None = None, batch: int = 64) -> Iterable[tuple[SampleChunk, np.ndarray, dict]]:
+    """Decoded chunks overlapping sample indices ``[first, last)`` and times ``[t_from, t_to]``, in order."""
+    stmt = select(SampleChunk).where(SampleChunk.session_id == sid, SampleChunk.first_index + SampleChunk.n > first)
+    if last is not None:
+        stmt = stmt.where(SampleChunk.first_index < last)
+    if t_from is not None:
+        stmt = stmt.where(SampleChunk.t1 >= t_from)
+    if t_to is not None:
+        stmt = stmt.where(SampleChunk.t0 <= t_to)
+    stmt = stmt.order_by(SampleChunk.seq)
+    offset = 0
+    while True:
+        rows = db.scalars(stmt.offset(offset).limit(batch)).all()
+        if not rows:
+            return
+        for row in rows:
+            t, arrs = samples.decode(row.data)
+            yield row, t, arrs
+        offset += len(rows)
+
+
+def read_samples(db: DB, sid: int, offset: int, limit: int, decimate: int, t_from: float | None,
+                 t_to: float | None) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """Samples with global index in ``offset + decimate * k`` (k < limit), optionally within [t_from, t_to].
+
+    Returns ``(t, arrays, indices)``.
+    """
+    last = offset + limit * decimate
+    ts, parts, idxs = [], {f: [] for f in samples.FIELDS}, []
+    have = 0
+    for row, t, arrs in iter_chunks(db, sid, offset, last if t_from is None and t_to is None else None, t_from, t_to):
+        gi = row.first_index + np.arange(row.n)
+        keep = (gi >= offset) & ((gi - offset) % decimate == 0)
+        if t_from is not None:
+            keep &= t >= t_from
+        if t_to is not None:
+            keep &= t <= t_to
+        sel = np.nonzero(keep)[0][: max(0, limit - have)]
+        if sel.size:
+            ts.append(t[sel])
+            idxs.append(gi[sel])
+            for f in samples.FIELDS:
+                parts[f].append(arrs[f][sel])
+            have += sel.size
+        if have >= limit:
+            break
+    if not ts:
+        return np.zeros(0), {f: np.zeros((0, 3)) for f in samples.FIELDS}, np.zeros(0, dtype=int)
+    return (np.concatenate(ts), {f: np.concatenate(parts[f]) for f in samples.FIELDS},
+            np.concatenate(idxs))
+
+
+# ---------------------------------------------------------------- comparisons
+def create_comparison(db: DB, user: User, prescription_id: int | None, scenario: str, request: dict[str, Any],
+                      metrics: dict[str, Any], curves: dict[str, Any]) -> Comparison:
+    """Store a comparison run."""
+    c = Comparison(created_by=user.id, prescription_id=prescription_id, scenario=scenario, request=request,
+                   metrics=metrics, curves=curves)
+    db.add(c)
+    db.flush()
+    audit(db, user, "create", "comparison", c.id, {"scenario": scenario}, commit=False)
+    db.commit()
+    return c
+
+
+def get_comparison(db: DB, cid: int) -> Comparison:
+    """Comparison by id or :class:`NotFound`."""
+    c = db.get(Comparison, cid)
+    if c is None:
+        raise NotFound(f"comparison {cid} not found")
+    return c
+
+
+def list_comparisons(db: DB, offset: int, limit: int) -> tuple[int, Sequence[Comparison]]:
+    """Comparisons, newest first."""
+    total = db.scalar(select(func.count(Comparison.id))) or 0
+    return int(total), db.scalars(select(Comparison).order_by(Comparison.id.desc()).offset(offset).limit(limit)).all()

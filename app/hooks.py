@@ -1,0 +1,62 @@
+"""Extension points of the service process: the viser viewer.
+
+The viewer lives in its own module (``app.viewer``, written separately). The
+service calls :func:`start_viewer` from its lifespan and ``handle.stop()`` on
+shutdown. A viewer module provides::
+
+    def start(*, settings, bus, manager) -> handle   # handle has .stop()
+
+where ``settings`` is :class:`app.settings.Settings` (``viewer_port``,
+``host``), ``bus`` the :class:`app.bus.StateBus` the session runners publish
+to (subscribe with ``bus.subscribe(None)`` for every session) and ``manager``
+the :class:`app.runner.RunnerManager`. ``start`` must return quickly (run the
+server in its own thread) and never block the bus. Another implementation can
+be installed with :func:`register_viewer` (e.g. by tests).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from typing import Any, Callable
+
+log = logging.getLogger("rehab.hooks")
+
+_viewer_factory: Callable[..., Any] | None = None
+
+
+def register_viewer(factory: Callable[..., Any] | None) -> None:
+    """Use ``factory(settings=, bus=, manager=)`` instead of ``app.viewer.start`` (``None`` restores the default)."""
+    global _viewer_factory
+    _viewer_factory = factory
+
+
+def start_viewer(settings: Any, bus: Any, manager: Any) -> Any | None:
+    """Start the viewer if enabled and available; returns its handle or ``None``."""
+    if not getattr(settings, "viewer", True):
+        return None
+    factory = _viewer_factory
+    if factory is None:
+        try:
+            mod = importlib.import_module("app.viewer")
+        except ImportError as exc:
+            log.info("viewer not available (%s)", exc)
+            return None
+        factory = getattr(mod, "start", None)
+        if factory is None:
+            return None
+    try:
+        return factory(settings=settings, bus=bus, manager=manager)
+    except Exception:  # noqa: BLE001 - the clinic service must come up without its 3D view
+        log.exception("viewer failed to start; the service runs without it")
+        return None
+
+
+def stop_viewer(handle: Any | None) -> None:
+    """Stop a viewer handle returned by :func:`start_viewer`."""
+    if handle is None:
+        return
+    try:
+        handle.stop()
+    except Exception:  # noqa: BLE001
+        log.exception("viewer failed to stop cleanly")

@@ -1,0 +1,200 @@
+"""The FastAPI application: ``create_app(settings)``.
+
+The lifespan migrates the store (Alembic), marks sessions a dead process left
+live as *interrupted*, creates the first administrator on an empty store
+(printing its random password once), starts the runner manager and the viewer
+hook, and on shutdown stops live sessions (interrupted), the viewer and the
+store writer.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any, AsyncIterator
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, RedirectResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app import crud, hooks
+from app.api.routes import auth, comparisons, health, patients, sessions
+from app.db import make_engine, make_sessionmaker, migrate
+from app.errors import Conflict, FieldError, NotFound
+from app.runner import RunnerManager
+from app.security import LoginRateLimiter, random_password
+from app.settings import Settings, get_settings
+
+log = logging.getLogger("rehab")
+API = "/api/v1"
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+
+
+def bootstrap_admin(sessionmaker: Any, out: Any = None) -> str | None:
+    """On an empty store create ``admin`` with a random password, print it once and return it."""
+    with sessionmaker() as db:
+        if crud.count_users(db) > 0:
+            return None
+        password = random_password()
+        crud.create_user(db, "admin", password, is_admin=True)
+    stream = out or sys.stdout
+    print(f"Created the first administrator: username 'admin', password '{password}' "
+          "(shown only this once; add accounts with `rehab user add`)", file=stream, flush=True)
+    return password
+
+
+class BodyTooLarge(Exception):
+    """The request body exceeded ``REHAB_MAX_BODY_BYTES``."""
+
+
+class BodyLimitMiddleware:
+    """Refuse bodies above ``limit`` bytes with 413 (by Content-Length, or while streaming)."""
+
+    def __init__(self, app: Any, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for k, v in scope.get("headers", []):
+            if k == b"content-length":
+                try:
+                    too_big = int(v) > self.limit
+                except ValueError:
+                    too_big = True
+                if too_big:
+                    await self._reject(send)
+                    return
+        seen = 0
+        started = False
+
+        async def recv() -> dict:
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.limit:
+                    raise BodyTooLarge()
+            return msg
+
+        async def snd(msg: dict) -> None:
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, recv, snd)
+        except BodyTooLarge:
+            if not started:
+                await self._reject(send)
+
+    async def _reject(self, send: Any) -> None:
+        body = b'{"detail":"request body too large"}'
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def _safe(v: Any, depth: int = 0) -> Any:
+    """Make validation-error details JSON-safe and short (no NaN, no huge echoes)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else str(v)
+    if isinstance(v, (int, bool)) or v is None:
+        return v if not isinstance(v, int) or abs(v) < 10**15 else str(v)[:40]
+    if isinstance(v, str):
+        return v[:200]
+    if isinstance(v, dict) and depth < 2:
+        return {str(k)[:64]: _safe(x, depth + 1) for k, x in list(v.items())[:20]}
+    if isinstance(v, (list, tuple)) and depth < 2:
+        return [_safe(x, depth + 1) for x in list(v)[:20]]
+    return str(v)[:200]
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the application (nothing starts until the lifespan runs)."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        engine = make_engine(settings.db_url)
+        migrate(engine)
+        sm = make_sessionmaker(engine)
+        with sm() as db:
+            ids = crud.mark_interrupted(db)
+        if ids:
+            log.warning("sessions %s were live when the service last stopped: marked interrupted", ids)
+        app.state.initial_admin_password = bootstrap_admin(sm)
+        app.state.engine = engine
+        app.state.sessionmaker = sm
+        app.state.manager = RunnerManager(settings, sm)
+        app.state.viewer = hooks.start_viewer(settings, app.state.manager.bus, app.state.manager)
+        try:
+            yield
+        finally:
+            hooks.stop_viewer(app.state.viewer)
+            app.state.manager.shutdown()
+            engine.dispose()
+
+    app = FastAPI(title="Rehabilitation robot service", version="0.1.0", lifespan=lifespan,
+                  description="Passive-exercise sessions on a simulated 3-DOF lower-limb rehabilitation robot: "
+                              "patients, prescriptions, live sessions with a safety supervisor, session logs, "
+                              "controller comparisons. Every route except health and login needs a therapist's "
+                              "bearer token (or the dashboard's session cookie).")
+    app.state.settings = settings
+    app.state.limiter = LoginRateLimiter(settings.login_max_failures, settings.login_window_s)
+    app.state.manager = None
+    app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
+
+    @app.exception_handler(FieldError)
+    async def _field_error(_: Request, exc: FieldError) -> JSONResponse:
+        return JSONResponse({"detail": exc.errors}, status_code=422)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(NotFound)
+    async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        errs = []
+        for e in exc.errors()[:50]:
+            d = {"type": e.get("type"), "loc": [str(x)[:64] for x in e.get("loc", ())], "msg": str(e.get("msg"))[:500]}
+            if "ctx" in e:
+                d["ctx"] = _safe(e["ctx"])
+            if "input" in e:
+                d["input"] = _safe(e["input"])
+            errs.append(d)
+        return JSONResponse({"detail": errs}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(_: Request, exc: Exception) -> JSONResponse:  # pragma: no cover - a bug
+        log.exception("unhandled error", exc_info=exc)
+        return JSONResponse({"detail": "internal error"}, status_code=500)
+
+    for r in (health.router, auth.router, patients.router, sessions.router, comparisons.router):
+        app.include_router(r, prefix=API)
+
+    if STATIC_DIR.is_dir():
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/static", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+
+        @app.get("/", include_in_schema=False)
+        def _root() -> RedirectResponse:
+            return RedirectResponse("/static/index.html")
+
+    return app

@@ -1,0 +1,283 @@
+"""Pydantic request and response bodies of the API.
+
+Every float in a request is finite (NaN and infinity are rejected with 422) and
+bounded; strings have length limits; unknown fields are rejected, so a typo
+never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_serializer
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Deg = Annotated[float, Field(allow_inf_nan=False, ge=-360.0, le=360.0)]
+Code = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+Username = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@\-]+$")]
+
+ExerciseType = Literal["hip_rom", "knee_rom", "ankle_rom", "combined", "gait"]
+ControllerName = Literal["cgpd", "idpd", "fuzzy"]
+PlantName = Literal["ideal", "patient", "realistic", "realistic_patient"]
+SessionState = Literal["scheduled", "running", "paused", "completed", "stopped", "aborted", "interrupted"]
+
+ROM_FIELDS = ("hip_flexion_min_deg", "hip_flexion_max_deg", "knee_flexion_min_deg", "knee_flexion_max_deg",
+              "ankle_dorsiflexion_min_deg", "ankle_dorsiflexion_max_deg")
+
+
+def iso(dt: datetime | None) -> str | None:
+    """ISO 8601 UTC with a ``Z``."""
+    return None if dt is None else dt.replace(microsecond=dt.microsecond).isoformat(timespec="milliseconds") + "Z"
+
+
+class Strict(BaseModel):
+    """Base of request bodies: unknown fields are an error."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class Out(BaseModel):
+    """Base of responses: built from ORM objects; datetimes as ISO UTC strings."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    @field_serializer("*", when_used="json", check_fields=False)
+    def _dt(self, v: Any) -> Any:
+        return iso(v) if isinstance(v, datetime) else v
+
+
+# ---------------------------------------------------------------- auth / users
+class TokenOut(BaseModel):
+    """OAuth2 token response."""
+
+    access_token: str
+    token_type: str = "bearer"
+    expires_in: int
+
+
+class UserCreate(Strict):
+    """A new therapist account (admin only)."""
+
+    username: Username
+    password: Annotated[str, StringConstraints(min_length=8, max_length=256)]
+    is_admin: bool = False
+
+
+class UserOut(Out):
+    """A therapist account (never the hash)."""
+
+    id: int
+    username: str
+    is_admin: bool
+    is_active: bool
+    created_at: datetime
+
+
+# ---------------------------------------------------------------- patients
+class PatientBase(Strict):
+    """Fields shared by create and read. Limits are clinical degrees (DESIGN.md)."""
+
+    leg_side: Literal["left", "right"]
+    body_mass_kg: Annotated[float, Field(allow_inf_nan=False, ge=20.0, le=250.0)]
+    height_m: Annotated[float, Field(allow_inf_nan=False, ge=1.0, le=2.3)]
+    hip_flexion_min_deg: Deg | None = None
+    hip_flexion_max_deg: Deg | None = None
+    knee_flexion_min_deg: Deg | None = None
+    knee_flexion_max_deg: Deg | None = None
+    ankle_dorsiflexion_min_deg: Deg | None = None
+    ankle_dorsiflexion_max_deg: Deg | None = None
+    notes: Annotated[str, StringConstraints(max_length=2000)] = ""
+
+
+class PatientCreate(PatientBase):
+    """A new patient. Missing ROM limits default to the clinical norms."""
+
+    code: Code
+
+
+class PatientUpdate(Strict):
+    """Partial update: only the given fields change."""
+
+    leg_side: Literal["left", "right"] | None = None
+    body_mass_kg: Annotated[float, Field(allow_inf_nan=False, ge=20.0, le=250.0)] | None = None
+    height_m: Annotated[float, Field(allow_inf_nan=False, ge=1.0, le=2.3)] | None = None
+    hip_flexion_min_deg: Deg | None = None
+    hip_flexion_max_deg: Deg | None = None
+    knee_flexion_min_deg: Deg | None = None
+    knee_flexion_max_deg: Deg | None = None
+    ankle_dorsiflexion_min_deg: Deg | None = None
+    ankle_dorsiflexion_max_deg: Deg | None = None
+    notes: Annotated[str, StringConstraints(max_length=2000)] | None = None
+
+
+class PatientOut(Out):
+    """A stored patient."""
+
+    id: int
+    code: str
+    leg_side: str
+    body_mass_kg: float
+    height_m: float
+    hip_flexion_min_deg: float
+    hip_flexion_max_deg: float
+    knee_flexion_min_deg: float
+    knee_flexion_max_deg: float
+    ankle_dorsiflexion_min_deg: float
+    ankle_dorsiflexion_max_deg: float
+    notes: str
+    created_at: datetime
+    updated_at: datetime
+
+
+class Page(BaseModel):
+    """A page of a list: ``items`` plus the total count matching the filter."""
+
+    total: int
+    offset: int
+    limit: int
+    items: list[Any]
+
+
+# ---------------------------------------------------------------- prescriptions
+class PrescriptionCreate(Strict):
+    """An exercise prescription in clinical terms.
+
+    Ranges: ``hip_flexion_*``, ``knee_flexion_*``, ``ankle_dorsiflexion_*`` in
+    clinical degrees; the single-joint exercises need their joint's pair, the
+    combined cycle at least one pair (the others are held at rest), the gait
+    pattern none (``gait_scale`` shrinks the normative excursions). Give the
+    pace as ``period_s`` (one cycle incl. holds) or ``speed_deg_s`` (peak joint
+    speed), the length as ``repetitions`` or ``duration_s``.
+    """
+
+    patient_id: int = Field(ge=1, le=2**31 - 1)
+    exercise_type: ExerciseType
+    hip_flexion_min_deg: Deg | None = None
+    hip_flexion_max_deg: Deg | None = None
+    knee_flexion_min_deg: Deg | None = None
+    knee_flexion_max_deg: Deg | None = None
+    ankle_dorsiflexion_min_deg: Deg | None = None
+    ankle_dorsiflexion_max_deg: Deg | None = None
+    period_s: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=600.0)] | None = None
+    speed_deg_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1000.0)] | None = None
+    repetitions: Annotated[int, Field(ge=1, le=10000)] | None = None
+    duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=86400.0)] | None = None
+    hold_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=60.0)] = 0.0
+    warmup_cycles: Annotated[int, Field(ge=0, le=100)] = 0
+    gait_scale: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 1.0
+    controller: ControllerName = "cgpd"
+    gains: dict[Annotated[str, StringConstraints(max_length=32)], Finite | list[Finite] | list[list[Finite]]] | None = \
+        Field(None, max_length=16)
+    plant: PlantName = "patient"
+    control_rate_hz: Annotated[float, Field(allow_inf_nan=False, ge=100.0, le=20000.0)] | None = None
+    max_speed_deg_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1000.0)] | None = None
+    notes: Annotated[str, StringConstraints(max_length=2000)] = ""
+
+
+class PrescriptionOut(Out):
+    """A stored prescription: the accepted spec and what was derived from it."""
+
+    id: int
+    patient_id: int
+    exercise_type: str
+    controller: str
+    spec: dict[str, Any]
+    derived: dict[str, Any]
+    created_at: datetime
+
+
+# ---------------------------------------------------------------- sessions
+class SessionCreate(Strict):
+    """A session to run a prescription."""
+
+    prescription_id: int = Field(ge=1, le=2**31 - 1)
+
+
+class SessionOut(Out):
+    """A session and, while it is live, its runner's status."""
+
+    id: int
+    patient_id: int
+    prescription_id: int
+    state: str
+    created_at: datetime
+    started_at: datetime | None
+    ended_at: datetime | None
+    estop_latched: bool
+    end_reason: str | None
+    sim_t: float
+    live: dict[str, Any] | None = None
+
+
+class EventOut(Out):
+    """A session event."""
+
+    id: int
+    session_id: int
+    ts: datetime
+    t: float | None
+    kind: str
+    cause: str | None
+    message: str
+    data: dict[str, Any] | None
+
+
+class StopRequest(Strict):
+    """Optional reason for stop / emergency stop / reset."""
+
+    reason: Annotated[str, StringConstraints(max_length=500)] = ""
+
+
+class DisturbanceRequest(Strict):
+    """A torque pulse applied to a live session's plant (clinical testing / demo)."""
+
+    joint: Literal["hip", "knee", "ankle"]
+    magnitude_nm: Annotated[float, Field(allow_inf_nan=False, ge=-500.0, le=500.0)]
+    duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] = 0.2
+
+
+# ---------------------------------------------------------------- comparisons
+class ComparisonCreate(Strict):
+    """Run CGPD, IDPD and fuzzy on one exercise and scenario.
+
+    Give a stored ``prescription_id`` (its exercise, patient and plant) or an
+    inline ``prescription``. ``scenario`` overrides the plant: ``ideal``
+    (paper), ``realistic`` (motors, friction, encoder), ``patient`` (the
+    patient's leg added), ``mismatch`` (controllers believe a model with
+    ``mismatch_factor`` times the true masses). ``duration_s`` caps the run.
+    """
+
+    prescription_id: int | None = Field(None, ge=1, le=2**31 - 1)
+    prescription: PrescriptionCreate | None = None
+    scenario: Literal["ideal", "realistic", "patient", "mismatch"] = "ideal"
+    mismatch_factor: Annotated[float, Field(allow_inf_nan=False, ge=0.2, le=5.0)] = 1.3
+    duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=120.0)] = 20.0
+    max_points: Annotated[int, Field(ge=10, le=20000)] = 2000
+    gains: dict[ControllerName, dict[Annotated[str, StringConstraints(max_length=32)],
+                                     Finite | list[Finite] | list[list[Finite]]]] | None = None
+
+
+class ComparisonOut(Out):
+    """A stored comparison."""
+
+    id: int
+    created_at: datetime
+    prescription_id: int | None
+    scenario: str
+    request: dict[str, Any]
+    metrics: dict[str, Any]
+    curves: dict[str, Any] | None = None
+
+
+class AuditOut(Out):
+    """An audit log entry."""
+
+    id: int
+    ts: datetime
+    user_id: int | None
+    username: str | None
+    action: str
+    entity_type: str
+    entity_id: int | None
+    detail: dict[str, Any] | None

@@ -1,0 +1,91 @@
+"""Service settings from environment variables (pydantic-settings).
+
+=====================  ====================================  =========================
+Variable               Meaning                               Default
+=====================  ====================================  =========================
+REHAB_HOST             API bind address                      127.0.0.1
+REHAB_PORT             API port                              8000
+REHAB_VIEWER_PORT      viser viewer port                     8080
+REHAB_VIEWER           start the viewer with the service     true
+REHAB_DATA_DIR         data directory (SQLite db, exports)   sessions
+DATABASE_URL           SQLAlchemy URL; overrides the SQLite  sqlite:///<data-dir>/rehab.db
+                       file (e.g. postgresql+psycopg://...)
+REHAB_TOKEN_TTL_S      bearer token / cookie lifetime [s]    43200 (12 h)
+REHAB_COOKIE_SECURE    mark the session cookie Secure        false
+REHAB_LOGIN_MAX_FAILURES  failed logins allowed per window    5
+REHAB_LOGIN_WINDOW_S   rate-limit window [s]                 300
+REHAB_MAX_BODY_BYTES   largest accepted request body         1048576
+REHAB_CONTROL_RATE_HZ  default sampled control rate [Hz]     4000
+REHAB_DT_S             integration step [s]                  0.00025
+REHAB_RECORD_EVERY     store every n-th control sample       1 (full rate)
+REHAB_FLUSH_INTERVAL_S sample chunk commit interval [s]      0.25 (must be <= 1)
+REHAB_TICK_S           runner pacing tick [s]                0.02
+REHAB_WATCHDOG_S       watchdog timeout [s]                  1.0
+REHAB_MAX_SPEED_DEG_S  joint speed limit [deg/s]             90
+REHAB_MAX_TORQUE_NM    commanded torque limit [N m]          150
+REHAB_MAX_TRACKING_ERROR_DEG  tracking-error limit [deg]     15
+REHAB_ROM_MARGIN_DEG   tolerance band around the range [deg] 5
+REHAB_PATIENT_TOLERANCE_DEG  tolerance on assessed limits [deg] 2
+REHAB_MAX_SESSION_S    longest session [s]                   3600
+REHAB_MAX_LIVE_SESSIONS  concurrent live sessions            32
+=====================  ====================================  =========================
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """All knobs of the service; see the module docstring for the variables."""
+
+    model_config = SettingsConfigDict(env_prefix="REHAB_", extra="ignore", populate_by_name=True)
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    viewer_port: int = Field(8080, ge=0, le=65535)
+    viewer: bool = True
+    data_dir: Path = Path("sessions")
+    database_url: str | None = Field(None, validation_alias="DATABASE_URL")
+
+    token_ttl_s: int = Field(12 * 3600, gt=0)
+    cookie_secure: bool = False
+    login_max_failures: int = Field(5, ge=1)
+    login_window_s: float = Field(300.0, gt=0)
+    max_body_bytes: int = Field(1 << 20, gt=0)
+
+    control_rate_hz: float = Field(4000.0, gt=0, le=100000)
+    dt_s: float = Field(2.5e-4, gt=0, le=0.01)
+    record_every: int = Field(1, ge=1)
+    flush_interval_s: float = Field(0.25, gt=0, le=1.0)
+    tick_s: float = Field(0.02, gt=0, le=0.2)
+    watchdog_s: float = Field(1.0, gt=0)
+    max_speed_deg_s: float = Field(90.0, gt=0)
+    max_torque_nm: float = Field(150.0, gt=0)
+    max_tracking_error_deg: float = Field(15.0, gt=0)
+    rom_margin_deg: float = Field(5.0, ge=0)
+    patient_tolerance_deg: float = Field(2.0, ge=0)
+    max_session_s: float = Field(3600.0, gt=0)
+    max_live_sessions: int = Field(32, ge=1)
+
+    @field_validator("data_dir")
+    @classmethod
+    def _expand(cls, v: Path) -> Path:
+        return Path(v).expanduser()
+
+    @cached_property
+    def db_url(self) -> str:
+        """The effective database URL (``DATABASE_URL`` or the SQLite file in the data dir)."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'rehab.db').resolve()}"
+
+
+def get_settings(**overrides: object) -> Settings:
+    """Settings from the environment, with explicit ``overrides`` (CLI flags) on top."""
+    clean = {k: v for k, v in overrides.items() if v is not None}
+    return Settings(**clean)  # type: ignore[arg-type]

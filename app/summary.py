@@ -1,0 +1,82 @@
+"""Running session summary, updated chunk by chunk (in the runner) or from stored samples.
+
+Per joint: ROM achieved (min/max clinical angle, deg), RMS and max tracking
+error (deg), ISE (integral of e^2 dt, rad^2 s), peak and RMS commanded torque
+(N m). Non-finite samples are skipped. Statistics, not physics.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from core.clinical import CLINICAL_NAMES, JOINTS, joint_to_clinical_deg
+
+
+class SummaryAccumulator:
+    """Accumulates the session summary over sample blocks."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+        self.rom_min = np.full(3, np.inf)
+        self.rom_max = np.full(3, -np.inf)
+        self.e2 = np.zeros(3)
+        self.e_max = np.zeros(3)
+        self.tau2 = np.zeros(3)
+        self.tau_peak = np.zeros(3)
+        self.ise = np.zeros(3)
+        self._prev_t: float | None = None
+
+    def update(self, t: np.ndarray, q: np.ndarray, tau: np.ndarray, error: np.ndarray) -> None:
+        """Add a block of samples (arrays (n,), (n, 3), (n, 3), (n, 3))."""
+        t = np.asarray(t, dtype=float)
+        if t.size == 0:
+            return
+        q, tau, error = (np.asarray(a, dtype=float).reshape(t.size, 3) for a in (q, tau, error))
+        ok = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1) & np.isfinite(error).all(axis=1) & np.isfinite(t)
+        if not ok.any():
+            return
+        t, q, tau, error = t[ok], q[ok], tau[ok], error[ok]
+        # sample spacing for the integral: difference to the previous sample (continuing across blocks)
+        prev = self._prev_t if self._prev_t is not None else (t[0] - (t[1] - t[0]) if t.size > 1 else t[0])
+        h = np.diff(np.concatenate([[prev], t]))
+        h = np.clip(h, 0.0, None)
+        clin = joint_to_clinical_deg(q)
+        self.rom_min = np.minimum(self.rom_min, clin.min(axis=0))
+        self.rom_max = np.maximum(self.rom_max, clin.max(axis=0))
+        self.e2 += (error ** 2).sum(axis=0)
+        self.e_max = np.maximum(self.e_max, np.abs(error).max(axis=0))
+        self.tau2 += (tau ** 2).sum(axis=0)
+        self.tau_peak = np.maximum(self.tau_peak, np.abs(tau).max(axis=0))
+        self.ise += (error ** 2 * h[:, None]).sum(axis=0)
+        self.n += int(t.size)
+        self.t_first = float(t[0]) if self.t_first is None else self.t_first
+        self.t_last = float(t[-1])
+        self._prev_t = float(t[-1])
+
+    def result(self, repetitions: int | None = None, events: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+        """The summary as a JSON-friendly dict."""
+        def per_joint(a: np.ndarray, digits: int = 4) -> dict[str, float | None]:
+            return {j: (round(float(v), digits) if np.isfinite(v) else None) for j, v in zip(JOINTS, a)}
+
+        n = max(self.n, 1)
+        rom = {CLINICAL_NAMES[i]: ({"min_deg": round(float(self.rom_min[i]), 3), "max_deg": round(float(self.rom_max[i]), 3),
+                                    "range_deg": round(float(self.rom_max[i] - self.rom_min[i]), 3)}
+                                   if self.n else None) for i in range(3)}
+        safety = [e for e in (events or []) if e.get("kind") == "safety"]
+        return {
+            "samples": self.n,
+            "duration_s": round((self.t_last - self.t_first), 4) if self.n else 0.0,
+            "repetitions": repetitions,
+            "rom_achieved": rom,
+            "rms_error_deg": per_joint(np.degrees(np.sqrt(self.e2 / n))),
+            "max_error_deg": per_joint(np.degrees(self.e_max)),
+            "ise_rad2s": per_joint(self.ise, 8),
+            "peak_torque_nm": per_joint(self.tau_peak),
+            "rms_torque_nm": per_joint(np.sqrt(self.tau2 / n)),
+            "safety_events": len(safety),
+            "safety": safety,
+        }
