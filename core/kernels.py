@@ -49,7 +49,7 @@ PLANT_SIZE = 67
 N_RECORD = 7  # q, qd, tau_cmd, tau_joint, current, voltage per record + theta norm
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always', error_model='numpy')
 def mass_matrix(p, q, M):
     """Joint-space inertia matrix M(q) of Eq. (1), written into ``M`` (3x3)."""
     m1, m2, m3 = p[0], p[1], p[2]
@@ -76,7 +76,7 @@ def mass_matrix(p, q, M):
     M[2, 1] = M[1, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def coriolis_matrix(p, q, qd, C):
     """Christoffel-form C(q, qd) of Eq. (6) into ``C``: C_ij = sum_k c_ijk qd_k.
 
@@ -114,7 +114,7 @@ def coriolis_matrix(p, q, qd, C):
             C[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always', error_model='numpy')
 def coriolis_vector(p, q, qd, V):
     """Velocity coupling V(q, qd) = C(q, qd) qd of Eq. (1), into ``V`` (closed form)."""
     m2, m3 = p[1], p[2]
@@ -136,7 +136,7 @@ def coriolis_vector(p, q, qd, V):
     V[2] = E * s23 * w1 * w1 + F * s3 * (w1 + w2) * (w1 + w2)
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always', error_model='numpy')
 def gravity_vector(p, q, G):
     """Gravity torques G(q) of Eq. (1) into ``G``; gravity along -y, theta1 from +x."""
     m1, m2, m3 = p[0], p[1], p[2]
@@ -153,161 +153,233 @@ def gravity_vector(p, q, G):
     G[2] = g3
 
 
-@njit(cache=True)
+@njit(cache=True, inline='always', error_model='numpy')
+def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
+    """M(q), V(q, qd) and G(q) at once, sharing the trigonometry (the hot path).
+
+    Reads the body parameters at ``p[o:o + 16]``; equal to :func:`mass_matrix`,
+    :func:`coriolis_vector` and :func:`gravity_vector` (checked in the tests).
+    """
+    m1, m2, m3 = p[o], p[o + 1], p[o + 2]
+    L1, L2 = p[o + 3], p[o + 4]
+    a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
+    g = p[o + 12]
+    Cc = p[o + 11] + m3 * a3 * a3
+    B = p[o + 10] + m2 * a2 * a2 + m3 * L2 * L2
+    A = p[o + 9] + m1 * a1 * a1 + (m2 + m3) * L1 * L1
+    D = (m2 * a2 + m3 * L2) * L1
+    E = m3 * a3 * L1
+    F = m3 * a3 * L2
+    c1, s1 = math.cos(q1), math.sin(q1)
+    c2, s2 = math.cos(q2), math.sin(q2)
+    c3, s3 = math.cos(q3), math.sin(q3)
+    c23 = c2 * c3 - s2 * s3
+    s23 = s2 * c3 + c2 * s3
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    c123 = c12 * c3 - s12 * s3
+    M[2, 2] = Cc + p[o + 15]
+    M[1, 2] = Cc + F * c3
+    M[0, 2] = Cc + E * c23 + F * c3
+    M[1, 1] = B + Cc + 2.0 * F * c3 + p[o + 14]
+    M[0, 1] = B + Cc + D * c2 + E * c23 + 2.0 * F * c3
+    M[0, 0] = A + B + Cc + 2.0 * (D * c2 + E * c23 + F * c3) + p[o + 13]
+    M[1, 0] = M[0, 1]
+    M[2, 0] = M[0, 2]
+    M[2, 1] = M[1, 2]
+    w12 = w1 + w2
+    V[0] = -(D * s2 * w2 * (2.0 * w1 + w2)
+             + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
+             + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3))
+    V[1] = (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)
+    V[2] = E * s23 * w1 * w1 + F * s3 * w12 * w12
+    g3 = g * m3 * a3 * c123
+    g2 = g * (m2 * a2 + m3 * L2) * c12 + g3
+    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * c1 + g2
+    G[1] = g2
+    G[2] = g3
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def gravity_at(p, o, q1, q2, q3, G):
+    """G(q) of Eq. (1) from scalars, body parameters at ``p[o:o + 16]``."""
+    m1, m2, m3 = p[o], p[o + 1], p[o + 2]
+    L1, L2 = p[o + 3], p[o + 4]
+    a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
+    g = p[o + 12]
+    g3 = g * m3 * a3 * math.cos(q1 + q2 + q3)
+    g2 = g * (m2 * a2 + m3 * L2) * math.cos(q1 + q2) + g3
+    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * math.cos(q1) + g2
+    G[1] = g2
+    G[2] = g3
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def solve3(M, b, out):
-    """Solve the symmetric positive-definite 3x3 system M out = b (Cholesky)."""
-    l00 = math.sqrt(M[0, 0])
-    l10 = M[1, 0] / l00
-    l20 = M[2, 0] / l00
-    l11 = math.sqrt(M[1, 1] - l10 * l10)
-    l21 = (M[2, 1] - l20 * l10) / l11
-    l22 = math.sqrt(M[2, 2] - l20 * l20 - l21 * l21)
-    y0 = b[0] / l00
-    y1 = (b[1] - l10 * y0) / l11
-    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-    out[2] = y2 / l22
-    out[1] = (y1 - l21 * out[2]) / l11
-    out[0] = (y0 - l10 * out[1] - l20 * out[2]) / l00
+    """Solve the symmetric 3x3 system M out = b by the adjugate (one division).
+
+    Cheaper on the hot path than a Cholesky factorisation (whose square roots
+    and divisions form a serial latency chain); M is well conditioned here
+    (a positive-definite inertia matrix), and the tests compare it with numpy.
+    """
+    a00, a01, a02 = M[0, 0], M[0, 1], M[0, 2]
+    a11, a12, a22 = M[1, 1], M[1, 2], M[2, 2]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    b0, b1, b2 = b[0], b[1], b[2]
+    out[0] = (c00 * b0 + c01 * b1 + c02 * b2) * inv_det
+    out[1] = (c01 * b0 + c11 * b1 + c12 * b2) * inv_det
+    out[2] = (c02 * b0 + c12 * b1 + c22 * b2) * inv_det
 
 
-@njit(cache=True)
-def friction_torque(fp, qd, out):
-    """Smoothed Stribeck friction (see :class:`core.params.FrictionParams`) into ``out``."""
-    for i in range(3):
-        Fs = fp[i]
-        Fc = fp[3 + i]
-        b = fp[6 + i]
-        vs = fp[9 + i]
-        eps = fp[12 + i]
-        v = qd[i]
-        r = v / vs
-        out[i] = (Fc + (Fs - Fc) * math.exp(-r * r)) * math.tanh(v / eps) + b * v
+@njit(cache=True, inline='always', error_model='numpy')
+def friction_at(fp, o, i, v):
+    """Smoothed Stribeck friction torque of joint ``i`` at velocity ``v``
+    (see :class:`core.params.FrictionParams`); parameters at ``fp[o:o + 15]``."""
+    r = v / fp[o + 9 + i]
+    Fs = fp[o + i]
+    Fc = fp[o + 3 + i]
+    return (Fc + (Fs - Fc) * math.exp(-r * r)) * math.tanh(v / fp[o + 12 + i]) + fp[o + 6 + i] * v
 
 
-@njit(cache=True)
-def _gaussians(x, centres, offset, n, width, out):
-    for k in range(n):
-        z = (x - centres[offset + k]) / width
-        out[k] = math.exp(-0.5 * z * z)
+@njit(cache=True, error_model='numpy')
+def scratch(n_theta):
+    """Scratch buffers (allocated once per run): two 3x3 matrices, 12 rows of 3, fuzzy space."""
+    return np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((12, 3)), np.zeros(16 + max(n_theta, 1))
 
 
-@njit(cache=True)
-def control_law(kind, c, q, qd, rq, rqd, rqdd, theta, tau, dtheta):
-    """Torque of the controller ``kind`` at the measured state (q, qd).
+@njit(cache=True, inline='always', error_model='numpy')
+def control_law(idpd, fuzzy, c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+    """Torque of the controller at the measured state ``qm = [q, qd]``.
+
+    The law is chosen by type: ``idpd`` / ``fuzzy`` are ``None`` or an array
+    (flag); both ``None`` is CGPD. numba compiles one specialisation per law.
 
     CGPD, Eq. (11):  tau = G^(q) + Kp e - Kd qd
     IDPD, Eqs. (12), (14):  tau = M^(q)(qdd_d + Kp e + Kd de) + V^(q, qd) + G^(q)
     Adaptive fuzzy (see :class:`core.control.AdaptiveFuzzy`):
         s = de + Lambda e;  tau = [ff] + F^(x | theta) + K_D s + W tanh(s / phi)
-        dtheta_i = Gamma_i (s_i xi(x_i) - sigma_i theta_i), written into ``dtheta``.
-    with e = q_d - q, de = qd_d - qd. ``theta`` and ``dtheta`` are empty for the PD laws.
+        dtheta_i = Gamma_i (s_i xi(x_i) - sigma_i theta_i), with projection.
+    with e = q_d - q, de = qd_d - qd and the reference ``ref[h] = [q_d, qd_d, qdd_d]``.
+    theta is read from ``th[toff:]`` and its rate written to ``dth[doff:]`` (the
+    adaptive law only). ``M``, ``Cm``, ``wv``, ``wf`` are scratch space.
     """
-    e = np.empty(3)
-    de = np.empty(3)
     for i in range(3):
-        e[i] = rq[i] - q[i]
-        de[i] = rqd[i] - qd[i]
-    body = c[C_BODY:C_BODY + 16]
-    G = np.empty(3)
-    if kind == CGPD_KIND:
-        gravity_vector(body, q, G)
+        wv[0, i] = ref[h, i] - qm[i]           # e
+        wv[1, i] = ref[h, 3 + i] - qm[3 + i]   # de
+    if fuzzy is not None:
+        _fuzzy_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+    elif idpd is not None:
+        _idpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+    else:
+        _cgpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+
+
+@njit(cache=True, error_model='numpy')
+def _cgpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+    """Eq. (11) (see :func:`control_law`); wv[0] holds e."""
+    gravity_at(c, C_BODY, qm[0], qm[1], qm[2], wv[2])
+    for i in range(3):
+        acc = wv[2, i]
+        for j in range(3):
+            acc += c[C_KP + 3 * i + j] * wv[0, j] - c[C_KD + 3 * i + j] * qm[3 + j]
+        tau[i] = acc
+
+
+@njit(cache=True, error_model='numpy')
+def _idpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+    """Eqs. (12), (14) (see :func:`control_law`); wv[0], wv[1] hold e, de."""
+    body_terms(c, C_BODY, qm[0], qm[1], qm[2], qm[3], qm[4], qm[5], M, wv[3], wv[2])
+    for i in range(3):
+        acc = ref[h, 6 + i]
+        for j in range(3):
+            acc += c[C_KP + 3 * i + j] * wv[0, j] + c[C_KD + 3 * i + j] * wv[1, j]
+        wv[4, i] = acc
+    for i in range(3):
+        acc = wv[3, i] + wv[2, i]
+        for j in range(3):
+            acc += M[i, j] * wv[4, j]
+        tau[i] = acc
+
+
+@njit(cache=True, error_model='numpy')
+def _fuzzy_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+    """Adaptive fuzzy law (see :func:`control_law` and :mod:`core.control.fuzzy`)."""
+    f = C_FUZZY
+    nq = int(c[f + F_NQ])
+    nv = int(c[f + F_NV])
+    nr = nq * nv
+    wq = c[f + F_WQ]
+    width_v = c[f + F_WV]
+    cen = f + F_CENTRES
+    for i in range(3):
+        wv[5, i] = wv[1, i] + c[f + F_LAMBDA + i] * wv[0, i]   # s
+    if c[f + F_FF] > 0.5:
+        # Nominal-model feed-forward: M^(qdd_d + L de) + C^(q, qd)(qd_d + L e) + G^
+        body_terms(c, C_BODY, qm[0], qm[1], qm[2], qm[3], qm[4], qm[5], M, wv[3], wv[2])
+        coriolis_matrix(c[C_BODY:C_BODY + 16], qm[0:3], qm[3:6], Cm)
         for i in range(3):
-            acc = G[i]
-            for j in range(3):
-                acc += c[C_KP + 3 * i + j] * e[j] - c[C_KD + 3 * i + j] * qd[j]
-            tau[i] = acc
-    elif kind == IDPD_KIND:
-        M = np.empty((3, 3))
-        V = np.empty(3)
-        mass_matrix(body, q, M)
-        coriolis_vector(body, q, qd, V)
-        gravity_vector(body, q, G)
-        u = np.empty(3)
+            wv[6, i] = ref[h, 6 + i] + c[f + F_LAMBDA + i] * wv[1, i]
+            wv[7, i] = ref[h, 3 + i] + c[f + F_LAMBDA + i] * wv[0, i]
         for i in range(3):
-            acc = rqdd[i]
+            acc = wv[2, i]
             for j in range(3):
-                acc += c[C_KP + 3 * i + j] * e[j] + c[C_KD + 3 * i + j] * de[j]
-            u[i] = acc
-        for i in range(3):
-            acc = V[i] + G[i]
-            for j in range(3):
-                acc += M[i, j] * u[j]
+                acc += M[i, j] * wv[6, j] + Cm[i, j] * wv[7, j]
             tau[i] = acc
     else:
-        f = C_FUZZY
-        nq = int(c[f + F_NQ])
-        nv = int(c[f + F_NV])
-        nr = nq * nv
-        wq = c[f + F_WQ]
-        wv = c[f + F_WV]
-        cen = c[f + F_CENTRES:f + F_CENTRES + nq + nv]
-        s = np.empty(3)
         for i in range(3):
-            s[i] = de[i] + c[f + F_LAMBDA + i] * e[i]
-        if c[f + F_FF] > 0.5:
-            # Nominal-model feed-forward: M^(qdd_d + L de) + C^(q, qd)(qd_d + L e) + G^
-            M = np.empty((3, 3))
-            Cm = np.empty((3, 3))
-            mass_matrix(body, q, M)
-            coriolis_matrix(body, q, qd, Cm)
-            gravity_vector(body, q, G)
-            a = np.empty(3)
-            v = np.empty(3)
-            for i in range(3):
-                a[i] = rqdd[i] + c[f + F_LAMBDA + i] * de[i]
-                v[i] = rqd[i] + c[f + F_LAMBDA + i] * e[i]
-            for i in range(3):
-                acc = G[i]
-                for j in range(3):
-                    acc += M[i, j] * a[j] + Cm[i, j] * v[j]
-                tau[i] = acc
-        else:
-            for i in range(3):
-                tau[i] = 0.0
-        muq = np.empty(nq)
-        muv = np.empty(nv)
-        xi = np.empty(nr)
-        for i in range(3):
-            _gaussians(q[i], cen, 0, nq, wq, muq)
-            _gaussians(qd[i], cen, nq, nv, wv, muv)
-            total = 0.0
-            for a_ in range(nq):
-                for b_ in range(nv):
-                    w = muq[a_] * muv[b_]       # product inference
-                    xi[a_ * nv + b_] = w
-                    total += w
-            fhat = 0.0
-            base = i * nr
-            gam = c[f + F_GAMMA + i]
-            sig = c[f + F_SIGMA + i]
-            thmax = c[f + F_THMAX + i]
-            for r in range(nr):
-                xi[r] /= total                  # centre-average defuzzification
-                th = theta[base + r]
-                fhat += th * xi[r]
-                d = gam * (s[i] * xi[r] - sig * th)
-                # Projection: do not let a component leave [-thmax, thmax].
-                if (th >= thmax and d > 0.0) or (th <= -thmax and d < 0.0):
-                    d = 0.0
-                dtheta[base + r] = d
-            tau[i] += fhat + c[f + F_KD + i] * s[i] + c[f + F_W + i] * math.tanh(s[i] / c[f + F_PHI + i])
+            tau[i] = 0.0
+    for i in range(3):
+        for a_ in range(nq):
+            z = (qm[i] - c[cen + a_]) / wq
+            wf[a_] = math.exp(-0.5 * z * z)
+        for b_ in range(nv):
+            z = (qm[3 + i] - c[cen + nq + b_]) / width_v
+            wf[nq + b_] = math.exp(-0.5 * z * z)
+        total = 0.0
+        x0 = nq + nv
+        for a_ in range(nq):
+            for b_ in range(nv):
+                w = wf[a_] * wf[nq + b_]       # product inference
+                wf[x0 + a_ * nv + b_] = w
+                total += w
+        fhat = 0.0
+        base = i * nr
+        si = wv[5, i]
+        gam = c[f + F_GAMMA + i]
+        sig = c[f + F_SIGMA + i]
+        thmax = c[f + F_THMAX + i]
+        for r in range(nr):
+            xi = wf[x0 + r] / total          # centre-average defuzzification
+            t_ = th[toff + base + r]
+            fhat += t_ * xi
+            d = gam * (si * xi - sig * t_)
+            # Projection: do not let a component leave [-thmax, thmax].
+            if (t_ >= thmax and d > 0.0) or (t_ <= -thmax and d < 0.0):
+                d = 0.0
+            dth[doff + base + r] = d
+        tau[i] += fhat + c[f + F_KD + i] * si + c[f + F_W + i] * math.tanh(si / c[f + F_PHI + i])
 
 
-@njit(cache=True)
-def plant_derivative(pp, x, tau_cmd, dist, dx, aux):
+@njit(cache=True, error_model='numpy')
+def plant_derivative(pp, motor, friction, spastic, x, tau_cmd, dist, hd, dx, aux, M, wv):
     """Time derivative of the plant state (rigid body + optional motors).
 
-    Rigid body, Eq. (1): M(q) qdd + V(q, qd) + G(q) = tau_joint - tau_friction - tau_spastic + tau_ext.
-    Motor drive (when modelled): i_ref = clip(tau_cmd / (Kg Km), +-i_max),
-    u = clip(Rm i_ref + Ke Kg qd + kc (i_ref - i), +-v_max),
-    Lm di/dt = u - Rm i - Ke Kg qd, tau_joint = Kg Km i.
-    ``aux`` receives [tau_joint(3), voltage(3)].
+    Rigid body, Eq. (1): M(q) qdd + V(q, qd) + G(q) = tau_joint - tau_friction - tau_spastic + tau_ext
+    with tau_ext = ``dist[hd]``. Motor drive (when modelled):
+    i_ref = clip(tau_cmd / (Kg Km), +-i_max), u = clip(Rm i_ref + Ke Kg qd + kc (i_ref - i), +-v_max),
+    Lm di/dt = u - Rm i - Ke Kg qd, tau_joint = Kg Km i. ``aux`` receives [tau_joint(3), voltage(3)].
+
+    ``motor``, ``friction`` and ``spastic`` are ``None`` when that part is not
+    modelled (numba then compiles the branch away: a disabled part costs
+    nothing) and any array (the flag) when it is; its parameters are read from ``pp``.
     """
-    body = pp[P_BODY:P_BODY + 16]
-    q = x[0:3]
-    qd = x[3:6]
-    net = np.empty(3)
-    if pp[P_HAS_MOTOR] > 0.5:
+    if motor is not None:
         mo = P_MOTOR
         for i in range(3):
             Km = pp[mo + i]
@@ -321,9 +393,9 @@ def plant_derivative(pp, x, tau_cmd, dist, dx, aux):
             cur = x[6 + i]
             iref = tau_cmd[i] / (Kg * Km)
             iref = min(max(iref, -imax), imax)
-            u = Rm * iref + Ke * Kg * qd[i] + kc * (iref - cur)
+            u = Rm * iref + Ke * Kg * x[3 + i] + kc * (iref - cur)
             u = min(max(u, -vmax), vmax)
-            dx[6 + i] = (u - Rm * cur - Ke * Kg * qd[i]) / Lm
+            dx[6 + i] = (u - Rm * cur - Ke * Kg * x[3 + i]) / Lm
             aux[i] = Kg * Km * cur
             aux[3 + i] = u
     else:
@@ -332,66 +404,104 @@ def plant_derivative(pp, x, tau_cmd, dist, dx, aux):
             aux[i] = tau_cmd[i]
             aux[3 + i] = 0.0
     for i in range(3):
-        net[i] = aux[i] + dist[i]
-    if pp[P_HAS_FRICTION] > 0.5:
-        fr = np.empty(3)
-        friction_torque(pp[P_FRICTION:P_FRICTION + 15], qd, fr)
+        wv[8, i] = aux[i] + dist[hd, i]
+    if friction is not None:
         for i in range(3):
-            net[i] -= fr[i]
-    for i in range(3):
-        k = pp[P_SPASTIC + i]
-        if k > 0.0:
-            v = qd[i]
+            wv[8, i] -= friction_at(pp, P_FRICTION, i, x[3 + i])
+    if spastic is not None:
+        for i in range(3):
+            k = pp[P_SPASTIC + i]
+            v = x[3 + i]
             excess = abs(v) - pp[P_SPASTIC + 3 + i]
             if excess > 0.0:
-                net[i] -= k * excess * (1.0 if v > 0.0 else -1.0)
-    M = np.empty((3, 3))
-    V = np.empty(3)
-    G = np.empty(3)
-    mass_matrix(body, q, M)
-    coriolis_vector(body, q, qd, V)
-    gravity_vector(body, q, G)
-    rhs = np.empty(3)
+                wv[8, i] -= k * excess * (1.0 if v > 0.0 else -1.0)
+    body_terms(pp, P_BODY, x[0], x[1], x[2], x[3], x[4], x[5], M, wv[3], wv[2])
     for i in range(3):
-        rhs[i] = net[i] - V[i] - G[i]
-    qdd = np.empty(3)
-    solve3(M, rhs, qdd)
+        wv[10, i] = wv[8, i] - wv[3, i] - wv[2, i]
+    solve3(M, wv[10], wv[11])
     for i in range(3):
-        dx[i] = qd[i]
-        dx[3 + i] = qdd[i]
+        dx[i] = x[3 + i]
+        dx[3 + i] = wv[11, i]
 
 
-@njit(cache=True)
-def _derivative(kind, c, pp, x, ref, dist, continuous, tau_hold, dx, tau_out, aux):
-    """Closed-loop derivative: in continuous mode the controller is evaluated here."""
+@njit(cache=True, inline='always', error_model='numpy')
+def _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, ref, dist, h, continuous, tau_hold, dx, tau_out, aux,
+                qm, M, Cm, wv, wf):
+    """Closed-loop derivative: in continuous mode the controller is evaluated here on the true state."""
     n = x.shape[0]
     if continuous:
-        control_law(kind, c, x[0:3], x[3:6], ref[0:3], ref[3:6], ref[6:9], x[9:n], tau_out, dx[9:n])
+        for i in range(6):
+            qm[i] = x[i]
+        control_law(idpd, fuzzy, c, qm, ref, h, x, 9, tau_out, dx, 9, M, Cm, wv, wf)
     else:
         for i in range(3):
             tau_out[i] = tau_hold[i]
         for r in range(9, n):
             dx[r] = 0.0
-    plant_derivative(pp, x, tau_out, dist, dx, aux)
+    plant_derivative(pp, motor, friction, spastic, x, tau_out, dist, h, dx, aux, M, wv)
 
 
-@njit(cache=True)
-def integrate(kind, c, pp, x0, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
-              out_x, out_tau, out_aux):
-    """Fixed-step RK4 over ``n_steps`` steps of ``dt``.
+#: Trip codes written into ``status[0]`` by :func:`integrate`.
+TRIP_NONE, TRIP_NONFINITE, TRIP_POSITION, TRIP_VELOCITY, TRIP_TORQUE, TRIP_TRACKING = 0, 1, 2, 3, 4, 5
+#: Layout of the controller memory ``mem``: held torque, previous encoder reading,
+#: velocity estimate, "initialised" flag.
+MEM_SIZE = 10
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _check_limits(limits, qm, tau, ref, h, status, step):
+    """Per-step safety check of the measured state ``qm = [q, qd]``, torque and
+    tracking error; limits = [q_min(3) q_max(3) qd_max(3) tau_max(3) e_max(3)]."""
+    for i in range(3):
+        if not (math.isfinite(qm[i]) and math.isfinite(qm[3 + i]) and math.isfinite(tau[i])):
+            status[0] = TRIP_NONFINITE
+            status[1] = i
+            status[2] = step
+            return True
+    for i in range(3):
+        code = TRIP_NONE
+        if qm[i] < limits[i] or qm[i] > limits[3 + i]:
+            code = TRIP_POSITION
+        elif abs(qm[3 + i]) > limits[6 + i]:
+            code = TRIP_VELOCITY
+        elif abs(tau[i]) > limits[9 + i]:
+            code = TRIP_TORQUE
+        elif abs(ref[h, i] - qm[i]) > limits[12 + i]:
+            code = TRIP_TRACKING
+        if code != TRIP_NONE:
+            status[0] = code
+            status[1] = i
+            status[2] = step
+            return True
+    return False
+
+
+@njit(cache=True, error_model='numpy')
+def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
+              include_end, limits, out_x, out_tau, out_aux, status):
+    """Fixed-step RK4 over ``n_steps`` steps of ``dt``, advancing ``x`` and ``mem`` in place.
 
     ``ref`` (2 n_steps + 1, 9) and ``dist`` (2 n_steps + 1, 3) are sampled on the
-    half-step grid t = k dt / 2. ``ctrl_every = 0`` evaluates the controller at
-    every RK4 stage (continuous time, the paper's Simulink setting); ``ctrl_every
-    = N`` samples it every N steps with zero-order hold, measuring the encoder
-    (quantised, plus ``noise`` (n_steps + 1, 3)) and estimating velocity by a
-    filtered backward difference. Records every ``record_every`` steps into
-    ``out_x`` (state), ``out_tau`` (commanded torque) and ``out_aux`` (joint
-    torque, voltage). Returns the number of records written; stops early (and
-    returns a negative count) if the state becomes non-finite.
+    half-step grid t = k dt / 2 of this call. ``ctrl_every = 0`` evaluates the
+    controller at every RK4 stage (continuous time, the paper's Simulink
+    setting); ``ctrl_every = N`` samples it every N steps with zero-order hold,
+    reading the encoder (``noise`` (n_steps + 1, 3) added, then quantised) and
+    estimating velocity by a first-order filtered backward difference; the
+    adaptive law is then integrated by forward Euler over each sample period.
+    With ``include_end`` the final instant (step ``n_steps``) is also checked
+    and recorded; without it the call stops there untouched, so a run split into
+    calls whose lengths are multiples of ``ctrl_every`` and ``record_every``
+    equals one long call (step indices are local to each call).
+
+    The measured state, torque and tracking error are checked against
+    ``limits`` (see :func:`_check_limits`) at every control instant (every step
+    in continuous mode); on a trip the loop stops there, ``status`` receives
+    [code, joint, step] and the state at that step is the last record.
+    Records every ``record_every`` steps (step 0 included) into ``out_x``,
+    ``out_tau`` (commanded torque) and ``out_aux`` (joint torque, motor voltage).
+    Returns the number of records written.
     """
-    n = x0.shape[0]
-    x = x0.copy()
+    n = x.shape[0]
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
@@ -400,38 +510,51 @@ def integrate(kind, c, pp, x0, ref, dist, noise, dt, n_steps, ctrl_every, record
     tau = np.zeros(3)
     tau_hold = np.zeros(3)
     aux = np.zeros(6)
-    dtheta = np.zeros(n - 9)
+    dtheta = np.zeros(max(n - 9, 1))
+    qm = np.zeros(6)
+    M, Cm, wv, wf = scratch(n - 9)
     continuous = ctrl_every == 0
     Ts = dt * ctrl_every
-    qm = np.zeros(3)
-    qm_prev = np.zeros(3)
-    vel = np.zeros(3)
-    res = pp[P_ENC_RES:P_ENC_RES + 3]
     vtau = pp[P_VEL_TAU]
+    for i in range(3):
+        tau_hold[i] = mem[i]
     rec = 0
+    status[0] = TRIP_NONE
     for step in range(n_steps + 1):
         h = 2 * step
-        if not continuous and step % ctrl_every == 0:
+        is_ctrl = continuous or step % ctrl_every == 0
+        if step == n_steps and not include_end:
+            break
+        if not continuous and is_ctrl:
             for i in range(3):
                 y = x[i] + noise[step, i]
-                if res[i] > 0.0:
-                    y = res[i] * math.floor(y / res[i] + 0.5)
+                res = pp[P_ENC_RES + i]
+                if res > 0.0:
+                    y = res * math.floor(y / res + 0.5)
                 qm[i] = y
-            if step == 0:
+            if mem[9] < 0.5:
                 for i in range(3):
-                    qm_prev[i] = qm[i]
-                    vel[i] = x[3 + i]
+                    mem[3 + i] = qm[i]
+                    mem[6 + i] = x[3 + i]
+                mem[9] = 1.0
             else:
                 alpha = Ts / (vtau + Ts)
                 for i in range(3):
-                    vel[i] += alpha * ((qm[i] - qm_prev[i]) / Ts - vel[i])
-                    qm_prev[i] = qm[i]
-            control_law(kind, c, qm, vel, ref[h, 0:3], ref[h, 3:6], ref[h, 6:9], x[9:n], tau_hold, dtheta)
+                    mem[6 + i] += alpha * ((qm[i] - mem[3 + i]) / Ts - mem[6 + i])
+                    mem[3 + i] = qm[i]
+            for i in range(3):
+                qm[3 + i] = mem[6 + i]
+            control_law(idpd, fuzzy, c, qm, ref, h, x, 9, tau_hold, dtheta, 0, M, Cm, wv, wf)
+            for i in range(3):
+                mem[i] = tau_hold[i]
             for r in range(9, n):
                 x[r] += Ts * dtheta[r - 9]
-        if step % record_every == 0:
-            # Evaluate once at the record instant for the torque/aux outputs.
-            _derivative(kind, c, pp, x, ref[h], dist[h], continuous, tau_hold, k1, tau, aux)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, ref, dist, h, continuous, tau_hold, k1, tau, aux, qm, M, Cm, wv, wf)
+        tripped = False
+        if is_ctrl:
+            # qm holds the measured state (continuous mode: the true state).
+            tripped = _check_limits(limits, qm, tau, ref, h, status, step)
+        if step % record_every == 0 or tripped:
             for r in range(n):
                 out_x[rec, r] = x[r]
             for i in range(3):
@@ -439,36 +562,26 @@ def integrate(kind, c, pp, x0, ref, dist, noise, dt, n_steps, ctrl_every, record
             for i in range(6):
                 out_aux[rec, i] = aux[i]
             rec += 1
-            computed_k1 = True
-        else:
-            computed_k1 = False
-        if step == n_steps:
+        if tripped or step == n_steps:
             break
-        if not computed_k1:
-            _derivative(kind, c, pp, x, ref[h], dist[h], continuous, tau_hold, k1, tau, aux)
         for r in range(n):
             xt[r] = x[r] + 0.5 * dt * k1[r]
-        _derivative(kind, c, pp, xt, ref[h + 1], dist[h + 1], continuous, tau_hold, k2, tau, aux)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, ref, dist, h + 1, continuous, tau_hold, k2, tau, aux, qm, M, Cm, wv, wf)
         for r in range(n):
             xt[r] = x[r] + 0.5 * dt * k2[r]
-        _derivative(kind, c, pp, xt, ref[h + 1], dist[h + 1], continuous, tau_hold, k3, tau, aux)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, ref, dist, h + 1, continuous, tau_hold, k3, tau, aux, qm, M, Cm, wv, wf)
         for r in range(n):
             xt[r] = x[r] + dt * k3[r]
-        _derivative(kind, c, pp, xt, ref[h + 2], dist[h + 2], continuous, tau_hold, k4, tau, aux)
-        finite = True
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, ref, dist, h + 2, continuous, tau_hold, k4, tau, aux, qm, M, Cm, wv, wf)
         for r in range(n):
             x[r] += dt / 6.0 * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
-            if not math.isfinite(x[r]):
-                finite = False
-        if not finite:
-            return -rec
     return rec
 
 
-@njit(cache=True, parallel=True)
-def integrate_batch(kind, C, PP, X0, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
-                    out_x, out_tau, out_aux, counts):
-    """:func:`integrate` for each row of C (controllers), PP (plants), X0 (initial states)."""
+@njit(cache=True, parallel=True, error_model='numpy')
+def integrate_batch(idpd, fuzzy, C, PP, motor, friction, spastic, X, MEM, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
+                    include_end, limits, out_x, out_tau, out_aux, status, counts):
+    """:func:`integrate` for each row of C (controllers), PP (plants), X (states), MEM."""
     for b in prange(C.shape[0]):
-        counts[b] = integrate(kind, C[b], PP[b], X0[b], ref, dist, noise, dt, n_steps, ctrl_every,
-                              record_every, out_x[b], out_tau[b], out_aux[b])
+        counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, X[b], MEM[b], ref, dist, noise, dt, n_steps, ctrl_every,
+                              record_every, include_end, limits, out_x[b], out_tau[b], out_aux[b], status[b])

@@ -1,0 +1,412 @@
+"""Fixed-step RK4 simulation of controller + plant, single runs, batches and live stepping.
+
+Defaults are the paper's setting: the ideal rigid body (``plant=None``),
+continuous-time control (``control_rate=None``: the controller is evaluated at
+every RK4 stage, like Simulink's continuous blocks), the leg at rest at q = 0,
+and ``dt = 0.25 ms``. That step is needed: with the paper's CGPD gains the
+ankle loop has a time constant of I3/Kd ≈ 0.18 ms (Kd/I3 ≈ 5 500 1/s), and
+explicit RK4 is only stable for |λ dt| < 2.79 — at 1 ms it diverges (see
+:mod:`core.stability`, which refuses such combinations before they run).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from core import kernels
+from core.control import Controller
+from core.plant import Plant
+from core.trajectory import Trajectory
+
+DEFAULT_DT = 2.5e-4
+NOISE_BLOCK = 4096
+TRIP_CAUSES = {
+    kernels.TRIP_NONFINITE: "non_finite",
+    kernels.TRIP_POSITION: "position_limit",
+    kernels.TRIP_VELOCITY: "velocity_limit",
+    kernels.TRIP_TORQUE: "torque_limit",
+    kernels.TRIP_TRACKING: "tracking_error",
+}
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Per-joint limits checked inside the compiled loop at every control instant.
+
+    ``q_min``/``q_max`` [rad] (joint coordinates), ``qd_max`` [rad/s], ``tau_max``
+    [N m] (commanded torque), ``e_max`` [rad] (|q_d - q|). ``inf`` leaves a limit
+    unchecked; non-finite state is always a trip.
+    """
+
+    q_min: Sequence[float] | np.ndarray = (-np.inf, -np.inf, -np.inf)
+    q_max: Sequence[float] | np.ndarray = (np.inf, np.inf, np.inf)
+    qd_max: Sequence[float] | np.ndarray = (np.inf, np.inf, np.inf)
+    tau_max: Sequence[float] | np.ndarray = (np.inf, np.inf, np.inf)
+    e_max: Sequence[float] | np.ndarray = (np.inf, np.inf, np.inf)
+
+    def pack(self) -> np.ndarray:
+        """[q_min, q_max, qd_max, tau_max, e_max] as 15 floats."""
+        out = []
+        for name in ("q_min", "q_max", "qd_max", "tau_max", "e_max"):
+            arr = np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (3,))
+            if np.any(np.isnan(arr)):
+                raise ValueError(f"{name}: NaN is not a limit")
+            out.append(arr)
+        return np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class Trip:
+    """A limit the state crossed: ``cause`` (see ``TRIP_CAUSES``), ``joint``, time, value, limit."""
+
+    cause: str
+    joint: int
+    t: float
+    value: float
+    limit: float
+
+
+@dataclass
+class SimulationResult:
+    """Recorded trajectories; arrays have one row per record (time ``t``)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_ref: np.ndarray
+    qd_ref: np.ndarray
+    qdd_ref: np.ndarray
+    tau: np.ndarray          #: commanded torque [N m]
+    tau_joint: np.ndarray    #: torque delivered at the joint (motor) [N m]
+    current: np.ndarray      #: motor current [A] (0 without motors)
+    voltage: np.ndarray      #: motor voltage [V] (0 without motors)
+    theta: np.ndarray        #: adaptive parameters (n, 0 for the PD laws)
+    controller: str = ""
+    dt: float = DEFAULT_DT
+    control_rate: float | None = None
+    trip: Trip | None = None
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error e = q_d - q [rad] (the paper's sign)."""
+        return self.q_ref - self.q
+
+    @property
+    def error_rate(self) -> np.ndarray:
+        """de = qd_d - qd [rad/s]."""
+        return self.qd_ref - self.qd
+
+    def __len__(self) -> int:
+        return self.t.size
+
+
+def _ctrl_every(dt: float, control_rate: float | None) -> int:
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be a positive number of seconds, got {dt}")
+    if control_rate is None:
+        return 0
+    if not (np.isfinite(control_rate) and control_rate > 0):
+        raise ValueError(f"control_rate: must be a positive rate in Hz, got {control_rate}")
+    ratio = 1.0 / (control_rate * dt)
+    n = int(round(ratio))
+    if n < 1 or abs(ratio - n) > 1e-6 * ratio:
+        raise ValueError(f"control_rate: the control period 1/{control_rate} s must be a whole number of steps dt = {dt} s")
+    return n
+
+
+def _initial_state(controller: Controller, q0, qd0) -> np.ndarray:
+    x = np.zeros(9 + controller.theta.size)
+    x[0:3] = np.broadcast_to(np.asarray(q0, dtype=float), (3,))
+    x[3:6] = np.broadcast_to(np.asarray(qd0, dtype=float), (3,))
+    x[9:] = controller.theta
+    if not np.all(np.isfinite(x)):
+        raise ValueError("q0/qd0: initial state must be finite")
+    return x
+
+
+def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarray:
+    """Encoder noise for steps ``first_step .. first_step + n - 1``, shape (n, 3).
+
+    Drawn in fixed blocks keyed by (seed, block index), so any split of a run
+    into chunks sees the same noise (reproducible, chunk-independent).
+    """
+    out = np.zeros((n, 3))
+    if plant.encoder is None or not np.any(plant.encoder.noise_std > 0) or n == 0:
+        return out
+    b0, b1 = first_step // NOISE_BLOCK, (first_step + n - 1) // NOISE_BLOCK
+    blocks = [np.random.default_rng([seed, b]).standard_normal((NOISE_BLOCK, 3)) for b in range(b0, b1 + 1)]
+    allnoise = np.concatenate(blocks)
+    start = first_step - b0 * NOISE_BLOCK
+    return allnoise[start:start + n] * plant.encoder.noise_std
+
+
+def _grids(reference: Trajectory, plant: Plant, t0: float, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    th = t0 + 0.5 * dt * np.arange(2 * n + 1)
+    q, qd, qdd = reference.evaluate(th)
+    ref = np.ascontiguousarray(np.concatenate([q, qd, qdd], axis=1))
+    return ref, np.ascontiguousarray(plant.disturbance_torque(th))
+
+
+def _check_setup(controller: Controller, plant: Plant, ctrl_every: int) -> None:
+    if plant.encoder is not None and ctrl_every == 0:
+        raise ValueError("control_rate: an encoder model needs sampled control; give control_rate in Hz")
+
+
+def _result(controller, ref, x, tau, aux, count, t0, dt, record_every, control_rate, status, limits) -> SimulationResult:
+    n = abs(count)
+    idx = np.arange(n) * record_every
+    trip = None
+    if status[0] != kernels.TRIP_NONE:
+        idx[-1] = status[2]
+        trip = _trip(status, x[n - 1], tau[n - 1], ref[2 * status[2]], t0 + status[2] * dt, limits)
+    r = ref[2 * idx]
+    cur = x[:n, 6:9]
+    return SimulationResult(
+        t=t0 + idx * dt, q=x[:n, 0:3].copy(), qd=x[:n, 3:6].copy(), q_ref=r[:, 0:3].copy(),
+        qd_ref=r[:, 3:6].copy(), qdd_ref=r[:, 6:9].copy(), tau=tau[:n].copy(), tau_joint=aux[:n, 0:3].copy(),
+        current=cur.copy(), voltage=aux[:n, 3:6].copy(), theta=x[:n, 9:].copy(), controller=controller.name,
+        dt=dt, control_rate=control_rate, trip=trip)
+
+
+def _trip(status, x, tau, ref, t, limits: np.ndarray) -> Trip:
+    code, j = int(status[0]), int(status[1])
+    cause = TRIP_CAUSES[code]
+    q, qd = x[0:3], x[3:6]
+    if code == kernels.TRIP_POSITION:
+        value = q[j]
+        limit = limits[j] if q[j] < limits[j] else limits[3 + j]
+    elif code == kernels.TRIP_VELOCITY:
+        value, limit = qd[j], limits[6 + j]
+    elif code == kernels.TRIP_TORQUE:
+        value, limit = tau[j], limits[9 + j]
+    elif code == kernels.TRIP_TRACKING:
+        value, limit = ref[j] - q[j], limits[12 + j]
+    else:
+        value, limit = float("nan"), float("nan")
+    return Trip(cause=cause, joint=j, t=float(t), value=float(value), limit=float(limit))
+
+
+def simulate(controller: Controller, reference: Trajectory, duration: float, *, plant: Plant | None = None,
+             dt: float = DEFAULT_DT, control_rate: float | None = None, q0: Sequence[float] | float = 0.0,
+             qd0: Sequence[float] | float = 0.0, seed: int = 0, record_every: int = 1,
+             limits: Limits | None = None) -> SimulationResult:
+    """Simulate ``controller`` tracking ``reference`` on ``plant`` for ``duration`` seconds.
+
+    Parameters
+    ----------
+    controller
+        :class:`~core.control.CGPD`, :class:`~core.control.IDPD` or
+        :class:`~core.control.AdaptiveFuzzy`; its adaptive state starts from
+        ``controller.theta`` and is left unchanged (the run is pure).
+    reference
+        Any :class:`~core.trajectory.Trajectory`.
+    plant
+        What is integrated; ``None`` is the ideal rigid body of Table 1.
+    dt
+        RK4 step [s]. control_rate: ``None`` for continuous-time control,
+        else the sampling rate [Hz] (zero-order hold); 1/control_rate must be a
+        multiple of dt.
+    record_every
+        Keep every n-th step (``record_every * dt`` between records).
+    limits
+        Optional :class:`Limits`; the run stops at the first crossing (``result.trip``).
+    """
+    plant = plant if plant is not None else Plant()
+    ce = _ctrl_every(dt, control_rate)
+    _check_setup(controller, plant, ce)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration: must be a positive number of seconds, got {duration}")
+    if record_every < 1:
+        raise ValueError(f"record_every: must be >= 1, got {record_every}")
+    n = int(round(duration / dt))
+    ref, dist = _grids(reference, plant, 0.0, dt, n)
+    x = _initial_state(controller, q0, qd0)
+    mem = np.zeros(kernels.MEM_SIZE)
+    noise = encoder_noise(plant, seed, 0, n + 1)
+    lim = (limits or Limits()).pack()
+    n_rec = n // record_every + 2
+    out_x = np.empty((n_rec, x.size))
+    out_tau = np.empty((n_rec, 3))
+    out_aux = np.empty((n_rec, 6))
+    status = np.zeros(3, dtype=np.int64)
+    count = kernels.integrate(*controller.flags(), controller.pack(), plant.pack(), *plant.flags(), x, mem, ref, dist, noise, dt, n,
+                              ce, record_every, True, lim, out_x, out_tau, out_aux, status)
+    return _result(controller, ref, out_x, out_tau, out_aux, count, 0.0, dt, record_every, control_rate, status, lim)
+
+
+@dataclass
+class BatchResult:
+    """Stacked results of :func:`simulate_batch`: arrays of shape (batch, records, ...)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    tau: np.ndarray
+    q_ref: np.ndarray
+    counts: np.ndarray
+    results: list[SimulationResult] = field(default_factory=list)
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.q_ref[None] - self.q
+
+
+def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, duration: float, *,
+                   plants: Sequence[Plant] | Plant | None = None, dt: float = DEFAULT_DT,
+                   control_rate: float | None = None, q0: np.ndarray | float = 0.0, qd0: np.ndarray | float = 0.0,
+                   seed: int = 0, record_every: int = 1, limits: Limits | None = None,
+                   keep_results: bool = True) -> BatchResult:
+    """Many parameter sets at once, in parallel (numba ``prange``) on the same reference.
+
+    Row b uses ``controllers[b]``, ``plants[b]`` (or one shared plant) and initial
+    state ``q0[b]`` (or one shared). Every row equals :func:`simulate` with the
+    same arguments, bit for bit: both call the same compiled loop. All
+    controllers must be of one class.
+    """
+    B = len(controllers)
+    if B == 0:
+        raise ValueError("controllers: need at least one")
+    kinds = {c.kind for c in controllers}
+    if len(kinds) != 1:
+        raise ValueError("controllers: a batch needs controllers of one class")
+    if plants is None or isinstance(plants, Plant):
+        plants = [plants if plants is not None else Plant()] * B
+    if len(plants) != B:
+        raise ValueError(f"plants: expected {B}, got {len(plants)}")
+    ce = _ctrl_every(dt, control_rate)
+    for p in plants:
+        _check_setup(controllers[0], p, ce)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration: must be a positive number of seconds, got {duration}")
+    n = int(round(duration / dt))
+    ref, dist = _grids(reference, plants[0], 0.0, dt, n)
+    if any(p.disturbances != plants[0].disturbances for p in plants):
+        raise ValueError("plants: a batch shares one disturbance schedule")
+    if any(tuple(f is None for f in p.flags()) != tuple(f is None for f in plants[0].flags()) for p in plants):
+        raise ValueError("plants: a batch needs plants that model the same parts (motor, friction, spasticity)")
+    if any(p.encoder != plants[0].encoder for p in plants):
+        raise ValueError("plants: a batch shares one encoder model (noise)")
+    q0a = np.broadcast_to(np.asarray(q0, dtype=float), (B, 3))
+    qd0a = np.broadcast_to(np.asarray(qd0, dtype=float), (B, 3))
+    X = np.stack([_initial_state(c, q0a[b], qd0a[b]) for b, c in enumerate(controllers)])
+    C = np.stack([c.pack() for c in controllers])
+    PP = np.stack([p.pack() for p in plants])
+    MEM = np.zeros((B, kernels.MEM_SIZE))
+    noise = encoder_noise(plants[0], seed, 0, n + 1)
+    lim = (limits or Limits()).pack()
+    n_rec = n // record_every + 2
+    out_x = np.empty((B, n_rec, X.shape[1]))
+    out_tau = np.empty((B, n_rec, 3))
+    out_aux = np.empty((B, n_rec, 6))
+    status = np.zeros((B, 3), dtype=np.int64)
+    counts = np.zeros(B, dtype=np.int64)
+    kernels.integrate_batch(*controllers[0].flags(), C, PP, *plants[0].flags(), X, MEM, ref, dist, noise, dt, n, ce, record_every, True,
+                            lim, out_x, out_tau, out_aux, status, counts)
+    results = []
+    if keep_results:
+        results = [_result(controllers[b], ref, out_x[b], out_tau[b], out_aux[b], counts[b], 0.0, dt, record_every,
+                           control_rate, status[b], lim) for b in range(B)]
+    m = int(np.abs(counts).min())
+    idx = np.arange(m) * record_every
+    return BatchResult(t=idx * dt, q=out_x[:, :m, 0:3], qd=out_x[:, :m, 3:6], tau=out_tau[:, :m],
+                       q_ref=ref[2 * idx, 0:3], counts=counts, results=results)
+
+
+class LiveSimulation:
+    """A simulation advanced chunk by chunk (the session runner's engine).
+
+    ``advance(seconds)`` integrates whole control periods and returns the new
+    records; a run split into chunks equals one :func:`simulate` call exactly
+    (same compiled loop, controller memory and noise carried across chunks).
+    After a limit trip (``self.trip``) further advances raise ``RuntimeError``
+    until :meth:`set_reference` and :meth:`clear_trip` are called by the
+    supervisor, which decides what happens next.
+    """
+
+    def __init__(self, controller: Controller, reference: Trajectory, *, plant: Plant | None = None,
+                 dt: float = DEFAULT_DT, control_rate: float | None = None, q0: Sequence[float] | float = 0.0,
+                 qd0: Sequence[float] | float = 0.0, seed: int = 0, record_every: int | None = None,
+                 limits: Limits | None = None) -> None:
+        self.controller = controller
+        self.reference = reference
+        self.plant = plant if plant is not None else Plant()
+        self.dt = dt
+        self.control_rate = control_rate
+        self.ctrl_every = _ctrl_every(dt, control_rate)
+        _check_setup(controller, self.plant, self.ctrl_every)
+        self.record_every = record_every if record_every is not None else max(self.ctrl_every, 1)
+        if self.record_every < 1:
+            raise ValueError(f"record_every: must be >= 1, got {self.record_every}")
+        self.granule = int(np.lcm(max(self.ctrl_every, 1), self.record_every))
+        self.seed = seed
+        self.limits = limits or Limits()
+        self._lim = self.limits.pack()
+        self.x = _initial_state(controller, q0, qd0)
+        self.mem = np.zeros(kernels.MEM_SIZE)
+        self.step = 0
+        self.trip: Trip | None = None
+        self._packed = (controller.pack(), self.plant.pack())
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.step * self.dt
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.x[0:3].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.x[3:6].copy()
+
+    def set_reference(self, reference: Trajectory) -> None:
+        """Track a new reference from now on (evaluated at absolute simulated time)."""
+        self.reference = reference
+
+    def set_limits(self, limits: Limits) -> None:
+        """Replace the per-step limits."""
+        self.limits = limits
+        self._lim = limits.pack()
+
+    def set_plant(self, plant: Plant) -> None:
+        """Replace the plant (e.g. to add a disturbance) from now on."""
+        _check_setup(self.controller, plant, self.ctrl_every)
+        self.plant = plant
+        self._packed = (self._packed[0], plant.pack())
+
+    def clear_trip(self) -> None:
+        """Acknowledge a trip so that stepping may continue (the supervisor's decision)."""
+        self.trip = None
+
+    def advance(self, seconds: float) -> SimulationResult:
+        """Integrate about ``seconds`` (rounded to whole control/record periods, at least one)."""
+        if self.trip is not None:
+            raise RuntimeError(f"simulation tripped ({self.trip.cause}); the supervisor must handle it first")
+        if not (np.isfinite(seconds) and seconds > 0):
+            raise ValueError(f"seconds: must be positive, got {seconds}")
+        n = max(1, int(round(seconds / (self.dt * self.granule)))) * self.granule
+        t0 = self.t
+        ref, dist = _grids(self.reference, self.plant, t0, self.dt, n)
+        noise = encoder_noise(self.plant, self.seed, self.step, n + 1)
+        out_x = np.empty((n // self.record_every + 2, self.x.size))
+        out_tau = np.empty((out_x.shape[0], 3))
+        out_aux = np.empty((out_x.shape[0], 6))
+        status = np.zeros(3, dtype=np.int64)
+        count = kernels.integrate(*self.controller.flags(), self._packed[0], self._packed[1], *self.plant.flags(),
+                                  self.x, self.mem, ref,
+                                  dist, noise, self.dt, n, self.ctrl_every, self.record_every, False, self._lim,
+                                  out_x, out_tau, out_aux, status)
+        res = _result(self.controller, ref, out_x, out_tau, out_aux, count, t0, self.dt, self.record_every,
+                      self.control_rate, status, self._lim)
+        if res.trip is not None:
+            self.trip = res.trip
+            self.step += int(status[2])
+            # x already holds the state at the trip step (the loop stopped there).
+        else:
+            self.step += n
+        self.controller.theta = self.x[9:].copy()
+        return res
