@@ -1,0 +1,1 @@
+"""Speed benchmarks (``python -m bench``, ``make bench``): ratios against peers measured in the same run."""
