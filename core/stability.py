@@ -1,0 +1,159 @@
+"""Will this controller / plant / step / control rate combination be stable?
+
+The check linearises the *implemented* discrete map — one RK4 step in
+continuous-time mode, or one control period (ZOH torque, RK4 sub-steps,
+encoder read, velocity filter, adaptive update) in sampled mode — about an
+operating point, by central finite differences of the compiled loop itself,
+and computes the spectral radius ρ of its Jacobian. ρ > 1 means the
+linearised closed loop diverges there: the explicit integrator is too coarse
+for the loop's stiffness, or the sampling too slow for the gains. The verdict
+uses the equivalent growth rate ln(ρ)/T (T the map's period) against
+:data:`MAX_GROWTH_RATE`.
+
+This is what refuses the paper's CGPD gains (Kd = 50) on the ankle
+(I3 ≈ 0.009 kg m²) with a 1 ms step or a 1 kHz controller, and accepts them at
+0.25 ms. Encoder quantisation and noise are left out of the linearisation
+(quantisation has no derivative); everything else is included.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+
+from core import kernels
+from core.control import Controller
+from core.plant import Encoder, Plant
+from core.simulate import DEFAULT_DT, Limits, _ctrl_every
+from core.trajectory import Step, Trajectory
+
+#: Largest growth rate [1/s] of a linearised mode still called stable. Modes
+#: this slow (e-folding time > 10 s) are physical drift — e.g. an uncompensated
+#: patient limb at the edge of what the gains hold — that the supervisor's
+#: tracking-error limit catches; numerical and sampling instabilities grow at
+#: hundreds to thousands per second.
+MAX_GROWTH_RATE = 0.1
+
+
+@dataclass
+class StabilityReport:
+    """Result of :func:`check_stability`."""
+
+    stable: bool
+    spectral_radius: float  #: of the one-period map's Jacobian
+    growth_rate: float      #: ln(radius) / period [1/s]; stable when <= MAX_GROWTH_RATE
+    worst_pose: np.ndarray
+    mode: str
+    message: str
+    radii: list[float] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return self.stable
+
+
+class UnstableConfiguration(ValueError):
+    """Raised by :func:`assert_stable` for a combination that would diverge."""
+
+
+def _one_period(controller: Controller, plant: Plant, dt: float, ce: int, z: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Apply the discrete map once to z = [x, mem] and return the new z."""
+    n_x = 9 + controller.theta.size
+    x = z[:n_x].copy()
+    mem = np.zeros(kernels.MEM_SIZE)
+    steps = ce if ce else 1
+    if ce:
+        mem[3:6] = z[n_x:n_x + 3]      # previous encoder reading
+        mem[6:9] = z[n_x + 3:n_x + 6]  # velocity estimate
+        mem[9] = 1.0
+    ref = np.zeros((2 * steps + 1, 9))
+    ref[:, 0:3] = q_ref
+    dist = np.zeros((2 * steps + 1, 3))
+    noise = np.zeros((steps + 1, 3))
+    lim = Limits().pack()
+    out_x = np.empty((steps + 2, n_x))
+    out_tau = np.empty((steps + 2, 3))
+    out_aux = np.empty((steps + 2, 6))
+    status = np.zeros(3, dtype=np.int64)
+    kernels.integrate(*controller.flags(), controller.pack(), plant.pack(), *plant.flags(), x, mem, ref, dist, noise,
+                      dt, steps, ce, steps, False, lim, out_x, out_tau, out_aux, status)
+    return np.concatenate([x, mem[3:9]]) if ce else x
+
+
+def _radius_at(controller: Controller, plant: Plant, dt: float, ce: int, pose: np.ndarray) -> float:
+    n_x = 9 + controller.theta.size
+    z0 = np.zeros(n_x + (6 if ce else 0))
+    z0[0:3] = pose
+    z0[9:n_x] = controller.theta
+    if plant.motor is not None:
+        # Start the currents at the static holding value so the drive is not saturated by the start.
+        body = plant.rigid_body
+        G = np.empty(3)
+        kernels.gravity_vector(body.pack(), np.ascontiguousarray(pose), G)
+        z0[6:9] = G / (plant.motor.Kg * plant.motor.Km)
+    if ce:
+        z0[n_x:n_x + 3] = pose
+    # The motor-current states are constant without a motor: leave them out.
+    active = [k for k in range(z0.size) if plant.motor is not None or not 6 <= k < 9]
+    J = np.empty((z0.size, z0.size))
+    for k in range(z0.size):
+        h = 1e-6 * max(1.0, abs(z0[k]))
+        zp, zm = z0.copy(), z0.copy()
+        zp[k] += h
+        zm[k] -= h
+        J[:, k] = (_one_period(controller, plant, dt, ce, zp, pose) - _one_period(controller, plant, dt, ce, zm, pose)) / (2 * h)
+    J = J[np.ix_(active, active)]
+    if not np.all(np.isfinite(J)):
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(J))))
+
+
+def check_stability(controller: Controller, plant: Plant | None = None, *, dt: float = DEFAULT_DT,
+                    control_rate: float | None = None, poses: Sequence[Sequence[float]] | None = None,
+                    reference: Trajectory | None = None) -> StabilityReport:
+    """Linearised discrete closed-loop stability at a few operating poses.
+
+    Parameters
+    ----------
+    poses
+        Joint poses [rad] to linearise about; default: the reference at up to
+        five instants of its duration (or q = 0 and the reference's start).
+    """
+    plant = plant if plant is not None else Plant()
+    ce = _ctrl_every(dt, control_rate)
+    if plant.encoder is not None:
+        plant = replace(plant, encoder=Encoder(resolution=0.0, noise_std=0.0,
+                                               velocity_filter=plant.encoder.velocity_filter))
+    if poses is None:
+        reference = reference if reference is not None else Step([0.0, 0.0, 0.0])
+        T = reference.duration if np.isfinite(reference.duration) else 2 * np.pi
+        ts = np.linspace(0.0, T, 5)
+        poses = [np.zeros(3)] + list(reference.evaluate(ts)[0])
+    poses = [np.asarray(p, dtype=float) for p in poses]
+    radii = [_radius_at(controller, plant, dt, ce, p) for p in poses]
+    worst = int(np.argmax(radii))
+    rho = radii[worst]
+    period = dt * (ce if ce else 1)
+    growth = np.log(rho) / period if np.isfinite(rho) and rho > 0 else float("inf")
+    stable = bool(growth <= MAX_GROWTH_RATE)
+    mode = "continuous" if ce == 0 else f"sampled at {control_rate:g} Hz"
+    if stable:
+        msg = f"stable: spectral radius {rho:.6f} ({mode}, dt = {dt * 1e3:g} ms)"
+    elif ce == 0:
+        msg = (f"unstable: the RK4 step dt = {dt * 1e3:g} ms is too large for {controller.name} with these gains "
+               f"on this plant (spectral radius {rho:.3g} > 1 at pose {np.round(poses[worst], 3).tolist()} rad); "
+               f"use a smaller dt or lower derivative gains")
+    else:
+        msg = (f"unstable: {controller.name} with these gains sampled at {control_rate:g} Hz diverges on this plant "
+               f"(spectral radius {rho:.3g} > 1 at pose {np.round(poses[worst], 3).tolist()} rad); "
+               f"raise the control rate or lower the gains (Kd in particular)")
+    return StabilityReport(stable=stable, spectral_radius=rho, growth_rate=float(growth), worst_pose=poses[worst], mode=mode, message=msg, radii=radii)
+
+
+def assert_stable(controller: Controller, plant: Plant | None = None, **kwargs) -> StabilityReport:
+    """:func:`check_stability`, raising :class:`UnstableConfiguration` when it fails."""
+    report = check_stability(controller, plant, **kwargs)
+    if not report.stable:
+        raise UnstableConfiguration(report.message)
+    return report
