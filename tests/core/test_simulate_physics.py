@@ -178,3 +178,45 @@ def test_single_run_reproducible():
     assert np.array_equal(a.q, b.q) and np.array_equal(a.tau, b.tau)
     c = simulate(IDPD(), Gait(), 0.5, **{**kw, "seed": 4})
     assert not np.array_equal(a.q, c.q)
+
+
+# ------------------------------------------------------- closed-loop physics
+
+def test_idpd_error_obeys_linear_closed_loop():
+    """Exact model: e'' + Kd e' + Kp e = 0, i.e. e(t) = (e0 + (de0 + 12.5 e0) t) exp(-12.5 t) for the defaults."""
+    ref = Sine(amplitude=(0.5, -0.4, 0.2), offset=(0.0, -0.2, 0.1))
+    res = simulate(IDPD(), ref, 2.0, dt=1e-3, q0=(0.05, 0.0, -0.1), record_every=5)
+    q, qd, _ = ref.evaluate(np.array([0.0]))
+    e0 = q[0] - np.array([0.05, 0.0, -0.1])
+    de0 = qd[0]
+    t = res.t[:, None]
+    expected = (e0 + (de0 + 12.5 * e0) * t) * np.exp(-12.5 * t)
+    assert np.abs(res.error - expected).max() < 1e-8
+
+
+def test_records_align_with_reference():
+    ref = Gait(period=3.0)
+    res = simulate(IDPD(), ref, 1.0, dt=5e-4, record_every=7)
+    q, qd, qdd = ref.evaluate(res.t)
+    np.testing.assert_array_equal(res.t, np.arange(res.t.size) * 7 * 5e-4)
+    np.testing.assert_array_equal(res.q_ref, q)
+    np.testing.assert_array_equal(res.qd_ref, qd)
+    np.testing.assert_array_equal(res.error, res.q_ref - res.q)
+
+
+def test_live_chunks_equal_single_run_with_moving_reference():
+    """LiveSimulation documents that a run split into chunks equals one simulate() call exactly.
+
+    With a time-varying reference it does not: each chunk evaluates its reference on
+    t0 + 0.5 dt k, which rounds differently from simulate's 0.5 dt (k + 2 step0);
+    the states then differ by ~1e-17 rad and the torques by ~1e-14 N m.
+    """
+    from core.simulate import LiveSimulation
+
+    ref = Sine(amplitude=(0.5, -0.4, 0.2), offset=(0.0, -0.2, 0.1))
+    live = LiveSimulation(CGPD(), ref)
+    parts = [live.advance(0.1) for _ in range(5)]
+    whole = simulate(CGPD(), ref, 0.5, record_every=live.record_every)
+    for name in ("t", "q", "tau"):
+        got = np.concatenate([getattr(p, name) for p in parts])
+        assert np.array_equal(got, getattr(whole, name)[:got.shape[0]]), f"{name} differs"
