@@ -1,0 +1,98 @@
+"""Named simulation scenarios shared by comparisons, the live demo and the API.
+
+A scenario fixes what is simulated (the plant), how the controller runs
+(continuous or sampled, and the integration step) and what the controllers
+believe (their nominal model). The three controllers of a comparison are
+built from the same scenario, so they face the same plant, reference and
+disturbances.
+
+========== ==================================================================
+ideal       the paper's setting: rigid body of Table 1, continuous-time
+            control, exact model
+realistic   geared DC motors with 48 V / 30 A drive limits and rotor inertia,
+            Stribeck friction (Table 1), 1 kHz sampled control with encoder
+            quantisation and noise; nominal model = robot + rotor inertia
+patient     realistic + a 75 kg, 1.75 m patient's leg (Winter's tables) with
+            mild spasticity; the controllers' nominal model includes the
+            anthropometric estimate of the leg (not the spasticity)
+mismatch    ideal plant whose links are 30 % heavier (mass and inertia) than
+            the controllers' nominal model
+disturbance ideal plus external torque pulses: hip 20 N m at 2 s, knee
+            10 N m at 4 s, ankle 1 N m at 6 s, 0.2 s each
+========== ==================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from core.control import Controller, make_controller
+from core.params import LegParams
+from core.plant import Patient, Plant, Spasticity, TorquePulse, attach_patient
+from core.simulate import DEFAULT_DT
+
+SCENARIOS = ("ideal", "realistic", "patient", "mismatch", "disturbance")
+REALISTIC_CONTROL_RATE = 1000.0
+MISMATCH_FACTOR = 1.3
+DISTURBANCE_PULSES = (TorquePulse(0, 20.0, 2.0, 0.2), TorquePulse(1, 10.0, 4.0, 0.2), TorquePulse(2, 1.0, 6.0, 0.2))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What a comparison runs on: plant, nominal model, step and control rate."""
+
+    name: str
+    plant: Plant
+    nominal: LegParams
+    control_rate: float | None
+    dt: float = DEFAULT_DT
+    description: str = ""
+
+    def controller(self, name: str, gains: dict | None = None) -> Controller:
+        """A controller (``"cgpd"``, ``"idpd"``, ``"fuzzy"``) holding this scenario's nominal model."""
+        return make_controller(name, gains, model=self.nominal)
+
+    def with_disturbances(self, *pulses: TorquePulse) -> "Scenario":
+        """The same scenario with extra torque pulses on the plant."""
+        return replace(self, plant=self.plant.with_disturbances(*pulses))
+
+
+def scenario(name: str, patient: Patient | None = None) -> Scenario:
+    """The scenario called ``name`` (one of :data:`SCENARIOS`).
+
+    ``patient`` replaces the default 75 kg / 1.75 m patient of the ``patient``
+    scenario (and adds that leg to the others' plant and nominal model when given).
+    """
+    robot = LegParams()
+    if name == "ideal" or name == "disturbance":
+        body = robot if patient is None else attach_patient(robot, patient)
+        plant = Plant(patient=patient)
+        if name == "disturbance":
+            plant = plant.with_disturbances(*DISTURBANCE_PULSES)
+        return Scenario(name, plant, body, None, description=_describe(name))
+    if name == "realistic":
+        plant = Plant.realistic(patient)
+        return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
+    if name == "patient":
+        p = patient if patient is not None else Patient()
+        plant = Plant.realistic(p, spasticity=Spasticity())
+        return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
+    if name == "mismatch":
+        nominal = robot if patient is None else attach_patient(robot, patient)
+        plant = Plant(body=robot.scaled(MISMATCH_FACTOR), patient=patient)
+        return Scenario(name, plant, nominal, None, description=_describe(name))
+    raise ValueError(f"scenario: expected one of {list(SCENARIOS)}, got {name!r}")
+
+
+def _describe(name: str) -> str:
+    lines = __doc__.split("\n")
+    out, on = [], False
+    for line in lines:
+        if line.startswith(name + " ") or line.startswith(name + "\t"):
+            on = True
+            out.append(line[len(name):].strip())
+        elif on and line.startswith("            "):
+            out.append(line.strip())
+        elif on:
+            break
+    return " ".join(out)
