@@ -247,3 +247,39 @@ def test_bad_state_shape_raises():
         dyn.mass_matrix(np.zeros(2))
     with pytest.raises(ValueError, match="qd"):
         dyn.coriolis_matrix(np.zeros(3), np.zeros(4))
+
+
+# ------------------------------------------------- random parameter sets
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@st.composite
+def leg_params(draw):
+    masses = [draw(st.floats(0.05, 20.0)) for _ in range(3)]
+    lengths = [draw(st.floats(0.05, 1.0)) for _ in range(3)]
+    com = [draw(st.floats(0.05, 1.0)) * L for L in lengths]     # COM at 5-100 % of the link
+    inertia = draw(st.sampled_from(["rod", "explicit"]))
+    if inertia == "explicit":
+        inertia = [draw(st.floats(1e-4, 0.5)) * m * L * L for m, L in zip(masses, lengths)]
+    rotor = [draw(st.floats(0.0, 0.05)) for _ in range(3)]
+    g = draw(st.floats(0.0, 20.0))
+    return LegParams(masses=masses, lengths=lengths, com=com, inertia=inertia, rotor_inertia=rotor, g=g)
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=leg_params(), seed=st.integers(0, 2**32 - 1))
+def test_random_parameters_against_pinocchio(p, seed):
+    dyn, model = LegDynamics(p), pin_model(p)
+    data = model.createData()
+    q, qd, qdd, tau = random_states(seed, 10)
+    for k in range(q.shape[0]):
+        assert_close(dyn.mass_matrix(q[k]), full(pin.crba(model, data, q[k])), what="M")
+        assert_close(dyn.gravity_vector(q[k]), pin.computeGeneralizedGravity(model, data, q[k]), what="G")
+        assert_close(dyn.coriolis_matrix(q[k], qd[k]), pin.computeCoriolisMatrix(model, data, q[k], qd[k]), what="C")
+        assert_close(dyn.inverse_dynamics(q[k], qd[k], qdd[k]), pin.rnea(model, data, q[k], qd[k], qdd[k]), what="rnea")
+        # Forward dynamics: compare M qdd (the residual), robust to ill-conditioned M.
+        a_ours = dyn.forward_dynamics(q[k], qd[k], tau[k])
+        a_pin = pin.aba(model, data, q[k], qd[k], tau[k])
+        M = dyn.mass_matrix(q[k])
+        assert_close(M @ a_ours, M @ a_pin, what="aba")
