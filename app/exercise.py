@@ -330,7 +330,7 @@ def build_exercise(spec: PrescriptionCreate, patient: Any, settings: Settings, *
         raise FieldError("gains", f"invalid gains for {spec.controller}: {exc}") from None
     stability: dict[str, Any] = {"checked": False}
     if check_stability:
-        stability = stability_report(ctrl, plant, dt, control_rate)
+        stability = stability_report(ctrl, plant, dt, control_rate, traj)
         if stability.get("stable") is False:
             raise FieldError("gains" if spec.gains else "control_rate_hz",
                              f"the stability check rejects {spec.controller} with these gains at "
@@ -357,19 +357,20 @@ def build_exercise(spec: PrescriptionCreate, patient: Any, settings: Settings, *
                     derived=derived)
 
 
-def stability_report(controller: Any, plant: Any, dt: float, control_rate: float | None) -> dict[str, Any]:
+def stability_report(controller: Any, plant: Any, dt: float, control_rate: float | None,
+                     reference: Trajectory | None = None) -> dict[str, Any]:
     """``core.stability.check_stability`` as a JSON-friendly dict (``checked: False`` if unavailable)."""
     try:
         from core.stability import check_stability
     except ImportError:
         return {"checked": False, "message": "core.stability not available"}
     try:
-        rep = check_stability(controller, plant, dt, control_rate)
+        rep = check_stability(controller, plant, dt=dt, control_rate=control_rate, reference=reference)
     except (TypeError, ValueError) as exc:
         return {"checked": True, "stable": False, "message": str(exc)}
     out: dict[str, Any] = {"checked": True, "stable": bool(getattr(rep, "stable", False)),
                            "message": str(getattr(rep, "message", ""))}
-    for key in ("spectral_radius", "margin", "max_abs_eigenvalue"):
+    for key in ("spectral_radius",):
         v = getattr(rep, key, None)
         if isinstance(v, (int, float)) and math.isfinite(v):
             out[key] = float(v)

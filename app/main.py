@@ -72,25 +72,33 @@ class BodyLimitMiddleware:
                     return
         seen = 0
         started = False
+        rejected = False
 
         async def recv() -> dict:
-            nonlocal seen
+            nonlocal seen, rejected
+            if rejected:
+                return {"type": "http.disconnect"}
             msg = await receive()
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
                 if seen > self.limit:
-                    raise BodyTooLarge()
+                    rejected = True
+                    if not started:
+                        await self._reject(send)
+                    return {"type": "http.disconnect"}
             return msg
 
         async def snd(msg: dict) -> None:
             nonlocal started
+            if rejected:
+                return  # the 413 has been sent; drop whatever the app says
             if msg["type"] == "http.response.start":
                 started = True
             await send(msg)
 
         try:
             await self.app(scope, recv, snd)
-        except BodyTooLarge:
+        except BodyTooLarge:  # pragma: no cover - kept for apps that raise it themselves
             if not started:
                 await self._reject(send)
 

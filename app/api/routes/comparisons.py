@@ -54,7 +54,7 @@ def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreat
             ctrl = make_controller(name, gains.get(name), model=model)
         except (TypeError, ValueError) as exc:
             raise FieldError(f"gains.{name}", f"invalid gains for {name}: {exc}") from None
-        rep = stability_report(ctrl, plant, ex.dt, control_rate)
+        rep = stability_report(ctrl, plant, ex.dt, control_rate, ex.trajectory)
         if rep.get("stable") is False:
             raise FieldError(f"gains.{name}", f"the stability check rejects {name}: {rep.get('message', '')}",
                              source="core.stability")
