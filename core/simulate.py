@@ -143,11 +143,20 @@ def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarra
     return allnoise[start:start + n] * plant.encoder.noise_std
 
 
-def _grids(reference: Trajectory, plant: Plant, t0: float, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    th = t0 + 0.5 * dt * np.arange(2 * n + 1)
+def _grids(reference: Trajectory, plant: Plant, step0: int, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Reference and disturbance on the half-step grid of steps ``step0 .. step0 + n``.
+
+    Times are computed from the absolute half-step index, so a run split into
+    chunks sees bit-identical reference values."""
+    th = 0.5 * dt * (2 * step0 + np.arange(2 * n + 1))
     q, qd, qdd = reference.evaluate(th)
     ref = np.ascontiguousarray(np.concatenate([q, qd, qdd], axis=1))
     return ref, np.ascontiguousarray(plant.disturbance_torque(th))
+
+
+def _encoder_key(plant: Plant) -> np.ndarray:
+    e = plant.encoder
+    return np.zeros(0) if e is None else np.concatenate([e.resolution, e.noise_std, [e.velocity_filter]])
 
 
 def _check_setup(controller: Controller, plant: Plant, ctrl_every: int) -> None:
@@ -155,17 +164,17 @@ def _check_setup(controller: Controller, plant: Plant, ctrl_every: int) -> None:
         raise ValueError("control_rate: an encoder model needs sampled control; give control_rate in Hz")
 
 
-def _result(controller, ref, x, tau, aux, count, t0, dt, record_every, control_rate, status, limits) -> SimulationResult:
+def _result(controller, ref, x, tau, aux, count, step0, dt, record_every, control_rate, status, limits) -> SimulationResult:
     n = abs(count)
     idx = np.arange(n) * record_every
     trip = None
     if status[0] != kernels.TRIP_NONE:
         idx[-1] = status[2]
-        trip = _trip(status, x[n - 1], tau[n - 1], ref[2 * status[2]], t0 + status[2] * dt, limits)
+        trip = _trip(status, x[n - 1], tau[n - 1], ref[2 * status[2]], (step0 + status[2]) * dt, limits)
     r = ref[2 * idx]
     cur = x[:n, 6:9]
     return SimulationResult(
-        t=t0 + idx * dt, q=x[:n, 0:3].copy(), qd=x[:n, 3:6].copy(), q_ref=r[:, 0:3].copy(),
+        t=(step0 + idx) * dt, q=x[:n, 0:3].copy(), qd=x[:n, 3:6].copy(), q_ref=r[:, 0:3].copy(),
         qd_ref=r[:, 3:6].copy(), qdd_ref=r[:, 6:9].copy(), tau=tau[:n].copy(), tau_joint=aux[:n, 0:3].copy(),
         current=cur.copy(), voltage=aux[:n, 3:6].copy(), theta=x[:n, 9:].copy(), controller=controller.name,
         dt=dt, control_rate=control_rate, trip=trip)
@@ -210,7 +219,8 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
         else the sampling rate [Hz] (zero-order hold); 1/control_rate must be a
         multiple of dt.
     record_every
-        Keep every n-th step (``record_every * dt`` between records).
+        Keep every n-th step (``record_every * dt`` between records); the final
+        instant is recorded only when ``record_every`` divides the step count.
     limits
         Optional :class:`Limits`; the run stops at the first crossing (``result.trip``).
     """
@@ -222,7 +232,7 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
     if record_every < 1:
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
     n = int(round(duration / dt))
-    ref, dist = _grids(reference, plant, 0.0, dt, n)
+    ref, dist = _grids(reference, plant, 0, dt, n)
     x = _initial_state(controller, q0, qd0)
     mem = np.zeros(kernels.MEM_SIZE)
     noise = encoder_noise(plant, seed, 0, n + 1)
@@ -234,7 +244,7 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
     status = np.zeros(3, dtype=np.int64)
     count = kernels.integrate(*controller.flags(), controller.pack(), plant.pack(), *plant.flags(), x, mem, ref, dist, noise, dt, n,
                               ce, record_every, True, lim, out_x, out_tau, out_aux, status)
-    return _result(controller, ref, out_x, out_tau, out_aux, count, 0.0, dt, record_every, control_rate, status, lim)
+    return _result(controller, ref, out_x, out_tau, out_aux, count, 0, dt, record_every, control_rate, status, lim)
 
 
 @dataclass
@@ -282,12 +292,12 @@ def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, dur
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration: must be a positive number of seconds, got {duration}")
     n = int(round(duration / dt))
-    ref, dist = _grids(reference, plants[0], 0.0, dt, n)
+    ref, dist = _grids(reference, plants[0], 0, dt, n)
     if any(p.disturbances != plants[0].disturbances for p in plants):
         raise ValueError("plants: a batch shares one disturbance schedule")
     if any(tuple(f is None for f in p.flags()) != tuple(f is None for f in plants[0].flags()) for p in plants):
         raise ValueError("plants: a batch needs plants that model the same parts (motor, friction, spasticity)")
-    if any(p.encoder != plants[0].encoder for p in plants):
+    if any(not np.array_equal(_encoder_key(p), _encoder_key(plants[0])) for p in plants):
         raise ValueError("plants: a batch shares one encoder model (noise)")
     q0a = np.broadcast_to(np.asarray(q0, dtype=float), (B, 3))
     qd0a = np.broadcast_to(np.asarray(qd0, dtype=float), (B, 3))
@@ -307,7 +317,7 @@ def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, dur
                             lim, out_x, out_tau, out_aux, status, counts)
     results = []
     if keep_results:
-        results = [_result(controllers[b], ref, out_x[b], out_tau[b], out_aux[b], counts[b], 0.0, dt, record_every,
+        results = [_result(controllers[b], ref, out_x[b], out_tau[b], out_aux[b], counts[b], 0, dt, record_every,
                            control_rate, status[b], lim) for b in range(B)]
     m = int(np.abs(counts).min())
     idx = np.arange(m) * record_every
@@ -389,8 +399,7 @@ class LiveSimulation:
         if not (np.isfinite(seconds) and seconds > 0):
             raise ValueError(f"seconds: must be positive, got {seconds}")
         n = max(1, int(round(seconds / (self.dt * self.granule)))) * self.granule
-        t0 = self.t
-        ref, dist = _grids(self.reference, self.plant, t0, self.dt, n)
+        ref, dist = _grids(self.reference, self.plant, self.step, self.dt, n)
         noise = encoder_noise(self.plant, self.seed, self.step, n + 1)
         out_x = np.empty((n // self.record_every + 2, self.x.size))
         out_tau = np.empty((out_x.shape[0], 3))
@@ -400,7 +409,7 @@ class LiveSimulation:
                                   self.x, self.mem, ref,
                                   dist, noise, self.dt, n, self.ctrl_every, self.record_every, False, self._lim,
                                   out_x, out_tau, out_aux, status)
-        res = _result(self.controller, ref, out_x, out_tau, out_aux, count, t0, self.dt, self.record_every,
+        res = _result(self.controller, ref, out_x, out_tau, out_aux, count, self.step, self.dt, self.record_every,
                       self.control_rate, status, self._lim)
         if res.trip is not None:
             self.trip = res.trip
