@@ -1,0 +1,125 @@
+"""``rehab compare``: CGPD vs IDPD vs adaptive fuzzy on one exercise and scenario, or a robustness matrix."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+JOINTS = ("hip", "knee", "ankle")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``compare``."""
+    from core.exercises import EXERCISES
+    from core.scenarios import SCENARIOS
+
+    p = sub.add_parser("compare", help="compare CGPD, IDPD and the adaptive fuzzy controller")
+    p.add_argument("--exercise", default="sine", choices=EXERCISES, help="reference motion (default: the paper's hip sine)")
+    p.add_argument("--scenario", default="ideal", choices=SCENARIOS, help="plant scenario (default: ideal)")
+    p.add_argument("--duration", type=float, default=None, help="seconds (default: the exercise's own length)")
+    p.add_argument("--matrix", action="store_true", help="robustness matrix: every controller x every scenario")
+    p.add_argument("--out", default=None, help="output directory (default: <data dir>/compare)")
+    p.set_defaults(func=run)
+
+
+def _out_dir(arg: str | None, sub: str) -> Path | None:
+    if arg is None:
+        from app.settings import get_settings
+        out = Path(get_settings().data_dir) / sub
+    else:
+        out = Path(arg)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"rehab: cannot create output directory {out}: {exc.strerror}", file=sys.stderr)
+        return None
+    return out
+
+
+def metrics_table(cmp) -> str:
+    """Markdown: one row per controller and joint."""
+    lines = ["| controller | joint | ISE [rad² s] | IAE [rad s] | max error [deg] | RMS error [deg] | overshoot [%] | "
+             "settling [s] | peak torque [N m] | RMS torque [N m] | energy [J] |", "|" + "---|" * 11]
+    import numpy as np
+    for name, e in cmp.entries.items():
+        label = e.result.controller if e.result is not None else name.upper()
+        if e.metrics is None:
+            why = e.stability.message if not e.stability.stable else "diverged in simulation"
+            lines.append(f"| {label} | all | {why} |" + " |" * 8)
+            continue
+        m = e.metrics
+        for j, joint in enumerate(JOINTS):
+            os_ = "—" if not np.isfinite(m.overshoot[j]) else f"{m.overshoot[j]:.1f}"
+            lines.append(f"| {label} | {joint} | {m.ise[j]:.4g} | {m.iae[j]:.4g} | {np.degrees(m.max_error[j]):.3f} | "
+                         f"{np.degrees(m.rms_error[j]):.3f} | {os_} | {m.settling_time[j]:.2f} | {m.peak_torque[j]:.1f} | "
+                         f"{m.rms_torque[j]:.2f} | {m.energy[j]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _payload(cmp) -> dict:
+    return {"exercise": cmp.exercise.name, "exercise_description": cmp.exercise.description,
+            "scenario": cmp.scenario.name, "scenario_description": cmp.scenario.description,
+            "control_rate_hz": cmp.scenario.control_rate, "dt_s": cmp.scenario.dt, "duration_s": cmp.duration,
+            "controllers": {n: {"stable": e.stability.stable, "stability": e.stability.message,
+                                "metrics": e.metrics.as_dict() if e.metrics else None,
+                                "trip": None if e.result is None or e.result.trip is None else e.result.trip.__dict__}
+                            for n, e in cmp.entries.items()}}
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the comparison (or the matrix), print the table, write JSON, Markdown and PNG."""
+    from tqdm import tqdm
+
+    from app import figures
+    from core.comparison import compare
+    from core.exercises import exercise
+    from core.scenarios import SCENARIOS, scenario
+
+    if args.duration is not None and not (0 < args.duration <= 600):
+        print(f"rehab compare: --duration must be in (0, 600] s, got {args.duration}", file=sys.stderr)
+        return 2
+    out = _out_dir(args.out, "compare")
+    if out is None:
+        return 2
+    ex = exercise(args.exercise)
+    if not args.matrix:
+        cmp = compare(ex, scenario(args.scenario), duration=args.duration)
+        table = metrics_table(cmp)
+        stem = f"{args.exercise}_{args.scenario}"
+        (out / f"{stem}.json").write_text(json.dumps(_payload(cmp), indent=2))
+        (out / f"{stem}.md").write_text(f"# {args.exercise} on {args.scenario}\n\n{cmp.scenario.description}\n\n{table}")
+        results = [e.result for e in cmp.entries.values() if e.result is not None and not e.diverged]
+        if results:
+            figures.comparison(results, f"{ex.description} — scenario: {args.scenario}", out / f"{stem}.png")
+        print(table)
+        print(f"wrote {out}/{stem}.json, {stem}.md, {stem}.png")
+        return 0
+    import numpy as np
+    names = ("cgpd", "idpd", "fuzzy")
+    rms = np.full((3, len(SCENARIOS)), np.nan)
+    peak = np.full((3, len(SCENARIOS)), np.nan)
+    payload = {}
+    for k, sc in enumerate(tqdm(SCENARIOS, desc="matrix", unit="scenario")):
+        cmp = compare(ex, scenario(sc), duration=args.duration)
+        payload[sc] = _payload(cmp)
+        for i, n in enumerate(names):
+            m = cmp.entries[n].metrics
+            if m is not None:
+                rms[i, k] = float(np.degrees(np.sqrt(np.mean(m.rms_error ** 2))))
+                peak[i, k] = float(m.peak_torque.max())
+    labels = ["CGPD", "IDPD", "Fuzzy"]
+    figures.robustness_matrix(rms, labels, SCENARIOS, f"RMS tracking error over all joints [deg] — {args.exercise}",
+                              out / f"matrix_{args.exercise}.png", fmt="{:.3f}", unit="deg")
+    lines = ["| controller | " + " | ".join(SCENARIOS) + " |", "|---|" + "---|" * len(SCENARIOS)]
+    for i, lab in enumerate(labels):
+        cells = ["diverged/rejected" if not np.isfinite(rms[i, k]) else f"{rms[i, k]:.3f}° / {peak[i, k]:.0f} N m"
+                 for k in range(len(SCENARIOS))]
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    table = "RMS tracking error (all joints) / peak torque\n\n" + "\n".join(lines) + "\n"
+    (out / f"matrix_{args.exercise}.md").write_text(f"# Robustness matrix — {ex.description}\n\n{table}")
+    (out / f"matrix_{args.exercise}.json").write_text(json.dumps(payload, indent=2))
+    print(table)
+    print(f"wrote {out}/matrix_{args.exercise}.png, .md, .json")
+    return 0

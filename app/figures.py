@@ -1,0 +1,141 @@
+"""Matplotlib figures for ``rehab reproduce``, ``rehab compare`` and ``rehab sweep`` (PNG files)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from core.simulate import SimulationResult  # noqa: E402
+
+JOINTS = ("hip", "knee", "ankle")
+COLOURS = {"CGPD": "#1f77b4", "IDPD": "#d62728", "Fuzzy": "#2ca02c"}
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def angle_pair(step: SimulationResult, sine: SimulationResult, title: str, path: Path) -> Path:
+    """Hip angle vs reference for the step (a) and the sine (b): the paper's Figs. 4, 6, 9."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for ax, r, label in zip(axes, (step, sine), ("a. reference 1 rad", "b. sinusoidal reference")):
+        ax.plot(r.t, r.q_ref[:, 0], "k--", lw=1.2, label="reference q_d")
+        ax.plot(r.t, r.q[:, 0], color=COLOURS.get(r.controller, "C0"), lw=1.6, label=f"hip θ1 ({r.controller})")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("hip angle [rad]")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def error_torque(r: SimulationResult, title: str, path: Path, t_max: float | None = 3.0) -> Path:
+    """Hip error (a) and the three joint torques (b): the paper's Figs. 5, 7."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    m = r.t <= (t_max if t_max else r.t[-1])
+    axes[0].plot(r.t[m], r.error[m, 0], color=COLOURS.get(r.controller, "C0"))
+    axes[0].set_title(f"a. hip angle error e = q_d - q ({r.controller})")
+    axes[0].set_ylabel("error [rad]")
+    for j, name in enumerate(JOINTS):
+        axes[1].plot(r.t[m], r.tau[m, j], label=name)
+    axes[1].set_title(f"b. joint torques ({r.controller})")
+    axes[1].set_ylabel("torque [N m]")
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def error_overlay(results: Sequence[SimulationResult], title: str, path: Path, joint: int = 0,
+                  t_max: float | None = None) -> Path:
+    """Tracking error of several controllers on one joint (the paper's Fig. 8)."""
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for r in results:
+        m = r.t <= (t_max if t_max else r.t[-1])
+        ax.plot(r.t[m], r.error[m, joint], color=COLOURS.get(r.controller), label=r.controller)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"{JOINTS[joint]} error [rad]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def comparison(results: Sequence[SimulationResult], title: str, path: Path) -> Path:
+    """Angles vs reference, errors and torques of each controller, per joint (3 x 3 grid)."""
+    fig, axes = plt.subplots(3, 3, figsize=(14, 9), sharex=True)
+    for j, name in enumerate(JOINTS):
+        ax_q, ax_e, ax_t = axes[0, j], axes[1, j], axes[2, j]
+        ax_q.plot(results[0].t, np.degrees(results[0].q_ref[:, j]), "k--", lw=1.2, label="reference")
+        for r in results:
+            c = COLOURS.get(r.controller)
+            ax_q.plot(r.t, np.degrees(r.q[:, j]), color=c, lw=1.2, label=r.controller)
+            ax_e.plot(r.t, np.degrees(r.error[:, j]), color=c, lw=1.0, label=r.controller)
+            ax_t.plot(r.t, r.tau[:, j], color=c, lw=1.0, label=r.controller)
+        ax_q.set_title(f"{name}: angle θ{j + 1} [deg]")
+        ax_e.set_title(f"{name}: error q_d - q [deg]")
+        ax_t.set_title(f"{name}: commanded torque [N m]")
+        ax_t.set_xlabel("time [s]")
+        for ax in (ax_q, ax_e, ax_t):
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios: Sequence[str], title: str,
+                      path: Path, fmt: str = "{:.2f}", unit: str = "") -> Path:
+    """Controllers x scenarios heat map with the value in each cell (log colour scale)."""
+    fig, ax = plt.subplots(figsize=(1.8 * len(scenarios) + 2, 1.0 * len(controllers) + 1.6))
+    finite = np.where(np.isfinite(values), values, np.nan)
+    positive = finite[np.isfinite(finite) & (finite > 0)]
+    vmin, vmax = (positive.min(), positive.max()) if positive.size else (1e-3, 1)
+    from matplotlib.colors import LogNorm
+    im = ax.imshow(np.where(finite > 0, finite, np.nan), cmap="RdYlGn_r", norm=LogNorm(vmin=vmin, vmax=max(vmax, vmin * 1.01)))
+    for i in range(len(controllers)):
+        for k in range(len(scenarios)):
+            v = values[i, k]
+            ax.text(k, i, "diverged" if not np.isfinite(v) else fmt.format(v), ha="center", va="center", fontsize=10)
+    ax.set_xticks(range(len(scenarios)), scenarios)
+    ax.set_yticks(range(len(controllers)), controllers)
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax, label=unit)
+    return _save(fig, path)
+
+
+def sweep_heatmaps(kp: np.ndarray, kd: np.ndarray, ise: np.ndarray, overshoot: np.ndarray, unstable: np.ndarray,
+                   title: str, path: Path) -> Path:
+    """ISE and overshoot over a Kp x Kd grid; cells the stability check rejects are hatched."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    from matplotlib.colors import LogNorm
+    extent = [-0.5, kd.size - 0.5, -0.5, kp.size - 0.5]
+    for ax, data, label, log in ((axes[0], ise, "hip ISE [rad² s]", True), (axes[1], overshoot, "hip overshoot [%]", False)):
+        shown = np.where(unstable | ~np.isfinite(data), np.nan, data)
+        pos = shown[np.isfinite(shown) & (shown > 0)]
+        norm = LogNorm(vmin=pos.min(), vmax=max(pos.max(), pos.min() * 1.01)) if log and pos.size else None
+        im = ax.imshow(shown, origin="lower", aspect="auto", cmap="viridis", norm=norm, extent=extent)
+        for i in range(kp.size):
+            for k in range(kd.size):
+                if unstable[i, k]:
+                    ax.add_patch(plt.Rectangle((k - 0.5, i - 0.5), 1, 1, fill=True, facecolor="#eeeeee",
+                                               hatch="xx", edgecolor="#c0392b", lw=0))
+        ax.set_xticks(range(kd.size), [f"{v:g}" for v in kd], rotation=45)
+        ax.set_yticks(range(kp.size), [f"{v:g}" for v in kp])
+        ax.set_xlabel("Kd [N m s/rad]")
+        ax.set_ylabel("Kp [N m/rad]")
+        ax.set_title(label + "  (hatched: rejected as unstable)")
+        fig.colorbar(im, ax=ax)
+    fig.suptitle(title)
+    return _save(fig, path)
