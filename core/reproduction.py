@@ -109,7 +109,8 @@ def explain(row: dict, extra: dict) -> str:
             f"≈ {extra['cgpd_hip_damping_ratio']:.2f}, which cannot give 15 % on this model. With Kd = 15 or 20 "
             f"(the range the paper's Section 3.1 discusses) the same model overshoots "
             f"{extra['cgpd_overshoot_at_low_kd']['15.0']:.0f} % and {extra['cgpd_overshoot_at_low_kd']['20.0']:.0f} %, "
-            f"so the paper's Figs. 4–5 were probably drawn with a lower Kd than the Kd = 50 it lists.")
+            f"so the paper's 15 % is not what its listed gains give on Table 1's model: it lies between what "
+            f"Kd = 20 and Kd = 50 give (see `rehab sweep`).")
     if ctrl == "IDPD":
         parts.append(
             f"ISE {ours['ise']:.3f} rad² s equals the analytic value 5/(4·12.5) = 0.1 for the critically damped "
