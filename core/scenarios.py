@@ -12,14 +12,24 @@ ideal       the paper's setting: rigid body of Table 1, continuous-time
 realistic   geared DC motors with 48 V / 30 A drive limits and rotor inertia,
             Stribeck friction (Table 1), 1 kHz sampled control with encoder
             quantisation and noise; nominal model = robot + rotor inertia
-patient     realistic + a 75 kg, 1.75 m patient's leg (Winter's tables) with
-            mild spasticity; the controllers' nominal model includes the
-            anthropometric estimate of the leg (not the spasticity)
+patient     a 75 kg, 1.75 m patient's leg (Winter's tables) with mild
+            spasticity, friction and 1 kHz sampled control with encoder
+            noise; the joints are ideal torque sources because Table 1's
+            drives cannot carry an adult leg (see below); the controllers'
+            nominal model includes the anthropometric estimate of the leg
 mismatch    ideal plant whose links are 30 % heavier (mass and inertia) than
             the controllers' nominal model
 disturbance ideal plus external torque pulses: hip 20 N m at 2 s, knee
             10 N m at 4 s, ankle 1 N m at 6 s, 0.2 s each
 ========== ==================================================================
+
+Why the patient scenario has no motor model: with Table 1's motor and 19:1
+gearbox a joint delivers at most Kg Km i_max = 45.6 N m (30 A; even 40 A, the
+stall current at 48 V, gives 60.8 N m), while a 75 kg patient's straight leg
+plus the robot's links need about 73 N m at the hip near 0° flexion
+(:func:`core.feasibility.check_feasibility` shows it for every exercise). No
+controller can track there; a real device needs a stronger drive. The
+``realistic`` scenario (robot links only) keeps the motor model.
 """
 
 from __future__ import annotations
@@ -28,7 +38,8 @@ from dataclasses import dataclass, replace
 
 from core.control import Controller, make_controller
 from core.params import LegParams
-from core.plant import Patient, Plant, Spasticity, TorquePulse, attach_patient
+from core.params import FrictionParams
+from core.plant import Encoder, Patient, Plant, Spasticity, TorquePulse, attach_patient
 from core.simulate import DEFAULT_DT
 
 SCENARIOS = ("ideal", "realistic", "patient", "mismatch", "disturbance")
@@ -75,7 +86,7 @@ def scenario(name: str, patient: Patient | None = None) -> Scenario:
         return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
     if name == "patient":
         p = patient if patient is not None else Patient()
-        plant = Plant.realistic(p, spasticity=Spasticity())
+        plant = Plant(patient=p, friction=FrictionParams(), spasticity=Spasticity(), encoder=Encoder(noise_std=2e-4))
         return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
     if name == "mismatch":
         nominal = robot if patient is None else attach_patient(robot, patient)
