@@ -22,7 +22,7 @@ from fastapi.responses import JSONResponse, RedirectResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import crud, hooks
-from app.api.routes import auth, comparisons, health, patients, sessions
+from app.api.routes import auth, comparisons, dashboard, health, patients, sessions
 from app.db import make_engine, make_sessionmaker, migrate
 from app.errors import Conflict, FieldError, NotFound
 from app.runner import RunnerManager
@@ -193,7 +193,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log.exception("unhandled error", exc_info=exc)
         return JSONResponse({"detail": "internal error"}, status_code=500)
 
-    for r in (health.router, auth.router, patients.router, sessions.router, comparisons.router):
+    for r in (health.router, auth.router, patients.router, sessions.router, comparisons.router, dashboard.router):
         app.include_router(r, prefix=API)
 
     if STATIC_DIR.is_dir():

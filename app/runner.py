@@ -2,7 +2,8 @@
 
 Per session, a :class:`SessionRunner` thread
 
-1. every tick (``REHAB_TICK_S``, 20 ms) advances a ``core.simulate.LiveSimulation``
+1. every tick (``REHAB_TICK_S``, 20 ms; 2 ms per live session when more than
+   ten run) advances a ``core.simulate.LiveSimulation``
    by exactly the wall-clock time that passed since the session started (the
    simulated time is *computed from* the wall clock, so errors never
    accumulate: no drift; the lag is measured and reported);
@@ -44,6 +45,8 @@ from core.safety import EMERGENCY_STOP, SafetyLimits, Supervisor, Trip
 
 log = logging.getLogger("rehab.runner")
 
+#: Tick length per live session [s]: the runner tick is max(REHAB_TICK_S, this x live sessions).
+TICK_PER_SESSION_S = 0.002
 #: Longest simulated stretch integrated in one call [s] (keeps ticks short after a hiccup).
 MAX_ADVANCE_S = 0.1
 
@@ -261,6 +264,9 @@ class SessionRunner(threading.Thread):
             if self.mode == "halted":
                 self._finish()
                 return
+            # the tick stretches with the number of live sessions (2 ms per session beyond 10): per-tick
+            # overhead stays bounded, so twenty sessions still keep pace on two cores
+            tick = max(self.settings.tick_s, TICK_PER_SESSION_S * self.manager.live_count())
             next_tick += tick
             delay = next_tick - time.monotonic()
             if delay > 0:

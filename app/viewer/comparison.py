@@ -1,0 +1,315 @@
+"""The live comparison: CGPD, IDPD and the adaptive fuzzy controller on one reference, in lockstep.
+
+:class:`ComparisonEngine` holds three :class:`core.simulate.LiveSimulation`
+instances built from one :func:`core.scenarios.scenario` (same plant, same
+nominal model, same step and control rate, same encoder-noise seed) and the
+same reference. :meth:`ComparisonEngine.tick` advances all three by the same
+simulated time, paced to the wall clock (at most ``MAX_ADVANCE_S`` per call, so
+a stalled viewer slows the demo instead of making it jump). A torque pulse is
+added to all three plants at the same simulated instant. The engine keeps a
+rolling history for the plots and running metrics from the full-rate records:
+
+* ISE = ∫ e² dt per joint [rad² s] (the paper's Eq. 19),
+* max |e| per joint [deg],
+* RMS torque per joint [N m] = sqrt(∫ τ² dt / T).
+
+A controller whose run trips a limit (non-finite state, |q̇| > 30 rad/s or
+|e| > 2 rad: a diverging loop) is frozen where it tripped and reported; the
+other two carry on.
+
+This module orchestrates ``core``; it contains no physics of its own.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from app.viewer.plots import RollingHistory
+from core.plant import TorquePulse
+from core.scenarios import SCENARIOS, scenario as make_scenario
+from core.simulate import Limits, LiveSimulation
+from core.trajectory import Gait, RomCycle, Sine, Step, Trajectory
+from core.clinical import clinical_deg_to_joint
+
+CONTROLLERS = ("cgpd", "idpd", "fuzzy")
+LABELS = {"cgpd": "CGPD", "idpd": "IDPD", "fuzzy": "Fuzzy"}
+COLORS = {"cgpd": (37, 99, 235), "idpd": (234, 138, 20), "fuzzy": (22, 163, 74)}
+CSS = {k: "#%02x%02x%02x" % v for k, v in COLORS.items()}
+MAX_ADVANCE_S = 0.1
+DEMO_LIMITS = Limits(qd_max=(30.0, 30.0, 30.0), e_max=(2.0, 2.0, 2.0))
+
+#: Default gains shown in the GUI (the controllers' own defaults; the fuzzy
+#: entries scale its per-joint vectors K_D = (20, 10, 2) and Γ = (2000, 1000, 40)).
+DEFAULT_GAINS: dict[str, dict[str, float]] = {
+    "cgpd": {"Kp": 450.0, "Kd": 50.0},
+    "idpd": {"Kp": 156.25, "Kd": 25.0},
+    "fuzzy": {"Lambda": 8.0, "K_D_scale": 1.0, "gamma_scale": 1.0},
+}
+
+
+@dataclass(frozen=True)
+class Exercise:
+    key: str
+    label: str
+    trajectory: Trajectory
+    q0: tuple[float, float, float]
+
+
+def _rom() -> Exercise:
+    low = clinical_deg_to_joint([10.0, 10.0, 0.0])
+    high = clinical_deg_to_joint([50.0, 70.0, 10.0])
+    traj = RomCycle(low, high, period=6.0, cycles=1000, hold=0.5)
+    return Exercise("rom", "ROM cycles: hip 10-50°, knee 10-70°, ankle 0-10° (6 s)", traj, tuple(low))
+
+
+class _Gait(Gait):
+    """:class:`core.trajectory.Gait` with its splines built once (it rebuilds them on every call)."""
+
+    def _splines(self):  # type: ignore[override]
+        cached = self.__dict__.get("_cached_splines")
+        if cached is None:
+            cached = Gait._splines(self)
+            self.__dict__["_cached_splines"] = cached
+        return cached
+
+
+def _gait() -> Exercise:
+    g = _Gait(period=4.0, scale=0.8)
+    return Exercise("gait", "Gait-like pattern (4 s cycle, 80 % of normative range)", g, tuple(g(0.0)[0]))
+
+
+EXERCISES: dict[str, Exercise] = {
+    "sine": Exercise("sine", "Hip sine 1 rad at 1 rad/s (paper Figs. 4b, 6b, 9)",
+                     Sine(amplitude=(1.0, 0.0, 0.0), omega=1.0), (0.0, 0.0, 0.0)),
+    "step": Exercise("step", "Step to q = (1, 0, 0) rad (paper Fig. 4a)", Step(target=(1.0, 0.0, 0.0)),
+                     (0.0, 0.0, 0.0)),
+    "rom": _rom(),
+    "gait": _gait(),
+}
+
+
+def build_controller(sc: Any, name: str, gains: dict[str, float]) -> Any:
+    """A controller from the GUI's gain entries (scalars; see :data:`DEFAULT_GAINS`)."""
+    if name == "fuzzy":
+        g = {"Lambda": float(gains["Lambda"]),
+             "K_D": tuple(float(gains["K_D_scale"]) * np.array([20.0, 10.0, 2.0])),
+             "gamma": tuple(float(gains["gamma_scale"]) * np.array([2000.0, 1000.0, 40.0]))}
+    else:
+        g = {"Kp": float(gains["Kp"]), "Kd": float(gains["Kd"])}
+    return sc.controller(name, g)
+
+
+@dataclass
+class Metrics:
+    ise: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    max_err: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tau2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    duration: float = 0.0
+
+    @property
+    def rms_torque(self) -> np.ndarray:
+        return np.sqrt(self.tau2 / self.duration) if self.duration > 0 else np.zeros(3)
+
+    def update(self, err: np.ndarray, tau: np.ndarray, dt: float) -> None:
+        if err.size == 0:
+            return
+        e = np.nan_to_num(err, nan=0.0, posinf=0.0, neginf=0.0)
+        tq = np.nan_to_num(tau, nan=0.0, posinf=0.0, neginf=0.0)
+        self.ise += np.sum(e * e, axis=0) * dt
+        self.max_err = np.maximum(self.max_err, np.max(np.abs(e), axis=0))
+        self.tau2 += np.sum(tq * tq, axis=0) * dt
+        self.duration += err.shape[0] * dt
+
+
+class ComparisonEngine:
+    """Three controllers, one scenario, one reference, stepped together (see the module docstring)."""
+
+    #: history columns: q_ref (3) | q per controller (3 x 3) | tau (3 x 3) | error (3 x 3)
+    WIDTH = 3 + 27
+
+    def __init__(self, exercise: str = "sine", scenario: str = "ideal", *, window_s: float = 10.0,
+                 history_hz: float = 60.0) -> None:
+        self.lock = threading.RLock()
+        self.window_s = window_s
+        self.history = RollingHistory(self.WIDTH, capacity=int(window_s * history_hz * 1.5) + 64)
+        self.exercise_key = exercise
+        self.scenario_key = scenario
+        self.gains = {k: dict(v) for k, v in DEFAULT_GAINS.items()}
+        self.paused = False
+        self.config_version = 0
+        self.version = 0
+        self.message = ""
+        self.log: list[str] = []
+        self._last_wall: float | None = None
+        self._build()
+
+    # ------------------------------------------------------------------ configuration
+    def _build(self) -> None:
+        ex = EXERCISES[self.exercise_key]
+        self.exercise = ex
+        self.sc = make_scenario(self.scenario_key)
+        self.sims: dict[str, LiveSimulation] = {}
+        for name in CONTROLLERS:
+            ctrl = build_controller(self.sc, name, self.gains[name])
+            self.sims[name] = LiveSimulation(ctrl, ex.trajectory, plant=self.sc.plant, dt=self.sc.dt,
+                                             control_rate=self.sc.control_rate, q0=ex.q0, seed=1,
+                                             limits=DEMO_LIMITS)
+        self.metrics = {name: Metrics() for name in CONTROLLERS}
+        self.trips: dict[str, Any] = {name: None for name in CONTROLLERS}
+        self.t = 0.0
+        self.history.clear()
+        self.log = []
+        q0 = np.asarray(ex.q0, dtype=float)
+        self.state = {"q_ref": q0.copy(), "q": {n: q0.copy() for n in CONTROLLERS},
+                      "tau": {n: np.zeros(3) for n in CONTROLLERS}, "error": {n: np.zeros(3) for n in CONTROLLERS}}
+        self._record()
+        self._last_wall = None
+        self.version += 1
+
+    def configure(self, *, exercise: str | None = None, scenario: str | None = None,
+                  gains: dict[str, dict[str, float]] | None = None) -> str:
+        """Change the exercise, scenario or gains and restart. Unstable gains are refused (``ValueError``)."""
+        with self.lock:
+            if exercise is not None and exercise not in EXERCISES:
+                raise ValueError(f"exercise: expected one of {sorted(EXERCISES)}, got {exercise!r}")
+            if scenario is not None and scenario not in SCENARIOS:
+                raise ValueError(f"scenario: expected one of {list(SCENARIOS)}, got {scenario!r}")
+            new_gains = {k: dict(v) for k, v in self.gains.items()}
+            for name, g in (gains or {}).items():
+                new_gains[name].update({k: float(v) for k, v in g.items()})
+            ex_key = exercise or self.exercise_key
+            sc_key = scenario or self.scenario_key
+            if gains:
+                self._check_gains(new_gains, ex_key, sc_key)
+            self.exercise_key, self.scenario_key, self.gains = ex_key, sc_key, new_gains
+            self._build()
+            self.config_version += 1
+            self.message = (f"restarted: {EXERCISES[ex_key].label}; scenario {sc_key}")
+            return self.message
+
+    def _check_gains(self, gains: dict[str, dict[str, float]], ex_key: str, sc_key: str) -> None:
+        from core.stability import check_stability
+
+        sc = make_scenario(sc_key)
+        for name, g in gains.items():
+            try:
+                ctrl = build_controller(sc, name, g)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{LABELS[name]} gains refused: {exc}") from None
+            rep = check_stability(ctrl, sc.plant, dt=sc.dt, control_rate=sc.control_rate,
+                                  reference=EXERCISES[ex_key].trajectory)
+            if not rep.stable:
+                raise ValueError(f"{LABELS[name]} gains refused by the stability check: {rep.message}")
+
+    def reset(self) -> None:
+        """Start the current configuration again from t = 0."""
+        with self.lock:
+            self._build()
+            self.config_version += 1
+            self.message = "reset"
+
+    def set_paused(self, paused: bool) -> None:
+        with self.lock:
+            self.paused = bool(paused)
+            self._last_wall = None
+            self.config_version += 1
+
+    def disturb(self, joint: int, magnitude: float, duration: float = 0.2) -> str:
+        """A torque pulse on ``joint`` applied to all three plants at the same simulated instant."""
+        if joint not in (0, 1, 2):
+            raise ValueError(f"joint: expected 0, 1 or 2, got {joint}")
+        if not (np.isfinite(magnitude) and abs(magnitude) <= 200.0):
+            raise ValueError("magnitude: must be finite and at most 200 N m")
+        if not (np.isfinite(duration) and 0 < duration <= 5.0):
+            raise ValueError("duration: must be in (0, 5] s")
+        with self.lock:
+            for sim in self.sims.values():
+                sim.set_plant(sim.plant.with_disturbances(TorquePulse(joint, float(magnitude), self.t, float(duration))))
+            msg = f"t = {self.t:.2f} s: {magnitude:g} N m on the {('hip', 'knee', 'ankle')[joint]} for {duration:g} s"
+            self.log.append(msg)
+            self.message = "torque pulse " + msg
+            return self.message
+
+    # ------------------------------------------------------------------ stepping
+    def tick(self, now: float | None = None) -> bool:
+        """Advance to the wall clock (lockstep); returns whether anything moved."""
+        now = time.monotonic() if now is None else now
+        with self.lock:
+            if self.paused:
+                self._last_wall = now
+                return False
+            if self._last_wall is None:
+                self._last_wall = now
+                return False
+            step = min(now - self._last_wall, MAX_ADVANCE_S)
+            self._last_wall = now
+            return self.advance(step)
+
+    def advance(self, seconds: float) -> bool:
+        """Advance every controller by ``seconds`` of simulated time (whole control periods)."""
+        with self.lock:
+            any_sim = next(iter(self.sims.values()))
+            granule = any_sim.dt * any_sim.granule
+            n = int((seconds + 1e-12) // granule)
+            if n < 1:
+                return False
+            target = self.t + n * granule
+            moved = False
+            for name, sim in self.sims.items():
+                if self.trips[name] is not None:
+                    continue
+                lag = target - sim.t
+                if lag < 0.5 * granule:
+                    continue
+                res = sim.advance(lag)
+                moved = True
+                if len(res.t):
+                    err = res.q_ref - res.q
+                    self.metrics[name].update(err, res.tau, sim.dt * sim.record_every)
+                    self.state["q"][name] = res.q[-1].copy()
+                    self.state["tau"][name] = res.tau[-1].copy()
+                    self.state["error"][name] = err[-1].copy()
+                    self.state["q_ref"] = res.q_ref[-1].copy()
+                if sim.trip is not None:
+                    tr = sim.trip
+                    self.trips[name] = {"cause": tr.cause, "joint": tr.joint, "t": tr.t, "value": tr.value,
+                                        "limit": tr.limit}
+                    self.log.append(f"t = {tr.t:.2f} s: {LABELS[name]} tripped ({tr.cause.replace('_', ' ')}, "
+                                    f"{('hip', 'knee', 'ankle')[tr.joint]})")
+            self.t = target
+            if moved:
+                self._record()
+                self.version += 1
+            return moved
+
+    def _record(self) -> None:
+        s = self.state
+        row = np.concatenate([s["q_ref"]] + [s["q"][n] for n in CONTROLLERS] + [s["tau"][n] for n in CONTROLLERS]
+                             + [s["error"][n] for n in CONTROLLERS])
+        self.history.append(self.t, row)
+
+    # ------------------------------------------------------------------ reading
+    def snapshot(self) -> dict[str, Any]:
+        """Copy of the current state for a view."""
+        with self.lock:
+            return {"t": self.t, "q_ref": self.state["q_ref"].copy(),
+                    "q": {n: self.state["q"][n].copy() for n in CONTROLLERS},
+                    "tau": {n: self.state["tau"][n].copy() for n in CONTROLLERS},
+                    "error": {n: self.state["error"][n].copy() for n in CONTROLLERS},
+                    "metrics": {n: (self.metrics[n].ise.copy(), self.metrics[n].max_err.copy(),
+                                    self.metrics[n].rms_torque.copy()) for n in CONTROLLERS},
+                    "trips": dict(self.trips), "paused": self.paused, "version": self.version,
+                    "config_version": self.config_version, "exercise": self.exercise_key,
+                    "scenario": self.scenario_key, "gains": {k: dict(v) for k, v in self.gains.items()},
+                    "message": self.message, "log": list(self.log[-5:]),
+                    "lengths": tuple(float(x) for x in self.sc.plant.body.lengths),
+                    "description": self.sc.description}
+
+    def window(self) -> tuple[np.ndarray, np.ndarray]:
+        with self.lock:
+            return self.history.window(self.window_s)

@@ -1,0 +1,136 @@
+"""Scene pieces: a leg drawn as capsules on a kinematic chain of frames, its ghost, the bed.
+
+A :class:`LegNode` owns every viser node of one leg under a root name, e.g.
+``/session/leg`` (the live leg) and ``/session/ghost`` (the reference pose)::
+
+    <root>                      frame at the hip position (no axes)
+    <root>/hip                  joint frame rotated by theta1 (see geometry.py)
+    <root>/hip/thigh            limb capsule: cylinder + end spheres (thigh/s0, thigh/s1)
+    <root>/hip/joint            joint marker (axle along the joint axis)
+    <root>/hip/knee             joint frame at (L1, 0, 0), rotated by theta2
+    <root>/hip/knee/shank ...   and so on to <root>/hip/knee/ankle/foot
+    <root>/labels/hip|knee|ankle  clinical angle labels (world positions)
+
+``set_pose(q)`` sends three orientations (plus label positions/texts when
+labels are on). Callers batch a frame's updates inside ``atomic()``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from app.viewer.geometry import Z_TO_X, Z_TO_Y, LegGeometry, clinical_label_texts, joint_wxyz, model_to_world
+from core.dynamics import LegDynamics
+from core.params import LegParams
+
+RED = (220, 38, 38)
+JOINT_GREY = (70, 76, 86)
+GHOST = (200, 200, 210)
+SEGMENTS = ("thigh", "shank", "foot")
+JOINT_NAMES = ("hip", "knee", "ankle")
+
+
+class LegNode:
+    """One leg in a viser scene (``scene`` is ``server.scene`` or ``client.scene``)."""
+
+    def __init__(self, scene: Any, root: str, geometry: LegGeometry, *, color: tuple[int, int, int],
+                 origin: tuple[float, float, float] = (0.0, 0.0, 0.0), opacity: float | None = None,
+                 labels: bool = False, markers: bool = True, label_prefix: str = "", hip_axes: bool = False) -> None:
+        self.scene = scene
+        self.root = root
+        self.geo = geometry
+        self.color = tuple(color)
+        self.origin = np.asarray(origin, dtype=float)
+        self.labels_on = labels
+        self.label_prefix = label_prefix
+        self._dyn = LegDynamics(LegParams(lengths=geometry.lengths))
+        self._red = False
+        self._last_text: tuple[str, str, str] | None = None
+        self.frames: list[Any] = []
+        self.limb_parts: list[Any] = []
+        self.labels: list[Any] = []
+        cast = opacity is None
+        scene.add_frame(root, show_axes=False, position=tuple(self.origin))
+        if hip_axes:
+            # the hip frame: world-fixed axes at the hip joint (x along the leg at q = 0, z up)
+            scene.add_frame(f"{root}/hip_frame", show_axes=True, axes_length=0.18, axes_radius=0.006)
+        parent = root
+        for i, (seg, jname) in enumerate(zip(SEGMENTS, JOINT_NAMES)):
+            name = f"{parent}/{jname}"
+            pos = (0.0, 0.0, 0.0) if i == 0 else (geometry.lengths[i - 1], 0.0, 0.0)
+            self.frames.append(scene.add_frame(name, show_axes=False, position=pos))
+            L, r = geometry.lengths[i], geometry.radii[i]
+            kw = dict(color=self.color, opacity=opacity, cast_shadow=cast, receive_shadow=cast)
+            self.limb_parts.append(scene.add_cylinder(f"{name}/{seg}", radius=r, height=L, wxyz=Z_TO_X,
+                                                      position=(L / 2, 0.0, 0.0), **kw))
+            self.limb_parts.append(scene.add_icosphere(f"{name}/{seg}/s0", radius=r, subdivisions=3,
+                                                       position=(0.0, 0.0, -L / 2), **kw))
+            self.limb_parts.append(scene.add_icosphere(f"{name}/{seg}/s1", radius=r, subdivisions=3,
+                                                       position=(0.0, 0.0, L / 2), **kw))
+            if markers:
+                # the joint: an axle along the joint axis, wider than the limb so that it shows
+                scene.add_cylinder(f"{name}/joint", radius=geometry.joint_radius * (1.0 if i == 0 else 0.8),
+                                   height=2.0 * geometry.radii[i] + 0.06, wxyz=Z_TO_Y, color=JOINT_GREY,
+                                   opacity=opacity, cast_shadow=cast, receive_shadow=cast)
+            parent = name
+        if labels:
+            for j in JOINT_NAMES:
+                self.labels.append(scene.add_label(f"{root}/labels/{j}", text=f"{label_prefix}{j}",
+                                                   position=(0.0, 0.0, 0.0), font_screen_scale=0.8))
+
+    # ------------------------------------------------------------------ updates
+    def set_pose(self, q: np.ndarray | list[float | None], *, texts: bool = True) -> None:
+        """Pose the chain at joint angles ``q`` [rad] (non-finite entries keep their last value)."""
+        qa = np.array([np.nan if v is None else float(v) for v in q], dtype=float)
+        for frame, a in zip(self.frames, qa):
+            if np.isfinite(a):
+                frame.wxyz = joint_wxyz(a)
+        if self.labels_on and np.all(np.isfinite(qa)):
+            pts = model_to_world(self._dyn.joint_positions(qa)[:3])
+            above = np.array([0.0, -0.15, 0.16])
+            for lab, p in zip(self.labels, pts):
+                lab.position = tuple(p + above)
+            if texts:
+                t = clinical_label_texts(qa)
+                if t != self._last_text:
+                    for lab, s in zip(self.labels, t):
+                        lab.text = self.label_prefix + s
+                    self._last_text = t
+
+    def set_alarm(self, on: bool) -> None:
+        """Turn the limb red (a safety trip) or back to its colour."""
+        if on == self._red:
+            return
+        self._red = on
+        c = RED if on else self.color
+        for part in self.limb_parts:
+            part.color = c
+
+    @property
+    def alarm(self) -> bool:
+        return self._red
+
+    def world_joint_positions(self, q: np.ndarray) -> np.ndarray:
+        """World hip, knee, ankle, toe positions at ``q`` (for tests and labels)."""
+        return model_to_world(self._dyn.joint_positions(np.asarray(q, dtype=float)), self.origin)
+
+
+def add_environment(scene: Any, root: str, *, width: float, length: float = 1.3, depth_center: float = 0.0,
+                    bed_top: float = -0.1) -> None:
+    """The bed / support plane under the torso, a base plate under the leg, the hip frame and lights.
+
+    The patient lies supine with the hip at the origin and the leg along +x;
+    the bed carries the trunk (x < 0), the robot's base plate lies under the leg.
+    """
+    thick = 0.08
+    scene.add_box(f"{root}/bed", dimensions=(length, width, thick), color=(214, 222, 232),
+                  position=(-length / 2 - 0.05, depth_center, bed_top - thick / 2), receive_shadow=True,
+                  cast_shadow=False)
+    scene.add_box(f"{root}/mattress_edge", dimensions=(0.04, width, thick + 0.02), color=(150, 165, 185),
+                  position=(-0.05, depth_center, bed_top - thick / 2), cast_shadow=False)
+    scene.add_box(f"{root}/base_plate", dimensions=(1.3, width, 0.02), color=(120, 128, 140),
+                  position=(0.6, depth_center, bed_top - 0.27), receive_shadow=True, cast_shadow=False)
+    scene.add_grid(f"{root}/floor", width=4.0, height=max(4.0, width + 2), plane="xy", cell_size=0.1,
+                   section_size=0.5, position=(0.3, depth_center, bed_top - 0.28), shadow_opacity=0.2)

@@ -1,0 +1,209 @@
+"""Live sessions as the viewer sees them: a feed per session, filled from the state bus.
+
+:class:`SessionFeed` is the viewer's copy of one live session: the latest
+state, a rolling 10 s history (one row per state message the runner
+published, i.e. at the runner's 50 Hz tick), the safety trip if any, and the
+patient's leg for drawing. :class:`Feeds` keeps them all; the render thread
+calls :meth:`Feeds.poll` once per frame, which only *reads* a bus
+subscription (the runner's ``publish`` never waits for the viewer; a viewer
+that falls behind loses intermediate states, never the latest one).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from app.viewer.geometry import LegGeometry
+from app.viewer.plots import RollingHistory
+from core.params import LegParams
+
+#: history columns: q (3) | q_ref (3) | tau (3) | error (3)
+WIDTH = 12
+KEEP_ENDED = 20
+
+
+def _arr(v: Any) -> np.ndarray:
+    return np.array([np.nan if x is None else float(x) for x in (v or [np.nan] * 3)], dtype=float)
+
+
+class SessionFeed:
+    """What the viewer knows of one session."""
+
+    def __init__(self, sid: int, info: dict[str, Any] | None = None, params: LegParams | None = None,
+                 window_s: float = 10.0) -> None:
+        self.sid = sid
+        self.info: dict[str, Any] = dict(info or {})
+        self.params = params
+        self.geometry = LegGeometry.from_info(self.info, params)
+        self.history = RollingHistory(WIDTH, capacity=int(window_s * 60 * 1.5) + 64)
+        self.window_s = window_s
+        self.latest: dict[str, Any] | None = None
+        self.state = "running"
+        self.trip: dict[str, Any] | None = None
+        self.events: list[dict[str, Any]] = []
+        self.ended = False
+        self.version = 0
+        self.info_version = 0
+        self.created = time.monotonic()
+
+    def set_info(self, info: dict[str, Any], params: LegParams | None = None) -> None:
+        changed = False
+        for k in ("patient", "controller", "plant", "exercise_type"):
+            if k in info and info[k] != self.info.get(k):
+                self.info[k] = info[k]
+                changed = True
+        if params is not None and self.params is None:
+            self.params = params
+            changed = True
+        if changed:
+            self.geometry = LegGeometry.from_info(self.info, self.params)
+            self.info_version += 1
+            self.version += 1
+
+    def ingest_state(self, msg: dict[str, Any]) -> bool:
+        t = msg.get("t")
+        if t is None:
+            return False
+        t = float(t)
+        same = self.latest is not None and self.latest.get("t") == t and self.latest.get("state") == msg.get("state")
+        self.latest = msg
+        self.state = str(msg.get("state", self.state))
+        if "patient" in msg:
+            self.set_info(msg)
+        if same:
+            return False
+        if t < self.history.last_t:      # time went backwards: a new run under this id
+            self.history.clear()
+        q, qr, tau, err = (_arr(msg.get(k)) for k in ("q", "q_ref", "tau", "error"))
+        self.history.append(t, np.concatenate([q, qr, tau, err]))
+        self.version += 1
+        return True
+
+    def ingest_event(self, msg: dict[str, Any]) -> None:
+        kind = msg.get("kind")
+        typ = msg.get("type")
+        if typ == "event":
+            self.events.append(msg)
+            del self.events[:-8]
+            if kind == "safety" and self.trip is None:
+                self.trip = {"cause": msg.get("cause"), "message": msg.get("message"), "t": msg.get("t")}
+        elif typ == "status":
+            st = msg.get("state")
+            if st == "ended":
+                self.ended = True
+                self.state = "ended"
+                if msg.get("trip") and self.trip is None:
+                    tr = msg["trip"]
+                    self.trip = {"cause": tr.get("cause"), "message": tr.get("message"), "t": tr.get("t")}
+            elif st:
+                self.state = str(st)
+        elif typ == "session" and msg.get("action") == "ended":
+            self.ended = True
+            self.state = "ended"
+        self.version += 1
+
+    def window(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.history.window(self.window_s)
+
+    def label(self) -> str:
+        p = self.info.get("patient") or {}
+        bits = [f"Session {self.sid}"]
+        if p.get("code"):
+            bits.append(str(p["code"]))
+        if self.info.get("controller"):
+            bits.append(str(self.info["controller"]).upper())
+        if self.ended:
+            bits.append("ended")
+        return " · ".join(bits)
+
+
+class Feeds:
+    """Every session feed, updated from one bus subscription (``bus.subscribe(None)``)."""
+
+    def __init__(self, bus: Any | None, manager: Any | None = None, window_s: float = 10.0) -> None:
+        self.bus = bus
+        self.manager = manager
+        self.window_s = window_s
+        self.sub = bus.subscribe(None) if bus is not None else None
+        self.feeds: dict[int, SessionFeed] = {}
+        self.lock = threading.Lock()
+        self.list_version = 0
+
+    def close(self) -> None:
+        if self.sub is not None:
+            self.sub.close()
+
+    def _params_of(self, sid: int) -> tuple[dict[str, Any], LegParams | None]:
+        r = self.manager.get(sid) if self.manager is not None else None
+        if r is None:
+            return {}, None
+        try:
+            return dict(getattr(r, "patient_info", {}) or {}), r.ex.plant.body
+        except AttributeError:
+            return {}, None
+
+    def _feed(self, sid: int, info: dict[str, Any] | None = None) -> SessionFeed:
+        f = self.feeds.get(sid)
+        if f is None:
+            rinfo, params = self._params_of(sid)
+            f = SessionFeed(sid, {**rinfo, **(info or {})}, params, self.window_s)
+            self.feeds[sid] = f
+            self._trim()
+            self.list_version += 1
+        return f
+
+    def _trim(self) -> None:
+        ended = sorted((f for f in self.feeds.values() if f.ended), key=lambda f: f.created)
+        for f in ended[:-KEEP_ENDED] if len(ended) > KEEP_ENDED else []:
+            del self.feeds[f.sid]
+
+    def poll(self) -> bool:
+        """Read the bus; returns whether any feed changed."""
+        if self.sub is None:
+            return False
+        changed = False
+        with self.lock:
+            for ev in self.sub.events():
+                sid = ev.get("session_id")
+                if sid is None:
+                    continue
+                sid = int(sid)
+                if ev.get("type") == "session" and ev.get("action") == "created":
+                    f = self.feeds.get(sid)
+                    if f is not None and f.ended:       # a new run reuses nothing of an old one
+                        del self.feeds[sid]
+                    f = self._feed(sid, ev)
+                    f.set_info(ev, self._params_of(sid)[1])
+                    self.list_version += 1
+                else:
+                    f = self._feed(sid)
+                    was = f.ended
+                    f.ingest_event(ev)
+                    if f.ended != was:
+                        self.list_version += 1
+                changed = True
+            for sid, msg in self.sub.latest_all().items():
+                f = self.feeds.get(int(sid))
+                if f is None:
+                    f = self._feed(int(sid), msg)
+                if f.ingest_state(msg):
+                    changed = True
+        return changed
+
+    def options(self) -> list[tuple[int, str]]:
+        with self.lock:
+            live = sorted((f for f in self.feeds.values()), key=lambda f: (f.ended, -f.sid))
+            return [(f.sid, f.label()) for f in live]
+
+    def newest_live(self) -> int | None:
+        with self.lock:
+            live = [f.sid for f in self.feeds.values() if not f.ended]
+            return max(live) if live else None
+
+    def get(self, sid: int) -> SessionFeed | None:
+        with self.lock:
+            return self.feeds.get(int(sid))
