@@ -154,12 +154,40 @@ def gravity_vector(p, q, G):
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
-    """M(q), V(q, qd) and G(q) at once, sharing the trigonometry (the hot path).
+def sincos_near(c0, s0, d):
+    """cos and sin of (a + d) from c0 = cos a, s0 = sin a.
 
-    Reads the body parameters at ``p[o:o + 16]``; equal to :func:`mass_matrix`,
-    :func:`coriolis_vector` and :func:`gravity_vector` (checked in the tests).
+    For |d| <= 0.02 rad the increments use their Taylor series to the d^9
+    term (truncation < 1e-23) and the angle-addition formulas, so the result
+    equals cos/sin to rounding; larger d falls back to ``math``. RK4's stage
+    states differ from the step's start by q̇·dt/2 ≈ 1e-4 rad, so the loop
+    needs the transcendental functions once per step instead of once per stage.
     """
+    if abs(d) <= 0.02:
+        d2 = d * d
+        cd = 1.0 - 0.5 * d2 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
+        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))))
+    else:
+        cd = math.cos(d)
+        sd = math.sin(d)
+    return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def trig(q1, q2, q3, tr):
+    """tr = [cos q1, sin q1, cos q2, sin q2, cos q3, sin q3]."""
+    tr[0] = math.cos(q1)
+    tr[1] = math.sin(q1)
+    tr[2] = math.cos(q2)
+    tr[3] = math.sin(q2)
+    tr[4] = math.cos(q3)
+    tr[5] = math.sin(q3)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def body_terms_trig(p, o, tr, w1, w2, w3, M, V, G):
+    """M(q), V(q, qd) and G(q) at once from the joint angles' cosines and sines ``tr``
+    (see :func:`trig`); body parameters at ``p[o:o + 16]``. The hot path."""
     m1, m2, m3 = p[o], p[o + 1], p[o + 2]
     L1, L2 = p[o + 3], p[o + 4]
     a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
@@ -170,9 +198,7 @@ def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
     D = (m2 * a2 + m3 * L2) * L1
     E = m3 * a3 * L1
     F = m3 * a3 * L2
-    c1, s1 = math.cos(q1), math.sin(q1)
-    c2, s2 = math.cos(q2), math.sin(q2)
-    c3, s3 = math.cos(q3), math.sin(q3)
+    c1, s1, c2, s2, c3, s3 = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5]
     c23 = c2 * c3 - s2 * s3
     s23 = s2 * c3 + c2 * s3
     c12 = c1 * c2 - s1 * s2
@@ -200,16 +226,28 @@ def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
     G[2] = g3
 
 
+@njit(cache=True, error_model='numpy')
+def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
+    """M, V and G at (q, qd) (:func:`body_terms_trig` after :func:`trig`); equal to
+    :func:`mass_matrix`, :func:`coriolis_vector` and :func:`gravity_vector` (tested)."""
+    tr = np.empty(6)
+    trig(q1, q2, q3, tr)
+    body_terms_trig(p, o, tr, w1, w2, w3, M, V, G)
+
+
 @njit(cache=True, inline='always', error_model='numpy')
-def gravity_at(p, o, q1, q2, q3, G):
-    """G(q) of Eq. (1) from scalars, body parameters at ``p[o:o + 16]``."""
+def gravity_trig(p, o, tr, G):
+    """G(q) of Eq. (1) from ``tr`` (see :func:`trig`), body parameters at ``p[o:o + 16]``."""
     m1, m2, m3 = p[o], p[o + 1], p[o + 2]
     L1, L2 = p[o + 3], p[o + 4]
     a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
     g = p[o + 12]
-    g3 = g * m3 * a3 * math.cos(q1 + q2 + q3)
-    g2 = g * (m2 * a2 + m3 * L2) * math.cos(q1 + q2) + g3
-    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * math.cos(q1) + g2
+    c1, s1, c2, s2, c3, s3 = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5]
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    g3 = g * m3 * a3 * (c12 * c3 - s12 * s3)
+    g2 = g * (m2 * a2 + m3 * L2) * c12 + g3
+    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * c1 + g2
     G[1] = g2
     G[2] = g3
 
@@ -254,7 +292,7 @@ def scratch(n_theta):
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def control_law(idpd, fuzzy, c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+def control_law(idpd, fuzzy, c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
     """Torque of the controller at the measured state ``qm = [q, qd]``.
 
     The law is chosen by type: ``idpd`` / ``fuzzy`` are ``None`` or an array
@@ -266,24 +304,24 @@ def control_law(idpd, fuzzy, c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv,
         s = de + Lambda e;  tau = [ff] + F^(x | theta) + K_D s + W tanh(s / phi)
         dtheta_i = Gamma_i (s_i xi(x_i) - sigma_i theta_i), with projection.
     with e = q_d - q, de = qd_d - qd and the reference ``ref[h] = [q_d, qd_d, qdd_d]``.
-    theta is read from ``th[toff:]`` and its rate written to ``dth[doff:]`` (the
-    adaptive law only). ``M``, ``Cm``, ``wv``, ``wf`` are scratch space.
+    ``tr`` holds the cosines and sines of q (:func:`trig`). theta is read from
+    ``th[toff:]`` and its rate written to ``dth[doff:]`` (the adaptive law only). ``M``, ``Cm``, ``wv``, ``wf`` are scratch space.
     """
     for i in range(3):
         wv[0, i] = ref[h, i] - qm[i]           # e
         wv[1, i] = ref[h, 3 + i] - qm[3 + i]   # de
     if fuzzy is not None:
-        _fuzzy_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+        _fuzzy_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
     elif idpd is not None:
-        _idpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+        _idpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
     else:
-        _cgpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+        _cgpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
 
 
 @njit(cache=True, error_model='numpy')
-def _cgpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+def _cgpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
     """Eq. (11) (see :func:`control_law`); wv[0] holds e."""
-    gravity_at(c, C_BODY, qm[0], qm[1], qm[2], wv[2])
+    gravity_trig(c, C_BODY, tr, wv[2])
     for i in range(3):
         acc = wv[2, i]
         for j in range(3):
@@ -292,9 +330,9 @@ def _cgpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
 
 
 @njit(cache=True, error_model='numpy')
-def _idpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+def _idpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
     """Eqs. (12), (14) (see :func:`control_law`); wv[0], wv[1] hold e, de."""
-    body_terms(c, C_BODY, qm[0], qm[1], qm[2], qm[3], qm[4], qm[5], M, wv[3], wv[2])
+    body_terms_trig(c, C_BODY, tr, qm[3], qm[4], qm[5], M, wv[3], wv[2])
     for i in range(3):
         acc = ref[h, 6 + i]
         for j in range(3):
@@ -308,7 +346,7 @@ def _idpd_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
 
 
 @njit(cache=True, error_model='numpy')
-def _fuzzy_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
+def _fuzzy_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
     """Adaptive fuzzy law (see :func:`control_law` and :mod:`core.control.fuzzy`)."""
     f = C_FUZZY
     nq = int(c[f + F_NQ])
@@ -321,7 +359,7 @@ def _fuzzy_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
         wv[5, i] = wv[1, i] + c[f + F_LAMBDA + i] * wv[0, i]   # s
     if c[f + F_FF] > 0.5:
         # Nominal-model feed-forward: M^(qdd_d + L de) + C^(q, qd)(qd_d + L e) + G^
-        body_terms(c, C_BODY, qm[0], qm[1], qm[2], qm[3], qm[4], qm[5], M, wv[3], wv[2])
+        body_terms_trig(c, C_BODY, tr, qm[3], qm[4], qm[5], M, wv[3], wv[2])
         coriolis_matrix(c[C_BODY:C_BODY + 16], qm[0:3], qm[3:6], Cm)
         for i in range(3):
             wv[6, i] = ref[h, 6 + i] + c[f + F_LAMBDA + i] * wv[1, i]
@@ -367,7 +405,7 @@ def _fuzzy_law(c, qm, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
 
 
 @njit(cache=True, error_model='numpy')
-def plant_derivative(pp, motor, friction, spastic, x, tau_cmd, dist, hd, dx, aux, M, wv):
+def plant_derivative(pp, motor, friction, spastic, x, tr, tau_cmd, dist, hd, dx, aux, M, wv):
     """Time derivative of the plant state (rigid body + optional motors).
 
     Rigid body, Eq. (1): M(q) qdd + V(q, qd) + G(q) = tau_joint - tau_friction - tau_spastic + tau_ext
@@ -375,6 +413,7 @@ def plant_derivative(pp, motor, friction, spastic, x, tau_cmd, dist, hd, dx, aux
     i_ref = clip(tau_cmd / (Kg Km), +-i_max), u = clip(Rm i_ref + Ke Kg qd + kc (i_ref - i), +-v_max),
     Lm di/dt = u - Rm i - Ke Kg qd, tau_joint = Kg Km i. ``aux`` receives [tau_joint(3), voltage(3)].
 
+    ``tr`` holds the cosines and sines of q (:func:`trig`).
     ``motor``, ``friction`` and ``spastic`` are ``None`` when that part is not
     modelled (numba then compiles the branch away: a disabled part costs
     nothing) and any array (the flag) when it is; its parameters are read from ``pp``.
@@ -415,7 +454,7 @@ def plant_derivative(pp, motor, friction, spastic, x, tau_cmd, dist, hd, dx, aux
             excess = abs(v) - pp[P_SPASTIC + 3 + i]
             if excess > 0.0:
                 wv[8, i] -= k * excess * (1.0 if v > 0.0 else -1.0)
-    body_terms(pp, P_BODY, x[0], x[1], x[2], x[3], x[4], x[5], M, wv[3], wv[2])
+    body_terms_trig(pp, P_BODY, tr, x[3], x[4], x[5], M, wv[3], wv[2])
     for i in range(3):
         wv[10, i] = wv[8, i] - wv[3, i] - wv[2, i]
     solve3(M, wv[10], wv[11])
@@ -425,20 +464,38 @@ def plant_derivative(pp, motor, friction, spastic, x, tau_cmd, dist, hd, dx, aux
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, ref, dist, h, continuous, tau_hold, dx, tau_out, aux,
-                qm, M, Cm, wv, wf):
-    """Closed-loop derivative: in continuous mode the controller is evaluated here on the true state."""
+def _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, xb, tb, ts, ref, dist, h, continuous, tau_hold,
+                dx, tau_out, aux, qm, M, Cm, wv, wf):
+    """Closed-loop derivative at the stage state ``x``; ``xb``/``tb`` are the step's
+    start state and its trigonometry, from which ``ts`` (this stage's) is derived.
+    In continuous mode the controller is evaluated here on the true state."""
     n = x.shape[0]
+    for i in range(3):
+        ts[2 * i], ts[2 * i + 1] = sincos_near(tb[2 * i], tb[2 * i + 1], x[i] - xb[i])
     if continuous:
         for i in range(6):
             qm[i] = x[i]
-        control_law(idpd, fuzzy, c, qm, ref, h, x, 9, tau_out, dx, 9, M, Cm, wv, wf)
+        control_law(idpd, fuzzy, c, qm, ts, ref, h, x, 9, tau_out, dx, 9, M, Cm, wv, wf)
     else:
         for i in range(3):
             tau_out[i] = tau_hold[i]
         for r in range(9, n):
             dx[r] = 0.0
-    plant_derivative(pp, motor, friction, spastic, x, tau_out, dist, h, dx, aux, M, wv)
+    plant_derivative(pp, motor, friction, spastic, x, ts, tau_out, dist, h, dx, aux, M, wv)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _project_theta(c, x):
+    """Projection of the fuzzy consequents onto the box |theta_ij| <= theta_max,i
+    after each update (the rate-level projection alone lets one step overshoot)."""
+    f = C_FUZZY
+    nr = int(c[f + F_NQ]) * int(c[f + F_NV])
+    for r in range(9, x.shape[0]):
+        lim = c[f + F_THMAX + (r - 9) // nr]
+        if x[r] > lim:
+            x[r] = lim
+        elif x[r] < -lim:
+            x[r] = -lim
 
 
 #: Trip codes written into ``status[0]`` by :func:`integrate`.
@@ -513,6 +570,9 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
     dtheta = np.zeros(max(n - 9, 1))
     qm = np.zeros(6)
     M, Cm, wv, wf = scratch(n - 9)
+    tb = np.zeros(6)
+    ts = np.zeros(6)
+    tm = np.zeros(6)
     continuous = ctrl_every == 0
     Ts = dt * ctrl_every
     vtau = pp[P_VEL_TAU]
@@ -544,12 +604,17 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
                     mem[3 + i] = qm[i]
             for i in range(3):
                 qm[3 + i] = mem[6 + i]
-            control_law(idpd, fuzzy, c, qm, ref, h, x, 9, tau_hold, dtheta, 0, M, Cm, wv, wf)
+            trig(qm[0], qm[1], qm[2], tm)
+            control_law(idpd, fuzzy, c, qm, tm, ref, h, x, 9, tau_hold, dtheta, 0, M, Cm, wv, wf)
             for i in range(3):
                 mem[i] = tau_hold[i]
             for r in range(9, n):
                 x[r] += Ts * dtheta[r - 9]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, ref, dist, h, continuous, tau_hold, k1, tau, aux, qm, M, Cm, wv, wf)
+            if fuzzy is not None:
+                _project_theta(c, x)
+        trig(x[0], x[1], x[2], tb)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, x, tb, ts, ref, dist, h, continuous, tau_hold, k1, tau,
+                    aux, qm, M, Cm, wv, wf)
         tripped = False
         if is_ctrl:
             # qm holds the measured state (continuous mode: the true state).
@@ -566,15 +631,20 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
             break
         for r in range(n):
             xt[r] = x[r] + 0.5 * dt * k1[r]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, ref, dist, h + 1, continuous, tau_hold, k2, tau, aux, qm, M, Cm, wv, wf)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, x, tb, ts, ref, dist, h + 1, continuous, tau_hold, k2,
+                    tau, aux, qm, M, Cm, wv, wf)
         for r in range(n):
             xt[r] = x[r] + 0.5 * dt * k2[r]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, ref, dist, h + 1, continuous, tau_hold, k3, tau, aux, qm, M, Cm, wv, wf)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, x, tb, ts, ref, dist, h + 1, continuous, tau_hold, k3,
+                    tau, aux, qm, M, Cm, wv, wf)
         for r in range(n):
             xt[r] = x[r] + dt * k3[r]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, ref, dist, h + 2, continuous, tau_hold, k4, tau, aux, qm, M, Cm, wv, wf)
+        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, x, tb, ts, ref, dist, h + 2, continuous, tau_hold, k4,
+                    tau, aux, qm, M, Cm, wv, wf)
         for r in range(n):
             x[r] += dt / 6.0 * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
+        if fuzzy is not None and continuous:
+            _project_theta(c, x)
     return rec
 
 
