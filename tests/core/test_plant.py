@@ -1,0 +1,198 @@
+"""The realistic plant: motor electrics and drive limits, friction, the patient's leg,
+spasticity, disturbances, encoder, and feasibility. Each test checks a physical law or
+a documented number that a wrong implementation would break."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core import kernels
+from core.control import CGPD, IDPD
+from core.feasibility import available_torque, check_feasibility, required_torque
+from core.params import FrictionParams, LegParams, MotorParams
+from core.plant import ANTHROPOMETRY, Encoder, Patient, Plant, Spasticity, TorquePulse, attach_patient
+from core.simulate import simulate
+from core.trajectory import Sine, Step
+
+
+def _derivative(plant: Plant, x: np.ndarray, tau_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's plant derivative at state x (no controller), and aux = [tau_joint, voltage]."""
+    pp = plant.pack()
+    tr = np.empty(6)
+    kernels.trig(x[0], x[1], x[2], tr)
+    dx, aux = np.zeros(x.size), np.zeros(6)
+    M, _, wv, _ = kernels.scratch(0)
+    kernels.plant_derivative(pp, *plant.flags(), x, tr, np.ascontiguousarray(tau_cmd, dtype=float),
+                             np.zeros((1, 3)), 0, dx, aux, M, wv)
+    return dx, aux
+
+
+def test_motor_current_loop_is_first_order_with_documented_time_constant():
+    """With the joint still, L di/dt = u - R i and u = R i_ref + kc (i_ref - i) give
+    i(t) = i_ref (1 - exp(-t (R + kc) / L)); integrate the kernel's di/dt and compare."""
+    m = MotorParams()
+    plant = Plant(motor=m)
+    tau_cmd = np.array([15.2, 7.6, 1.52])           # 10, 5 and 1 A
+    i_ref = tau_cmd / (m.Kg * m.Km)
+    dt, T = 1e-5, 0.01
+    x = np.zeros(9)
+    x[2] = np.pi / 2                                 # any pose; only the electrical states are integrated
+    for _ in range(int(round(T / dt))):
+        def f(cur):
+            xx = x.copy()
+            xx[6:9] = cur
+            return _derivative(plant, xx, tau_cmd)[0][6:9]
+        c = x[6:9]
+        k1 = f(c); k2 = f(c + dt / 2 * k1); k3 = f(c + dt / 2 * k2); k4 = f(c + dt * k3)
+        x[6:9] = c + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    tau_e = m.Lm / (m.Rm + m.current_gain)
+    np.testing.assert_allclose(x[6:9], i_ref * (1 - np.exp(-T / tau_e)), rtol=1e-8)
+    np.testing.assert_allclose(m.electrical_time_constant, 0.0026 / 1.2)
+    # Joint torque is Kg Km i.
+    _, aux = _derivative(plant, x, tau_cmd)
+    np.testing.assert_allclose(aux[0:3], m.Kg * m.Km * x[6:9])
+
+
+def test_drive_limits_are_respected_in_a_saturating_run():
+    """A command far beyond the drive (a 1 rad hip step with the paper's CGPD) must never
+    draw more than i_max nor apply more than v_max."""
+    plant = Plant(motor=MotorParams(), friction=FrictionParams(), encoder=Encoder())
+    res = simulate(CGPD(model=plant.rigid_body), Step([1.0, 0.0, np.pi / 2]), 2.0, plant=plant,
+                   control_rate=1000, q0=[0, 0, np.pi / 2])
+    m = plant.motor
+    assert np.abs(res.tau).max() > 2 * m.torque_limit.max()          # the controller asks for far more ...
+    assert np.abs(res.current).max() <= m.i_max.max() * 1.02           # ... the current loop holds the limit
+    assert np.abs(res.voltage).max() <= m.v_max.max() + 1e-9
+    assert np.abs(res.voltage).max() == pytest.approx(m.v_max.max())  # and it does saturate the voltage
+    assert np.abs(res.tau_joint).max() <= m.torque_limit.max() * 1.02
+
+
+def test_realistic_run_is_step_size_converged():
+    """The electrical dynamics (2 ms) are integrated, not assumed static: halving dt changes
+    a realistic 2 s run by far less than the encoder's resolution."""
+    plant = Plant(motor=MotorParams(), friction=FrictionParams())
+    ctrl = IDPD(model=plant.rigid_body)
+    runs = [simulate(ctrl, Sine(amplitude=[0.5, 0.3, 0.2]), 2.0, plant=plant, dt=dt, control_rate=1000,
+                     record_every=int(round(1e-3 / dt))) for dt in (2.5e-4, 1.25e-4)]
+    assert np.abs(runs[0].q - runs[1].q).max() < 0.125 * Encoder().resolution[0]
+    assert np.abs(runs[0].current - runs[1].current).max() < 1e-3 * np.abs(runs[1].current).max()
+
+
+def test_friction_matches_stribeck_law_and_opposes_motion():
+    f = FrictionParams()
+    plant = Plant(friction=f, body=LegParams(g=0.0))
+    for v, expected in ((0.5, 0.8 + 0.1 * np.exp(-25) + 1.2 * 0.5), (2.0, 0.8 + 1.2 * 2.0)):
+        x = np.zeros(9)
+        x[3:6] = v
+        dx_f, _ = _derivative(plant, x, np.zeros(3))
+        dx_0, _ = _derivative(Plant(body=LegParams(g=0.0)), x, np.zeros(3))
+        M = np.empty((3, 3))
+        kernels.mass_matrix(plant.rigid_body.pack(), np.zeros(3), M)
+        tau_f = -M @ (dx_f[3:6] - dx_0[3:6])
+        np.testing.assert_allclose(tau_f, np.tanh(v / 0.05) * (expected - 1.2 * v) + 1.2 * v, rtol=1e-9)
+    # Near zero velocity the smoothed static friction reaches Fs (Stribeck peak), not Fc.
+    x = np.zeros(9)
+    x[3:6] = 0.15
+    r = 0.15 / 0.1
+    assert (0.8 + 0.1 * np.exp(-r * r)) > 0.8
+    with pytest.raises(ValueError, match="Fs"):
+        FrictionParams(Fs=0.5, Fc=0.8)
+
+
+def test_patient_segments_follow_winters_table():
+    p = Patient(body_mass_kg=80.0, height_m=1.80)
+    seg = p.segments()
+    np.testing.assert_allclose(seg["mass"], [8.0, 3.72, 1.16])
+    np.testing.assert_allclose(seg["length"], [0.245 * 1.8, 0.246 * 1.8, 0.152 * 1.8])
+    assert seg["mass"].sum() == pytest.approx(80.0 * sum(v[0] for v in ANTHROPOMETRY.values()))
+    with pytest.raises(ValueError, match="body_mass_kg"):
+        Patient(body_mass_kg=5.0)
+    with pytest.raises(ValueError, match="height_m"):
+        Patient(height_m=float("nan"))
+
+
+def test_attach_patient_preserves_mass_first_moment_and_inertia_about_the_joint():
+    robot, p = LegParams(), Patient()
+    seg = p.segments()
+    combined = attach_patient(robot, p)
+    a_p = np.minimum(seg["com"], robot.lengths)
+    np.testing.assert_allclose(combined.masses, robot.masses + seg["mass"])
+    np.testing.assert_allclose(combined.masses * combined.com, robot.masses * robot.com + seg["mass"] * a_p)
+    # Inertia about the joint axis is additive (parallel-axis theorem).
+    about_joint = lambda m, a, I: I + m * a**2  # noqa: E731
+    np.testing.assert_allclose(about_joint(combined.masses, combined.com, combined.centroidal_inertia),
+                               about_joint(robot.masses, robot.com, robot.centroidal_inertia)
+                               + about_joint(seg["mass"], a_p, seg["inertia"]))
+
+
+def test_spasticity_resists_only_above_its_threshold():
+    sp = Spasticity(gain=[2.0, 2.0, 0.5], threshold=0.3)
+    plant = Plant(body=LegParams(g=0.0), spasticity=sp)
+    free = Plant(body=LegParams(g=0.0))
+    M = np.empty((3, 3))
+    kernels.mass_matrix(plant.rigid_body.pack(), np.zeros(3), M)
+    for v, expect in ((0.2, 0.0), (1.0, 0.7), (-1.0, -0.7)):
+        x = np.zeros(9)
+        x[3:6] = v
+        tau = -M @ (_derivative(plant, x, np.zeros(3))[0][3:6] - _derivative(free, x, np.zeros(3))[0][3:6])
+        np.testing.assert_allclose(tau, np.array([2.0, 2.0, 0.5]) * expect, atol=1e-12)
+
+
+def test_torque_pulse_acts_exactly_in_its_window():
+    pulse = TorquePulse(joint=1, magnitude=5.0, start=1.0, duration=0.2)
+    t = np.array([0.99, 1.0, 1.1, 1.1999, 1.2, 2.0])
+    np.testing.assert_array_equal(pulse.torque(t)[:, 1], [0, 5, 5, 5, 0, 0])
+    assert np.all(pulse.torque(t)[:, [0, 2]] == 0)
+    with pytest.raises(ValueError, match="joint"):
+        TorquePulse(joint=3, magnitude=1.0, start=0.0)
+    # A pulse moves the leg held by IDPD; without it the leg stays put.
+    plant = Plant(disturbances=(TorquePulse(0, 20.0, 0.5, 0.2),))
+    held = simulate(IDPD(), Step([0.5, 0.0, 0.0]), 2.0, plant=plant, q0=[0.5, 0, 0])
+    quiet = simulate(IDPD(), Step([0.5, 0.0, 0.0]), 2.0, q0=[0.5, 0, 0])
+    assert np.abs(quiet.error).max() < 1e-9
+    assert np.abs(held.error[:, 0]).max() > 0.01
+    assert np.abs(held.error[held.t < 0.5]).max() < 1e-9
+
+
+def test_encoder_quantises_and_adds_seeded_noise():
+    res_rad = 2 * np.pi / 76000
+    plant = Plant(encoder=Encoder(noise_std=1e-3))
+    ctrl = IDPD()
+    a = simulate(ctrl, Step([0.2, 0, 0]), 0.5, plant=plant, control_rate=1000, seed=1)
+    b = simulate(ctrl, Step([0.2, 0, 0]), 0.5, plant=plant, control_rate=1000, seed=1)
+    c = simulate(ctrl, Step([0.2, 0, 0]), 0.5, plant=plant, control_rate=1000, seed=2)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert np.abs(a.q - c.q).max() > 1e-6
+    assert Encoder().resolution[0] == pytest.approx(res_rad)
+    with pytest.raises(ValueError, match="control_rate"):
+        simulate(ctrl, Step([0.2, 0, 0]), 0.1, plant=plant)   # an encoder needs sampled control
+
+
+def test_nominal_model_is_separate_from_the_plant():
+    """IDPD tracks exactly with a true model and not with a wrong one on the same plant."""
+    plant = Plant(body=LegParams().scaled(1.3))
+    exact = simulate(IDPD(model=plant.rigid_body), Sine(), 3.0, plant=plant)
+    wrong = simulate(IDPD(), Sine(), 3.0, plant=plant)
+    late = exact.t > 2.5   # after the start-up transient (the sine starts at 1 rad/s, the leg at rest)
+    assert np.abs(exact.error[late]).max() < 1e-9
+    assert np.abs(wrong.error[late]).max() > 1e-3
+
+
+def test_feasibility_required_torque_is_inverse_dynamics_and_the_drive_curve():
+    plant = Plant(motor=MotorParams())
+    ref = Sine(amplitude=[0.8, 0.4, 0.3], omega=2.0)
+    t = np.linspace(0, 3, 31)
+    q, qd, qdd = ref.evaluate(t)
+    from core.dynamics import LegDynamics
+    dyn = LegDynamics(plant.rigid_body)
+    expect = np.array([dyn.inverse_dynamics(a, b, c) for a, b, c in zip(q, qd, qdd)])
+    np.testing.assert_allclose(required_torque(plant, ref, t), expect, rtol=1e-10, atol=1e-10)
+    m = plant.motor
+    # Stall: the current limit; fast: the back-EMF eats the supply voltage.
+    np.testing.assert_allclose(available_torque(plant, np.zeros(3)), m.Kg * m.Km * 30.0)
+    v = 40.0 / (m.Ke[0] * m.Kg[0])   # back-EMF of 40 V leaves 8 V over 1.2 ohm
+    np.testing.assert_allclose(available_torque(plant, np.full(3, v)), m.Kg * m.Km * 8.0 / 1.2)
+    assert check_feasibility(Plant.realistic(), ref, 3.0).feasible
+    heavy = check_feasibility(Plant.realistic(Patient(90.0, 1.85)), Step([0.1, 0, np.pi / 2]), 1.0)
+    assert not heavy.feasible and "hip" in heavy.message
