@@ -1,0 +1,249 @@
+// Live session: the embedded viser view, live numbers from the telemetry
+// WebSocket, pause / resume / stop, and the emergency stop (button, Esc, Space).
+//
+// The emergency stop goes over plain HTTP (POST .../emergency-stop), never over
+// the telemetry socket, so it still works while the live stream is down. If the
+// request itself fails, the page says so loudly and the button stays armed.
+import { frame, get, post, config, embedViewer, $, esc, fmt, fmtTime, fmtDate, params, badge, ApiError,
+  CONTROLLER_LABEL, EXERCISE_LABEL } from "./api.js";
+import { RollingPlot, COLORS } from "./plots.js";
+
+await frame("live");
+const cfg = await config();
+const sid = Number(params().get("session"));
+const LIVE = new Set(["running", "paused"]);
+const FINAL = new Set(["completed", "stopped", "aborted", "interrupted"]);
+
+// ---------------------------------------------------------------- no session chosen: a picker
+if (!sid) {
+  $("#picker").hidden = false;
+  $("#estop").disabled = true;
+  const page = await get("/sessions", { limit: 30 });
+  const pats = Object.fromEntries((await get("/patients", { limit: 500 })).items.map((p) => [p.id, p.code]));
+  $("#picker-table tbody").innerHTML = page.items.map((s) => `<tr><td><a href="?session=${s.id}">Session ${s.id}</a></td>
+      <td>${esc(pats[s.patient_id] || s.patient_id)}</td><td>${badge(s.state)}</td><td>${fmtDate(s.created_at)}</td></tr>`).join("")
+    || `<tr><td colspan="4" class="muted">No sessions yet.</td></tr>`;
+  throw new Error("no session chosen"); // stop this module here (nothing else to set up)
+}
+
+$("#session-view").hidden = false;
+$("#btn-log").href = `/static/log.html?session=${sid}`;
+let session = await get(`/sessions/${sid}`);
+const rx = await get(`/prescriptions/${session.prescription_id}`);
+const pat = await get(`/patients/${session.patient_id}`);
+$("#title").textContent = `Session ${sid} · ${pat.code} (${pat.leg_side} leg)`;
+document.title = `Session ${sid} · Live · Rehab robot dashboard`;
+$("#plan").textContent = `${EXERCISE_LABEL[rx.exercise_type] || rx.exercise_type}, ${CONTROLLER_LABEL[rx.controller] || rx.controller}, `
+  + `${rx.derived.cycles} cycles of ${fmt(rx.derived.period_s, 1)} s, planned ${fmt(rx.derived.duration_s, 0)} s, plant “${rx.spec.plant}”.`;
+embedViewer($("#viewer"), cfg, "live", `3D view of session ${sid}`, `?session=${sid}`);
+
+const rolling = new RollingPlot($("#rolling"), {
+  yLabel: "clinical angle [deg]", height: 210, window: 10,
+  series: [
+    { label: "hip", color: COLORS.hip }, { label: "hip ref", color: COLORS.hip, dash: [6, 4], width: 1 },
+    { label: "knee", color: COLORS.knee }, { label: "knee ref", color: COLORS.knee, dash: [6, 4], width: 1 },
+    { label: "ankle", color: COLORS.ankle }, { label: "ankle ref", color: COLORS.ankle, dash: [6, 4], width: 1 },
+  ],
+});
+
+// ---------------------------------------------------------------- state display
+let lastState = null;      // last telemetry "state" message
+let lastStateAt = 0;       // performance.now() of it
+let socketOpen = false;
+
+function showSession(s) {
+  session = s;
+  const state = s.state;
+  $("#state-badge").innerHTML = badge(state);
+  $("#kpi-state").textContent = state;
+  $("#btn-start").hidden = state !== "scheduled";
+  $("#btn-pause").hidden = state !== "running";
+  $("#btn-resume").hidden = state !== "paused";
+  $("#btn-stop").hidden = !LIVE.has(state);
+  $("#btn-reset").hidden = !s.estop_latched;
+  const eb = $("#estop-banner");
+  if (s.estop_latched) {
+    eb.hidden = false;
+    eb.textContent = `EMERGENCY STOP LATCHED — the drive is cut. ${s.end_reason || ""} Check the patient, then reset the stop before any new session of this patient.`;
+    $("#estop").classList.add("latched");
+    $("#estop").textContent = "EMERGENCY STOP (latched)";
+  } else {
+    eb.hidden = true;
+    $("#estop").classList.remove("latched");
+    $("#estop").textContent = "EMERGENCY STOP";
+  }
+  if (FINAL.has(state) && !s.estop_latched && state !== "completed") {
+    $("#trip-banner").hidden = false;
+    $("#trip-banner").textContent = `Session ${state}: ${s.end_reason || "ended"}`;
+  } else if (state === "completed") {
+    $("#trip-banner").hidden = true;
+  }
+  if (s.live) showProgress(s.live.exercise_t, s.live.repetitions, s.live.cycles);
+  else if (FINAL.has(state) && !lastState) showProgress(s.sim_t, null, rx.derived.cycles);
+}
+
+function showProgress(t, reps, cycles) {
+  $("#kpi-elapsed").textContent = fmtTime(t);
+  $("#kpi-reps").textContent = reps === null || reps === undefined ? `– / ${cycles}` : `${reps} / ${cycles}`;
+}
+
+function showState(m) {
+  lastState = m;
+  lastStateAt = performance.now();
+  const c = m.clinical_deg || [], r = m.clinical_ref_deg || [], tau = m.tau || [];
+  for (let j = 0; j < 3; j++) {
+    const row = $(`#live-table tr[data-j="${j}"]`);
+    row.querySelector(".ang").textContent = fmt(c[j], 1);
+    row.querySelector(".ref").textContent = fmt(r[j], 1);
+    row.querySelector(".err").textContent = c[j] == null || r[j] == null ? "–" : fmt(r[j] - c[j], 2);
+    row.querySelector(".tau").textContent = fmt(tau[j], 1);
+  }
+  showProgress(m.exercise_t, m.repetitions, m.cycles);
+  if (m.state && m.state !== "done") $("#kpi-state").textContent = m.state === "halted" ? "halted" : m.state;
+  if (Number.isFinite(m.t)) rolling.push(m.t, [c[0], r[0], c[1], r[1], c[2], r[2]]);
+}
+
+// data age and the staleness warning
+setInterval(() => {
+  const age = lastStateAt ? (performance.now() - lastStateAt) / 1000 : null;
+  $("#kpi-age").textContent = age === null ? "–" : age < 10 ? age.toFixed(1) : ">10";
+  const stale = LIVE.has(session.state) && (!socketOpen || age === null || age > 1.5);
+  $("#now-panel").classList.toggle("stale", stale);
+  if (socketOpen && LIVE.has(session.state) && age !== null && age > 1.5) {
+    setConn("warn", `No live data for ${age.toFixed(0)} s — the numbers shown are stale. The emergency stop still works.`);
+  } else if (socketOpen && LIVE.has(session.state)) {
+    setConn("ok", "Live: telemetry connected.");
+  }
+}, 250);
+
+function setConn(kind, text) {
+  const b = $("#conn-banner");
+  b.className = `banner ${kind}`;
+  b.textContent = text;
+}
+
+// ---------------------------------------------------------------- events (REST is the record; WS triggers a refresh)
+let evTimer = null;
+async function loadEvents() {
+  try {
+    const page = await get(`/sessions/${sid}/events`, { limit: 1000 });
+    $("#events").innerHTML = page.items.slice().reverse().map((e) => `<li class="${esc(e.kind)}">
+      <span class="t">${e.t == null ? "" : `t = ${fmt(e.t, 2)} s`}</span>${e.kind === "safety" ? "<strong>SAFETY</strong> " : ""}${esc(e.message)}
+      ${e.cause ? `<span class="small muted">(${esc(e.cause)})</span>` : ""}</li>`).join("") || `<li class="muted">No events yet.</li>`;
+  } catch { /* shown by the connection banner */ }
+}
+function refreshSoon() { clearTimeout(evTimer); evTimer = setTimeout(async () => { await loadEvents(); await refreshSession(); }, 250); }
+async function refreshSession() {
+  try { showSession(await get(`/sessions/${sid}`)); } catch { /* keep the last known */ }
+}
+
+// ---------------------------------------------------------------- telemetry socket with reconnection
+let ws = null;
+let retry = 0;
+function connect() {
+  const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/v1/sessions/${sid}/telemetry?rate_hz=20`;
+  ws = new WebSocket(url);
+  ws.onopen = () => { socketOpen = true; retry = 0; setConn("ok", "Live: telemetry connected."); loadEvents(); };
+  ws.onmessage = (ev) => {
+    let m;
+    try { m = JSON.parse(ev.data); } catch { return; }
+    if (m.type === "state") showState(m);
+    else if (m.type === "hello") showSession({ ...session, ...m.session });
+    else if (m.type === "event") {
+      if (m.kind === "safety") {
+        $("#trip-banner").hidden = false;
+        $("#trip-banner").textContent = `SAFETY: ${m.message}${m.cause ? ` (${m.cause})` : ""}`;
+      }
+      refreshSoon();
+    } else if (m.type === "status") refreshSoon();
+  };
+  ws.onclose = (ev) => {
+    socketOpen = false;
+    if (ev.code === 1000 || FINAL.has(session.state)) {
+      refreshSession().then(() => {
+        setConn(FINAL.has(session.state) ? "info" : "warn", FINAL.has(session.state)
+          ? `Session ${session.state}. The live stream has closed; see the session log for the full record.`
+          : "The live stream closed.");
+      });
+      loadEvents();
+      if (!FINAL.has(session.state) && session.state !== "scheduled") scheduleReconnect();
+      return;
+    }
+    if (ev.code === 1008) { setConn("bad", "The live stream refused this login; log in again."); return; }
+    scheduleReconnect();
+  };
+}
+function scheduleReconnect() {
+  retry++;
+  const wait = Math.min(5, 0.5 * 2 ** (retry - 1));
+  setConn("bad", `CONNECTION LOST to the robot service — live numbers are stale and may be wrong. Reconnecting in ${wait.toFixed(1)} s (attempt ${retry})… `
+    + "The emergency stop button still sends its command; if the service is unreachable, use the robot's hardware stop.");
+  setTimeout(async () => {
+    await refreshSession();
+    if (!FINAL.has(session.state)) connect();
+    else setConn("info", `Session ${session.state}.`);
+  }, wait * 1000);
+}
+
+// ---------------------------------------------------------------- commands
+async function act(path, label) {
+  const box = $("#action-error");
+  box.hidden = true;
+  try {
+    showSession(await post(`/sessions/${sid}/${path}`, {}));
+    refreshSoon();
+    return true;
+  } catch (e) {
+    box.hidden = false;
+    box.textContent = `${label} failed: ${e instanceof ApiError ? e.text() : e}`;
+    return false;
+  }
+}
+$("#btn-start").addEventListener("click", async () => { if (await act("start", "Start")) { if (!socketOpen) connect(); } });
+$("#btn-pause").addEventListener("click", () => act("pause", "Pause"));
+$("#btn-resume").addEventListener("click", () => act("resume", "Resume"));
+$("#btn-stop").addEventListener("click", () => act("stop", "Stop"));
+$("#btn-reset").addEventListener("click", () => act("reset", "Reset of the emergency stop"));
+
+let estopBusy = false;
+async function emergencyStop(source) {
+  if (estopBusy) return;
+  estopBusy = true;
+  const btn = $("#estop");
+  btn.textContent = "STOPPING…";
+  const box = $("#action-error");
+  try {
+    const s = await post(`/sessions/${sid}/emergency-stop`, { reason: `dashboard ${source}` });
+    box.hidden = true;
+    showSession(s);
+    refreshSoon();
+  } catch (e) {
+    box.hidden = false;
+    if (e instanceof ApiError && e.status === 409) {
+      box.className = "banner warn";
+      box.textContent = `Emergency stop: ${e.text()} (nothing is moving in this session).`;
+    } else {
+      box.className = "banner bad";
+      box.textContent = `EMERGENCY STOP COULD NOT BE SENT: ${e instanceof ApiError ? e.text() : e}. Use the robot's hardware stop now. Press again to retry.`;
+    }
+    showSession(session);
+  } finally {
+    estopBusy = false;
+  }
+}
+$("#estop").addEventListener("click", () => emergencyStop("button"));
+document.addEventListener("keydown", (ev) => {
+  if (ev.key !== "Escape" && ev.key !== " " && ev.code !== "Space") return;
+  const t = ev.target;
+  if (ev.key !== "Escape" && t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.isContentEditable)) return;
+  ev.preventDefault();
+  emergencyStop(ev.key === "Escape" ? "key Escape" : "key Space");
+}, true);
+
+// ---------------------------------------------------------------- go
+showSession(session);
+await loadEvents();
+if (session.state === "scheduled") setConn("info", "Scheduled: press “Start session” to begin. Telemetry connects when it runs.");
+if (session.state !== "scheduled" && !FINAL.has(session.state)) connect();
+else if (FINAL.has(session.state)) setConn("info", `Session ${session.state}. See the session log for the full record.`);
+window.__live = { get socketOpen() { return socketOpen; }, get lastState() { return lastState; } };

@@ -1,0 +1,135 @@
+"""Support for the browser tests: a real ``rehab serve`` subprocess on free ports with a
+temporary data directory, a therapist account made with ``rehab user add``, and Debian's
+headless Chromium driven by Playwright.
+
+Screenshots go to ``test-artifacts/`` at the repository root (git-ignored).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import httpx
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "test-artifacts"
+CHROMIUM = os.environ.get("REHAB_E2E_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
+USERNAME = "therapist1"
+PASSWORD = "e2e-password-123"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rehab_cmd() -> list[str]:
+    exe = Path(sys.executable).with_name("rehab")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
+
+
+@dataclass
+class Service:
+    base: str
+    port: int
+    viewer_port: int
+    data_dir: Path
+    proc: subprocess.Popen
+    log: Path
+
+    def api(self) -> httpx.Client:
+        c = httpx.Client(base_url=self.base + "/api/v1", timeout=60)
+        r = c.post("/auth/token", data={"username": USERNAME, "password": PASSWORD})
+        r.raise_for_status()
+        c.headers["Authorization"] = f"Bearer {r.json()['access_token']}"
+        return c
+
+
+@pytest.fixture(scope="session")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    data = tmp_path_factory.mktemp("rehab-e2e")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for k in list(env):
+        if k.startswith("REHAB_") or k == "DATABASE_URL":
+            env.pop(k)
+    add = subprocess.run(rehab_cmd() + ["user", "add", USERNAME, "--password-stdin", "--data-dir", str(data)],
+                         input=PASSWORD + "\n", text=True, capture_output=True, env=env, cwd=ROOT, timeout=120)
+    assert add.returncode == 0, add.stderr
+    port, vport = free_port(), free_port()
+    log = data / "serve.log"
+    fh = open(log, "w")
+    proc = subprocess.Popen(rehab_cmd() + ["serve", "--port", str(port), "--viewer-port", str(vport),
+                                           "--data-dir", str(data), "--log-level", "warning"],
+                            stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 90
+    ok = False
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if httpx.get(base + "/api/v1/health", timeout=2).json().get("status") == "ok":
+                ok = True
+                break
+        except (httpx.HTTPError, ValueError):
+            pass
+        time.sleep(0.2)
+    if not ok:
+        proc.kill()
+        pytest.fail("rehab serve did not become healthy:\n" + log.read_text()[-4000:])
+    try:
+        yield Service(base, port, vport, data, proc, log)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        fh.close()
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[object]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is missing (apt-get install -y chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="session")
+def artifacts() -> Path:
+    ARTIFACTS.mkdir(exist_ok=True)
+    return ARTIFACTS
+
+
+def new_context(browser: object, width: int = 1280, height: int = 800, viewer: bool = True) -> object:
+    """A fresh browser context; ``viewer=False`` switches the embedded 3D view off (the dashboard's own
+    toggle), because software-rendered WebGL in headless Chromium costs a lot of CPU on a small CI machine."""
+    ctx = browser.new_context(viewport={"width": width, "height": height}, accept_downloads=True)  # type: ignore[attr-defined]
+    if not viewer:
+        ctx.add_init_script("try { localStorage.setItem('rehab.viewer', 'off'); } catch (e) {}")
+    ctx.set_default_timeout(30000)
+    return ctx
+
+
+def login(page: object, service: Service) -> None:
+    page.goto(service.base + "/")  # type: ignore[attr-defined]
+    page.wait_for_url("**/static/login.html*")  # type: ignore[attr-defined]
+    page.fill("#username", USERNAME)  # type: ignore[attr-defined]
+    page.fill("#password", PASSWORD)  # type: ignore[attr-defined]
+    page.click("#login-submit")  # type: ignore[attr-defined]
+    page.wait_for_url("**/static/patients.html*")  # type: ignore[attr-defined]
+
+

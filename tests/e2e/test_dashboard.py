@@ -1,0 +1,344 @@
+"""The therapist's dashboard end to end: a real ``rehab serve`` and headless Chromium.
+
+One flow walks the pages in the order a therapist does (log in, create a
+patient, configure an exercise the server rejects and then one it accepts,
+start it, watch the numbers change, emergency stop, read the log, export CSV,
+compare controllers); the others check the keyboard emergency stop with a
+dropped telemetry connection, the tablet layout and logout. Screenshots of
+every page go to ``test-artifacts/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from e2e_support import Service, login, new_context
+
+pytestmark = pytest.mark.e2e
+
+# JavaScript: how many pixels of a canvas are drawn in (roughly) one of the given colours.
+COUNT_COLOURED = """([sel, colours]) => {
+  const out = [];
+  for (const c of document.querySelectorAll(sel)) {
+    const ctx = c.getContext('2d');
+    const d = ctx.getImageData(0, 0, c.width, c.height).data;
+    let n = 0, ink = 0;
+    for (let i = 0; i < d.length; i += 4) {
+      if (d[i + 3] < 40) continue;
+      ink++;
+      for (const [r, g, b] of colours) {
+        if (Math.abs(d[i] - r) < 40 && Math.abs(d[i + 1] - g) < 40 && Math.abs(d[i + 2] - b) < 40) { n++; break; }
+      }
+    }
+    out.push({w: c.width, h: c.height, ink, coloured: n});
+  }
+  return out;
+}"""
+SERIES_RGB = [[31, 119, 180], [214, 39, 40], [44, 160, 44], [148, 103, 189]]
+
+
+def watch_errors(page: Any) -> list[str]:
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+    page.on("console", lambda m: errors.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+    return errors
+
+
+def real_errors(errors: list[str]) -> list[str]:
+    """Console errors that are not the expected 4xx answers the pages handle (422 rejection, 409 e-stop)."""
+    ignore = ("status of 422", "status of 409", "no session chosen", "ERR_CONNECTION_REFUSED", "net::ERR")
+    return [e for e in errors if not any(s in e for s in ignore)]
+
+
+def shot(page: Any, artifacts: Path, name: str) -> None:
+    page.screenshot(path=str(artifacts / f"{name}.png"), full_page=True)
+
+
+def cell_numbers(page: Any) -> list[str]:
+    return page.eval_on_selector_all("#live-table td.num", "els => els.map(e => e.textContent.trim())")
+
+
+def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None:
+    ctx = new_context(browser)
+    page = ctx.new_page()
+    errors = watch_errors(page)
+
+    # ---- login (a wrong password first)
+    page.goto(service.base + "/")
+    page.wait_for_url("**/static/login.html*")
+    page.fill("#username", "therapist1")
+    page.fill("#password", "not-the-password")
+    page.click("#login-submit")
+    page.wait_for_selector("#login-error:has-text('Wrong username or password')")
+    shot(page, artifacts, "01-login")
+    login(page, service)
+
+    # ---- patients: create, then find by code
+    page.wait_for_selector("#patient-form")
+    page.fill("#code", "E2E-001")
+    page.check("input[name=leg_side][value=left]")
+    page.fill("#body_mass_kg", "72.5")
+    page.fill("#height_m", "1.78")
+    page.fill("#knee_flexion_min_deg", "0")
+    page.fill("#knee_flexion_max_deg", "90")
+    page.click("#save-patient")
+    page.wait_for_selector("#saved:has-text('Patient E2E-001 created')")
+    page.fill("#search", "E2E")
+    page.wait_for_selector("#patients-table tbody tr:has-text('E2E-001')")
+    # a second patient, then the search narrows the list to one
+    page.click("#new-patient")
+    page.fill("#code", "OTHER-9")
+    page.click("#save-patient")
+    page.wait_for_selector("#saved:has-text('OTHER-9 created')")
+    page.fill("#search", "E2E")
+    page.wait_for_function("document.querySelectorAll('#patients-table tbody tr').length === 1")
+    page.click("#patients-table button.edit:has-text('E2E-001')")
+    page.wait_for_selector("#form-h:has-text('Edit patient E2E-001')")
+    assert page.input_value("#knee_flexion_max_deg") == "90"
+    assert page.input_value("#body_mass_kg") == "72.5"
+    shot(page, artifacts, "02-patients")
+    pid = int(re.search(r"patient=(\d+)", page.url).group(1))
+
+    # ---- exercise: knee ROM; the slider is bounded by the patient's limit
+    page.click("#to-exercise")
+    page.wait_for_url(f"**/exercise.html?patient={pid}")
+    page.check("input[name=exercise_type][value=knee_rom]")
+    assert page.get_attribute("#knee_flexion_max_r", "max") == "90"
+    page.wait_for_selector("#preview-status:has-text('accepts')")
+    # a period the server rejects: too fast for the speed limit; the message sits next to the period field
+    page.fill("#knee_flexion_min_deg", "5")
+    page.fill("#knee_flexion_max_deg", "60")
+    page.fill("#period_s", "1")
+    page.click("#save-rx")
+    err = page.wait_for_selector("[data-err-for=period_s]:has-text('exceeds')")
+    assert "deg/s" in err.inner_text()
+    assert page.locator("#period-field").evaluate("e => e.classList.contains('invalid')")
+    assert page.locator("#period_s").get_attribute("aria-invalid") == "true"
+    shot(page, artifacts, "03-exercise-rejected")
+    # and a range beyond the patient's assessed limit, typed into the number box
+    page.fill("#period_s", "8")
+    page.fill("#knee_flexion_max_deg", "100")
+    page.wait_for_selector("[data-err-for=knee_flexion_max_deg]:has-text(\"patient's assessed limit\")")
+    # an accepted one: the preview plot is drawn
+    page.fill("#knee_flexion_max_deg", "60")
+    page.fill("#repetitions", "4")
+    page.wait_for_selector("#preview-status:has-text('accepts')")
+    page.wait_for_selector("#derived:has-text('Total duration')")
+    drawn = page.evaluate(COUNT_COLOURED, ["#preview-plot canvas", SERIES_RGB])
+    assert drawn and drawn[0]["coloured"] > 100, drawn
+    shot(page, artifacts, "04-exercise")
+    page.click("#save-rx")
+    page.wait_for_url("**/live.html?session=*")
+    sid = int(re.search(r"session=(\d+)", page.url).group(1))
+
+    # ---- live: start, numbers change, pause/resume, emergency stop, the event appears
+    page.wait_for_selector("#btn-start:not([hidden])")
+    # the viser view is embedded for this session (it runs in the same service process)
+    frame_el = page.wait_for_selector("#viewer iframe.viewer-frame")
+    assert frame_el.get_attribute("src").endswith(f":{service.viewer_port}/?session={sid}")
+    frame_el.content_frame().wait_for_load_state("load")
+    page.click("#btn-start")
+    page.wait_for_selector("#conn-banner:has-text('telemetry connected')")
+    page.wait_for_function("document.querySelector('#kpi-reps').textContent.includes('/ 4')")
+    page.wait_for_function("document.querySelector('#live-table td.ang').textContent !== '–'")
+    first = cell_numbers(page)
+    time.sleep(1.5)
+    second = cell_numbers(page)
+    assert first != second, (first, second)
+    knee_angle = float(page.inner_text("#live-table tr[data-j='1'] td.ang"))
+    assert -5 < knee_angle < 65
+    page.click("#btn-pause")
+    page.wait_for_selector("#state-badge .badge.paused")
+    page.click("#btn-resume")
+    page.wait_for_selector("#state-badge .badge.running")
+    time.sleep(0.8)
+    page.wait_for_function("window.__live && window.__live.lastState && window.__live.lastState.exercise_t > 1")
+    shot(page, artifacts, "05-live")
+    # the stop button is on screen at the top of the page (fixed bar) and after scrolling down
+    box = page.locator("#estop").bounding_box()
+    assert box and box["y"] + box["height"] <= 800 and box["height"] >= 50
+    page.mouse.wheel(0, 2000)
+    box = page.locator("#estop").bounding_box()
+    assert box and 0 <= box["y"] and box["y"] + box["height"] <= 800
+    page.click("#estop")
+    page.wait_for_selector("#estop-banner:not([hidden]):has-text('EMERGENCY STOP LATCHED')")
+    page.wait_for_selector("#state-badge .badge.aborted")
+    page.wait_for_selector("#events li.safety:has-text('emergency')", timeout=10000)
+    page.wait_for_selector("#btn-reset:not([hidden])")
+    shot(page, artifacts, "06-live-estop")
+
+    api = service.api()
+    s = api.get(f"/sessions/{sid}").json()
+    assert s["state"] == "aborted" and s["estop_latched"] is True
+
+    # ---- the log: summary, events, plots drawn, CSV export with every sample
+    page.click("#btn-log")
+    page.wait_for_url(f"**/log.html?session={sid}")
+    page.wait_for_function("window.__logReady === true")
+    page.wait_for_selector("#summary:has-text('ROM achieved')")
+    page.wait_for_selector("#events tbody tr:has-text('emergency_stop')")
+    for sel in ("#plot-angles canvas", "#plot-error canvas", "#plot-torque canvas"):
+        drawn = page.evaluate(COUNT_COLOURED, [sel, SERIES_RGB])
+        assert drawn and drawn[0]["w"] > 200 and drawn[0]["coloured"] > 100, (sel, drawn)
+    shot(page, artifacts, "07-log")
+    total = api.get(f"/sessions/{sid}/samples", params={"limit": 1}).json()["total"]
+    assert total > 1000
+    with page.expect_download() as dl:
+        page.click("#export-csv")
+    rows = list(csv.reader(io.StringIO(Path(dl.value.path()).read_text())))
+    assert rows[0][:2] == ["t", "q_hip"] and "knee_flexion_deg" in rows[0]
+    assert len(rows) - 1 == total
+    assert float(rows[-1][0]) > 1.0
+    with page.expect_download() as dl:
+        page.click("#export-json")
+    assert '"samples"' in Path(dl.value.path()).read_text()[:100000] or Path(dl.value.path()).stat().st_size > 1000
+    # the printable report hides the navigation and buttons
+    page.emulate_media(media="print")
+    assert not page.locator("header.top").is_visible()
+    assert not page.locator("#export-csv").is_visible()
+    assert page.locator("#plot-angles canvas").is_visible()
+    page.pdf(path=str(artifacts / "07-log-report.pdf"), format="A4")
+    page.emulate_media(media="screen")
+
+    # ---- history: filter by patient and date
+    page.click("header.top nav a:has-text('History')")
+    page.wait_for_selector("#sessions-table tbody tr")
+    page.select_option("#f-patient", str(pid))
+    today = time.strftime("%Y-%m-%d")
+    page.fill("#f-from", today)
+    page.fill("#f-to", today)
+    page.click("#filter button[type=submit]")
+    page.wait_for_selector(f"#sessions-table tbody tr:has-text('E2E-001')")
+    assert page.locator("#sessions-table tbody tr").count() == 1
+    shot(page, artifacts, "08-history")
+    page.fill("#f-from", "2001-01-01")
+    page.fill("#f-to", "2001-01-02")
+    page.click("#filter button[type=submit]")
+    page.wait_for_selector("#sessions-table tbody tr:has-text('No sessions match')")
+
+    # ---- comparison: the three controllers' metrics and plots
+    page.click("header.top nav a:has-text('Compare')")
+    page.wait_for_selector("#cmp-form")
+    page.select_option("#c-patient", str(pid))
+    page.select_option("#c-type", "hip_rom")
+    page.fill("#c-max", "30")
+    page.fill("#c-duration", "8")
+    page.click("#run")
+    page.wait_for_selector("#results:not([hidden])", timeout=60000)
+    for c in ("cgpd", "idpd", "fuzzy"):
+        txt = page.inner_text(f"#metrics td[data-ctrl={c}][data-metric=ise]")
+        assert re.match(r"^-?[0-9.]+(e[-+]?\d+)?$", txt), (c, txt)
+        assert page.inner_text(f"#metrics td[data-ctrl={c}][data-metric=rms_torque_nm]") not in ("", "–")
+    assert page.locator("#metrics thead th").all_inner_texts()[1:] == ["CGPD", "IDPD", "Adaptive fuzzy"]
+    drawn = page.evaluate(COUNT_COLOURED, ["#cp-angle canvas", SERIES_RGB])
+    assert drawn and drawn[0]["coloured"] > 100, drawn
+    page.check("input[name=joint][value='1']")
+    page.wait_for_selector("#metrics caption:has-text('Knee flexion')")
+    page.check("input[name=joint][value='0']")
+    shot(page, artifacts, "09-compare")
+    # a rejected comparison shows the field message
+    page.fill("#c-max", "200")
+    page.click("#run")
+    page.wait_for_selector("[data-err-for=range-max]:has-text('above')")
+
+    assert not real_errors(errors), errors
+    ctx.close()
+
+
+def test_keyboard_estop_with_dropped_connection(service: Service, browser: Any, artifacts: Path) -> None:
+    """The telemetry socket is cut: the page says so; Escape still stops the session over HTTP."""
+    api = service.api()
+    p = api.post("/patients", json={"code": "E2E-KEY", "leg_side": "right", "body_mass_kg": 65, "height_m": 1.7}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
+                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 5}).json()
+    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    api.post(f"/sessions/{sid}/start").raise_for_status()
+
+    ctx = new_context(browser, viewer=False)
+    page = ctx.new_page()
+    errors = watch_errors(page)
+    login(page, service)
+    sockets: list[Any] = []
+    allow = {"on": True}
+
+    def route_ws(ws: Any) -> None:
+        if not allow["on"]:
+            ws.close(code=1011, reason="test: connection refused")
+            return
+        server = ws.connect_to_server()
+        sockets.append((ws, server))
+
+    page.route_web_socket(re.compile(r".*/telemetry.*"), route_ws)
+    page.goto(f"{service.base}/static/live.html?session={sid}")
+    page.wait_for_selector("#conn-banner:has-text('telemetry connected')")
+    page.wait_for_function("document.querySelector('#live-table td.ang').textContent !== '–'")
+    # drop the connection and refuse reconnection
+    allow["on"] = False
+    for ws, _ in sockets:
+        ws.close(code=1011, reason="test: network drop")
+    page.wait_for_selector("#conn-banner.bad:has-text('CONNECTION LOST')")
+    page.wait_for_selector("#now-panel.stale")
+    shot(page, artifacts, "10-live-connection-lost")
+    # the emergency stop works from the keyboard, with focus anywhere
+    page.focus("#btn-log")
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#estop-banner:not([hidden])")
+    assert api.get(f"/sessions/{sid}").json()["state"] == "aborted"
+    # the reset button clears the latch (the session stays aborted)
+    page.click("#btn-reset")
+    page.wait_for_selector("#estop-banner", state="hidden")
+    s = api.get(f"/sessions/{sid}").json()
+    assert s["state"] == "aborted" and s["estop_latched"] is False
+    assert not real_errors(errors), errors
+    ctx.close()
+
+
+def test_space_key_stops_and_tablet_layout(service: Service, browser: Any, artifacts: Path) -> None:
+    """At 1024x768 every page fits its width and the stop button is on screen; Space stops a session."""
+    api = service.api()
+    p = api.post("/patients", json={"code": "E2E-TAB", "leg_side": "left", "body_mass_kg": 80, "height_m": 1.8}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "ankle_rom",
+                                          "ankle_dorsiflexion_min_deg": -15, "ankle_dorsiflexion_max_deg": 10,
+                                          "period_s": 6, "repetitions": 5}).json()
+    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    ctx = new_context(browser, 1024, 768, viewer=False)
+    page = ctx.new_page()
+    errors = watch_errors(page)
+    login(page, service)
+    for name, path in [("patients", "patients.html"), ("exercise", f"exercise.html?patient={p['id']}"),
+                       ("history", "history.html"), ("compare", "compare.html"), ("live", f"live.html?session={sid}")]:
+        page.goto(f"{service.base}/static/{path}")
+        page.wait_for_load_state("networkidle")
+        overflow = page.evaluate("document.documentElement.scrollWidth - document.documentElement.clientWidth")
+        assert overflow <= 1, (name, overflow)
+        shot(page, artifacts, f"11-tablet-{name}")
+    box = page.locator("#estop").bounding_box()
+    assert box and box["y"] + box["height"] <= 768
+    page.click("#btn-start")
+    page.wait_for_selector("#conn-banner:has-text('telemetry connected')")
+    # keyboard reachable: Tab reaches the emergency stop button
+    for _ in range(60):
+        page.keyboard.press("Tab")
+        if page.evaluate("document.activeElement && document.activeElement.id") == "estop":
+            break
+    else:
+        pytest.fail("Tab never reached the emergency stop")
+    page.focus("#btn-pause")
+    page.keyboard.press("Space")  # Space is the emergency stop here, not "click the focused button"
+    page.wait_for_selector("#estop-banner:not([hidden])")
+    assert api.get(f"/sessions/{sid}").json()["state"] == "aborted"
+    shot(page, artifacts, "12-tablet-live-estop")
+    # log out
+    page.click("#logout")
+    page.wait_for_url("**/login.html?bye=1")
+    page.goto(f"{service.base}/static/patients.html")
+    page.wait_for_url("**/login.html?next=*")
+    assert not real_errors(errors), errors
+    ctx.close()
