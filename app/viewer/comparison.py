@@ -127,7 +127,16 @@ class Metrics:
 
 
 class ComparisonEngine:
-    """Three controllers, one scenario, one reference, stepped together (see the module docstring)."""
+    """Three controllers, one scenario, one reference, stepped together (see the module docstring).
+
+    Threads: :meth:`start` runs a stepping thread (60 Hz, paced to the wall
+    clock) that is the only one advancing the simulations; GUI callbacks call
+    :meth:`configure`, :meth:`reset`, :meth:`disturb`, :meth:`set_paused`
+    (serialised with stepping by ``lock``); views read :meth:`snapshot` and
+    :meth:`window`, which never wait for a simulation step (a snapshot is an
+    immutable dict replaced after every step). Without :meth:`start`, call
+    :meth:`tick` or :meth:`advance` yourself (the tests do).
+    """
 
     #: history columns: q_ref (3) | q per controller (3 x 3) | tau (3 x 3) | error (3 x 3)
     WIDTH = 3 + 27
@@ -135,7 +144,9 @@ class ComparisonEngine:
     def __init__(self, exercise: str = "sine", scenario: str = "ideal", *, window_s: float = 10.0,
                  history_hz: float = 60.0) -> None:
         self.lock = threading.RLock()
+        self._hist_lock = threading.Lock()
         self.window_s = window_s
+        self.history_hz = history_hz
         self.history = RollingHistory(self.WIDTH, capacity=int(window_s * history_hz * 1.5) + 64)
         self.exercise_key = exercise
         self.scenario_key = scenario
@@ -145,8 +156,54 @@ class ComparisonEngine:
         self.version = 0
         self.message = ""
         self.log: list[str] = []
+        self.active = threading.Event()     # set while someone watches (the thread steps only then)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
         self._last_wall: float | None = None
-        self._build()
+        self._debt = 0.0
+        self.steps = 0
+        with self.lock:
+            self._build()
+
+    # ------------------------------------------------------------------ thread
+    def start(self) -> "ComparisonEngine":
+        """Run the stepping thread (idempotent)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="rehab-comparison", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.active.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def _run(self) -> None:
+        period = 1.0 / self.history_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if not self.active.is_set():
+                self._last_wall = None        # suspended: resume where it was, without a jump
+                self.active.wait(0.5)
+                next_t = time.monotonic()
+                continue
+            t0 = time.monotonic()
+            try:
+                self.tick(t0)
+            except Exception:  # noqa: BLE001 - keep the demo alive; the error is shown
+                import logging
+
+                logging.getLogger("rehab.viewer").exception("comparison step failed")
+                self.message = "the simulation step failed; press Reset"
+                self.paused = True
+                self._publish()
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
 
     # ------------------------------------------------------------------ configuration
     def _build(self) -> None:
@@ -162,7 +219,8 @@ class ComparisonEngine:
         self.metrics = {name: Metrics() for name in CONTROLLERS}
         self.trips: dict[str, Any] = {name: None for name in CONTROLLERS}
         self.t = 0.0
-        self.history.clear()
+        with self._hist_lock:
+            self.history.clear()
         self.log = []
         q0 = np.asarray(ex.q0, dtype=float)
         self.state = {"q_ref": q0.copy(), "q": {n: q0.copy() for n in CONTROLLERS},
@@ -170,26 +228,29 @@ class ComparisonEngine:
         self._record()
         self._last_wall = None
         self.version += 1
+        self._publish()
 
     def configure(self, *, exercise: str | None = None, scenario: str | None = None,
                   gains: dict[str, dict[str, float]] | None = None) -> str:
         """Change the exercise, scenario or gains and restart. Unstable gains are refused (``ValueError``)."""
+        if exercise is not None and exercise not in EXERCISES:
+            raise ValueError(f"exercise: expected one of {sorted(EXERCISES)}, got {exercise!r}")
+        if scenario is not None and scenario not in SCENARIOS:
+            raise ValueError(f"scenario: expected one of {list(SCENARIOS)}, got {scenario!r}")
+        new_gains = {k: dict(v) for k, v in self.gains.items()}
+        for name, g in (gains or {}).items():
+            if name not in new_gains:
+                raise ValueError(f"gains: unknown controller {name!r}")
+            new_gains[name].update({k: float(v) for k, v in g.items() if k in new_gains[name]})
+        ex_key = exercise or self.exercise_key
+        sc_key = scenario or self.scenario_key
+        if gains:
+            self._check_gains(new_gains, ex_key, sc_key)     # outside the lock: stepping goes on meanwhile
         with self.lock:
-            if exercise is not None and exercise not in EXERCISES:
-                raise ValueError(f"exercise: expected one of {sorted(EXERCISES)}, got {exercise!r}")
-            if scenario is not None and scenario not in SCENARIOS:
-                raise ValueError(f"scenario: expected one of {list(SCENARIOS)}, got {scenario!r}")
-            new_gains = {k: dict(v) for k, v in self.gains.items()}
-            for name, g in (gains or {}).items():
-                new_gains[name].update({k: float(v) for k, v in g.items()})
-            ex_key = exercise or self.exercise_key
-            sc_key = scenario or self.scenario_key
-            if gains:
-                self._check_gains(new_gains, ex_key, sc_key)
             self.exercise_key, self.scenario_key, self.gains = ex_key, sc_key, new_gains
-            self._build()
+            self.message = f"restarted: {EXERCISES[ex_key].label}; scenario {sc_key}"
             self.config_version += 1
-            self.message = (f"restarted: {EXERCISES[ex_key].label}; scenario {sc_key}")
+            self._build()
             return self.message
 
     def _check_gains(self, gains: dict[str, dict[str, float]], ex_key: str, sc_key: str) -> None:
@@ -206,18 +267,26 @@ class ComparisonEngine:
             if not rep.stable:
                 raise ValueError(f"{LABELS[name]} gains refused by the stability check: {rep.message}")
 
+    def refuse(self, message: str) -> None:
+        """Show a refused change (the configuration stays as it was)."""
+        with self.lock:
+            self.message = f"⚠ {message}"
+            self.config_version += 1
+            self._publish()
+
     def reset(self) -> None:
         """Start the current configuration again from t = 0."""
         with self.lock:
-            self._build()
-            self.config_version += 1
             self.message = "reset"
+            self.config_version += 1
+            self._build()
 
     def set_paused(self, paused: bool) -> None:
         with self.lock:
             self.paused = bool(paused)
             self._last_wall = None
             self.config_version += 1
+            self._publish()
 
     def disturb(self, joint: int, magnitude: float, duration: float = 0.2) -> str:
         """A torque pulse on ``joint`` applied to all three plants at the same simulated instant."""
@@ -233,29 +302,37 @@ class ComparisonEngine:
             msg = f"t = {self.t:.2f} s: {magnitude:g} N m on the {('hip', 'knee', 'ankle')[joint]} for {duration:g} s"
             self.log.append(msg)
             self.message = "torque pulse " + msg
+            self.config_version += 1
+            self._publish()
             return self.message
 
     # ------------------------------------------------------------------ stepping
     def tick(self, now: float | None = None) -> bool:
-        """Advance to the wall clock (lockstep); returns whether anything moved."""
+        """Advance to the wall clock (lockstep); returns whether anything moved.
+
+        Wall time not yet simulated (less than a control period) is carried to
+        the next tick, so the demo keeps real time exactly; after a stall longer
+        than ``MAX_ADVANCE_S`` the backlog is dropped (the demo slows, never jumps).
+        """
         now = time.monotonic() if now is None else now
         with self.lock:
-            if self.paused:
+            if self.paused or self._last_wall is None:
                 self._last_wall = now
+                self._debt = 0.0
                 return False
-            if self._last_wall is None:
-                self._last_wall = now
-                return False
-            step = min(now - self._last_wall, MAX_ADVANCE_S)
+            self._debt = min(self._debt + (now - self._last_wall), MAX_ADVANCE_S)
             self._last_wall = now
-            return self.advance(step)
+            t_before = self.t
+            moved = self.advance(self._debt)
+            self._debt = max(0.0, self._debt - (self.t - t_before))
+            return moved
 
     def advance(self, seconds: float) -> bool:
         """Advance every controller by ``seconds`` of simulated time (whole control periods)."""
         with self.lock:
             any_sim = next(iter(self.sims.values()))
             granule = any_sim.dt * any_sim.granule
-            n = int((seconds + 1e-12) // granule)
+            n = int((seconds + 1e-9) // granule)
             if n < 1:
                 return False
             target = self.t + n * granule
@@ -282,34 +359,49 @@ class ComparisonEngine:
                     self.log.append(f"t = {tr.t:.2f} s: {LABELS[name]} tripped ({tr.cause.replace('_', ' ')}, "
                                     f"{('hip', 'knee', 'ankle')[tr.joint]})")
             self.t = target
+            self.steps += 1
             if moved:
                 self._record()
                 self.version += 1
+            self._publish()
             return moved
 
     def _record(self) -> None:
         s = self.state
         row = np.concatenate([s["q_ref"]] + [s["q"][n] for n in CONTROLLERS] + [s["tau"][n] for n in CONTROLLERS]
                              + [s["error"][n] for n in CONTROLLERS])
-        self.history.append(self.t, row)
+        with self._hist_lock:
+            self.history.append(self.t, row)
 
-    # ------------------------------------------------------------------ reading
+    def _publish(self) -> None:
+        self._snap = {"t": self.t, "q_ref": self.state["q_ref"].copy(),
+                      "q": {n: self.state["q"][n].copy() for n in CONTROLLERS},
+                      "tau": {n: self.state["tau"][n].copy() for n in CONTROLLERS},
+                      "error": {n: self.state["error"][n].copy() for n in CONTROLLERS},
+                      "metrics": {n: (self.metrics[n].ise.copy(), self.metrics[n].max_err.copy(),
+                                      self.metrics[n].rms_torque.copy()) for n in CONTROLLERS},
+                      "trips": dict(self.trips), "paused": self.paused, "version": self.version,
+                      "config_version": self.config_version, "exercise": self.exercise_key,
+                      "scenario": self.scenario_key, "gains": {k: dict(v) for k, v in self.gains.items()},
+                      "message": self.message, "log": list(self.log[-5:]),
+                      "lengths": tuple(float(x) for x in self.sc.plant.body.lengths),
+                      "description": self.sc.description, "history_version": self.history.version}
+
+    # ------------------------------------------------------------------ reading (never waits for a step)
     def snapshot(self) -> dict[str, Any]:
-        """Copy of the current state for a view."""
-        with self.lock:
-            return {"t": self.t, "q_ref": self.state["q_ref"].copy(),
-                    "q": {n: self.state["q"][n].copy() for n in CONTROLLERS},
-                    "tau": {n: self.state["tau"][n].copy() for n in CONTROLLERS},
-                    "error": {n: self.state["error"][n].copy() for n in CONTROLLERS},
-                    "metrics": {n: (self.metrics[n].ise.copy(), self.metrics[n].max_err.copy(),
-                                    self.metrics[n].rms_torque.copy()) for n in CONTROLLERS},
-                    "trips": dict(self.trips), "paused": self.paused, "version": self.version,
-                    "config_version": self.config_version, "exercise": self.exercise_key,
-                    "scenario": self.scenario_key, "gains": {k: dict(v) for k, v in self.gains.items()},
-                    "message": self.message, "log": list(self.log[-5:]),
-                    "lengths": tuple(float(x) for x in self.sc.plant.body.lengths),
-                    "description": self.sc.description}
+        """The state after the latest step (an immutable dict; do not modify)."""
+        return self._snap
 
     def window(self) -> tuple[np.ndarray, np.ndarray]:
-        with self.lock:
+        with self._hist_lock:
             return self.history.window(self.window_s)
+
+    def warm(self, scenarios: tuple[str, ...] | None = None) -> None:
+        """Load (or compile) the simulation kernels of ``scenarios`` on throw-away copies."""
+        for sc_key in scenarios or (self.scenario_key,):
+            sc = make_scenario(sc_key)
+            for name in CONTROLLERS:
+                sim = LiveSimulation(build_controller(sc, name, DEFAULT_GAINS[name]), self.exercise.trajectory,
+                                     plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=self.exercise.q0,
+                                     limits=DEMO_LIMITS)
+                sim.advance(0.01)

@@ -28,6 +28,7 @@ from core.params import LegParams
 RED = (220, 38, 38)
 JOINT_GREY = (70, 76, 86)
 GHOST = (200, 200, 210)
+TRUNK = (190, 196, 206)
 SEGMENTS = ("thigh", "shank", "foot")
 JOINT_NAMES = ("hip", "knee", "ankle")
 
@@ -37,7 +38,8 @@ class LegNode:
 
     def __init__(self, scene: Any, root: str, geometry: LegGeometry, *, color: tuple[int, int, int],
                  origin: tuple[float, float, float] = (0.0, 0.0, 0.0), opacity: float | None = None,
-                 labels: bool = False, markers: bool = True, label_prefix: str = "", hip_axes: bool = False) -> None:
+                 labels: bool = False, markers: bool = True, label_prefix: str = "", hip_axes: bool = False,
+                 torso: bool = False) -> None:
         self.scene = scene
         self.root = root
         self.geo = geometry
@@ -53,6 +55,10 @@ class LegNode:
         self.labels: list[Any] = []
         cast = opacity is None
         scene.add_frame(root, show_axes=False, position=tuple(self.origin))
+        if torso:
+            # the trunk lying on the bed (static context; not part of the model)
+            scene.add_cylinder(f"{root}/trunk", radius=0.1, height=0.55, wxyz=Z_TO_X, position=(-0.36, 0.0, 0.0),
+                               color=TRUNK, opacity=0.55, cast_shadow=False, receive_shadow=False)
         if hip_axes:
             # the hip frame: world-fixed axes at the hip joint (x along the leg at q = 0, z up)
             scene.add_frame(f"{root}/hip_frame", show_axes=True, axes_length=0.18, axes_radius=0.006)
@@ -117,20 +123,19 @@ class LegNode:
         return model_to_world(self._dyn.joint_positions(np.asarray(q, dtype=float)), self.origin)
 
 
-def add_environment(scene: Any, root: str, *, width: float, length: float = 1.3, depth_center: float = 0.0,
-                    bed_top: float = -0.1) -> None:
-    """The bed / support plane under the torso, a base plate under the leg, the hip frame and lights.
+def add_environment(scene: Any, root: str, *, width: float, length: float = 1.4, depth_center: float = 0.0,
+                    bed_top: float = -0.1, bed_height: float = 0.55) -> None:
+    """The bed (support plane) under the trunk, the floor, and nothing in the leg's way.
 
     The patient lies supine with the hip at the origin and the leg along +x;
-    the bed carries the trunk (x < 0), the robot's base plate lies under the leg.
+    the bed carries the trunk (x < 0) and ends just short of the hip, so the
+    leg can swing below the bed's surface (the paper's hip sine reaches -57°).
     """
-    thick = 0.08
-    scene.add_box(f"{root}/bed", dimensions=(length, width, thick), color=(214, 222, 232),
-                  position=(-length / 2 - 0.05, depth_center, bed_top - thick / 2), receive_shadow=True,
+    scene.add_box(f"{root}/bed", dimensions=(length, width, bed_height), color=(214, 222, 232),
+                  position=(-length / 2 - 0.06, depth_center, bed_top - bed_height / 2), receive_shadow=True,
                   cast_shadow=False)
-    scene.add_box(f"{root}/mattress_edge", dimensions=(0.04, width, thick + 0.02), color=(150, 165, 185),
-                  position=(-0.05, depth_center, bed_top - thick / 2), cast_shadow=False)
-    scene.add_box(f"{root}/base_plate", dimensions=(1.3, width, 0.02), color=(120, 128, 140),
-                  position=(0.6, depth_center, bed_top - 0.27), receive_shadow=True, cast_shadow=False)
+    scene.add_box(f"{root}/mattress", dimensions=(length, width - 0.04, 0.05), color=(173, 196, 222),
+                  position=(-length / 2 - 0.06, depth_center, bed_top - 0.025), receive_shadow=True,
+                  cast_shadow=False)
     scene.add_grid(f"{root}/floor", width=4.0, height=max(4.0, width + 2), plane="xy", cell_size=0.1,
-                   section_size=0.5, position=(0.3, depth_center, bed_top - 0.28), shadow_opacity=0.2)
+                   section_size=0.5, position=(0.3, depth_center, bed_top - bed_height - 0.25), shadow_opacity=0.15)

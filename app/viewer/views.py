@@ -1,0 +1,421 @@
+"""What one browser tab shows: the live session view, the comparison view, or an idle view.
+
+A view draws into one client's scene and GUI (``client.scene`` /
+``client.gui``; every viewer has its own copy, so two therapists can watch
+different sessions) and is refreshed by the render thread with
+:meth:`View.render`, inside ``client.atomic()`` so a frame's updates reach the
+browser together. Node names (the tests rely on them)::
+
+    /env/...                      bed, base plate, floor
+    /session/leg/...              the live leg (see scene.LegNode), /session/leg/hip_frame
+    /session/ghost/...            the reference pose, translucent
+    /session/leg/labels/hip|knee|ankle   clinical angles
+    /cmp/<cgpd|idpd|fuzzy>/leg/...  the comparison legs, /cmp/<name>/ghost/..., /cmp/<name>/name
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from app.viewer import comparison as cmpmod
+from app.viewer.geometry import LegGeometry
+from app.viewer.plots import JOINT_COLORS, JOINT_LABELS, Plot, series
+from app.viewer.scene import GHOST, LegNode, add_environment
+from app.viewer.session import SessionFeed
+from core.params import LegParams
+
+LEG_COLOR = (222, 184, 150)
+JOINTS = ("hip", "knee", "ankle")
+
+
+class View:
+    """Base class: owns the nodes and GUI elements it created, removes them on :meth:`close`."""
+
+    key = "view"
+
+    def __init__(self, client: Any, plot_hz: float) -> None:
+        self.client = client
+        self.scene = client.scene
+        self.gui = client.gui
+        self.plot_period = 1.0 / plot_hz
+        self._next_plot = 0.0
+        self._gui_items: list[Any] = []
+        self._scene_roots: list[str] = []
+        self.frames = 0
+
+    def _keep(self, handle: Any) -> Any:
+        self._gui_items.append(handle)
+        return handle
+
+    def render(self, now: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def plots_due(self, now: float) -> bool:
+        if now >= self._next_plot:
+            self._next_plot = max(self._next_plot + self.plot_period, now - self.plot_period)
+            return True
+        return False
+
+    def close(self) -> None:
+        for h in reversed(self._gui_items):
+            try:
+                h.remove()
+            except Exception:  # noqa: BLE001 - the client may be gone
+                pass
+        self._gui_items.clear()
+        for root in self._scene_roots:
+            try:
+                self.scene.remove_by_name(root)
+            except Exception:  # noqa: BLE001
+                pass
+        self._scene_roots.clear()
+
+
+class IdleView(View):
+    """No live session yet: the empty bed and a note."""
+
+    key = "idle"
+
+    def __init__(self, client: Any, plot_hz: float, *, has_comparison: bool) -> None:
+        super().__init__(client, plot_hz)
+        add_environment(self.scene, "/env", width=0.9)
+        self._scene_roots.append("/env")
+        hint = " Choose **Controller comparison** above to run the live CGPD / IDPD / fuzzy demo." if has_comparison else ""
+        self._keep(self.gui.add_markdown("**No live session.** A session started from the dashboard appears in the "
+                                         "*View* list as soon as it runs." + hint))
+
+    def render(self, now: float) -> None:
+        self.frames += 1
+
+
+def _md_status(feed: SessionFeed) -> str:
+    m = feed.latest or {}
+    p = feed.info.get("patient") or {}
+    state = feed.state
+    bits = [f"**{feed.label()}**", ""]
+    who = []
+    if p.get("code"):
+        who.append(f"patient `{p['code']}`")
+    if p.get("body_mass_kg"):
+        who.append(f"{p['body_mass_kg']:g} kg, {p.get('height_m', 0):g} m")
+    if p.get("leg_side"):
+        who.append(f"{p['leg_side']} leg")
+    if who:
+        bits.append(", ".join(who) + "  ")
+    ex = feed.info.get("exercise_type")
+    ctl = feed.info.get("controller")
+    if ex or ctl:
+        bits.append(f"exercise `{ex or '?'}` · controller `{(ctl or '?').upper()}` · plant `{feed.info.get('plant', '?')}`  ")
+    t = m.get("exercise_t", m.get("t", 0.0)) or 0.0
+    reps = m.get("repetitions", 0)
+    cyc = m.get("cycles")
+    rep_txt = f"{reps} / {cyc}" if cyc else f"{reps}"
+    lag = m.get("lag_s")
+    lag_txt = f" · lag {1000 * lag:.0f} ms" if isinstance(lag, (int, float)) else ""
+    bits.append(f"state **{state}** · t = {t:.1f} s · repetitions {rep_txt}{lag_txt}")
+    cd = m.get("clinical_deg") or [None] * 3
+    cr = m.get("clinical_ref_deg") or [None] * 3
+    rows = ["", "| joint | angle [°] | reference [°] |", "|---|---:|---:|"]
+    for name, a, r in zip(("hip flexion", "knee flexion", "ankle dorsiflexion"), cd, cr):
+        rows.append(f"| {name} | {a:.1f} | {r:.1f} |" if a is not None and r is not None else f"| {name} | -- | -- |")
+    return "\n".join(bits + rows)
+
+
+def _md_trip(feed: SessionFeed) -> str:
+    tr = feed.trip or {}
+    cause = str(tr.get("cause") or "unknown").replace("_", " ")
+    t = tr.get("t")
+    when = f" at t = {t:.2f} s" if isinstance(t, (int, float)) else ""
+    return (f"<div style='background:#fee2e2;border:2px solid #dc2626;border-radius:6px;padding:6px 8px;"
+            f"color:#7f1d1d'><b>SAFETY TRIP{when}: {cause}</b><br>{tr.get('message') or ''}</div>")
+
+
+class SessionView(View):
+    """One live session: the leg, its reference ghost, clinical labels, status, safety panel, three plots."""
+
+    key = "session"
+
+    def __init__(self, client: Any, plot_hz: float, feed: SessionFeed) -> None:
+        super().__init__(client, plot_hz)
+        self.feed = feed
+        self._build()
+
+    def _build(self) -> None:
+        f = self.feed
+        self._info_version = f.info_version
+        self._seen = -1
+        self._trip_shown = False
+        add_environment(self.scene, "/env", width=0.9)
+        self._scene_roots += ["/env", "/session"]
+        self.scene.add_frame("/session", show_axes=False)
+        geo = f.geometry
+        self.ghost = LegNode(self.scene, "/session/ghost", geo, color=GHOST, opacity=0.28, markers=False)
+        self.leg = LegNode(self.scene, "/session/leg", geo, color=LEG_COLOR, labels=True, hip_axes=True,
+                           torso=True)
+        g = self.gui
+        self.md_status = self._keep(g.add_markdown(_md_status(f)))
+        self.md_trip = self._keep(g.add_html(_md_trip(f), visible=f.trip is not None))
+        cols = []
+        for j, c in zip(JOINT_LABELS, JOINT_COLORS):
+            cols += [series(j, c), series(f"{j} ref", c, dash=(6, 4), width=1.2)]
+        self.p_angle = Plot(g, "Joint angle vs reference", "deg", cols)
+        self.p_tau = Plot(g, "Torque", "N m", [series(j, c) for j, c in zip(JOINT_LABELS, JOINT_COLORS)])
+        self.p_err = Plot(g, "Tracking error e = q_d - q", "deg",
+                          [series(j, c) for j, c in zip(JOINT_LABELS, JOINT_COLORS)])
+        for p in (self.p_angle, self.p_tau, self.p_err):
+            self._keep(p.handle)
+        self._plot_version = -1
+        self._status_next = 0.0
+
+    def render(self, now: float) -> None:
+        f = self.feed
+        if f.info_version != self._info_version:      # the patient's leg changed: redraw it to scale
+            self.close()
+            self._build()
+        if f.version == self._seen:
+            return
+        self._seen = f.version
+        m = f.latest
+        if m is not None:
+            self.leg.set_pose(m.get("q") or [0, 0, 0])
+            self.ghost.set_pose(m.get("q_ref") or [0, 0, 0])
+            self.frames += 1
+        tripped = f.trip is not None or bool((m or {}).get("tripped"))
+        self.leg.set_alarm(tripped)
+        if tripped and not self._trip_shown:
+            self.md_trip.content = _md_trip(f)
+            self.md_trip.visible = True
+            self._trip_shown = True
+        if now >= self._status_next:
+            self._status_next = now + 0.2
+            self.md_status.content = _md_status(f)
+        if self.plots_due(now) and f.history.version != self._plot_version:
+            self._plot_version = f.history.version
+            t, v = f.window()
+            deg = np.degrees(v)
+            ang = np.empty((v.shape[0], 6))
+            ang[:, 0::2] = np.degrees(_clinical(v[:, 0:3]))
+            ang[:, 1::2] = np.degrees(_clinical(v[:, 3:6]))
+            self.p_angle.set(t, ang)
+            self.p_tau.set(t, v[:, 6:9])
+            self.p_err.set(t, deg[:, 9:12])
+
+
+def _clinical(q: np.ndarray) -> np.ndarray:
+    """Clinical angles in rad (hip flexion, knee flexion, ankle dorsiflexion) from joint angles."""
+    out = q.copy()
+    out[:, 1] = -q[:, 1]
+    out[:, 2] = q[:, 2] - np.pi / 2
+    return out
+
+
+CMP_SPACING = 0.75
+
+
+class ComparisonView(View):
+    """Three legs side by side (CGPD, IDPD, fuzzy), overlay plots, live metrics, and the demo's controls."""
+
+    key = "comparison"
+
+    def __init__(self, client: Any, plot_hz: float, engine: cmpmod.ComparisonEngine,
+                 on_change: Callable[[], None] | None = None) -> None:
+        super().__init__(client, plot_hz)
+        self.engine = engine
+        self.on_change = on_change
+        self._syncing = False
+        self._seen = -1
+        self._cfg_seen = -1
+        self._metrics_next = 0.0
+        self._plot_version = -1
+        self._build_scene()
+        self._build_gui()
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self) -> None:
+        snap = self.engine.snapshot()
+        self._lengths = snap["lengths"]
+        geo = LegGeometry.from_params(LegParams(lengths=self._lengths))
+        n = len(cmpmod.CONTROLLERS)
+        add_environment(self.scene, "/env", width=n * CMP_SPACING + 0.2)
+        self._scene_roots += ["/env", "/cmp"]
+        self.scene.add_frame("/cmp", show_axes=False)
+        self.legs: dict[str, LegNode] = {}
+        self.ghosts: dict[str, LegNode] = {}
+        self.name_labels: dict[str, Any] = {}
+        for k, name in enumerate(cmpmod.CONTROLLERS):
+            y = (k - (n - 1) / 2) * CMP_SPACING
+            self.scene.add_frame(f"/cmp/{name}", show_axes=False, position=(0.0, y, 0.0))
+            self.ghosts[name] = LegNode(self.scene, f"/cmp/{name}/ghost", geo, color=GHOST, opacity=0.28,
+                                        markers=False)
+            self.legs[name] = LegNode(self.scene, f"/cmp/{name}/leg", geo, color=cmpmod.COLORS[name],
+                                      hip_axes=(k == 0), torso=True)
+            self.name_labels[name] = self.scene.add_label(f"/cmp/{name}/name", text=cmpmod.LABELS[name],
+                                                          position=(-0.25, 0.0, 0.35), font_screen_scale=1.1)
+
+    # ------------------------------------------------------------------ GUI
+    def _build_gui(self) -> None:
+        g = self.gui
+        e = self.engine
+        snap = e.snapshot()
+        self.md_head = self._keep(g.add_html(self._legend_html()))
+        self.md_status = self._keep(g.add_markdown(""))
+        ex_opts = tuple(cmpmod.EXERCISES[k].label for k in cmpmod.EXERCISES)
+        self._ex_by_label = {cmpmod.EXERCISES[k].label: k for k in cmpmod.EXERCISES}
+        self.dd_ex = self._keep(g.add_dropdown("Exercise", ex_opts, initial_value=cmpmod.EXERCISES[snap["exercise"]].label))
+        self.dd_sc = self._keep(g.add_dropdown("Scenario", tuple(cmpmod.SCENARIOS), initial_value=snap["scenario"]))
+        self.btn_pause = self._keep(g.add_button("Pause", color="gray"))
+        self.btn_reset = self._keep(g.add_button("Reset", color="gray"))
+        self.dd_joint = self._keep(g.add_dropdown("Plot joint", JOINTS, initial_value="hip"))
+        self.md_metrics = self._keep(g.add_markdown(""))
+        self.p_angle = Plot(g, "Hip angle vs reference", "deg",
+                            [series("reference", "#6b7280", dash=(6, 4), width=1.4)]
+                            + [series(cmpmod.LABELS[n], cmpmod.CSS[n]) for n in cmpmod.CONTROLLERS])
+        self.p_err = Plot(g, "Hip tracking error", "deg",
+                          [series(cmpmod.LABELS[n], cmpmod.CSS[n]) for n in cmpmod.CONTROLLERS])
+        self.p_tau = Plot(g, "Hip torque", "N m",
+                          [series(cmpmod.LABELS[n], cmpmod.CSS[n]) for n in cmpmod.CONTROLLERS])
+        for p in (self.p_angle, self.p_err, self.p_tau):
+            self._keep(p.handle)
+        fd = self._keep(g.add_folder("Disturbance (all three at once)", expand_by_default=True))
+        with fd:
+            self.dd_djoint = g.add_dropdown("Joint", JOINTS, initial_value="hip")
+            self.num_mag = g.add_number("Torque [N m]", 20.0, min=-200.0, max=200.0, step=0.5)
+            self.num_dur = g.add_number("Duration [s]", 0.2, min=0.01, max=5.0, step=0.01)
+            self.btn_pulse = g.add_button("Apply torque pulse", color="orange")
+        fg = self._keep(g.add_folder("Gains", expand_by_default=False))
+        self.gain_inputs: dict[str, dict[str, Any]] = {}
+        with fg:
+            for name in cmpmod.CONTROLLERS:
+                self.gain_inputs[name] = {}
+                g.add_markdown(f"**{cmpmod.LABELS[name]}**")
+                for key, val in snap["gains"][name].items():
+                    self.gain_inputs[name][key] = g.add_number(f"{cmpmod.LABELS[name]} {key}", float(val), min=0.0,
+                                                               step=0.01 if "scale" in key else 0.5)
+            self.btn_gains = g.add_button("Apply gains and restart", color="blue")
+            self.btn_gains_default = g.add_button("Paper defaults", color="gray")
+        self.md_log = self._keep(g.add_markdown(""))
+
+        self.dd_ex.on_update(lambda _: self._guard(lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value])))
+        self.dd_sc.on_update(lambda _: self._guard(lambda: self._configure(scenario=self.dd_sc.value)))
+        self.btn_pause.on_click(lambda _: self._act(lambda: e.set_paused(not e.paused)))
+        self.btn_reset.on_click(lambda _: self._act(e.reset))
+        self.btn_pulse.on_click(lambda _: self._act(lambda: e.disturb(JOINTS.index(self.dd_djoint.value),
+                                                                      float(self.num_mag.value),
+                                                                      float(self.num_dur.value))))
+        self.btn_gains.on_click(lambda _: self._act(lambda: e.configure(gains={
+            n: {k: float(h.value) for k, h in d.items()} for n, d in self.gain_inputs.items()})))
+        self.btn_gains_default.on_click(lambda _: self._act(lambda: e.configure(gains=cmpmod.DEFAULT_GAINS)))
+        self.dd_joint.on_update(lambda _: self._retitle())
+
+    def _legend_html(self) -> str:
+        sw = " ".join(f"<span style='display:inline-block;width:10px;height:10px;background:{cmpmod.CSS[n]};"
+                      f"border-radius:2px;margin:0 3px 0 8px'></span>{cmpmod.LABELS[n]}" for n in cmpmod.CONTROLLERS)
+        return (f"<div style='font-size:0.9em'><b>Live comparison</b> — same reference, same plant, in lockstep;"
+                f" ghost = reference.<br>{sw}</div>")
+
+    def _guard(self, fn: Callable[[], Any]) -> None:
+        if self._syncing:
+            return
+        self._act(fn)
+
+    def _act(self, fn: Callable[[], Any]) -> None:
+        try:
+            fn()
+        except ValueError as exc:
+            self.engine.refuse(str(exc))
+        if self.on_change is not None:
+            self.on_change()
+
+    def _configure(self, **kw: Any) -> None:
+        self.engine.configure(**kw)
+
+    def _retitle(self) -> None:
+        j = self.dd_joint.value
+        self.p_angle.handle.title = f"{j.capitalize()} angle vs reference"
+        self.p_err.handle.title = f"{j.capitalize()} tracking error"
+        self.p_tau.handle.title = f"{j.capitalize()} torque"
+        self._plot_version = -1
+        self._metrics_next = 0.0
+
+    def _sync_gui(self, snap: dict[str, Any]) -> None:
+        """Show the engine's configuration (another viewer, or a refused change, may have altered it)."""
+        self._syncing = True
+        try:
+            label = cmpmod.EXERCISES[snap["exercise"]].label
+            if self.dd_ex.value != label:
+                self.dd_ex.value = label
+            if self.dd_sc.value != snap["scenario"]:
+                self.dd_sc.value = snap["scenario"]
+            for n, d in self.gain_inputs.items():
+                for k, h in d.items():
+                    if abs(float(h.value) - snap["gains"][n][k]) > 1e-12:
+                        h.value = snap["gains"][n][k]
+            want = "Resume" if snap["paused"] else "Pause"
+            if self.btn_pause.label != want:
+                self.btn_pause.label = want
+            if tuple(snap["lengths"]) != tuple(self._lengths):
+                for root in ("/env", "/cmp"):
+                    self.scene.remove_by_name(root)
+                self._scene_roots = []
+                self._build_scene()
+        finally:
+            self._syncing = False
+
+    # ------------------------------------------------------------------ refresh
+    def render(self, now: float) -> None:
+        snap = self.engine.snapshot()
+        if snap["config_version"] != self._cfg_seen:
+            self._cfg_seen = snap["config_version"]
+            self._sync_gui(snap)
+            self._metrics_next = 0.0
+        if snap["version"] != self._seen:
+            self._seen = snap["version"]
+            for n in cmpmod.CONTROLLERS:
+                self.legs[n].set_pose(snap["q"][n])
+                self.ghosts[n].set_pose(snap["q_ref"])
+                self.legs[n].set_alarm(snap["trips"][n] is not None)
+            self.frames += 1
+        if now >= self._metrics_next:
+            self._metrics_next = now + 0.25
+            self.md_status.content = self._status_md(snap)
+            self.md_metrics.content = self._metrics_md(snap)
+            self.md_log.content = ("**Events**  \n" + "  \n".join(snap["log"])) if snap["log"] else ""
+        if self.plots_due(now) and snap["history_version"] != self._plot_version:
+            self._plot_version = snap["history_version"]
+            t, v = self.engine.window()
+            j = JOINTS.index(self.dd_joint.value)
+            ref = np.degrees(v[:, j:j + 1])
+            q = np.degrees(v[:, [3 + 3 * k + j for k in range(3)]])
+            tau = v[:, [12 + 3 * k + j for k in range(3)]]
+            err = np.degrees(v[:, [21 + 3 * k + j for k in range(3)]])
+            if j == 1:                      # clinical: knee flexion = -theta2, ankle = theta3 - 90 deg
+                ref, q = -ref, -q
+            elif j == 2:
+                ref, q = ref - 90.0, q - 90.0
+            self.p_angle.set(t, np.hstack([ref, q]))
+            self.p_err.set(t, err)
+            self.p_tau.set(t, tau)
+
+    def _status_md(self, snap: dict[str, Any]) -> str:
+        state = "paused" if snap["paused"] else "running"
+        msg = snap["message"]
+        return (f"t = **{snap['t']:.1f} s** · {state} · scenario `{snap['scenario']}`: {snap['description']}"
+                + (f"  \n_{msg}_" if msg else ""))
+
+    def _metrics_md(self, snap: dict[str, Any]) -> str:
+        j = JOINTS.index(self.dd_joint.value)
+        rows = [f"**Metrics so far — {JOINTS[j]}** (ISE = ∫e²dt, paper Eq. 19)", "",
+                "| | ISE [rad² s] | max \\|e\\| [°] | RMS τ [N m] |", "|---|---:|---:|---:|"]
+        for n in cmpmod.CONTROLLERS:
+            ise, mx, rms = snap["metrics"][n]
+            tr = snap["trips"][n]
+            name = cmpmod.LABELS[n] + (" ⛔" if tr else "")
+            rows.append(f"| {name} | {ise[j]:.3g} | {np.degrees(mx[j]):.2f} | {rms[j]:.2f} |")
+        trips = [f"{cmpmod.LABELS[n]} tripped: {tr['cause'].replace('_', ' ')} on the {JOINTS[tr['joint']]} at "
+                 f"t = {tr['t']:.2f} s" for n, tr in snap["trips"].items() if tr]
+        if trips:
+            rows += ["", "  \n".join(trips)]
+        return "\n".join(rows)
