@@ -1,0 +1,168 @@
+"""core.stability: the linearised discrete closed loop, checked against what simulation does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.comparison import diverged
+from core.control import CGPD, IDPD, AdaptiveFuzzy
+from core.scenarios import scenario
+from core.simulate import simulate
+from core.stability import MAX_GROWTH_RATE, StabilityReport, UnstableConfiguration, assert_stable, check_stability
+from core.trajectory import Step
+
+STEP = Step([1.0, 0.0, 0.0])
+
+
+def run(c, dt, rate, T=1.0, plant=None, record_every=10):
+    return simulate(c, STEP, T, plant=plant, dt=dt, control_rate=rate, record_every=record_every)
+
+
+# ------------------------------------------------------------------ the paper's CGPD gains
+
+def test_rejects_paper_cgpd_at_1ms_continuous():
+    r = check_stability(CGPD(), dt=1e-3)
+    assert isinstance(r, StabilityReport)
+    assert not r.stable and not bool(r)
+    assert r.spectral_radius > 1.0
+    assert r.growth_rate > MAX_GROWTH_RATE
+    assert r.mode == "continuous"
+    assert "dt = 1 ms" in r.message and "CGPD" in r.message
+
+
+def test_rejects_paper_cgpd_sampled_at_1khz_on_ideal_plant():
+    r = check_stability(CGPD(), dt=2.5e-4, control_rate=1000.0)
+    assert not r.stable
+    assert r.spectral_radius > 1.0
+    assert "1000 Hz" in r.message and r.mode == "sampled at 1000 Hz"
+
+
+def test_accepts_paper_cgpd_at_quarter_ms_continuous():
+    r = check_stability(CGPD(), dt=2.5e-4)
+    assert r.stable and bool(r)
+    assert r.spectral_radius <= 1.0
+    assert r.message.startswith("stable")
+
+
+def test_accepts_paper_cgpd_on_realistic_scenario_at_1khz():
+    """Rotor inertia makes the ankle loop slow enough for a 1 kHz controller (the check must not be blanket-conservative)."""
+    sc = scenario("realistic")
+    assert sc.control_rate == 1000.0
+    r = check_stability(sc.controller("cgpd"), sc.plant, dt=sc.dt, control_rate=sc.control_rate)
+    assert r.stable, r.message
+    # And the same gains on the ideal plant at the same rate are not (the plant is what differs).
+    assert not check_stability(CGPD(), dt=sc.dt, control_rate=sc.control_rate).stable
+
+
+@pytest.mark.parametrize("name", ["cgpd", "idpd", "fuzzy"])
+def test_every_default_controller_accepted_on_every_scenario(name):
+    """The defaults of simulate / scenarios must be ones at which the default controllers are stable (DESIGN.md)."""
+    for sc_name in ("ideal", "realistic", "patient", "mismatch", "disturbance"):
+        sc = scenario(sc_name)
+        r = check_stability(sc.controller(name), sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=STEP)
+        assert r.stable, f"{name} on {sc_name}: {r.message}"
+
+
+# ------------------------------------------------------------------ verdict vs simulation
+
+CONTINUOUS_GRID = [(kd, dt) for kd in (10.0, 30.0, 50.0, 80.0, 120.0) for dt in (2.5e-4, 5e-4, 1e-3)]
+SAMPLED_GRID = [(kd, rate) for kd in (10.0, 30.0, 50.0, 80.0) for rate in (1000.0,)] + \
+               [(kd, rate) for kd in (10.0, 50.0, 80.0) for rate in (2000.0,)]
+
+
+def test_verdict_agrees_with_simulation_continuous_grid():
+    verdicts = []
+    for kd, dt in CONTINUOUS_GRID:
+        c = CGPD(Kd=kd)
+        stable = check_stability(c, dt=dt, reference=STEP).stable
+        res = run(c, dt, None)
+        assert stable == (not diverged(res)), f"Kd={kd}, dt={dt}: check says stable={stable}, simulation diverged={diverged(res)}"
+        if stable:
+            assert np.abs(res.error[-1]).max() < 0.05  # accepted ones settle (Kd = 10 is lightly damped)
+        verdicts.append(stable)
+    assert any(verdicts) and not all(verdicts)
+
+
+def test_verdict_agrees_with_simulation_sampled_grid():
+    verdicts = []
+    for kd, rate in SAMPLED_GRID:
+        c = CGPD(Kd=kd)
+        stable = check_stability(c, dt=2.5e-4, control_rate=rate, reference=STEP).stable
+        res = run(c, 2.5e-4, rate)
+        assert stable == (not diverged(res)), f"Kd={kd}, {rate} Hz: check says stable={stable}, simulation diverged={diverged(res)}"
+        if stable:
+            assert np.abs(res.error[-1]).max() < 0.05
+        verdicts.append(stable)
+    assert any(verdicts) and not all(verdicts)
+
+
+@pytest.mark.parametrize("kd, rate", [(30.0, 2000.0), (50.0, 4000.0)])
+def test_rejected_near_the_boundary_never_settles(kd, rate):
+    """Just past the boundary the linear instability saturates into a bounded ankle oscillation of hundreds of
+    rad/s: diverged() (error > 2 pi) does not flag it, but the check's rejection is right — it never settles."""
+    c = CGPD(Kd=kd)
+    r = check_stability(c, dt=2.5e-4, control_rate=rate, reference=STEP)
+    assert not r.stable and 1.0 < r.spectral_radius < 1.2
+    res = run(c, 2.5e-4, rate, T=2.0, record_every=1)
+    late = res.t > 1.5
+    assert np.abs(res.qd[late, 2]).max() > 100.0
+    assert np.abs(res.error[late]).max() > 0.1
+    # whereas the accepted neighbour settles
+    ok = CGPD(Kd=10.0)
+    assert check_stability(ok, dt=2.5e-4, control_rate=rate, reference=STEP).stable
+    res_ok = run(ok, 2.5e-4, rate, T=2.0, record_every=1)
+    assert np.abs(res_ok.qd[res_ok.t > 1.5]).max() < 1.0
+
+
+def test_realistic_scenario_high_kd_rejected():
+    sc = scenario("realistic")
+    r = check_stability(sc.controller("cgpd", {"Kd": 300.0}), sc.plant, dt=sc.dt, control_rate=sc.control_rate)
+    assert not r.stable
+    assert "1000 Hz" in r.message
+
+
+def test_idpd_and_fuzzy_stable_where_paper_cgpd_is_not():
+    """IDPD's error dynamics do not depend on the ankle inertia, so 1 ms is fine for it; the fuzzy K_D is small."""
+    for c in (IDPD(), AdaptiveFuzzy()):
+        r = check_stability(c, dt=1e-3, reference=STEP)
+        assert r.stable, r.message
+        assert not diverged(run(c, 1e-3, None))
+
+
+# ------------------------------------------------------------------ assert_stable and inputs
+
+def test_assert_stable_raises_naming_the_step():
+    with pytest.raises(UnstableConfiguration) as err:
+        assert_stable(CGPD(), dt=1e-3)
+    assert isinstance(err.value, ValueError)
+    msg = str(err.value)
+    assert "dt = 1 ms" in msg and "\n" not in msg
+
+
+def test_assert_stable_raises_naming_the_rate():
+    with pytest.raises(UnstableConfiguration, match="1000 Hz"):
+        assert_stable(CGPD(), dt=2.5e-4, control_rate=1000.0)
+
+
+def test_assert_stable_returns_the_report_when_stable():
+    r = assert_stable(CGPD(), dt=2.5e-4)
+    assert r.stable and r.spectral_radius <= 1.0
+
+
+def test_check_uses_given_poses_and_leaves_the_controller_alone():
+    c = AdaptiveFuzzy()
+    c.theta = np.linspace(-1.0, 1.0, 75)
+    before = c.theta.copy()
+    poses = [[0.0, 0.0, 0.0], [1.0, -0.5, 0.3], [1.5, 1.0, 1.2]]
+    r = check_stability(c, dt=2.5e-4, poses=poses)
+    assert len(r.radii) == 3
+    assert any(np.array_equal(r.worst_pose, p) for p in np.asarray(poses))
+    np.testing.assert_array_equal(c.theta, before)
+
+
+def test_bad_step_or_rate():
+    with pytest.raises(ValueError, match="^dt:"):
+        check_stability(CGPD(), dt=0.0)
+    with pytest.raises(ValueError, match="^control_rate:"):
+        check_stability(CGPD(), dt=3e-4, control_rate=1000.0)  # 1 ms is not a whole number of 0.3 ms steps
