@@ -58,6 +58,7 @@ export async function request(method, path, { json, form, query } = {}) {
     if (res.status === 401 && !path.startsWith("/auth/token")) {
       const next = encodeURIComponent(location.pathname + location.search);
       location.href = `/static/login.html?next=${next}`;
+      return new Promise(() => {}); // leaving the page: the caller never resumes
     }
     throw new ApiError(res.status, data && data.detail !== undefined ? data.detail : data, data);
   }

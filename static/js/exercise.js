@@ -166,6 +166,7 @@ async function preview() {
     const r = await post("/prescriptions/preview", body(), { points: 600 });
     if (my !== seq) return;
     clearErrors(form);
+    $("#preview-plot").closest(".panel").classList.remove("preview-stale");
     status.textContent = "The server accepts this exercise.";
     const series = [["hip_flexion_deg", "Hip flexion", COLORS.hip], ["knee_flexion_deg", "Knee flexion", COLORS.knee],
       ["ankle_dorsiflexion_deg", "Ankle dorsiflexion", COLORS.ankle]].map(([k, label, color]) => ({ label: `${label} [deg]`, data: r[k], color }));
@@ -182,6 +183,7 @@ async function preview() {
     if (my !== seq) return;
     clearErrors(form);
     showErrors(form, e);
+    $("#preview-plot").closest(".panel").classList.add("preview-stale");
     status.textContent = e instanceof ApiError && e.status === 422 ? "The server rejects this exercise — see the highlighted field(s)." : "Preview failed.";
     throw e;
   }

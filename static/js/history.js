@@ -25,7 +25,7 @@ async function load() {
   $("#sessions-table tbody").innerHTML = page.items.map((s) => {
     const rx = rxs[s.prescription_id];
     const live = s.state === "running" || s.state === "paused" || s.state === "scheduled";
-    return `<tr><td>${s.id}</td><td>${esc(codes[s.patient_id] || s.patient_id)}</td>
+    return `<tr><td>${s.id}</td><td class="code">${esc(codes[s.patient_id] || s.patient_id)}</td>
       <td>${esc(rx ? EXERCISE_LABEL[rx.exercise_type] || rx.exercise_type : "")}</td>
       <td>${esc(rx ? CONTROLLER_LABEL[rx.controller] || rx.controller : "")}</td><td>${badge(s.state)}${s.estop_latched ? ' <span class="badge aborted">E-stop latched</span>' : ""}</td>
       <td>${fmtDate(s.created_at)}</td><td class="num">${fmt(s.sim_t, 1)}</td><td class="small">${esc(s.end_reason || "")}</td>

@@ -64,7 +64,7 @@ function showSession(s) {
   const eb = $("#estop-banner");
   if (s.estop_latched) {
     eb.hidden = false;
-    eb.textContent = `EMERGENCY STOP LATCHED — the drive is cut. ${s.end_reason || ""} Check the patient, then reset the stop before any new session of this patient.`;
+    eb.textContent = `EMERGENCY STOP LATCHED — the drive is cut${s.end_reason ? ` (${s.end_reason})` : ""}. Check the patient, then reset the stop before any new session of this patient.`;
     $("#estop").classList.add("latched");
     $("#estop").textContent = "EMERGENCY STOP (latched)";
   } else {

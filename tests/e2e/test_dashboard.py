@@ -52,13 +52,14 @@ def watch_errors(page: Any) -> list[str]:
 
 
 def real_errors(errors: list[str]) -> list[str]:
-    """Console errors that are not the expected 4xx answers the pages handle (422 rejection, 409 e-stop)."""
-    ignore = ("status of 422", "status of 409", "no session chosen", "ERR_CONNECTION_REFUSED", "net::ERR")
+    """Console errors other than the 4xx answers the pages handle (401 before login, 422 rejections, 409)."""
+    ignore = ("status of 401", "status of 422", "status of 409", "no session chosen", "ERR_CONNECTION_REFUSED", "net::ERR")
     return [e for e in errors if not any(s in e for s in ignore)]
 
 
-def shot(page: Any, artifacts: Path, name: str) -> None:
-    page.screenshot(path=str(artifacts / f"{name}.png"), full_page=True)
+def shot(page: Any, artifacts: Path, name: str, full_page: bool = True) -> None:
+    """Save a screenshot (live pages: the viewport, where the fixed stop bar really is)."""
+    page.screenshot(path=str(artifacts / f"{name}.png"), full_page=full_page)
 
 
 def cell_numbers(page: Any) -> list[str]:
@@ -160,11 +161,12 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_selector("#state-badge .badge.running")
     time.sleep(0.8)
     page.wait_for_function("window.__live && window.__live.lastState && window.__live.lastState.exercise_t > 1")
-    shot(page, artifacts, "05-live")
+    page.evaluate("window.scrollTo(0, 0)")
+    shot(page, artifacts, "05-live", full_page=False)
     # the stop button is on screen at the top of the page (fixed bar) and after scrolling down
     box = page.locator("#estop").bounding_box()
     assert box and box["y"] + box["height"] <= 800 and box["height"] >= 50
-    page.mouse.wheel(0, 2000)
+    page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
     box = page.locator("#estop").bounding_box()
     assert box and 0 <= box["y"] and box["y"] + box["height"] <= 800
     page.click("#estop")
@@ -172,7 +174,8 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_selector("#state-badge .badge.aborted")
     page.wait_for_selector("#events li.safety:has-text('emergency')", timeout=10000)
     page.wait_for_selector("#btn-reset:not([hidden])")
-    shot(page, artifacts, "06-live-estop")
+    page.evaluate("window.scrollTo(0, 0)")
+    shot(page, artifacts, "06-live-estop", full_page=False)
 
     api = service.api()
     s = api.get(f"/sessions/{sid}").json()
@@ -242,6 +245,11 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.check("input[name=joint][value='1']")
     page.wait_for_selector("#metrics caption:has-text('Knee flexion')")
     page.check("input[name=joint][value='0']")
+    # the live comparison demo is embedded (viser's comparison view)
+    demo = page.wait_for_selector("#demo iframe.viewer-frame")
+    assert demo.get_attribute("src").endswith(f":{service.viewer_port}/?view=comparison")
+    demo.content_frame().wait_for_selector("canvas", timeout=30000)
+    time.sleep(2)  # let the software-rendered WebGL draw a few frames for the screenshot
     shot(page, artifacts, "09-compare")
     # a rejected comparison shows the field message
     page.fill("#c-max", "200")
@@ -285,7 +293,7 @@ def test_keyboard_estop_with_dropped_connection(service: Service, browser: Any, 
         ws.close(code=1011, reason="test: network drop")
     page.wait_for_selector("#conn-banner.bad:has-text('CONNECTION LOST')")
     page.wait_for_selector("#now-panel.stale")
-    shot(page, artifacts, "10-live-connection-lost")
+    shot(page, artifacts, "10-live-connection-lost", full_page=False)
     # the emergency stop works from the keyboard, with focus anywhere
     page.focus("#btn-log")
     page.keyboard.press("Escape")
@@ -334,7 +342,7 @@ def test_space_key_stops_and_tablet_layout(service: Service, browser: Any, artif
     page.keyboard.press("Space")  # Space is the emergency stop here, not "click the focused button"
     page.wait_for_selector("#estop-banner:not([hidden])")
     assert api.get(f"/sessions/{sid}").json()["state"] == "aborted"
-    shot(page, artifacts, "12-tablet-live-estop")
+    shot(page, artifacts, "12-tablet-live-estop", full_page=False)
     # log out
     page.click("#logout")
     page.wait_for_url("**/login.html?bye=1")
