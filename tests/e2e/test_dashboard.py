@@ -45,9 +45,21 @@ SERIES_RGB = [[31, 119, 180], [214, 39, 40], [44, 160, 44], [148, 103, 189]]
 
 
 def watch_errors(page: Any) -> list[str]:
+    """Collect the dashboard's own script errors (not those of the embedded viewer, another origin)."""
     errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
-    page.on("console", lambda m: errors.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+
+    def on_console(m: Any) -> None:
+        url = (m.location or {}).get("url", "")
+        if m.type == "error" and "/static/" in url:
+            errors.append(f"console {m.type}: {m.text} ({url})")
+
+    def on_error(e: Any) -> None:
+        stack = getattr(e, "stack", "") or ""
+        if "/static/" in stack or not stack:
+            errors.append(f"pageerror: {e} {stack[:300]}")
+
+    page.on("pageerror", on_error)
+    page.on("console", on_console)
     return errors
 
 
@@ -249,7 +261,10 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     demo = page.wait_for_selector("#demo iframe.viewer-frame")
     assert demo.get_attribute("src").endswith(f":{service.viewer_port}/?view=comparison")
     demo.content_frame().wait_for_selector("canvas", timeout=30000)
-    time.sleep(2)  # let the software-rendered WebGL draw a few frames for the screenshot
+    demo.scroll_into_view_if_needed()  # Chromium does not paint WebGL in off-screen iframes
+    time.sleep(3)  # let the software-rendered WebGL draw a few frames for the screenshot
+    shot(page, artifacts, "09-compare-demo", full_page=False)
+    page.evaluate("window.scrollTo(0, 0)")
     shot(page, artifacts, "09-compare")
     # a rejected comparison shows the field message
     page.fill("#c-max", "200")
