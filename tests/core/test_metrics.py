@@ -131,9 +131,11 @@ def test_steady_state_error_is_mean_abs_error_of_last_tenth():
     t = grid(10.0)
     y = 0.95 - 0.95 * np.exp(-5 * t)                      # settles 0.05 short
     wobble = 0.01 * np.sin(40 * t)                         # zero mean, but |.| counts
-    q = np.column_stack([y, -0.2 + wobble, np.zeros_like(t)])
+    drift = -0.02 * t                                      # error growing linearly: the window matters
+    q = np.column_stack([y, -0.2 + wobble, drift])
     q_ref = np.column_stack([np.ones_like(t), np.full_like(t, -0.2), np.zeros_like(t)])
     m = evaluate(make_result(t, q, q_ref))
+    assert m.steady_state_error[2] == pytest.approx(0.02 * 9.5, rel=1e-9)   # mean over [9, 10] s
     tail = t >= 9.0
     assert m.steady_state_error[0] == pytest.approx(np.mean(np.abs(1.0 - y[tail])), rel=1e-12)
     assert m.steady_state_error[0] == pytest.approx(0.05, rel=1e-6)
