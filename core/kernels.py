@@ -153,6 +153,9 @@ def gravity_vector(p, q, G):
     G[2] = g3
 
 
+_INV6, _INV12, _INV20, _INV30, _INV42, _INV56, _INV72 = (1 / 6, 1 / 12, 1 / 20, 1 / 30, 1 / 42, 1 / 56, 1 / 72)
+
+
 @njit(cache=True, inline='always', error_model='numpy')
 def sincos_near(c0, s0, d):
     """cos and sin of (a + d) from c0 = cos a, s0 = sin a.
@@ -165,8 +168,9 @@ def sincos_near(c0, s0, d):
     """
     if abs(d) <= 0.02:
         d2 = d * d
-        cd = 1.0 - 0.5 * d2 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
-        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))))
+        # Horner form with reciprocal constants (multiplications, no division latency).
+        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * _INV12 * (1.0 - d2 * _INV30 * (1.0 - d2 * _INV56)))
+        sd = d * (1.0 - d2 * _INV6 * (1.0 - d2 * _INV20 * (1.0 - d2 * _INV42 * (1.0 - d2 * _INV72))))
     else:
         cd = math.cos(d)
         sd = math.sin(d)
