@@ -116,6 +116,10 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_selector("#form-h:has-text('Edit patient E2E-001')")
     assert page.input_value("#knee_flexion_max_deg") == "90"
     assert page.input_value("#body_mass_kg") == "72.5"
+    page.fill("#body_mass_kg", "73")
+    page.click("#save-patient")
+    page.wait_for_selector("#saved:has-text('Patient E2E-001 saved')")
+    page.wait_for_selector("#patients-table tbody tr:has-text('73.0')")
     shot(page, artifacts, "02-patients")
     pid = int(re.search(r"patient=(\d+)", page.url).group(1))
 
@@ -139,6 +143,14 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.fill("#period_s", "8")
     page.fill("#knee_flexion_max_deg", "100")
     page.wait_for_selector("[data-err-for=knee_flexion_max_deg]:has-text(\"patient's assessed limit\")")
+    # gains the stability check rejects: the message sits next to the gains
+    page.fill("#knee_flexion_max_deg", "60")
+    page.click("#advanced summary")
+    page.check("#custom-gains")
+    page.fill("#gain-Kd", "4000")
+    page.wait_for_selector("[data-err-for=gains]:has-text('stability check rejects')")
+    page.uncheck("#custom-gains")
+    page.click("#advanced summary")
     # an accepted one: the preview plot is drawn
     page.fill("#knee_flexion_max_deg", "60")
     page.fill("#repetitions", "4")
@@ -219,6 +231,7 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     assert not page.locator("header.top").is_visible()
     assert not page.locator("#export-csv").is_visible()
     assert page.locator("#plot-angles canvas").is_visible()
+    shot(page, artifacts, "07-log-print")
     page.pdf(path=str(artifacts / "07-log-report.pdf"), format="A4")
     page.emulate_media(media="screen")
 
