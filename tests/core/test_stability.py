@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -55,13 +57,37 @@ def test_accepts_paper_cgpd_on_realistic_scenario_at_1khz():
     assert not check_stability(CGPD(), dt=sc.dt, control_rate=sc.control_rate).stable
 
 
+PATIENT_CGPD_XFAIL = pytest.mark.xfail(strict=True, reason=(
+    "scenario('patient') drives the joints with ideal torque sources since 19fd3a9 (no rotor inertia), so the "
+    "paper's CGPD ankle loop sampled at 1 kHz is unstable (the check itself rejects the same plant without friction, "
+    "rho = 1.044). The check accepts it (rho = 0.9936) only because the smoothed Stribeck friction's slope at "
+    "qd = 0 adds damping to the linearisation at rest; with encoder noise the ankle leaves the sticking region and "
+    "oscillates at ~460 rad/s with |e| ~ 0.5 rad on the 1 rad hip step (bounded, so diverged() misses it too)"))
+
+
+@pytest.mark.parametrize("sc_name", ["ideal", "realistic", "patient", "mismatch", "disturbance"])
 @pytest.mark.parametrize("name", ["cgpd", "idpd", "fuzzy"])
-def test_every_default_controller_accepted_on_every_scenario(name):
-    """The defaults of simulate / scenarios must be ones at which the default controllers are stable (DESIGN.md)."""
-    for sc_name in ("ideal", "realistic", "patient", "mismatch", "disturbance"):
-        sc = scenario(sc_name)
-        r = check_stability(sc.controller(name), sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=STEP)
-        assert r.stable, f"{name} on {sc_name}: {r.message}"
+def test_default_controllers_accepted_and_physical_on_every_scenario(request, name, sc_name):
+    """DESIGN.md: the defaults must be ones at which the default controllers are stable. Accepted by the check
+    *and* well-behaved in simulation: no joint faster than 20 rad/s after 2 s of the paper's hip step."""
+    if (name, sc_name) == ("cgpd", "patient"):
+        request.applymarker(PATIENT_CGPD_XFAIL)
+    sc = scenario(sc_name)
+    c = sc.controller(name)
+    r = check_stability(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=STEP)
+    res = simulate(c, STEP, 3.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, record_every=4)
+    physical = not diverged(res) and np.abs(res.qd[res.t > 2.0]).max() < 20.0
+    assert r.stable, f"{name} on {sc_name}: {r.message}"
+    assert physical, f"{name} on {sc_name}: accepted but max |qd| = {np.abs(res.qd[res.t > 2.0]).max(axis=0)} rad/s"
+
+
+def test_patient_plant_without_friction_rejects_paper_cgpd_at_1khz():
+    """The mechanism behind the xfail above: without the friction's linearised damping the loop is unstable."""
+    sc = scenario("patient")
+    assert sc.plant.motor is None
+    r = check_stability(sc.controller("cgpd"), replace(sc.plant, friction=None), dt=sc.dt, control_rate=sc.control_rate,
+                        reference=STEP)
+    assert not r.stable and "1000 Hz" in r.message
 
 
 # ------------------------------------------------------------------ verdict vs simulation
