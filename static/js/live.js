@@ -4,7 +4,7 @@
 // The emergency stop goes over plain HTTP (POST .../emergency-stop), never over
 // the telemetry socket, so it still works while the live stream is down. If the
 // request itself fails, the page says so loudly and the button stays armed.
-import { frame, get, post, config, embedViewer, $, esc, fmt, fmtTime, fmtDate, params, badge, ApiError,
+import { frame, get, post, config, embedViewer, $, esc, fmt, fmtTime, fmtDate, params, badge, ApiError, clearErrors, showErrors,
   CONTROLLER_LABEL, EXERCISE_LABEL } from "./api.js";
 import { RollingPlot, COLORS } from "./plots.js";
 
@@ -61,6 +61,7 @@ function showSession(s) {
   $("#btn-resume").hidden = state !== "paused";
   $("#btn-stop").hidden = !LIVE.has(state);
   $("#btn-reset").hidden = !s.estop_latched;
+  $("#disturb-box").hidden = !LIVE.has(state);
   const eb = $("#estop-banner");
   if (s.estop_latched) {
     eb.hidden = false;
@@ -205,6 +206,17 @@ $("#btn-resume").addEventListener("click", () => act("resume", "Resume"));
 $("#btn-stop").addEventListener("click", () => act("stop", "Stop"));
 $("#btn-reset").addEventListener("click", () => act("reset", "Reset of the emergency stop"));
 
+$("#disturb-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const f = $("#disturb-form");
+  clearErrors(f);
+  try {
+    await post(`/sessions/${sid}/disturbance`, { joint: $("#d-joint").value, magnitude_nm: Number($("#d-mag").value),
+      duration_s: Number($("#d-dur").value) });
+    refreshSoon();
+  } catch (e) { showErrors(f, e); }
+});
+
 let estopBusy = false;
 async function emergencyStop(source) {
   if (estopBusy) return;
@@ -235,7 +247,7 @@ $("#estop").addEventListener("click", () => emergencyStop("button"));
 document.addEventListener("keydown", (ev) => {
   if (ev.key !== "Escape" && ev.key !== " " && ev.code !== "Space") return;
   const t = ev.target;
-  if (ev.key !== "Escape" && t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.isContentEditable)) return;
+  if (ev.key !== "Escape" && t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.tagName === "SELECT" || t.isContentEditable)) return;
   ev.preventDefault();
   emergencyStop(ev.key === "Escape" ? "key Escape" : "key Space");
 }, true);

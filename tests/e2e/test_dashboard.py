@@ -378,3 +378,33 @@ def test_space_key_stops_and_tablet_layout(service: Service, browser: Any, artif
     page.wait_for_url("**/login.html?next=*")
     assert not real_errors(errors), errors
     ctx.close()
+
+
+def test_safety_trip_shown_as_it_happens(service: Service, browser: Any, artifacts: Path) -> None:
+    """A torque pulse on the simulated knee trips the supervisor: the page shows the cause at once."""
+    api = service.api()
+    p = api.post("/patients", json={"code": "E2E-TRIP", "leg_side": "right", "body_mass_kg": 70, "height_m": 1.75}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
+                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 5}).json()
+    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    api.post(f"/sessions/{sid}/start").raise_for_status()
+    ctx = new_context(browser, viewer=False)
+    page = ctx.new_page()
+    errors = watch_errors(page)
+    login(page, service)
+    page.goto(f"{service.base}/static/live.html?session={sid}")
+    page.wait_for_selector("#conn-banner:has-text('telemetry connected')")
+    page.click("#disturb-box summary")
+    page.select_option("#d-joint", "knee")
+    page.fill("#d-mag", "80")
+    page.click("#d-apply")
+    page.wait_for_selector("#trip-banner:not([hidden]):has-text('SAFETY')")
+    page.wait_for_selector("#events li.safety:has-text('trip')")
+    page.wait_for_selector("#state-badge .badge.aborted")
+    assert not page.locator("#estop-banner").is_visible()  # a supervisor trip, not an operator stop
+    page.evaluate("window.scrollTo(0, 0)")
+    shot(page, artifacts, "13-live-safety-trip", full_page=False)
+    s = api.get(f"/sessions/{sid}").json()
+    assert s["state"] == "aborted" and s["estop_latched"] is False
+    assert not real_errors(errors), errors
+    ctx.close()
