@@ -212,7 +212,7 @@ export async function embedViewer(container, cfg, which, title, query = "") {
   };
   const missing = (why) => {
     container.innerHTML = `<div class="viewer-missing" role="note"><div><strong>3D view not shown.</strong><br>${esc(why)}<br>
-      <span class="small">Viewer address: <code>${esc(url)}</code>. The numbers, events and the emergency stop on this page work without it.</span>
+      <span class="small">Viewer address: <code>${esc(url)}</code>. Everything else on this page works without it.</span>
       <div style="margin-top:.5rem">${off ? toggle : ""}</div></div></div>`;
     wire();
   };

@@ -107,7 +107,7 @@ function showState(m) {
 // data age and the staleness warning
 setInterval(() => {
   const age = lastStateAt ? (performance.now() - lastStateAt) / 1000 : null;
-  $("#kpi-age").textContent = age === null ? "–" : age < 10 ? age.toFixed(1) : ">10";
+  $("#kpi-age").textContent = FINAL.has(session.state) ? "ended" : age === null ? "–" : age < 10 ? age.toFixed(1) : ">10";
   const stale = LIVE.has(session.state) && (!socketOpen || age === null || age > 1.5);
   $("#now-panel").classList.toggle("stale", stale);
   if (socketOpen && LIVE.has(session.state) && age !== null && age > 1.5) {
