@@ -121,7 +121,7 @@ class Exercise:
     plant: Any
     make_controller: Callable[[], Any]
     controller_name: str
-    control_rate: float
+    control_rate: float | None      #: None = continuous-time control
     dt: float
     limits: SafetyLimits
     visited_deg: np.ndarray          #: (3, 2) range the plan visits
@@ -146,20 +146,23 @@ def _allowed(patient_rom: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[list
     return lo, hi, lo_src, hi_src
 
 
-def make_plant(kind: str, patient: Any) -> Any:
-    """Plant for a prescription's ``plant`` field (or a comparison scenario)."""
-    from core.plant import Patient, Plant
+def core_patient(patient: Any) -> Any:
+    """``core.plant.Patient`` from a stored patient (``None`` passes through)."""
+    from core.plant import Patient
 
-    pat = Patient(body_mass_kg=float(patient.body_mass_kg), height_m=float(patient.height_m)) if patient else None
-    if kind == "ideal":
-        return Plant()
-    if kind == "patient":
-        return Plant(patient=pat)
-    if kind == "realistic":
-        return Plant.realistic()
-    if kind == "realistic_patient":
-        return Plant.realistic(pat)
-    raise FieldError("plant", f"unknown plant {kind!r}")
+    if patient is None:
+        return None
+    return Patient(body_mass_kg=float(patient.body_mass_kg), height_m=float(patient.height_m))
+
+
+def make_scenario(kind: str, patient: Any) -> Any:
+    """``core.scenarios.scenario(kind, patient)``: plant, controllers' nominal model, control rate."""
+    from core.scenarios import scenario
+
+    try:
+        return scenario(kind, core_patient(patient))
+    except ValueError as exc:
+        raise FieldError("plant", str(exc)) from None
 
 
 def build_exercise(spec: PrescriptionCreate, patient: Any, settings: Settings, *,
@@ -307,19 +310,27 @@ def build_exercise(spec: PrescriptionCreate, patient: Any, settings: Settings, *
         raise FieldError(fld, f"planned peak {CLINICAL_NAMES[i]} speed {peak[i]:.1f} deg/s exceeds {src} of "
                          f"{allowed:g} deg/s (lengthen the period)", limit=float(allowed), source=src)
 
-    # ---- plant, controller, stability
-    plant = make_plant(spec.plant, patient)
-    control_rate = float(spec.control_rate_hz or settings.control_rate_hz)
+    # ---- plant, controller, feasibility, stability
+    scen = make_scenario(spec.plant, patient)
+    plant = scen.plant
     dt = settings.dt_s
-    ratio = 1.0 / (control_rate * dt)
-    if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
-        raise FieldError("control_rate_hz", f"the control period 1/{control_rate:g} s must be a whole number of "
-                         f"integration steps of {dt:g} s (e.g. {1 / dt:g}, {1 / (2 * dt):g}, {1 / (4 * dt):g} Hz)",
-                         limit=1 / dt)
+    control_rate = float(spec.control_rate_hz) if spec.control_rate_hz is not None else scen.control_rate
+    if control_rate is not None:
+        ratio = 1.0 / (control_rate * dt)
+        if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
+            raise FieldError("control_rate_hz", f"the control period 1/{control_rate:g} s must be a whole number "
+                             f"of integration steps of {dt:g} s (e.g. {1 / dt:g}, {1 / (2 * dt):g}, "
+                             f"{1 / (4 * dt):g} Hz)", limit=1 / dt)
+    elif plant.encoder is not None:
+        raise FieldError("control_rate_hz", f"the {spec.plant} plant has an encoder: give a control rate")
+    feas = feasibility_report(plant, traj, min(total, lead + (spec.warmup_cycles + 2) * period))
+    if feas.get("feasible") is False:
+        raise FieldError("plant", f"the {spec.plant} plant cannot perform this exercise: {feas['message']}",
+                         source="core.feasibility")
     from core.control import make_controller
 
     gains = spec.gains or None
-    model = plant.rigid_body
+    model = scen.nominal
 
     def factory() -> Any:
         return make_controller(spec.controller, gains, model=model)
@@ -332,9 +343,10 @@ def build_exercise(spec: PrescriptionCreate, patient: Any, settings: Settings, *
     if check_stability:
         stability = stability_report(ctrl, plant, dt, control_rate, traj)
         if stability.get("stable") is False:
+            rate = "in continuous time" if control_rate is None else f"at {control_rate:g} Hz"
             raise FieldError("gains" if spec.gains else "control_rate_hz",
-                             f"the stability check rejects {spec.controller} with these gains at "
-                             f"{control_rate:g} Hz: {stability.get('message', '')}", source="core.stability")
+                             f"the stability check rejects {spec.controller} with these gains {rate}: "
+                             f"{stability.get('message', '')}", source="core.stability")
 
     try:
         rom = combine_rom(visited, prom, HARDWARE_LIMITS_DEG, settings.rom_margin_deg,
@@ -349,7 +361,8 @@ def build_exercise(spec: PrescriptionCreate, patient: Any, settings: Settings, *
         "start_pose_deg": [float(x) for x in rest_clin],
         "visited_deg": visited.round(3).tolist(), "peak_speed_deg_s": peak.round(3).tolist(),
         "speed_limit_deg_s": allowed, "control_rate_hz": control_rate, "dt_s": dt,
-        "safety": limits.as_dict(), "stability": stability,
+        "safety": limits.as_dict(), "stability": stability, "feasibility": feas,
+        "scenario": {"name": scen.name, "description": scen.description},
     }
     return Exercise(trajectory=traj, duration=total, period=period, lead_in=lead, cycles=cycles, q0=q_rest,
                     plant=plant, make_controller=factory, controller_name=spec.controller,
@@ -375,3 +388,14 @@ def stability_report(controller: Any, plant: Any, dt: float, control_rate: float
         if isinstance(v, (int, float)) and math.isfinite(v):
             out[key] = float(v)
     return out
+
+
+def feasibility_report(plant: Any, reference: Trajectory, duration: float) -> dict[str, Any]:
+    """``core.feasibility.check_feasibility`` as a JSON-friendly dict (``checked: False`` if unavailable)."""
+    try:
+        from core.feasibility import check_feasibility
+    except ImportError:
+        return {"checked": False}
+    rep = check_feasibility(plant, reference, duration)
+    return {"checked": True, "feasible": bool(rep.feasible), "message": str(rep.message),
+            "required_peak_nm": [round(float(x), 3) for x in rep.required_peak]}

@@ -132,7 +132,8 @@ class SessionRunner(threading.Thread):
         self.patient_info = patient_info or {}
         self.supervisor = Supervisor(exercise.limits, watchdog_s=self.settings.watchdog_s)
         self.controller = exercise.make_controller()
-        self.record_every = max(1, int(round(1.0 / (exercise.control_rate * exercise.dt)))) * self.settings.record_every
+        ce = 1 if exercise.control_rate is None else max(1, int(round(1.0 / (exercise.control_rate * exercise.dt))))
+        self.record_every = ce * self.settings.record_every
         self.sim = LiveSimulation(self.controller, exercise.trajectory, plant=exercise.plant, dt=exercise.dt,
                                   control_rate=exercise.control_rate, q0=exercise.q0, seed=seed,
                                   record_every=self.record_every, limits=exercise.limits.to_kernel())

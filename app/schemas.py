@@ -19,7 +19,7 @@ Username = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1,
 
 ExerciseType = Literal["hip_rom", "knee_rom", "ankle_rom", "combined", "gait"]
 ControllerName = Literal["cgpd", "idpd", "fuzzy"]
-PlantName = Literal["ideal", "patient", "realistic", "realistic_patient"]
+PlantName = Literal["ideal", "realistic", "patient", "mismatch", "disturbance"]
 SessionState = Literal["scheduled", "running", "paused", "completed", "stopped", "aborted", "interrupted"]
 
 ROM_FIELDS = ("hip_flexion_min_deg", "hip_flexion_max_deg", "knee_flexion_min_deg", "knee_flexion_max_deg",
@@ -241,17 +241,18 @@ class DisturbanceRequest(Strict):
 class ComparisonCreate(Strict):
     """Run CGPD, IDPD and fuzzy on one exercise and scenario.
 
-    Give a stored ``prescription_id`` (its exercise, patient and plant) or an
-    inline ``prescription``. ``scenario`` overrides the plant: ``ideal``
-    (paper), ``realistic`` (motors, friction, encoder), ``patient`` (the
-    patient's leg added), ``mismatch`` (controllers believe a model with
-    ``mismatch_factor`` times the true masses). ``duration_s`` caps the run.
+    Give a stored ``prescription_id`` or an inline ``prescription`` (its
+    exercise is the reference). ``scenario`` is one of ``core.scenarios``:
+    ``ideal`` (the paper), ``realistic`` (motors, friction, encoder),
+    ``patient`` (this patient's leg, friction, spasticity, encoder),
+    ``mismatch`` (links 30 % heavier than the controllers believe),
+    ``disturbance`` (torque pulses). Only ``patient`` carries the patient's
+    leg. ``duration_s`` caps the run.
     """
 
     prescription_id: int | None = Field(None, ge=1, le=2**31 - 1)
     prescription: PrescriptionCreate | None = None
-    scenario: Literal["ideal", "realistic", "patient", "mismatch"] = "ideal"
-    mismatch_factor: Annotated[float, Field(allow_inf_nan=False, ge=0.2, le=5.0)] = 1.3
+    scenario: PlantName = "ideal"
     duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=120.0)] = 20.0
     max_points: Annotated[int, Field(ge=10, le=20000)] = 2000
     gains: dict[ControllerName, dict[Annotated[str, StringConstraints(max_length=32)],

@@ -15,7 +15,7 @@ REHAB_COOKIE_SECURE    mark the session cookie Secure        false
 REHAB_LOGIN_MAX_FAILURES  failed logins allowed per window    5
 REHAB_LOGIN_WINDOW_S   rate-limit window [s]                 300
 REHAB_MAX_BODY_BYTES   largest accepted request body         1048576
-REHAB_CONTROL_RATE_HZ  default sampled control rate [Hz]     4000
+REHAB_CONTROL_RATE_HZ  suggested sampled rate for the dashboard 4000 (a prescription without control_rate_hz uses its scenario's rate)
 REHAB_DT_S             integration step [s]                  0.00025
 REHAB_RECORD_EVERY     store every n-th control sample       1 (full rate)
 REHAB_FLUSH_INTERVAL_S sample chunk commit interval [s]      0.25 (must be <= 1)

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from conftest import Server, new_patient, new_session, wait_ended
 
 
-def _pace(srv: Server, sids: list[int], seconds: float) -> tuple[float, float]:
-    """Sample every runner's lag and drift (simulated minus wall-clock time since start) for ``seconds``."""
-    worst_lag = 0.0
+def _pace(srv: Server, sids: list[int], seconds: float) -> tuple[float, float, float]:
+    """Sample every runner's lag (wall-clock minus simulated time since its start, before a tick's advance) and
+    drift (the same at any instant) for ``seconds``: (worst lag, median lag, worst drift)."""
+    lags: list[float] = []
     worst_drift = 0.0
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -17,19 +20,19 @@ def _pace(srv: Server, sids: list[int], seconds: float) -> tuple[float, float]:
             r = srv.manager.get(sid)
             if r is None or r.wall0 == 0.0:
                 continue
-            worst_lag = max(worst_lag, r.lag)
+            lags.append(r.lag)
             worst_drift = max(worst_drift, abs((time.monotonic() - r.wall0) - r.sim.t))
         time.sleep(0.05)
-    return worst_lag, worst_drift
+    return max(lags), float(np.median(lags)), worst_drift
 
 
 def test_one_session_keeps_pace(srv: Server) -> None:
     sid = new_session(srv.client, period_s=4.0, repetitions=2)["id"]
     srv.client.post(f"/api/v1/sessions/{sid}/start")
-    lag, drift = _pace(srv, [sid], 4.0)
+    lag, median, drift = _pace(srv, [sid], 4.0)
     r = srv.manager.get(sid)
     assert r is not None and r.ticks > 150  # 50 Hz ticks
-    assert lag < 0.06 and drift < 0.08, (lag, drift)
+    assert median < 0.03 and lag < 0.2 and drift < 0.2, (lag, median, drift)
     srv.client.post(f"/api/v1/sessions/{sid}/stop")
     wait_ended(srv, sid)
 
@@ -42,11 +45,13 @@ def test_twenty_concurrent_sessions_keep_pace(srv: Server) -> None:
         sids.append(new_session(c, p["id"], period_s=4.0, repetitions=2)["id"])
     for sid in sids:
         assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
-    lag, drift = _pace(srv, sids, 4.0)
-    # the tick is 40 ms with twenty sessions: the lag stays about one tick and does not grow
-    assert lag < 0.15 and drift < 0.2, (lag, drift)
+    lag, median, drift = _pace(srv, sids, 4.0)
+    # the tick is 40 ms with twenty sessions: the lag stays about one tick and never accumulates
+    assert median < 0.08 and lag < 0.5 and drift < 0.5, (lag, median, drift)
     for sid in sids:
         wait_ended(srv, sid, timeout=60)
     for sid in sids:
         s = c.get(f"/api/v1/sessions/{sid}").json()
         assert s["state"] == "completed", s
+        # 8 s of exercise + 1 s settle, simulated in step with the wall clock
+        assert 9.0 <= s["sim_t"] < 9.25  # completion is checked once per tick

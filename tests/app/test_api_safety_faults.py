@@ -63,7 +63,7 @@ def test_velocity_limit(srv: Server) -> None:
     sid, r = _start(srv)
     time.sleep(0.3)
     r.inject_fault("disturb", joint=0, magnitude=300.0, duration=0.3)  # a violent kick on the hip
-    ev = _assert_trip(srv, sid, "velocity", "hip")
+    ev = _assert_trip(srv, sid, "velocity")  # the hip, or the knee it drags along
     assert abs(ev["data"]["value"]) > ev["data"]["limit"] == pytest.approx(np.radians(90 * 1.25))
 
 

@@ -53,11 +53,13 @@ def test_samples_paging_decimation_and_exports(srv: Server) -> None:
     c.post(f"/api/v1/sessions/{sid}/start")
     wait_state(c, sid, ("completed",))
     wait_ended(srv, sid)
+    rate = c.get(f"/api/v1/prescriptions/{c.get(f'/api/v1/sessions/{sid}').json()['prescription_id']}").json()[
+        "derived"]["control_rate_hz"]
     first = c.get(f"/api/v1/sessions/{sid}/samples", params={"limit": 1000}).json()
     total = first["total"]
-    assert total >= 3.0 * 4000 - 100  # full rate: 4 kHz over 2 s + 1 s settle
+    assert 3.0 * rate <= total <= 3.05 * rate  # full (control) rate over 2 s of exercise + 1 s settle
     assert first["n"] == 1000 and first["next_offset"] == 1000 and first["index"][:3] == [0, 1, 2]
-    assert abs(first["t"][1] - first["t"][0] - 2.5e-4) < 1e-9
+    assert abs(first["t"][1] - first["t"][0] - 1 / rate) < 1e-9
     nxt = c.get(f"/api/v1/sessions/{sid}/samples", params={"offset": 1000, "limit": 1000}).json()
     assert nxt["index"][0] == 1000 and nxt["t"][0] > first["t"][-1]
     dec = c.get(f"/api/v1/sessions/{sid}/samples", params={"decimate": 400, "limit": 5000}).json()
@@ -65,7 +67,7 @@ def test_samples_paging_decimation_and_exports(srv: Server) -> None:
     auto = c.get(f"/api/v1/sessions/{sid}/samples", params={"max_points": 100}).json()
     assert 50 <= auto["n"] <= 100
     win = c.get(f"/api/v1/sessions/{sid}/samples", params={"t_from": 1.0, "t_to": 1.5, "limit": 20000}).json()
-    assert min(win["t"]) >= 1.0 and max(win["t"]) <= 1.5 and win["n"] > 1900
+    assert min(win["t"]) >= 1.0 and max(win["t"]) <= 1.5 and win["n"] >= 0.5 * rate - 1
     for key in ("q", "qd", "q_ref", "qd_ref", "tau", "error", "clinical_deg", "clinical_ref_deg"):
         assert len(first[key]) == 1000 and len(first[key][0]) == 3
     r = c.get(f"/api/v1/sessions/{sid}/export.csv")
@@ -73,6 +75,7 @@ def test_samples_paging_decimation_and_exports(srv: Server) -> None:
     rows = list(csv.reader(io.StringIO(r.text)))
     assert rows[0][:4] == ["t", "q_hip", "q_knee", "q_ankle"] and len(rows) == total + 1
     assert abs(float(rows[1001][0]) - nxt["t"][0]) < 1e-9
+    assert abs(float(rows[1][1]) - first["q"][0][0]) < 1e-6
     r = c.get(f"/api/v1/sessions/{sid}/export.json", params={"decimate": 10})
     d = json.loads(r.text)
     assert d["session"]["id"] == sid and d["summary"]["repetitions"] == 1 and d["events"]
@@ -81,7 +84,7 @@ def test_samples_paging_decimation_and_exports(srv: Server) -> None:
 
 def test_stop_is_a_controlled_stop(srv: Server) -> None:
     c = srv.client
-    sid = new_session(c, period_s=4.0, repetitions=3)["id"]
+    sid = new_session(c, period_s=4.0, repetitions=3, controller="idpd")["id"]
     c.post(f"/api/v1/sessions/{sid}/start")
     time.sleep(1.0)
     r = c.post(f"/api/v1/sessions/{sid}/stop", json={"reason": "patient asked"})
@@ -94,6 +97,8 @@ def test_stop_is_a_controlled_stop(srv: Server) -> None:
     # the leg was brought to rest after the stop (about 1 s of holding recorded)
     assert samples["t"][-1] > 1.8
     assert max(abs(v) for v in samples["qd"][-1]) < 0.05
+    last = [row[0] for row in samples["clinical_deg"][-50:]]
+    assert max(last) - min(last) < 0.5  # held still
     msgs = [e["message"] for e in c.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
     assert any("controlled stop finished" in m for m in msgs)
 

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Path, Query, Request
 from app import crud
 from app.api.deps import DBDep, UserDep
 from app.errors import FieldError
-from app.exercise import build_exercise, make_plant, stability_report
+from app.exercise import build_exercise, make_scenario, stability_report
 from app.schemas import ComparisonCreate, ComparisonOut, Page, PrescriptionCreate
 from app.summary import SummaryAccumulator
 from core.clinical import JOINTS, joint_to_clinical_deg
@@ -37,21 +37,17 @@ def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreat
 
     ex = build_exercise(spec, patient, settings, check_stability=False)
     scenario = body.scenario
-    plant = make_plant({"ideal": "ideal", "realistic": "realistic", "patient": "patient",
-                        "mismatch": "ideal"}[scenario], patient)
-    model = plant.rigid_body
-    if scenario == "mismatch":
-        model = model.scaled(body.mismatch_factor)
-    control_rate = None if scenario in ("ideal", "mismatch") else ex.control_rate
+    scen = make_scenario(scenario, patient if scenario == "patient" else None)
+    plant, model, control_rate = scen.plant, scen.nominal, scen.control_rate
     duration = float(min(body.duration_s, ex.duration + 1.0))
     gains = body.gains or {}
-    metrics: dict[str, Any] = {"scenario": scenario, "duration_s": duration, "control_rate_hz": control_rate,
-                               "dt_s": ex.dt, "controllers": {}}
+    metrics: dict[str, Any] = {"scenario": scenario, "description": scen.description, "duration_s": duration,
+                               "control_rate_hz": control_rate, "dt_s": ex.dt, "controllers": {}}
     curves: dict[str, Any] = {}
     results = {}
     for name in CONTROLLERS:
         try:
-            ctrl = make_controller(name, gains.get(name), model=model)
+            ctrl = make_controller(name, gains.get(name), model=model)  # the scenario's nominal model
         except (TypeError, ValueError) as exc:
             raise FieldError(f"gains.{name}", f"invalid gains for {name}: {exc}") from None
         rep = stability_report(ctrl, plant, ex.dt, control_rate, ex.trajectory)
