@@ -1,0 +1,58 @@
+"""Comparisons: CGPD, IDPD and fuzzy on one exercise and scenario, stored with metrics and curves."""
+
+from __future__ import annotations
+
+from conftest import Server, hip_rom, new_patient
+
+
+def test_compare_three_controllers(srv: Server) -> None:
+    c = srv.client
+    p = new_patient(c)
+    rx = c.post("/api/v1/prescriptions", json=hip_rom(p["id"])).json()
+    r = c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "scenario": "ideal", "duration_s": 3.0,
+                                            "max_points": 300})
+    assert r.status_code == 201, r.text
+    d = r.json()
+    ctrls = d["metrics"]["controllers"]
+    assert set(ctrls) == {"cgpd", "idpd", "fuzzy"}
+    for name, m in ctrls.items():
+        for key in ("rms_error_deg", "max_error_deg", "ise_rad2s", "peak_torque_nm", "rms_torque_nm", "ise", "iae"):
+            assert set(m[key]) == {"hip", "knee", "ankle"}, (name, key)
+        assert m["stability"]["stable"] is True
+    # IDPD with an exact model tracks far better than CGPD on the ideal plant (the paper's point)
+    assert ctrls["idpd"]["max_error_deg"]["hip"] < ctrls["cgpd"]["max_error_deg"]["hip"]
+    cur = d["curves"]
+    assert 100 <= len(cur["t"]) <= 300 and len(cur["reference_deg"]) == len(cur["t"])
+    for name in ("cgpd", "idpd", "fuzzy"):
+        assert len(cur[name]["clinical_deg"]) == len(cur["t"]) and len(cur[name]["tau_nm"][0]) == 3
+    got = c.get(f"/api/v1/comparisons/{d['id']}").json()
+    assert got["metrics"] == d["metrics"] and got["curves"]["t"] == cur["t"]
+    lst = c.get("/api/v1/comparisons").json()
+    assert lst["total"] >= 1 and lst["items"][0]["curves"] is None
+
+
+def test_compare_inline_prescription_on_the_patient_scenario(srv: Server) -> None:
+    c = srv.client
+    p = new_patient(c, body_mass_kg=60, height_m=1.6)
+    r = c.post("/api/v1/comparisons", json={"prescription": hip_rom(p["id"]), "scenario": "patient",
+                                            "duration_s": 2.0})
+    assert r.status_code == 201, r.text
+    assert r.json()["metrics"]["control_rate_hz"] == 1000.0
+
+
+def test_compare_rejections(srv: Server) -> None:
+    c = srv.client
+    p = new_patient(c)
+    body = hip_rom(p["id"])
+    assert c.post("/api/v1/comparisons", json={"scenario": "ideal"}).status_code == 422
+    rx = c.post("/api/v1/prescriptions", json=body).json()
+    assert c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "prescription": body}).status_code == 422
+    assert c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "scenario": "moon"}).status_code == 422
+    assert c.post("/api/v1/comparisons", json={"prescription_id": 999999}).status_code == 404
+    r = c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "gains": {"idpd": {"Kp": -1}}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "gains.idpd"
+    before = c.get("/api/v1/comparisons").json()["total"]
+    r = c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "scenario": "ideal",
+                                            "gains": {"cgpd": {"Kp": 450, "Kd": 5000}}})
+    assert r.status_code == 422 and "stability" in r.json()["detail"][0]["msg"]
+    assert c.get("/api/v1/comparisons").json()["total"] == before
