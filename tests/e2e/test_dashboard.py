@@ -166,9 +166,13 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     # ---- live: start, numbers change, pause/resume, emergency stop, the event appears
     page.wait_for_selector("#btn-start:not([hidden])")
     # the viser view is embedded for this session (it runs in the same service process)
-    frame_el = page.wait_for_selector("#viewer iframe.viewer-frame")
-    assert frame_el.get_attribute("src").endswith(f":{service.viewer_port}/?session={sid}")
-    frame_el.content_frame().wait_for_load_state("load")
+    viewer_up = service.api().get("/dashboard/config").json()["viewer"]["running"]
+    if viewer_up:
+        frame_el = page.wait_for_selector("#viewer iframe.viewer-frame")
+        assert frame_el.get_attribute("src").endswith(f":{service.viewer_port}/?session={sid}")
+        frame_el.content_frame().wait_for_load_state("load")
+    else:  # the service says it runs without its viewer: the page must say so, and work on
+        page.wait_for_selector("#viewer .viewer-missing")
     page.click("#btn-start")
     page.wait_for_selector("#conn-banner:has-text('telemetry connected')")
     page.wait_for_function("document.querySelector('#kpi-reps').textContent.includes('/ 4')")
@@ -271,12 +275,13 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_selector("#metrics caption:has-text('Knee flexion')")
     page.check("input[name=joint][value='0']")
     # the live comparison demo is embedded (viser's comparison view)
-    demo = page.wait_for_selector("#demo iframe.viewer-frame")
-    assert demo.get_attribute("src").endswith(f":{service.viewer_port}/?view=comparison")
-    demo.content_frame().wait_for_selector("canvas", timeout=30000)
-    demo.scroll_into_view_if_needed()  # Chromium does not paint WebGL in off-screen iframes
-    time.sleep(3)  # let the software-rendered WebGL draw a few frames for the screenshot
-    shot(page, artifacts, "09-compare-demo", full_page=False)
+    if viewer_up:
+        demo = page.wait_for_selector("#demo iframe.viewer-frame")
+        assert demo.get_attribute("src").endswith(f":{service.viewer_port}/?view=comparison")
+        demo.content_frame().wait_for_selector("canvas", timeout=30000)
+        demo.scroll_into_view_if_needed()  # Chromium does not paint WebGL in off-screen iframes
+        time.sleep(3)  # let the software-rendered WebGL draw a few frames for the screenshot
+        shot(page, artifacts, "09-compare-demo", full_page=False)
     page.evaluate("window.scrollTo(0, 0)")
     shot(page, artifacts, "09-compare")
     # a rejected comparison shows the field message
