@@ -196,7 +196,11 @@ async function act(path, label) {
     return true;
   } catch (e) {
     box.hidden = false;
-    box.textContent = `${label} failed: ${e instanceof ApiError ? e.text() : e}`;
+    box.className = "banner warn";
+    const text = e instanceof ApiError ? e.text() : String(e);
+    const latched = /latched on session (\d+)/.exec(text);
+    box.innerHTML = `${esc(label)} failed: ${esc(text)}` + (latched
+      ? ` <a href="/static/live.html?session=${latched[1]}">Open session ${latched[1]} to check the patient and reset its emergency stop.</a>` : "");
     return false;
   }
 }

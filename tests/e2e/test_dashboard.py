@@ -332,6 +332,14 @@ def test_keyboard_estop_with_dropped_connection(service: Service, browser: Any, 
     page.keyboard.press("Escape")
     page.wait_for_selector("#estop-banner:not([hidden])")
     assert api.get(f"/sessions/{sid}").json()["state"] == "aborted"
+    # while it is latched, no new session of this patient starts; the page links to the latched one
+    sid2 = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    page.goto(f"{service.base}/static/live.html?session={sid2}")
+    page.click("#btn-start")
+    page.wait_for_selector("#action-error:not([hidden]):has-text('latched')")
+    page.click(f"#action-error a:has-text('Open session {sid}')")
+    page.wait_for_url(f"**/live.html?session={sid}")
+    page.wait_for_selector("#estop-banner:not([hidden])")
     # the reset button clears the latch (the session stays aborted)
     page.click("#btn-reset")
     page.wait_for_selector("#estop-banner", state="hidden")
