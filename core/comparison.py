@@ -21,14 +21,21 @@ CONTROLLER_NAMES = ("cgpd", "idpd", "fuzzy")
 #: A run whose tracking error ever exceeds this [rad] has left any physical
 #: meaning (a full turn): it is counted as diverged even before it overflows.
 DIVERGENCE_ERROR = 2 * np.pi
+#: ... or whose joint speed exceeds this [rad/s]: no human joint moves faster than
+#: about 20 rad/s, so a faster run is a numerical or sampling limit cycle (these
+#: can stay bounded in angle, e.g. an ankle chattering at 1 000 rad/s).
+DIVERGENCE_SPEED = 50.0
 
 
 def diverged(result: SimulationResult) -> bool:
-    """True if the run overflowed or its error exceeded :data:`DIVERGENCE_ERROR`."""
+    """True if the run overflowed, or its error or speed left physical meaning
+    (:data:`DIVERGENCE_ERROR`, :data:`DIVERGENCE_SPEED`)."""
     if result.trip is not None and result.trip.cause == "non_finite":
         return True
-    e = result.error
-    return bool(not np.all(np.isfinite(e)) or np.abs(e).max() > DIVERGENCE_ERROR)
+    e, qd = result.error, result.qd
+    if not (np.all(np.isfinite(e)) and np.all(np.isfinite(qd))):
+        return True
+    return bool(np.abs(e).max() > DIVERGENCE_ERROR or np.abs(qd).max() > DIVERGENCE_SPEED)
 
 
 @dataclass

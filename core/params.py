@@ -147,7 +147,10 @@ class MotorParams:
     ``v_max = 48 V`` and ``i_max = 30 A`` are typical of a 48 V servo drive for a
     motor of this size and are stated assumptions. The drive runs a current
     loop (proportional gain ``current_gain`` [V/A] plus back-EMF and IR
-    feed-forward), so controllers command torque as in the paper.
+    feed-forward), so controllers command torque as in the paper; with 6 V/A
+    its time constant is Lm / (Rm + 6) = 0.36 ms (about 440 Hz bandwidth, a
+    servo-drive current loop), which RK4 at 0.25 ms integrates to 2e-4 relative
+    accuracy (tested).
     """
 
     Km: np.ndarray = field(default_factory=lambda: np.array(TABLE1["Km"]))
@@ -158,7 +161,7 @@ class MotorParams:
     Kg: np.ndarray = field(default_factory=lambda: np.array(TABLE1["Kg"]))
     v_max: float | Sequence[float] = 48.0
     i_max: float | Sequence[float] = 30.0
-    current_gain: float | Sequence[float] = 2.0
+    current_gain: float | Sequence[float] = 6.0
 
     def __post_init__(self) -> None:
         for name in ("Km", "Ke", "Lm", "Rm", "Im", "Kg", "v_max", "i_max", "current_gain"):

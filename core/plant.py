@@ -171,7 +171,7 @@ class Plant:
 
     @classmethod
     def realistic(cls, patient: Patient | None = None, *, spasticity: Spasticity | None = None,
-                  noise_std: float = 2e-4, disturbances: Sequence[TorquePulse] = ()) -> "Plant":
+                  noise_std: float = 5e-5, disturbances: Sequence[TorquePulse] = ()) -> "Plant":
         """Motors with drive limits, friction, encoder quantisation and noise (and a patient)."""
         return cls(patient=patient, motor=MotorParams(), friction=FrictionParams(), spasticity=spasticity,
                    encoder=Encoder(noise_std=noise_std), disturbances=tuple(disturbances))

@@ -11,7 +11,8 @@ ideal       the paper's setting: rigid body of Table 1, continuous-time
             control, exact model
 realistic   geared DC motors with 48 V / 30 A drive limits and rotor inertia,
             Stribeck friction (Table 1), 1 kHz sampled control with encoder
-            quantisation and noise; nominal model = robot + rotor inertia
+            quantisation and count-level noise; nominal model = robot + rotor
+            inertia. The paper's CGPD gains are refused here (see below)
 patient     a 75 kg, 1.75 m patient's leg (Winter's tables) with mild
             spasticity, friction and 1 kHz sampled control with encoder
             noise; the joints are ideal torque sources because Table 1's
@@ -30,6 +31,16 @@ plus the robot's links need about 73 N m at the hip near 0° flexion
 (:func:`core.feasibility.check_feasibility` shows it for every exercise). No
 controller can track there; a real device needs a stronger drive. The
 ``realistic`` scenario (robot links only) keeps the motor model.
+
+Why the paper's CGPD gains are refused on ``realistic``: its ankle derivative
+gain Kd = 50 N m s/rad on the ankle's 0.018 kg m² (link plus reflected rotor)
+gives Kd T / I ≈ 2.8 per 1 ms sample, beyond the zero-order-hold limit of 2,
+and the current loop and velocity filter add lag; the linearised loop is
+unstable at 1, 2 and 4 kHz (:mod:`core.stability`), and in simulation it
+settles into an ankle limit cycle with the drives saturating at ±48 V.
+At rest the steep smoothed static friction hides this, which is why the
+check also linearises at speed. IDPD (ankle stiffness M̂33·Kp) and the fuzzy
+controller are stable there.
 """
 
 from __future__ import annotations
@@ -86,7 +97,7 @@ def scenario(name: str, patient: Patient | None = None) -> Scenario:
         return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
     if name == "patient":
         p = patient if patient is not None else Patient()
-        plant = Plant(patient=p, friction=FrictionParams(), spasticity=Spasticity(), encoder=Encoder(noise_std=2e-4))
+        plant = Plant(patient=p, friction=FrictionParams(), spasticity=Spasticity(), encoder=Encoder(noise_std=5e-5))
         return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
     if name == "mismatch":
         nominal = robot if patient is None else attach_patient(robot, patient)

@@ -57,7 +57,8 @@ class UnstableConfiguration(ValueError):
     """Raised by :func:`assert_stable` for a combination that would diverge."""
 
 
-def _one_period(controller: Controller, plant: Plant, dt: float, ce: int, z: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+def _one_period(controller: Controller, plant: Plant, dt: float, ce: int, z: np.ndarray, q_ref: np.ndarray,
+                qd_ref: np.ndarray) -> np.ndarray:
     """Apply the discrete map once to z = [x, mem] and return the new z."""
     n_x = 9 + controller.theta.size
     x = z[:n_x].copy()
@@ -69,6 +70,7 @@ def _one_period(controller: Controller, plant: Plant, dt: float, ce: int, z: np.
         mem[9] = 1.0
     ref = np.zeros((2 * steps + 1, 9))
     ref[:, 0:3] = q_ref
+    ref[:, 3:6] = qd_ref
     dist = np.zeros((2 * steps + 1, 3))
     noise = np.zeros((steps + 1, 3))
     lim = Limits().pack()
@@ -81,10 +83,12 @@ def _one_period(controller: Controller, plant: Plant, dt: float, ce: int, z: np.
     return np.concatenate([x, mem[3:9]]) if ce else x
 
 
-def _radius_at(controller: Controller, plant: Plant, dt: float, ce: int, pose: np.ndarray) -> float:
+def _radius_at(controller: Controller, plant: Plant, dt: float, ce: int, pose: np.ndarray,
+               vel: np.ndarray) -> float:
     n_x = 9 + controller.theta.size
     z0 = np.zeros(n_x + (6 if ce else 0))
     z0[0:3] = pose
+    z0[3:6] = vel
     z0[9:n_x] = controller.theta
     if plant.motor is not None:
         # Start the currents at the static holding value so the drive is not saturated by the start.
@@ -94,6 +98,7 @@ def _radius_at(controller: Controller, plant: Plant, dt: float, ce: int, pose: n
         z0[6:9] = G / (plant.motor.Kg * plant.motor.Km)
     if ce:
         z0[n_x:n_x + 3] = pose
+        z0[n_x + 3:n_x + 6] = vel
     # The motor-current states are constant without a motor: leave them out.
     active = [k for k in range(z0.size) if plant.motor is not None or not 6 <= k < 9]
     J = np.empty((z0.size, z0.size))
@@ -102,11 +107,30 @@ def _radius_at(controller: Controller, plant: Plant, dt: float, ce: int, pose: n
         zp, zm = z0.copy(), z0.copy()
         zp[k] += h
         zm[k] -= h
-        J[:, k] = (_one_period(controller, plant, dt, ce, zp, pose) - _one_period(controller, plant, dt, ce, zm, pose)) / (2 * h)
+        J[:, k] = (_one_period(controller, plant, dt, ce, zp, pose, vel)
+                   - _one_period(controller, plant, dt, ce, zm, pose, vel)) / (2 * h)
     J = J[np.ix_(active, active)]
     if not np.all(np.isfinite(J)):
         return float("inf")
     return float(np.max(np.abs(np.linalg.eigvals(J))))
+
+
+def _operating_points(plant: Plant, poses, reference) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(q, qd) points to linearise about: the given poses at rest, or the rest pose
+    and the reference's planned states; with friction, each again at a speed past
+    the friction's smoothing band, where the steep slope of the smoothed static
+    friction (which damps the loop at rest) is gone and only the viscous part is left."""
+    if poses is None:
+        reference = reference if reference is not None else Step([0.0, 0.0, 0.0])
+        T = reference.duration if np.isfinite(reference.duration) else 2 * np.pi
+        q, qd, _ = reference.evaluate(np.linspace(0.0, T, 5))
+        points = [(np.zeros(3), np.zeros(3))] + [(q[k], qd[k]) for k in range(q.shape[0])]
+    else:
+        points = [(np.asarray(p, dtype=float), np.zeros(3)) for p in poses]
+    if plant.friction is not None:
+        v = 5.0 * plant.friction.smoothing
+        points += [(q, np.where(np.abs(w) < v, v, w)) for q, w in points]
+    return points
 
 
 def check_stability(controller: Controller, plant: Plant | None = None, *, dt: float = DEFAULT_DT,
@@ -117,21 +141,18 @@ def check_stability(controller: Controller, plant: Plant | None = None, *, dt: f
     Parameters
     ----------
     poses
-        Joint poses [rad] to linearise about; default: the reference at up to
-        five instants of its duration (or q = 0 and the reference's start).
+        Joint poses [rad] to linearise about at rest; default: q = 0 at rest and
+        the reference's planned (q, qd) at five instants of its duration. With
+        friction each point is also taken at a speed past the smoothing band.
     """
     plant = plant if plant is not None else Plant()
     ce = _ctrl_every(dt, control_rate)
     if plant.encoder is not None:
         plant = replace(plant, encoder=Encoder(resolution=0.0, noise_std=0.0,
                                                velocity_filter=plant.encoder.velocity_filter))
-    if poses is None:
-        reference = reference if reference is not None else Step([0.0, 0.0, 0.0])
-        T = reference.duration if np.isfinite(reference.duration) else 2 * np.pi
-        ts = np.linspace(0.0, T, 5)
-        poses = [np.zeros(3)] + list(reference.evaluate(ts)[0])
-    poses = [np.asarray(p, dtype=float) for p in poses]
-    radii = [_radius_at(controller, plant, dt, ce, p) for p in poses]
+    points = _operating_points(plant, poses, reference)
+    radii = [_radius_at(controller, plant, dt, ce, q, v) for q, v in points]
+    poses = [q for q, _ in points]
     worst = int(np.argmax(radii))
     rho = radii[worst]
     period = dt * (ce if ce else 1)

@@ -39,8 +39,13 @@ def test_all_controllers_see_same_plant_reference_and_noise(spy, sc_name):
     T = 2.5 if sc_name == "disturbance" else 1.0   # the first disturbance pulse is at 2 s
     cmp = compare(ex, sc, duration=T, seed=3)
     assert list(cmp.entries) == list(CONTROLLER_NAMES)
-    assert len(spy) == 3
-    assert {type(c["controller"]).__name__ for c in spy} == {"CGPD", "IDPD", "AdaptiveFuzzy"}
+    # The paper's CGPD is refused on the motor-driven plant at 1 kHz (core/scenarios.py) and not run.
+    refused = {"cgpd"} if sc_name == "realistic" else set()
+    assert {n for n, e in cmp.entries.items() if not e.stability.stable} == refused
+    assert all(cmp.entries[n].result is None for n in refused)
+    assert len(spy) == 3 - len(refused)
+    assert {type(c["controller"]).__name__ for c in spy} == {"CGPD", "IDPD", "AdaptiveFuzzy"} - (
+        {"CGPD"} if refused else set())
     for call in spy:
         assert call["plant"] is sc.plant
         assert call["reference"] is ex.reference
@@ -49,12 +54,14 @@ def test_all_controllers_see_same_plant_reference_and_noise(spy, sc_name):
         assert call["dt"] == sc.dt and call["control_rate"] == sc.control_rate
         np.testing.assert_array_equal(call["q0"], ex.q0)
         assert call["controller"].model == sc.nominal   # each holds the scenario's nominal model
-    rows = list(cmp.entries.values())
+    rows = [e for e in cmp.entries.values() if e.result is not None]
     for e in rows[1:]:
         np.testing.assert_array_equal(e.result.t, rows[0].result.t)
         np.testing.assert_array_equal(e.result.q_ref, rows[0].result.q_ref)
     # Each run equals a plain simulate() with the scenario's plant and the same seed, bit for bit.
     for name, e in cmp.entries.items():
+        if name in refused:
+            continue
         alone = simulate(sc.controller(name), ex.reference, T, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate,
                          q0=ex.q0, seed=3, record_every=4)
         for field in ("t", "q", "qd", "tau", "q_ref"):

@@ -47,22 +47,22 @@ def test_accepts_paper_cgpd_at_quarter_ms_continuous():
     assert r.message.startswith("stable")
 
 
-def test_accepts_paper_cgpd_on_realistic_scenario_at_1khz():
-    """Rotor inertia makes the ankle loop slow enough for a 1 kHz controller (the check must not be blanket-conservative)."""
+def test_realistic_scenario_refuses_only_the_too_stiff_ankle():
+    """Not blanket-conservative: on the motor-driven plant at 1 kHz the check refuses the paper's CGPD
+    (ankle Kd = 50) but accepts the same gains with the ankle's Kd lowered to 10 — which the ideal plant,
+    lacking the rotor inertia, still refuses at that rate (the plant is what differs)."""
     sc = scenario("realistic")
     assert sc.control_rate == 1000.0
-    r = check_stability(sc.controller("cgpd"), sc.plant, dt=sc.dt, control_rate=sc.control_rate)
+    assert not check_stability(sc.controller("cgpd"), sc.plant, dt=sc.dt, control_rate=sc.control_rate).stable
+    soft = {"Kp": 450.0, "Kd": [50.0, 50.0, 10.0]}
+    r = check_stability(sc.controller("cgpd", soft), sc.plant, dt=sc.dt, control_rate=sc.control_rate)
     assert r.stable, r.message
-    # And the same gains on the ideal plant at the same rate are not (the plant is what differs).
-    assert not check_stability(CGPD(), dt=sc.dt, control_rate=sc.control_rate).stable
+    assert not check_stability(CGPD(**soft), dt=sc.dt, control_rate=sc.control_rate).stable
 
 
-PATIENT_CGPD_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "scenario('patient') drives the joints with ideal torque sources since 19fd3a9 (no rotor inertia), so the "
-    "paper's CGPD ankle loop sampled at 1 kHz is unstable (the check itself rejects the same plant without friction, "
-    "rho = 1.044). The check accepts it (rho = 0.9936) only because the smoothed Stribeck friction's slope at "
-    "qd = 0 adds damping to the linearisation at rest; with encoder noise the ankle leaves the sticking region and "
-    "oscillates at ~460 rad/s with |e| ~ 0.5 rad on the 1 rad hip step (bounded, so diverged() misses it too)"))
+#: The one default combination the check refuses, for a physical reason (core/scenarios.py): the paper's
+#: ankle Kd = 50 sampled at 1 kHz on the motor-driven ankle (Kd T / I ~ 2.8 > 2).
+REFUSED_DEFAULTS = {("cgpd", "realistic")}
 
 
 @pytest.mark.parametrize("sc_name", ["ideal", "realistic", "patient", "mismatch", "disturbance"])
@@ -70,13 +70,18 @@ PATIENT_CGPD_XFAIL = pytest.mark.xfail(strict=True, reason=(
 def test_default_controllers_accepted_and_physical_on_every_scenario(request, name, sc_name):
     """DESIGN.md: the defaults must be ones at which the default controllers are stable. Accepted by the check
     *and* well-behaved in simulation: no joint faster than 20 rad/s after 2 s of the paper's hip step."""
-    if (name, sc_name) == ("cgpd", "patient"):
-        request.applymarker(PATIENT_CGPD_XFAIL)
     sc = scenario(sc_name)
     c = sc.controller(name)
     r = check_stability(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=STEP)
     res = simulate(c, STEP, 3.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, record_every=4)
-    physical = not diverged(res) and np.abs(res.qd[res.t > 2.0]).max() < 20.0
+    late = res.t > 2.0
+    if (name, sc_name) in REFUSED_DEFAULTS:
+        # Refused, and rightly: the settled leg keeps chattering at the ankle with the drive at its voltage limit.
+        assert not r.stable and "1000 Hz" in r.message
+        assert np.abs(res.qd[late, 2]).max() > 1.0
+        assert np.abs(res.voltage[late, 2]).max() == pytest.approx(sc.plant.motor.v_max[2])
+        return
+    physical = not diverged(res) and np.abs(res.qd[late]).max() < 20.0
     assert r.stable, f"{name} on {sc_name}: {r.message}"
     assert physical, f"{name} on {sc_name}: accepted but max |qd| = {np.abs(res.qd[res.t > 2.0]).max(axis=0)} rad/s"
 
