@@ -96,8 +96,9 @@ def comparison(results: Sequence[SimulationResult], title: str, path: Path) -> P
 
 
 def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios: Sequence[str], title: str,
-                      path: Path, fmt: str = "{:.2f}", unit: str = "") -> Path:
-    """Controllers x scenarios heat map with the value in each cell (log colour scale)."""
+                      path: Path, fmt: str = "{:.2f}", unit: str = "", notes: np.ndarray | None = None) -> Path:
+    """Controllers x scenarios heat map with the value in each cell (log colour scale);
+    ``notes`` (same shape, strings) replaces the value where non-empty (e.g. "refused (unstable)")."""
     fig, ax = plt.subplots(figsize=(1.8 * len(scenarios) + 2, 1.0 * len(controllers) + 1.6))
     finite = np.where(np.isfinite(values), values, np.nan)
     positive = finite[np.isfinite(finite) & (finite > 0)]
@@ -107,7 +108,9 @@ def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios:
     for i in range(len(controllers)):
         for k in range(len(scenarios)):
             v = values[i, k]
-            ax.text(k, i, "diverged" if not np.isfinite(v) else fmt.format(v), ha="center", va="center", fontsize=10)
+            note = notes[i, k] if notes is not None else ""
+            text = note or ("diverged" if not np.isfinite(v) else fmt.format(v))
+            ax.text(k, i, text.replace(" (", "\n("), ha="center", va="center", fontsize=10)
     ax.set_xticks(range(len(scenarios)), scenarios)
     ax.set_yticks(range(len(controllers)), controllers)
     ax.set_title(title)

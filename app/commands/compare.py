@@ -100,22 +100,24 @@ def run(args: argparse.Namespace) -> int:
     names = ("cgpd", "idpd", "fuzzy")
     rms = np.full((3, len(SCENARIOS)), np.nan)
     peak = np.full((3, len(SCENARIOS)), np.nan)
+    status = np.full((3, len(SCENARIOS)), "", dtype=object)
     payload = {}
     for k, sc in enumerate(tqdm(SCENARIOS, desc="matrix", unit="scenario")):
         cmp = compare(ex, scenario(sc), duration=args.duration)
         payload[sc] = _payload(cmp)
         for i, n in enumerate(names):
-            m = cmp.entries[n].metrics
+            entry = cmp.entries[n]
+            status[i, k] = "refused (unstable)" if not entry.stability.stable else "diverged" if entry.diverged else ""
+            m = entry.metrics
             if m is not None:
                 rms[i, k] = float(np.degrees(np.sqrt(np.mean(m.rms_error ** 2))))
                 peak[i, k] = float(m.peak_torque.max())
     labels = ["CGPD", "IDPD", "Fuzzy"]
     figures.robustness_matrix(rms, labels, SCENARIOS, f"RMS tracking error over all joints [deg] — {args.exercise}",
-                              out / f"matrix_{args.exercise}.png", fmt="{:.3f}", unit="deg")
+                              out / f"matrix_{args.exercise}.png", fmt="{:.3f}", unit="deg", notes=status)
     lines = ["| controller | " + " | ".join(SCENARIOS) + " |", "|---|" + "---|" * len(SCENARIOS)]
     for i, lab in enumerate(labels):
-        cells = ["diverged/rejected" if not np.isfinite(rms[i, k]) else f"{rms[i, k]:.3f}° / {peak[i, k]:.0f} N m"
-                 for k in range(len(SCENARIOS))]
+        cells = [status[i, k] or f"{rms[i, k]:.3f}° / {peak[i, k]:.0f} N m" for k in range(len(SCENARIOS))]
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     table = "RMS tracking error (all joints) / peak torque\n\n" + "\n".join(lines) + "\n"
     (out / f"matrix_{args.exercise}.md").write_text(f"# Robustness matrix — {ex.description}\n\n{table}")
