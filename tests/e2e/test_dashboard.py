@@ -327,6 +327,12 @@ def test_keyboard_estop_with_dropped_connection(service: Service, browser: Any, 
     page.wait_for_selector("#conn-banner.bad:has-text('CONNECTION LOST')")
     page.wait_for_selector("#now-panel.stale")
     shot(page, artifacts, "10-live-connection-lost", full_page=False)
+    # if the stop request itself cannot get through, the page says so loudly and stays armed
+    page.route("**/emergency-stop", lambda route: route.abort())
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#action-error.bad:has-text('EMERGENCY STOP COULD NOT BE SENT')")
+    assert api.get(f"/sessions/{sid}").json()["state"] == "running"
+    page.unroute("**/emergency-stop")
     # the emergency stop works from the keyboard, with focus anywhere
     page.focus("#btn-log")
     page.keyboard.press("Escape")
