@@ -18,9 +18,16 @@ from typing import Sequence
 import app.commands as commands_pkg
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """Bad arguments give one line on stderr ("rehab sweep: --kp: ...") and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser with every subcommand of :mod:`app.commands`."""
-    parser = argparse.ArgumentParser(prog="rehab", description="3-DOF lower-limb rehabilitation robot: simulate, "
+    parser = OneLineErrorParser(prog="rehab", description="3-DOF lower-limb rehabilitation robot: simulate, "
                                      "serve the clinic service, reproduce the paper.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(commands_pkg.__path__), key=lambda m: m.name):

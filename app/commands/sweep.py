@@ -13,9 +13,9 @@ def _grid(text: str, name: str):
         lo, hi, n = text.split(":")
         lo, hi, n = float(lo), float(hi), int(n)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{name}: expected LOW:HIGH:COUNT, e.g. 100:800:8, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected LOW:HIGH:COUNT, e.g. 100:800:8, got {text!r}")
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi and 2 <= n <= 40):
-        raise argparse.ArgumentTypeError(f"{name}: need 0 < LOW < HIGH and 2 <= COUNT <= 40, got {text!r}")
+        raise argparse.ArgumentTypeError(f"need 0 < LOW < HIGH and 2 <= COUNT <= 40, got {text!r}")
     return np.linspace(lo, hi, n)
 
 
