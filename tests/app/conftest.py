@@ -36,6 +36,7 @@ class Server:
     client: httpx.Client
     token: str
     password: str
+    db_url: str | None = None
 
     @property
     def manager(self) -> Any:
@@ -49,6 +50,8 @@ class Server:
         self.client.close()
         self.server.should_exit = True
         self.thread.join(timeout=30)
+        if self.db_url:
+            drop_database(self.db_url)
 
 
 def login(client: httpx.Client, username: str, password: str) -> str:
@@ -57,9 +60,43 @@ def login(client: httpx.Client, username: str, password: str) -> str:
     return r.json()["access_token"]
 
 
-def start_server(data_dir: Any, **overrides: Any) -> Server:
-    """Start the service in a thread and wait until it answers health."""
-    db_url = os.environ.get("TEST_DATABASE_URL")
+def fresh_database_url() -> str | None:
+    """With ``TEST_DATABASE_URL`` (a PostgreSQL server): a new empty database on it, else ``None`` (SQLite)."""
+    base = os.environ.get("TEST_DATABASE_URL")
+    if not base:
+        return None
+    import uuid
+
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.engine import make_url
+
+    name = f"rehab_test_{uuid.uuid4().hex[:12]}"
+    engine = create_engine(base, isolation_level="AUTOCOMMIT")
+    with engine.connect() as conn:
+        conn.execute(text(f'CREATE DATABASE "{name}"'))
+    engine.dispose()
+    return make_url(base).set(database=name).render_as_string(hide_password=False)
+
+
+def drop_database(url: str) -> None:
+    """Drop a database made by :func:`fresh_database_url`."""
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.engine import make_url
+
+    name = make_url(url).database
+    engine = create_engine(os.environ["TEST_DATABASE_URL"], isolation_level="AUTOCOMMIT")
+    with engine.connect() as conn:
+        conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+    engine.dispose()
+
+
+def start_server(data_dir: Any, login_as: tuple[str, str] | None = None, **overrides: Any) -> Server:
+    """Start the service in a thread and wait until it answers health.
+
+    Runs on SQLite in ``data_dir``, or on a fresh PostgreSQL database when
+    ``TEST_DATABASE_URL`` names a server (``postgresql+psycopg://user@host:port/db``).
+    """
+    db_url = fresh_database_url()
     kw: dict[str, Any] = {"data_dir": data_dir, "viewer": False, **overrides}
     if db_url:
         kw["database_url"] = db_url
@@ -79,10 +116,10 @@ def start_server(data_dir: Any, **overrides: Any) -> Server:
     assert server.started, "server did not start"
     client = httpx.Client(base_url=base, timeout=60)
     assert client.get("/api/v1/health").status_code == 200
-    password = app.state.initial_admin_password
-    token = login(client, "admin", password)
+    username, password = login_as or ("admin", app.state.initial_admin_password)
+    token = login(client, username, password)
     client.headers["Authorization"] = f"Bearer {token}"
-    return Server(app, server, th, base, client, token, password)
+    return Server(app, server, th, base, client, token, password, db_url)
 
 
 @pytest.fixture(scope="module")
