@@ -22,6 +22,32 @@ function setType() {
 $("#c-type").addEventListener("change", setType);
 $("#c-scenario").addEventListener("change", () => { $("#mm-field").hidden = $("#c-scenario").value !== "mismatch"; });
 setType();
+
+// stored prescriptions of the chosen patient can be compared as they are
+async function loadRx() {
+  const pid = Number($("#c-patient").value);
+  const sel = $("#c-rx");
+  sel.innerHTML = `<option value="">Define here</option>`;
+  if (!pid) return;
+  const page = await get("/prescriptions", { patient_id: pid, limit: 100 });
+  sel.innerHTML += page.items.map((r) => {
+    const sp = r.spec;
+    const rng = CLINICAL.filter((j) => sp[`${j}_min_deg`] != null).map((j) => `${fmt(sp[`${j}_min_deg`], 0)}…${fmt(sp[`${j}_max_deg`], 0)}°`).join(" ");
+    return `<option value="${r.id}">Prescription ${r.id}: ${esc(EXERCISE_LABEL[r.exercise_type] || r.exercise_type)} ${esc(rng)}, ${r.derived.cycles} × ${fmt(r.derived.period_s, 1)} s</option>`;
+  }).join("");
+  syncRx();
+}
+let wasStored = false;
+function syncRx() {
+  const stored = !!$("#c-rx").value;
+  for (const id of ["#c-type", "#c-min", "#c-max", "#c-period", "#c-reps"]) $(id).disabled = stored;
+  if (!stored && wasStored) setType(); // back to "define here": the type's defaults
+  if (!stored) { const [j] = TYPES[$("#c-type").value]; $("#c-min").disabled = $("#c-max").disabled = j === null; }
+  wasStored = stored;
+}
+$("#c-patient").addEventListener("change", loadRx);
+$("#c-rx").addEventListener("change", syncRx);
+await loadRx();
 embedViewer($("#demo"), cfg, "demo", "Live comparison demo: CGPD, IDPD and fuzzy", "?view=comparison");
 
 const CTRL = ["cgpd", "idpd", "fuzzy"];
@@ -38,7 +64,6 @@ const ROWS = [
   ["rms_torque_nm", "RMS torque", "N·m", 1, 3],
 ];
 let result = null;
-let type0 = "hip_rom";
 
 function renderTable() {
   const j = Number(form.ownerDocument.querySelector("input[name=joint]:checked").value);
@@ -74,7 +99,9 @@ form.addEventListener("submit", async (ev) => {
   const rx = { patient_id: Number($("#c-patient").value) || 0, exercise_type: kind, period_s: Number($("#c-period").value),
     repetitions: Number($("#c-reps").value) };
   if (j !== null) { rx[`${CLINICAL[j]}_min_deg`] = Number($("#c-min").value); rx[`${CLINICAL[j]}_max_deg`] = Number($("#c-max").value); }
-  const bodyJson = { prescription: rx, scenario: $("#c-scenario").value, duration_s: Number($("#c-duration").value), max_points: 1500 };
+  const stored = Number($("#c-rx").value);
+  const bodyJson = { scenario: $("#c-scenario").value, duration_s: Number($("#c-duration").value), max_points: 1500 };
+  if (stored) bodyJson.prescription_id = stored; else bodyJson.prescription = rx;
   if (bodyJson.scenario === "mismatch") bodyJson.mismatch_factor = Number($("#c-mismatch").value);
   $("#run").disabled = true;
   $("#run-status").textContent = "Simulating the three controllers…";
@@ -83,8 +110,13 @@ form.addEventListener("submit", async (ev) => {
     result = await post("/comparisons", bodyJson);
     $("#run-status").textContent = `Done in ${((performance.now() - t0) / 1000).toFixed(1)} s (comparison ${result.id}).`;
     $("#results").hidden = false;
-    if (j !== null) document.querySelector(`input[name=joint][value="${j}"]`).checked = true;
-    type0 = kind;
+    let show = j;
+    if (stored) {
+      const r = await get(`/prescriptions/${stored}`);
+      const k = CLINICAL.findIndex((c) => r.spec[`${c}_min_deg`] != null);
+      show = k >= 0 ? k : null;
+    }
+    if (show !== null) document.querySelector(`input[name=joint][value="${show}"]`).checked = true;
     renderTable();
   } catch (e) {
     const aliases = {};

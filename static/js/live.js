@@ -35,6 +35,13 @@ $("#title").textContent = `Session ${sid} · ${pat.code} (${pat.leg_side} leg)`;
 document.title = `Session ${sid} · Live · Rehab robot dashboard`;
 $("#plan").textContent = `${EXERCISE_LABEL[rx.exercise_type] || rx.exercise_type}, ${CONTROLLER_LABEL[rx.controller] || rx.controller}, `
   + `${rx.derived.cycles} cycles of ${fmt(rx.derived.period_s, 1)} s, planned ${fmt(rx.derived.duration_s, 0)} s, plant “${rx.spec.plant}”.`;
+const sf = rx.derived.safety || {};
+if (sf.rom_deg) {
+  const deg = (r) => (r * 180) / Math.PI;
+  $("#plan").innerHTML += `<br>Safety limits: ROM ${["hip", "knee", "ankle"].map((j, i) =>
+    `${j} ${fmt(sf.rom_deg[i][0], 0)}…${fmt(sf.rom_deg[i][1], 0)}°`).join(", ")}; speed ≤ ${fmt(deg(Math.max(...sf.qd_max)), 0)} deg/s;
+    torque ≤ ${fmt(Math.max(...sf.tau_max), 0)} N·m; tracking error ≤ ${fmt(deg(Math.max(...sf.e_max)), 0)}°.`;
+}
 embedViewer($("#viewer"), cfg, "live", `3D view of session ${sid}`, `?session=${sid}`);
 
 const rolling = new RollingPlot($("#rolling"), {

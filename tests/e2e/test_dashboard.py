@@ -288,6 +288,11 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.fill("#c-max", "200")
     page.click("#run")
     page.wait_for_selector("[data-err-for=range-max]:has-text('above')")
+    # the stored prescription of this patient can be compared as it is (knee ROM 5-60)
+    page.select_option("#c-rx", index=1)
+    assert page.locator("#c-max").is_disabled()
+    page.click("#run")
+    page.wait_for_selector("#metrics caption:has-text('Knee flexion')", timeout=60000)
 
     assert not real_errors(errors), errors
     ctx.close()
