@@ -1,0 +1,109 @@
+"""``python -m app.bench_sessions``: do concurrent live sessions keep pace with the wall clock?
+
+Starts the real service (uvicorn in a thread, temporary SQLite store, viewer
+off), creates N patients with a hip ROM prescription each (patient scenario,
+CGPD, 1 kHz control, full-rate recording), starts N sessions and samples
+every runner for ``--seconds``:
+
+* lag: wall-clock time since the session started minus simulated time, read
+  before each tick advances (about one tick when keeping pace);
+* drift: the same at arbitrary instants - it must not grow over time;
+* CPU: process CPU time per wall-clock second (cores busy);
+* stored: samples committed per second across all sessions.
+
+Prints one row per N (default 1, 10, 20).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import tempfile
+import threading
+import time
+
+import httpx
+import numpy as np
+import uvicorn
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run(n: int, seconds: float) -> dict:
+    """Run ``n`` concurrent sessions for ``seconds`` and return the figures."""
+    from app.main import create_app
+    from app.settings import Settings
+
+    data = tempfile.mkdtemp(prefix="rehab-bench-")
+    settings = Settings(data_dir=data, viewer=False)
+    app = create_app(settings)
+    port = _free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    while not server.started:
+        time.sleep(0.02)
+    c = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60)
+    tok = c.post("/api/v1/auth/token", data={"username": "admin",
+                                              "password": app.state.initial_admin_password}).json()["access_token"]
+    c.headers["Authorization"] = f"Bearer {tok}"
+    sids = []
+    for i in range(n):
+        pid = c.post("/api/v1/patients", json={"code": f"B{i}", "leg_side": "right", "body_mass_kg": 75,
+                                               "height_m": 1.75}).json()["id"]
+        rx = c.post("/api/v1/prescriptions", json={"patient_id": pid, "exercise_type": "hip_rom",
+                                                   "hip_flexion_min_deg": 0, "hip_flexion_max_deg": 40,
+                                                   "period_s": 4, "repetitions": 100}).json()["id"]
+        sids.append(c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"])
+    for sid in sids:
+        c.post(f"/api/v1/sessions/{sid}/start")
+    mgr = app.state.manager
+    time.sleep(1.0)
+    lags, drifts = [], []
+    cpu0, wall0 = os.times(), time.monotonic()
+    first = {sid: mgr.get(sid)._index for sid in sids}
+    while time.monotonic() - wall0 < seconds:
+        for sid in sids:
+            r = mgr.get(sid)
+            if r is not None:
+                lags.append(r.lag)
+                drifts.append((time.monotonic() - r.wall0) - r.sim.t)
+        time.sleep(0.05)
+    cpu1, wall1 = os.times(), time.monotonic()
+    stored = sum(mgr.get(sid)._index - first[sid] for sid in sids if mgr.get(sid)) / (wall1 - wall0)
+    alive = sum(1 for sid in sids if mgr.get(sid) is not None)
+    tick = max(settings.tick_s, 0.002 * n)
+    for sid in sids:
+        c.post(f"/api/v1/sessions/{sid}/stop")
+    c.close()
+    server.should_exit = True
+    th.join(timeout=30)
+    cpu = ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / (wall1 - wall0)
+    lags_a, drift_a = np.array(lags), np.array(drifts)
+    return {"sessions": n, "alive": alive, "tick_ms": tick * 1e3, "lag_median_ms": np.median(lags_a) * 1e3,
+            "lag_p95_ms": np.percentile(lags_a, 95) * 1e3, "lag_max_ms": lags_a.max() * 1e3,
+            "drift_median_ms": np.median(drift_a) * 1e3, "cpu_cores": cpu, "samples_per_s": stored}
+
+
+def main() -> None:
+    """Print the table."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sessions", type=int, nargs="*", default=[1, 10, 20])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    print(f"{'sessions':>8} {'alive':>5} {'tick ms':>7} {'lag med':>8} {'lag p95':>8} {'lag max':>8} "
+          f"{'drift med':>9} {'CPU cores':>9} {'samples/s':>9}")
+    for n in args.sessions:
+        r = run(n, args.seconds)
+        print(f"{r['sessions']:>8} {r['alive']:>5} {r['tick_ms']:>7.0f} {r['lag_median_ms']:>7.1f}m "
+              f"{r['lag_p95_ms']:>7.1f}m {r['lag_max_ms']:>7.1f}m {r['drift_median_ms']:>8.1f}m {r['cpu_cores']:>9.2f} "
+              f"{r['samples_per_s']:>9.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
