@@ -253,8 +253,11 @@ class SessionRunner(threading.Thread):
         self._publish(None)
         while self.mode != "done":
             if self.kill.is_set():
-                # the monitor tripped the watchdog while this loop was stuck: cut the drive
+                # the monitor tripped the watchdog while this loop was stuck, or the service shuts down: cut the drive
                 self.mode = "halted"
+                if self.final_action == "interrupt":
+                    self._event("state", f"session interrupted: {self.final_reason}; the drive was stopped",
+                                data={"state": states.INTERRUPTED})
                 self._finish()
                 return
             self._handle_commands()

@@ -146,3 +146,21 @@ def test_lists_filter_by_patient_state_and_date(srv: Server) -> None:
     assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "date_from": future}).json()["total"] == 0
     assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "date_from": past,
                                              "date_to": future}).json()["total"] == 2
+
+
+def test_shutdown_interrupts_live_sessions(make_server) -> None:
+    s = make_server()
+    sid = new_session(s.client, period_s=4.0, repetitions=5)["id"]
+    s.client.post(f"/api/v1/sessions/{sid}/start")
+    time.sleep(0.8)
+    s.server.should_exit = True  # a graceful shutdown (SIGTERM / Ctrl-C)
+    s.thread.join(timeout=30)
+    from app import crud
+
+    with s.app.state.sessionmaker() as db:
+        row = crud.get_session(db, sid)
+        assert row.state == "interrupted" and row.summary is not None and row.sim_t > 0.5
+        assert crud.sample_count(db, sid) > 0
+        _, evs = crud.list_events(db, sid, None, 0, 100)
+        assert row.end_reason == "the service was shut down"
+        assert "session interrupted: the service was shut down" in evs[-1].message
