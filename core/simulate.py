@@ -172,12 +172,11 @@ def _result(controller, ref, x, tau, aux, count, step0, dt, record_every, contro
         idx[-1] = status[2]
         trip = _trip(status, x[n - 1], tau[n - 1], ref[2 * status[2]], (step0 + status[2]) * dt, limits)
     r = ref[2 * idx]
-    cur = x[:n, 6:9]
+    # Views into the run's own output buffers (no copies: nothing else holds them).
     return SimulationResult(
-        t=(step0 + idx) * dt, q=x[:n, 0:3].copy(), qd=x[:n, 3:6].copy(), q_ref=r[:, 0:3].copy(),
-        qd_ref=r[:, 3:6].copy(), qdd_ref=r[:, 6:9].copy(), tau=tau[:n].copy(), tau_joint=aux[:n, 0:3].copy(),
-        current=cur.copy(), voltage=aux[:n, 3:6].copy(), theta=x[:n, 9:].copy(), controller=controller.name,
-        dt=dt, control_rate=control_rate, trip=trip)
+        t=(step0 + idx) * dt, q=x[:n, 0:3], qd=x[:n, 3:6], q_ref=r[:, 0:3], qd_ref=r[:, 3:6], qdd_ref=r[:, 6:9],
+        tau=tau[:n], tau_joint=aux[:n, 0:3], current=x[:n, 6:9], voltage=aux[:n, 3:6], theta=x[:n, 9:],
+        controller=controller.name, dt=dt, control_rate=control_rate, trip=trip)
 
 
 def _trip(status, x, tau, ref, t, limits: np.ndarray) -> Trip:
