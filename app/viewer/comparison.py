@@ -244,8 +244,9 @@ class ComparisonEngine:
             new_gains[name].update({k: float(v) for k, v in g.items() if k in new_gains[name]})
         ex_key = exercise or self.exercise_key
         sc_key = scenario or self.scenario_key
-        if gains:
-            self._check_gains(new_gains, ex_key, sc_key)     # outside the lock: stepping goes on meanwhile
+        changed = {n: g for n, g in new_gains.items() if g != self.gains[n]}
+        if changed:
+            self._check_gains(changed, ex_key, sc_key)       # outside the lock: stepping goes on meanwhile
         with self.lock:
             self.exercise_key, self.scenario_key, self.gains = ex_key, sc_key, new_gains
             self.message = f"restarted: {EXERCISES[ex_key].label}; scenario {sc_key}"

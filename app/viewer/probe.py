@@ -72,7 +72,7 @@ class ViserProbe:
         self.replay_done = threading.Event()
         self.closed = threading.Event()
         self.error: BaseException | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._ws: Any = None
         self._thread: threading.Thread | None = None
@@ -165,9 +165,9 @@ class ViserProbe:
             node.setdefault("updates", 0)
             node["updates"] = node["updates"] + 1
             node.setdefault("update_times", []).append(now)
-        elif "name" in m and "props" in m:            # a scene node was created
-            node = self.scene.setdefault(m["name"], {})
-            node.update({"type": typ, "props": dict(m["props"])})
+        elif "name" in m and "props" in m:            # a scene node was created (at the identity pose)
+            node = self.scene[m["name"]] = {"type": typ, "props": dict(m["props"]), "position": (0.0, 0.0, 0.0),
+                                            "wxyz": (1.0, 0.0, 0.0, 0.0)}
             for k in ("position", "wxyz"):
                 if k in m:
                     node[k] = tuple(m[k])
@@ -210,6 +210,17 @@ class ViserProbe:
     def guis(self, typ: str) -> list[tuple[str, dict[str, Any]]]:
         with self._lock:
             return [(u, g) for u, g in self.gui.items() if g.get("type") == typ]
+
+    def texts(self) -> list[str]:
+        """The content of every visible Markdown / HTML element."""
+        with self._lock:
+            out = []
+            for g in self.gui.values():
+                p = g.get("props", {})
+                txt = p.get("_markdown", p.get("content"))
+                if isinstance(txt, str) and p.get("visible", True):
+                    out.append(txt)
+            return out
 
     def set_gui(self, uuid: str, **updates: Any) -> None:
         """What a browser sends when the user changes a control (a button click is ``value=True``)."""

@@ -35,6 +35,7 @@ log = logging.getLogger("rehab.viewer")
 
 COMPARISON_LABEL = "Controller comparison (CGPD · IDPD · fuzzy)"
 IDLE_LABEL = "No live session"
+PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
 SESSION_CAMERA = ((0.05, -1.75, 0.75), (0.45, 0.0, -0.05))
 CMP_CAMERA = ((-0.25, -2.6, 1.25), (0.5, 0.1, -0.2))
 
@@ -57,6 +58,9 @@ class ClientContext:
     list_version: int = -1
     auto: bool = True        # follow the newest live session until the user picks a view
     errors: int = 0
+    syncing: bool = False    # the server is setting the selector itself: not a user's choice
+    pending: str | None = None   # asked for (URL) but not known yet: switch when its first state arrives
+    pending_since: float = 0.0
 
 
 class Viewer:
@@ -192,11 +196,17 @@ class Viewer:
         opts = self._options()
         ctx.labels = opts
         current = next((lab for lab, k in opts.items() if k == ctx.view_key), None)
-        ctx.selector.options = tuple(opts)
-        if current is not None and ctx.selector.value != current:
-            ctx.selector.value = current
+        ctx.syncing = True
+        try:
+            ctx.selector.options = tuple(opts)
+            if current is not None and ctx.selector.value != current:
+                ctx.selector.value = current
+        finally:
+            ctx.syncing = False
 
     def _on_select(self, ctx: ClientContext) -> None:
+        if ctx.syncing:
+            return
         key = ctx.labels.get(ctx.selector.value)
         if key is None or key == ctx.view_key:
             return
@@ -211,9 +221,11 @@ class Viewer:
             ctx.view.close()
             ctx.view = None
         client = ctx.client
+        ctx.pending = None
         if key.startswith("session:"):
             feed = self.feeds.get(int(key.split(":", 1)[1]))
             if feed is None:
+                ctx.pending, ctx.pending_since = key, time.monotonic()
                 key = "idle"
             else:
                 ctx.view = SessionView(client, self.plot_hz, feed)
@@ -222,14 +234,19 @@ class Viewer:
         else:
             key = "idle"
         if ctx.view is None:
-            ctx.view = IdleView(client, self.plot_hz, has_comparison=self.engine is not None)
+            waiting = ctx.pending.split(":", 1)[1] if ctx.pending else None
+            ctx.view = IdleView(client, self.plot_hz, has_comparison=self.engine is not None, waiting_for=waiting)
         ctx.view_key = key
         label = next((lab for lab, k in ctx.labels.items() if k == key), None)
         if label is None:
             ctx.list_version = -1
             self._refresh_selector(ctx)
         elif ctx.selector.value != label:
-            ctx.selector.value = label
+            ctx.syncing = True
+            try:
+                ctx.selector.value = label
+            finally:
+                ctx.syncing = False
 
     # ------------------------------------------------------------------ the render loop
     def _loop(self) -> None:
@@ -253,7 +270,7 @@ class Viewer:
     def _should_follow(self, ctx: ClientContext, newest: int) -> bool:
         """A tab that never chose a view follows the newest live session (after its own one ended)."""
         if ctx.view_key == "idle":
-            return True
+            return ctx.pending is None
         if ctx.view_key.startswith("session:") and ctx.view_key != f"session:{newest}":
             feed = self.feeds.get(int(ctx.view_key.split(":", 1)[1]))
             return feed is None or feed.ended
@@ -276,6 +293,12 @@ class Viewer:
                 continue       # the tab is switching views in a GUI callback: skip one frame
             try:
                 self._refresh_selector(ctx)
+                if ctx.pending is not None and self.feeds.get(int(ctx.pending.split(":", 1)[1])) is not None:
+                    self._switch(ctx, ctx.pending)
+                    self._camera(ctx)
+                elif ctx.pending is not None and now - ctx.pending_since > PENDING_S:
+                    ctx.pending = None
+                    ctx.auto = True            # it never came: behave as a tab without a choice
                 if ctx.auto and newest is not None and self._should_follow(ctx, newest):
                     self._switch(ctx, f"session:{newest}")
                     self._camera(ctx)

@@ -79,13 +79,15 @@ class IdleView(View):
 
     key = "idle"
 
-    def __init__(self, client: Any, plot_hz: float, *, has_comparison: bool) -> None:
+    def __init__(self, client: Any, plot_hz: float, *, has_comparison: bool, waiting_for: str | None = None) -> None:
         super().__init__(client, plot_hz)
         add_environment(self.scene, "/env", width=0.9)
         self._scene_roots.append("/env")
         hint = " Choose **Controller comparison** above to run the live CGPD / IDPD / fuzzy demo." if has_comparison else ""
-        self._keep(self.gui.add_markdown("**No live session.** A session started from the dashboard appears in the "
-                                         "*View* list as soon as it runs." + hint))
+        head = (f"**Waiting for session {waiting_for}** to send its first state (it is not live in this service "
+                f"yet)." if waiting_for else "**No live session.**")
+        self._keep(self.gui.add_markdown(head + " A session started from the dashboard appears in the *View* list as "
+                                         "soon as it runs." + hint))
 
     def render(self, now: float) -> None:
         self.frames += 1
