@@ -113,6 +113,7 @@ def test_kill_9_during_a_live_session(tmp_path: Path) -> None:
         assert s["state"] == "interrupted" and s["sim_t"] == pytest.approx(last_t)
         summ = c.get(f"/api/v1/sessions/{sid}/summary").json()
         assert summ["samples"] == idx and summ["rom_achieved"]["hip_flexion"]["max_deg"] > 10
+        assert summ["repetitions"] == int(last_t // 4.0)  # 4 s cycles, no lead-in
         evs = c.get(f"/api/v1/sessions/{sid}/events").json()["items"]
         assert "interrupted" in evs[-1]["message"]
         assert c.get(f"/api/v1/sessions/{sid}/samples", params={"offset": idx - 10}).json()["n"] == 10

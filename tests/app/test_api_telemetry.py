@@ -102,3 +102,24 @@ def test_bus_never_blocks_and_late_joiners_see_the_present() -> None:
     assert late.latest()["t"] == 42.0
     late.close()
     assert bus.subscriber_count == 1
+
+
+def test_stream_bad_parameters(srv: Server) -> None:
+    ws_base = srv.base.replace("http", "ws") + "/api/v1/sessions"
+
+    async def first(url: str) -> tuple[str | None, int | None]:
+        try:
+            async with websockets.connect(url) as ws:
+                return await asyncio.wait_for(ws.recv(), 5), None
+        except websockets.exceptions.ConnectionClosed as exc:
+            return None, exc.rcvd.code if exc.rcvd else None
+        except websockets.exceptions.InvalidStatus as exc:
+            return None, exc.response.status_code
+
+    for sid in ("424242", "99999999999999999999999999", "abc", "-1"):
+        msg, code = asyncio.run(first(f"{ws_base}/{sid}/telemetry?token={srv.token}"))
+        assert msg is None, (sid, msg, code)  # refused or closed before any message, never a crash
+    sid = new_session(srv.client)["id"]
+    msg, _ = asyncio.run(first(f"{ws_base}/{sid}/telemetry?token={srv.token}&rate_hz=nan"))
+    assert msg is not None and json.loads(msg)["type"] == "hello"
+    assert srv.client.get("/api/v1/health").status_code == 200

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import time
 from datetime import datetime
 from typing import Annotated, Any, Iterator
@@ -101,7 +102,10 @@ def start_session(session_id: Id, request: Request, user: UserDep, db: DBDep) ->
         info = {"patient": {"code": patient.code, "leg_side": patient.leg_side, "body_mass_kg": patient.body_mass_kg,
                             "height_m": patient.height_m},
                 "plant": spec.plant, "controller": spec.controller, "exercise_type": spec.exercise_type}
-        runner = mgr.launch(session_id, ex, patient_info=info)
+        try:
+            runner = mgr.launch(session_id, ex, patient_info=info)
+        except (TypeError, ValueError) as exc:
+            raise FieldError("prescription_id", f"the simulation cannot run this prescription: {exc}") from None
     try:
         s = crud.transition(db, session_id, "start", started_at=utcnow())
     except Conflict:
@@ -230,13 +234,38 @@ def events(session_id: Id, user: UserDep, db: DBDep,
 
 
 def compute_summary(db: Any, sid: int) -> dict[str, Any]:
-    """Summary recomputed from the stored samples and events (for sessions the runner did not finish)."""
+    """Summary recomputed from the stored samples and events (for sessions the runner did not finish).
+
+    Repetitions follow from the prescription's period and lead-in and the
+    exercise time (simulated time minus the paused stretches in the log).
+    """
     acc = SummaryAccumulator()
     for _, t, arrs in crud.iter_chunks(db, sid):
         acc.update(t, arrs["q"], arrs["tau"], arrs["error"])
     _, evs = crud.list_events(db, sid, None, 0, 100000)
     evd = [{"kind": e.kind, "cause": e.cause, "message": e.message, "t": e.t, "data": e.data} for e in evs]
-    return acc.result(None, evd)
+    reps = None
+    try:
+        s = crud.get_session(db, sid)
+        d = crud.get_prescription(db, s.prescription_id).derived
+        paused, since = 0.0, None
+        for e in evs:
+            st = (e.data or {}).get("state") if e.kind == "state" else None
+            if st == states.PAUSED and e.t is not None:
+                since = e.t
+            elif st == states.RUNNING and since is not None and e.t is not None:
+                paused, since = paused + (e.t - since), None
+        end_t = acc.t_last or 0.0
+        if since is not None:
+            paused += end_t - since
+        ex_t = end_t - paused
+        if ex_t > d["lead_in_s"]:
+            reps = int(min(d["cycles"], math.floor((ex_t - d["lead_in_s"]) / d["period_s"] + 1e-9)))
+        else:
+            reps = 0
+    except (KeyError, TypeError, ValueError, LookupError):
+        reps = None
+    return acc.result(reps, evd)
 
 
 @router.get("/sessions/{session_id}/summary")
@@ -381,7 +410,7 @@ async def telemetry(websocket: WebSocket, session_id: int, token: str | None = N
     await websocket.accept()
     mgr = app.state.manager
     sub = mgr.bus.subscribe(session_id)
-    period = 1.0 / min(max(rate_hz, 1.0), 60.0)
+    period = 1.0 / min(max(rate_hz, 1.0), 60.0) if math.isfinite(rate_hz) else 1.0 / 30.0
     gone = asyncio.Event()
 
     async def reader() -> None:
