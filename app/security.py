@@ -83,10 +83,18 @@ class LoginRateLimiter:
                     wait = max(wait, self.window_s - (now - q[0]))
         return wait
 
+    #: Keys kept at most (an attacker trying random usernames cannot grow memory without bound).
+    MAX_KEYS = 100_000
+
     def failure(self, *keys: str) -> None:
         """Record a failed attempt under every key."""
         now = time.monotonic()
         with self._lock:
+            if len(self._fail) > self.MAX_KEYS:
+                for k in [k for k, q in self._fail.items() if not q or now - q[-1] > self.window_s]:
+                    del self._fail[k]
+                while len(self._fail) > self.MAX_KEYS:
+                    self._fail.pop(next(iter(self._fail)))
             for key in keys:
                 self._prune(key, now).append(now)
 
