@@ -164,3 +164,26 @@ def test_shutdown_interrupts_live_sessions(make_server) -> None:
         _, evs = crud.list_events(db, sid, None, 0, 100)
         assert row.end_reason == "the service was shut down"
         assert "session interrupted: the service was shut down" in evs[-1].message
+
+
+def test_disturbance_and_session_audit(srv: Server) -> None:
+    c = srv.client
+    sid = new_session(c, period_s=4.0, repetitions=2, controller="idpd")["id"]
+    assert c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "knee", "magnitude_nm": 5}).status_code == 409
+    c.post(f"/api/v1/sessions/{sid}/start")
+    time.sleep(0.5)
+    assert c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "elbow", "magnitude_nm": 5}).status_code == 422
+    assert c.post(f"/api/v1/sessions/{sid}/disturbance",
+                  json={"joint": "knee", "magnitude_nm": 1e6}).status_code == 422
+    r = c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "knee", "magnitude_nm": 8.0, "duration_s": 0.3})
+    assert r.status_code == 200
+    time.sleep(0.8)
+    c.post(f"/api/v1/sessions/{sid}/stop")
+    wait_ended(srv, sid)
+    msgs = [e["message"] for e in c.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
+    assert any(m.startswith("disturbance: 8 N m on joint 1") for m in msgs)
+    c.get(f"/api/v1/sessions/{sid}/export.csv")
+    log = c.get("/api/v1/audit", params={"entity_type": "session", "entity_id": sid, "limit": 100}).json()["items"]
+    actions = {e["action"] for e in log}
+    assert {"create", "start", "disturb", "stop", "read_events", "export_csv"} <= actions
+    assert all(e["username"] == "admin" for e in log)
