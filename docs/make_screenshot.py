@@ -1,6 +1,9 @@
-"""Screenshot the viser viewer in headless Chromium: ``python docs/make_screenshot.py [URL] [OUT.png] [WAIT_S]``.
+"""Screenshot the viser viewer in headless Chromium.
 
-Starts the stand-alone demo (``rehab demo``) on a free port unless a URL is given.
+``python docs/make_screenshot.py [OUT.png]`` starts the stand-alone demo
+(``rehab demo``, hip sine on the ``patient`` scenario), applies a 40 N m hip
+torque pulse to all three controllers at t = 7 s and takes the picture at
+t ~ 14 s (hip near peak flexion). ``python docs/make_screenshot.py OUT.png URL`` photographs a running viewer.
 Needs Playwright and a Chromium (``/usr/bin/chromium`` by default, ``CHROMIUM`` overrides).
 """
 
@@ -10,8 +13,21 @@ import os
 import sys
 import time
 
+DISMISS_JS = """() => {
+  for (const el of document.querySelectorAll('div, p, span')) {
+    if (el.textContent !== 'Software WebGL rendering detected') continue;
+    let n = el;
+    for (let i = 0; i < 8 && n; i++, n = n.parentElement) {
+      const b = n.querySelector && n.querySelector('button');
+      if (b) { b.click(); return true; }
+    }
+  }
+  return false;
+}"""
 
-def shoot(url: str, out: str, wait_s: float = 8.0, size: tuple[int, int] = (1600, 900), actions=None) -> None:
+
+def shoot(url: str, out: str, wait_s: float = 8.0, size: tuple[int, int] = (1600, 1000), actions=None) -> None:
+    """Open ``url``, wait, dismiss the software-rendering notice, run ``actions(page)``, save ``out``."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
@@ -22,27 +38,36 @@ def shoot(url: str, out: str, wait_s: float = 8.0, size: tuple[int, int] = (1600
         page = browser.new_page(viewport={"width": size[0], "height": size[1]})
         page.goto(url)
         time.sleep(wait_s)
+        page.evaluate(DISMISS_JS)
         if actions:
             actions(page)
+        time.sleep(0.5)
         page.screenshot(path=out)
         browser.close()
 
 
 def main() -> int:
-    url = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] != "-" else None
-    out = sys.argv[2] if len(sys.argv) > 2 else "docs/demo.png"
-    wait_s = float(sys.argv[3]) if len(sys.argv) > 3 else 8.0
-    handle = None
-    if url is None:
-        from app.viewer import start_demo
+    out = sys.argv[1] if len(sys.argv) > 1 else "docs/demo.png"
+    if len(sys.argv) > 2:
+        shoot(sys.argv[2], out)
+        print(out)
+        return 0
+    from app.viewer import start_demo
 
-        handle = start_demo(port=8095)
-        url = handle.url
+    handle = start_demo(port=0, exercise="sine", scenario="patient")
+    engine = handle.viewer.engine
+
+    def pulse(page) -> None:
+        while engine.t < 7.0:
+            time.sleep(0.05)
+        engine.disturb(0, 40.0, 0.3)
+        while engine.t < 12.6:            # the picture lands ~1.5 s later: hip flexion near its peak at 4.5 pi
+            time.sleep(0.05)
+
     try:
-        shoot(url, out, wait_s)
+        shoot(handle.url, out, 4.0, actions=pulse)
     finally:
-        if handle is not None:
-            handle.stop()
+        handle.stop()
     print(out)
     return 0
 

@@ -69,9 +69,10 @@ class Plot:
     """One uPlot panel over a rolling time window."""
 
     def __init__(self, gui: Any, title: str, y_label: str, series_list: Sequence[dict[str, Any]], *,
-                 height: int = 170, window_s: float = 10.0) -> None:
+                 height: int = 170, window_s: float = 10.0, max_points: int = 300) -> None:
         self.n = len(series_list)
         self.window_s = window_s
+        self.max_points = max_points
         empty = tuple(np.zeros(1) for _ in range(self.n + 1))
         self.handle = gui.add_uplot(
             data=empty,
@@ -90,6 +91,10 @@ class Plot:
         """Show ``columns`` (n, k) against ``t`` (n,)."""
         if t.size == 0:
             return
+        if t.size > self.max_points:           # a panel is ~300 px wide: keep every k-th sample, newest included
+            k = -(-t.size // self.max_points)
+            idx = np.arange(t.size - 1, -1, -k)[::-1]
+            t, columns = t[idx], columns[idx]
         vals = np.where(np.isfinite(columns), columns, np.nan)
         self.handle.data = (np.ascontiguousarray(t, dtype=np.float64),
                             *(np.ascontiguousarray(vals[:, j], dtype=np.float64) for j in range(self.n)))

@@ -231,3 +231,44 @@ class ViserProbe:
         if hit is None:
             raise KeyError(f"no GUI element labelled {label!r}")
         self.set_gui(hit[0], value=True)
+
+
+def _main() -> int:
+    """``python -m app.viewer.probe URL [--n N] [--seconds S] [--session ID | --view comparison]``:
+    connect N headless viewers (a separate process stands in for N browsers), print JSON stats."""
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description=_main.__doc__)
+    ap.add_argument("url")
+    ap.add_argument("--n", type=int, default=1)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--session")
+    ap.add_argument("--view")
+    args = ap.parse_args()
+    params = {k: v for k, v in (("session", args.session), ("view", args.view)) if v}
+    probes = [ViserProbe(args.url, url_params=params, keep_messages=False).connect() for _ in range(args.n)]
+    for p in probes:
+        p.wait_for(lambda s: any(g.get("type") == "GuiUplotMessage" for g in s.gui.values()), 30)
+    time.sleep(1.0)
+    start = [(p.frames, p.bytes, sum(g.get("updates", 0) for g in p.gui.values() if g.get("type") == "GuiUplotMessage"))
+             for p in probes]
+    t0 = time.monotonic()
+    print(json.dumps({"ready": True}), flush=True)
+    time.sleep(args.seconds)
+    dt = time.monotonic() - t0
+    out = []
+    for p, (f0, b0, u0) in zip(probes, start):
+        plots = [g for g in p.gui.values() if g.get("type") == "GuiUplotMessage"]
+        u1 = sum(g.get("updates", 0) for g in plots)
+        out.append({"frames_per_s": (p.frames - f0) / dt, "kbytes_per_s": (p.bytes - b0) / dt / 1e3,
+                    "plot_updates_per_s": (u1 - u0) / dt / max(len(plots), 1)})
+        p.close()
+    print(json.dumps({"viewers": out}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_main())

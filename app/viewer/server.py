@@ -36,8 +36,8 @@ log = logging.getLogger("rehab.viewer")
 COMPARISON_LABEL = "Controller comparison (CGPD · IDPD · fuzzy)"
 IDLE_LABEL = "No live session"
 PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
-SESSION_CAMERA = ((0.05, -1.75, 0.75), (0.45, 0.0, -0.05))
-CMP_CAMERA = ((-0.25, -2.6, 1.25), (0.5, 0.1, -0.2))
+SESSION_CAMERA = ((0.25, -1.5, 0.6), (0.55, 0.0, 0.0))
+CMP_CAMERA = ((1.75, -2.25, 1.45), (0.5, 0.3, -0.05))
 
 #: JavaScript run in a new tab: copy ?session= / ?view= of the page URL into viser's localStorage namespace.
 URL_PARAMS_JS = ("try{var p=new URLSearchParams(window.location.search);"

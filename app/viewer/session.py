@@ -71,7 +71,8 @@ class SessionFeed:
         t = float(t)
         same = self.latest is not None and self.latest.get("t") == t and self.latest.get("state") == msg.get("state")
         self.latest = msg
-        self.state = str(msg.get("state", self.state))
+        if not self.ended:
+            self.state = str(msg.get("state", self.state))
         if "patient" in msg:
             self.set_info(msg)
         if same:

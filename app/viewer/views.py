@@ -154,7 +154,7 @@ class SessionView(View):
         self._scene_roots += ["/env", "/session"]
         self.scene.add_frame("/session", show_axes=False)
         geo = f.geometry
-        self.ghost = LegNode(self.scene, "/session/ghost", geo, color=GHOST, opacity=0.28, markers=False)
+        self.ghost = LegNode(self.scene, "/session/ghost", geo, color=GHOST, opacity=0.35, markers=False)
         self.leg = LegNode(self.scene, "/session/leg", geo, color=LEG_COLOR, labels=True, hip_axes=True,
                            torso=True)
         g = self.gui
@@ -250,7 +250,7 @@ class ComparisonView(View):
         for k, name in enumerate(cmpmod.CONTROLLERS):
             y = (k - (n - 1) / 2) * CMP_SPACING
             self.scene.add_frame(f"/cmp/{name}", show_axes=False, position=(0.0, y, 0.0))
-            self.ghosts[name] = LegNode(self.scene, f"/cmp/{name}/ghost", geo, color=GHOST, opacity=0.28,
+            self.ghosts[name] = LegNode(self.scene, f"/cmp/{name}/ghost", geo, color=GHOST, opacity=0.35,
                                         markers=False)
             self.legs[name] = LegNode(self.scene, f"/cmp/{name}/leg", geo, color=cmpmod.COLORS[name],
                                       hip_axes=(k == 0), torso=True)
@@ -404,7 +404,8 @@ class ComparisonView(View):
     def _status_md(self, snap: dict[str, Any]) -> str:
         state = "paused" if snap["paused"] else "running"
         msg = snap["message"]
-        return (f"t = **{snap['t']:.1f} s** · {state} · scenario `{snap['scenario']}`: {snap['description']}"
+        desc = snap["description"].replace(" (see below)", "")
+        return (f"t = **{snap['t']:.1f} s** · {state} · scenario `{snap['scenario']}`: {desc}"
                 + (f"  \n_{msg}_" if msg else ""))
 
     def _metrics_md(self, snap: dict[str, Any]) -> str:

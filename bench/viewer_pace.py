@@ -1,0 +1,154 @@
+"""Does the 3D viewer slow the control loop? ``python -m bench.viewer_pace`` (or ``python bench/viewer_pace.py``).
+
+Starts the real service (uvicorn in a thread, temporary SQLite store, the
+viser viewer ON, as ``rehab serve`` runs it), starts one live session (hip ROM,
+``patient`` plant, CGPD at 1 kHz, full-rate recording) and measures the
+session runner's real-time pace with 0, 1 and 5 connected viewers. The viewers
+are headless viser clients (:mod:`app.viewer.probe`) in a *separate process*,
+as browsers would be, all watching that session (scene at 60 Hz, plots at 30 Hz).
+
+Per viewer count, over ``--seconds``:
+
+* pace: simulated time advanced / wall-clock time (1.000 = real time);
+* lag: wall-clock time since the start minus simulated time, read every 50 ms
+  (median / p99 / max; about one 20 ms tick when keeping pace);
+* tick: the runner's loop period (mean and p99 of the intervals between ticks);
+* viewer: the render thread's frame time (mean) and, from the viewers' side,
+  plot updates per second and bytes per second each viewer received;
+* CPU: this process's CPU time per wall-clock second.
+
+Not a timed test: it prints a table; see README "The 3D view and the live comparison demo".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_service():
+    import httpx
+    import uvicorn
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    settings = Settings(data_dir=tempfile.mkdtemp(prefix="rehab-viewer-bench-"), viewer=True, viewer_port=_free_port())
+    app = create_app(settings)
+    port = _free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    while not server.started:
+        time.sleep(0.02)
+    c = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60)
+    tok = c.post("/api/v1/auth/token", data={"username": "admin",
+                                              "password": app.state.initial_admin_password}).json()["access_token"]
+    c.headers["Authorization"] = f"Bearer {tok}"
+    return app, server, th, c
+
+
+def _session(c) -> int:
+    pid = c.post("/api/v1/patients", json={"code": "BENCH-V", "leg_side": "right", "body_mass_kg": 75,
+                                           "height_m": 1.75}).json()["id"]
+    rx = c.post("/api/v1/prescriptions", json={"patient_id": pid, "exercise_type": "hip_rom", "plant": "patient",
+                                               "controller": "cgpd", "hip_flexion_min_deg": 0,
+                                               "hip_flexion_max_deg": 40, "period_s": 4, "repetitions": 500})
+    if rx.status_code != 201:          # older prescription schema: let the defaults choose the plant
+        rx = c.post("/api/v1/prescriptions", json={"patient_id": pid, "exercise_type": "hip_rom",
+                                                   "hip_flexion_min_deg": 0, "hip_flexion_max_deg": 40,
+                                                   "period_s": 4, "repetitions": 500})
+    sid = c.post("/api/v1/sessions", json={"prescription_id": rx.json()["id"]}).json()["id"]
+    assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
+    return sid
+
+
+def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
+    mgr = app.state.manager
+    viewer = app.state.viewer.viewer
+    proc = None
+    if n_viewers:
+        proc = subprocess.Popen([sys.executable, "-m", "app.viewer.probe", viewer.url, "--n", str(n_viewers),
+                                 "--session", str(sid), "--seconds", str(seconds)], cwd=ROOT,
+                                stdout=subprocess.PIPE, text=True)
+        line = proc.stdout.readline()             # {"ready": true} once every viewer has its plots
+        assert "ready" in line, line
+    r = mgr.get(sid)
+    lags, tick_times = [], []
+    last_ticks = r.ticks
+    frames0, ft = viewer.frame_count, []
+    cpu0, wall0, sim0 = os.times(), time.monotonic(), r.sim.t
+    t_prev = wall0
+    while time.monotonic() - wall0 < seconds:
+        time.sleep(0.05)
+        now = time.monotonic()
+        lags.append(now - r.wall0 - r.sim.t)
+        dticks = r.ticks - last_ticks
+        if dticks:
+            tick_times.append((now - t_prev) / dticks)
+        last_ticks, t_prev = r.ticks, now
+        ft.append(viewer.frame_time)
+    cpu1, wall1, sim1 = os.times(), time.monotonic(), r.sim.t
+    seen = {}
+    if proc is not None:
+        out = proc.communicate(timeout=60)[0]
+        for line in out.splitlines():
+            if line.startswith("{") and "viewers" in line:
+                seen = json.loads(line)
+    vs = seen.get("viewers", [])
+    lag = np.array(lags)
+    return {"viewers": n_viewers, "pace": (sim1 - sim0) / (wall1 - wall0),
+            "lag_med_ms": 1e3 * np.median(lag), "lag_p99_ms": 1e3 * np.percentile(lag, 99),
+            "lag_max_ms": 1e3 * lag.max(), "tick_ms": 1e3 * np.mean(tick_times),
+            "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
+            "frame_ms": 1e3 * float(np.mean(ft)), "viewer_fps": (viewer.frame_count - frames0) / (wall1 - wall0),
+            "plot_hz": float(np.mean([v["plot_updates_per_s"] for v in vs])) if vs else float("nan"),
+            "kB_s": float(np.mean([v["kbytes_per_s"] for v in vs])) if vs else float("nan"),
+            "cpu": ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / (wall1 - wall0)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--viewers", type=int, nargs="*", default=[0, 1, 5])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args()
+    app, server, th, c = _start_service()
+    try:
+        sid = _session(c)
+        time.sleep(1.0)
+        print(f"{'viewers':>7} {'pace':>6} {'lag med':>8} {'lag p99':>8} {'lag max':>8} {'tick':>6} {'tick p99':>8} "
+              f"{'frame':>6} {'fps':>4} {'plot Hz':>7} {'kB/s':>6} {'CPU':>5}")
+        for n in args.viewers:
+            m = measure(app, sid, n, args.seconds)
+            print(f"{m['viewers']:>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms {m['lag_p99_ms']:>6.1f}ms "
+                  f"{m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms {m['frame_ms']:>4.1f}ms "
+                  f"{m['viewer_fps']:>4.0f} {m['plot_hz']:>7.1f} {m['kB_s']:>6.0f} {m['cpu']:>5.2f}", flush=True)
+        c.post(f"/api/v1/sessions/{sid}/stop")
+    finally:
+        c.close()
+        server.should_exit = True
+        th.join(timeout=30)
+
+
+if __name__ == "__main__":
+    main()
