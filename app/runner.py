@@ -246,6 +246,7 @@ class SessionRunner(threading.Thread):
             self.manager._runner_done(self)
 
     def _loop(self) -> None:
+        self.heartbeat = time.monotonic()
         self.wall0 = time.monotonic()
         self._last_flush = self.wall0
         tick = self.settings.tick_s
@@ -410,7 +411,6 @@ class SessionRunner(threading.Thread):
                 self._controlled_stop()
             elif k == "estop":
                 trip = self.supervisor.emergency_stop(self.sim.t, a.get("reason") or "operator")
-                self.supervisor.trip  # noqa: B018 - recorded by emergency_stop
                 self._event("safety", trip.message, cause=trip.cause, data=trip.as_event(), t=self.sim.t,
                             user_id=a.get("user_id"))
                 self._event("info", "drive cut: emergency stop latched; a reset is required")
@@ -445,7 +445,6 @@ class SessionRunner(threading.Thread):
         self._publish_status()
         summary = self.summary()
         sid, action, reason, sim_t = self.sid, self.final_action, self.final_reason, self.sim.t
-        latched = self.supervisor.latched
 
         def op(db: Any) -> None:
             from app.errors import Conflict
@@ -455,9 +454,8 @@ class SessionRunner(threading.Thread):
                     crud.transition(db, sid, action, ended_at=utcnow(), end_reason=reason[:256])
                 except Conflict:
                     pass  # the API already ended it (stop / emergency stop) - keep that state
+            # (the emergency-stop latch is written by the API, never here: a reset must not be undone)
             vals: dict[str, Any] = {"summary": summary, "sim_t": sim_t}
-            if latched:
-                vals["estop_latched"] = True
             from app.models import Session as S
             from sqlalchemy import update
             db.execute(update(S).where(S.id == sid).values(**vals))
