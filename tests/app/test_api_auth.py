@@ -5,8 +5,6 @@ from __future__ import annotations
 import asyncio
 import re
 
-import httpx
-import pytest
 import websockets
 
 from conftest import Server, login, new_patient

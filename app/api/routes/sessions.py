@@ -10,7 +10,7 @@ from datetime import datetime
 from typing import Annotated, Any, Iterator
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Path, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import StreamingResponse
 from pydantic import ValidationError
 
@@ -19,7 +19,7 @@ from app.api.deps import DBDep, UserDep
 from app.errors import Conflict, FieldError
 from app.exercise import build_exercise
 from app.models import Session as SessionRow
-from app.models import User, utcnow
+from app.models import utcnow
 from app.schemas import DisturbanceRequest, EventOut, Page, PrescriptionCreate, SessionCreate, SessionOut, StopRequest
 from app.security import COOKIE_NAME
 from app.summary import SummaryAccumulator
