@@ -24,6 +24,7 @@ def run(args: argparse.Namespace) -> int:
     """Start uvicorn on the configured address; returns when the server stops."""
     import uvicorn
 
+    from app.logs import uvicorn_log_config
     from app.main import create_app
     from app.settings import get_settings
 
@@ -32,5 +33,6 @@ def run(args: argparse.Namespace) -> int:
         overrides["viewer"] = False
     settings = get_settings(**overrides)
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level, ws="websockets-sansio")
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level, ws="websockets-sansio",
+                log_config=uvicorn_log_config())
     return 0

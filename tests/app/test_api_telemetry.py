@@ -123,3 +123,17 @@ def test_stream_bad_parameters(srv: Server) -> None:
     msg, _ = asyncio.run(first(f"{ws_base}/{sid}/telemetry?token={srv.token}&rate_hz=nan"))
     assert msg is not None and json.loads(msg)["type"] == "hello"
     assert srv.client.get("/api/v1/health").status_code == 200
+
+
+def test_tokens_never_reach_the_logs() -> None:
+    import logging
+
+    from app.logs import RedactTokens, uvicorn_log_config
+
+    rec = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 1, '%s - "%s %s HTTP/%s" %d',
+                            ("127.0.0.1:1", "GET", "/api/v1/sessions/1/telemetry?token=abc.DEF-123&rate_hz=5", "1.1",
+                             200), None)
+    assert RedactTokens().filter(rec)
+    assert "abc.DEF-123" not in rec.getMessage() and "token=***&rate_hz=5" in rec.getMessage()
+    cfg = uvicorn_log_config()
+    assert all("redact_tokens" in h["filters"] for h in cfg["handlers"].values())
