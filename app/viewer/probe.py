@@ -78,12 +78,20 @@ class ViserProbe:
         self._thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------ connection
-    def connect(self, timeout: float = 10.0) -> "ViserProbe":
+    def connect(self, timeout: float = 20.0) -> "ViserProbe":
         import viser
         from websockets.sync.client import connect
 
-        self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                           open_timeout=timeout, compression=None)
+        deadline = time.monotonic() + timeout
+        while True:                       # the server may still be starting: retry until ``timeout``
+            try:
+                self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
+                                   open_timeout=timeout, compression=None)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
         self._send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -2.0, 1.0],
                     "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 720, "image_width": 1280,
                     "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})

@@ -35,9 +35,10 @@ log = logging.getLogger("rehab.viewer")
 
 COMPARISON_LABEL = "Controller comparison (CGPD · IDPD · fuzzy)"
 IDLE_LABEL = "No live session"
+PANEL_WIDTH = 400     # px, the docked control panel (plots, tables)
 PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
 SESSION_CAMERA = ((0.25, -1.5, 0.6), (0.55, 0.0, 0.0))
-CMP_CAMERA = ((1.75, -2.25, 1.45), (0.5, 0.3, -0.05))
+CMP_CAMERA = ((1.6, -2.2, 1.35), (0.3, 0.15, -0.05))
 
 #: JavaScript run in a new tab: copy ?session= / ?view= of the page URL into viser's localStorage namespace.
 URL_PARAMS_JS = ("try{var p=new URLSearchParams(window.location.search);"
@@ -97,6 +98,13 @@ class Viewer:
         self.server.initial_camera.look_at = cam[1]
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False,
                                         show_share_button=False, brand_color=(37, 99, 235))
+        try:
+            # dock the controls beside the 3D view instead of floating over it (the dashboard's iframe is small)
+            panel = self.server.gui.main_panel
+            panel.dock_right()
+            panel.set_width(PANEL_WIDTH)
+        except Exception:  # noqa: BLE001 - cosmetic
+            log.debug("viewer: could not dock the control panel", exc_info=True)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._thread = threading.Thread(target=self._loop, name="rehab-viewer-render", daemon=True)
