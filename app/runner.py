@@ -478,6 +478,7 @@ class RunnerManager:
         self.writer = StoreWriter(sessionmaker)
         self.writer.start()
         self.runners: dict[int, SessionRunner] = {}
+        self._starting: set[int] = set()
         self.lock = threading.RLock()
         self._stop = threading.Event()
         self.monitor = threading.Thread(target=self._monitor, name="rehab-watchdog", daemon=True)
@@ -485,25 +486,43 @@ class RunnerManager:
 
     def get(self, sid: int) -> SessionRunner | None:
         """The live runner of a session, if any."""
-        with self.lock:
-            return self.runners.get(sid)
+        return self.runners.get(sid)  # a dict read is atomic; the control loops never wait for a lock here
 
     def live_count(self) -> int:
-        """Number of live runners."""
+        """Number of live runners (read without a lock: the runner loops call it every tick)."""
+        return len(self.runners)
+
+    def reserve(self, sid: int, limit: int) -> None:
+        """Claim ``sid`` for a start; :class:`app.errors.Conflict` if it is live or starting, or at the limit."""
+        from app.errors import Conflict
+
         with self.lock:
-            return len(self.runners)
+            if sid in self.runners or sid in self._starting:
+                raise Conflict("the session is already starting")
+            if len(self.runners) + len(self._starting) >= limit:
+                raise Conflict(f"the service already runs {len(self.runners)} live sessions (the maximum)")
+            self._starting.add(sid)
 
     def launch(self, sid: int, exercise: Exercise, patient_info: dict | None = None) -> SessionRunner:
-        """Create (and warm) a runner; call :meth:`SessionRunner.start` once the session is marked running."""
-        runner = SessionRunner(self, sid, exercise, patient_info=patient_info, seed=sid)
+        """Create (and warm) a runner for a reserved ``sid``, outside any lock the running loops use;
+        call :meth:`SessionRunner.start` once the session is marked running."""
+        try:
+            runner = SessionRunner(self, sid, exercise, patient_info=patient_info, seed=sid)
+        except BaseException:
+            self.discard(sid)
+            raise
         with self.lock:
             self.runners[sid] = runner
+            self._starting.discard(sid)
         return runner
 
     def discard(self, sid: int) -> None:
-        """Forget a runner that was never started."""
+        """Forget a reservation or a runner that was never started."""
         with self.lock:
-            self.runners.pop(sid, None)
+            self._starting.discard(sid)
+            r = self.runners.get(sid)
+            if r is not None and not r.is_alive():
+                del self.runners[sid]
 
     def _runner_done(self, runner: SessionRunner) -> None:
         with self.lock:
@@ -514,8 +533,7 @@ class RunnerManager:
     def _monitor(self) -> None:
         while not self._stop.wait(0.1):
             now = time.monotonic()
-            with self.lock:
-                runners = list(self.runners.values())
+            runners = list(self.runners.values())
             for r in runners:
                 if not r.is_alive() or r.kill.is_set() or r.mode == "done":
                     continue

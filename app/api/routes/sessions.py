@@ -94,18 +94,14 @@ def start_session(session_id: Id, request: Request, user: UserDep, db: DBDep) ->
     except ValidationError as exc:
         raise FieldError("prescription_id", f"stored prescription is no longer valid: {exc.errors()[0]['msg']}")
     ex = build_exercise(spec, patient, request.app.state.settings)
-    with mgr.lock:
-        if mgr.get(session_id) is not None:
-            raise Conflict("the session is already starting")
-        if mgr.live_count() >= request.app.state.settings.max_live_sessions:
-            raise Conflict(f"the service already runs {mgr.live_count()} live sessions (the maximum)")
-        info = {"patient": {"code": patient.code, "leg_side": patient.leg_side, "body_mass_kg": patient.body_mass_kg,
-                            "height_m": patient.height_m},
-                "plant": spec.plant, "controller": spec.controller, "exercise_type": spec.exercise_type}
-        try:
-            runner = mgr.launch(session_id, ex, patient_info=info)
-        except (TypeError, ValueError) as exc:
-            raise FieldError("prescription_id", f"the simulation cannot run this prescription: {exc}") from None
+    mgr.reserve(session_id, request.app.state.settings.max_live_sessions)
+    info = {"patient": {"code": patient.code, "leg_side": patient.leg_side, "body_mass_kg": patient.body_mass_kg,
+                        "height_m": patient.height_m},
+            "plant": spec.plant, "controller": spec.controller, "exercise_type": spec.exercise_type}
+    try:
+        runner = mgr.launch(session_id, ex, patient_info=info)
+    except (TypeError, ValueError) as exc:
+        raise FieldError("prescription_id", f"the simulation cannot run this prescription: {exc}") from None
     try:
         s = crud.transition(db, session_id, "start", started_at=utcnow())
     except Conflict:
