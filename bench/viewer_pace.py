@@ -17,6 +17,11 @@ Per viewer count, over ``--seconds``:
   plot updates per second and bytes per second each viewer received;
 * CPU: this process's CPU time per wall-clock second.
 
+A last control row runs with no viewer but ``--control-hogs`` busy-looping
+processes: on a small machine the headless viewers' own process competes with
+the runner for the cores (browsers would run elsewhere); the control row shows
+what that CPU competition alone does to the lag.
+
 Not a timed test: it prints a table; see README "The 3D view and the live comparison demo".
 """
 
@@ -89,12 +94,12 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
     proc = None
     if n_viewers:
         proc = subprocess.Popen([sys.executable, "-m", "app.viewer.probe", viewer.url, "--n", str(n_viewers),
-                                 "--session", str(sid), "--seconds", str(seconds)], cwd=ROOT,
+                                 "--session", str(sid), "--seconds", str(seconds + 2.0)], cwd=ROOT,
                                 stdout=subprocess.PIPE, text=True)
         line = proc.stdout.readline()             # {"ready": true} once every viewer has its plots
         assert "ready" in line, line
     r = mgr.get(sid)
-    lags, tick_times = [], []
+    lags, tick_times, lag_at = [], [], []
     last_ticks = r.ticks
     frames0, ft = viewer.frame_count, []
     cpu0, wall0, sim0 = os.times(), time.monotonic(), r.sim.t
@@ -103,6 +108,7 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
         time.sleep(0.05)
         now = time.monotonic()
         lags.append(now - r.wall0 - r.sim.t)
+        lag_at.append(now - wall0)
         dticks = r.ticks - last_ticks
         if dticks:
             tick_times.append((now - t_prev) / dticks)
@@ -119,7 +125,7 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
     lag = np.array(lags)
     return {"viewers": n_viewers, "pace": (sim1 - sim0) / (wall1 - wall0),
             "lag_med_ms": 1e3 * np.median(lag), "lag_p99_ms": 1e3 * np.percentile(lag, 99),
-            "lag_max_ms": 1e3 * lag.max(), "tick_ms": 1e3 * np.mean(tick_times),
+            "lag_max_ms": 1e3 * lag.max(), "lag_max_at_s": lag_at[int(np.argmax(lag))], "tick_ms": 1e3 * np.mean(tick_times),
             "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
             "frame_ms": 1e3 * float(np.mean(ft)), "viewer_fps": (viewer.frame_count - frames0) / (wall1 - wall0),
             "plot_hz": float(np.mean([v["plot_updates_per_s"] for v in vs])) if vs else float("nan"),
@@ -131,6 +137,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--viewers", type=int, nargs="*", default=[0, 1, 5])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--control-hogs", type=int, default=2,
+                    help="finish with a control run: 0 viewers but this many busy-looping processes (the CPU the "
+                         "headless viewers' own process takes from the runner on a small machine); 0 skips it")
     args = ap.parse_args()
     app, server, th, c = _start_service()
     try:
@@ -143,6 +152,17 @@ def main() -> None:
             print(f"{m['viewers']:>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms {m['lag_p99_ms']:>6.1f}ms "
                   f"{m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms {m['frame_ms']:>4.1f}ms "
                   f"{m['viewer_fps']:>4.0f} {m['plot_hz']:>7.1f} {m['kB_s']:>6.0f} {m['cpu']:>5.2f}", flush=True)
+        if args.control_hogs:
+            hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.control_hogs)]
+            try:
+                m = measure(app, sid, 0, args.seconds)
+            finally:
+                for h in hogs:
+                    h.kill()
+            print(f"{'0+' + str(args.control_hogs) + 'hog':>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms "
+                  f"{m['lag_p99_ms']:>6.1f}ms {m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms "
+                  f"{m['frame_ms']:>4.1f}ms {m['viewer_fps']:>4.0f}       -      -  {m['cpu']:>5.2f}   "
+                  f"(control: no viewer, {args.control_hogs} CPU-bound processes)", flush=True)
         c.post(f"/api/v1/sessions/{sid}/stop")
     finally:
         c.close()

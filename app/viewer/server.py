@@ -36,6 +36,7 @@ log = logging.getLogger("rehab.viewer")
 COMPARISON_LABEL = "Controller comparison (CGPD · IDPD · fuzzy)"
 IDLE_LABEL = "No live session"
 PANEL_WIDTH = 400     # px, the docked control panel (plots, tables)
+MIN_SLEEP_S = 0.002   # the render loop sleeps at least this long per frame (never starves the runners)
 PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
 SESSION_CAMERA = ((0.25, -1.5, 0.6), (0.55, 0.0, 0.0))
 CMP_CAMERA = ((1.6, -2.2, 1.35), (0.3, 0.15, -0.05))
@@ -270,10 +271,11 @@ class Viewer:
             self.frame_count += 1
             next_t += period
             delay = next_t - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()
+            if delay < MIN_SLEEP_S:
+                # late: do not catch up; always leave the interpreter to the other threads for a moment
+                next_t = time.monotonic() + MIN_SLEEP_S
+                delay = MIN_SLEEP_S
+            self._stop.wait(delay)
 
     def _should_follow(self, ctx: ClientContext, newest: int) -> bool:
         """A tab that never chose a view follows the newest live session (after its own one ended)."""
