@@ -12,6 +12,7 @@ explicit RK4 is only stable for |λ dt| < 2.79 — at 1 ms it diverges (see
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -127,6 +128,15 @@ def _initial_state(controller: Controller, q0, qd0) -> np.ndarray:
     return x
 
 
+@lru_cache(maxsize=128)
+def _noise_block(seed: int, block: int) -> np.ndarray:
+    """Standard-normal block ``block`` of run ``seed`` (cached: a live run asks for the same
+    block on every tick; 128 blocks of 4096 x 3 hold about 12 MB)."""
+    out = np.random.default_rng([seed, block]).standard_normal((NOISE_BLOCK, 3))
+    out.flags.writeable = False
+    return out
+
+
 def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarray:
     """Encoder noise for steps ``first_step .. first_step + n - 1``, shape (n, 3).
 
@@ -137,7 +147,7 @@ def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarra
     if plant.encoder is None or not np.any(plant.encoder.noise_std > 0) or n == 0:
         return out
     b0, b1 = first_step // NOISE_BLOCK, (first_step + n - 1) // NOISE_BLOCK
-    blocks = [np.random.default_rng([seed, b]).standard_normal((NOISE_BLOCK, 3)) for b in range(b0, b1 + 1)]
+    blocks = [_noise_block(seed, b) for b in range(b0, b1 + 1)]
     allnoise = np.concatenate(blocks)
     start = first_step - b0 * NOISE_BLOCK
     return allnoise[start:start + n] * plant.encoder.noise_std
