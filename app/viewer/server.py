@@ -38,7 +38,7 @@ IDLE_LABEL = "No live session"
 PANEL_WIDTH = 400     # px, the docked control panel (plots, tables)
 MIN_SLEEP_S = 0.002   # the render loop sleeps at least this long per frame (never starves the runners)
 PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
-SESSION_CAMERA = ((0.25, -1.5, 0.6), (0.55, 0.0, 0.0))
+SESSION_CAMERA = ((0.55, -1.95, 0.8), (0.45, 0.0, 0.02))
 CMP_CAMERA = ((1.6, -2.2, 1.35), (0.3, 0.15, -0.05))
 
 #: JavaScript run in a new tab: copy ?session= / ?view= of the page URL into viser's localStorage namespace.
@@ -90,7 +90,12 @@ class Viewer:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "Viewer":
+        import warnings
+
         import viser
+
+        # a tab that closes mid-frame leaves a few updates for a dead connection: expected, not worth a warning each
+        warnings.filterwarnings("ignore", message=r"Queued a \w+ on a closed connection")
 
         self.server = viser.ViserServer(host=self.host, port=self.port, label=self.label, verbose=self.verbose)
         self.port = self.server.get_port()
