@@ -36,6 +36,7 @@ log = logging.getLogger("rehab.viewer")
 COMPARISON_LABEL = "Controller comparison (CGPD · IDPD · fuzzy)"
 IDLE_LABEL = "No live session"
 PANEL_WIDTH = 400     # px, the docked control panel (plots, tables)
+MIN_PANEL_WIDTH = 250
 MIN_SLEEP_S = 0.002   # the render loop sleeps at least this long per frame (never starves the runners)
 PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
 SESSION_CAMERA = ((0.55, -1.95, 0.8), (0.45, 0.0, 0.02))
@@ -138,6 +139,7 @@ class Viewer:
     def _on_connect(self, client: Any) -> None:
         ctx = ClientContext(client)
         try:
+            self._fit_panel(client)
             want = self._url_view(client)
             with ctx.lock:
                 g = client.gui
@@ -153,6 +155,19 @@ class Viewer:
                 self.clients[client.client_id] = ctx
         except Exception:  # noqa: BLE001 - one broken tab must not take the viewer down
             log.exception("viewer: setting up client %s failed", client.client_id)
+
+    @staticmethod
+    def _fit_panel(client: Any) -> None:
+        """A narrower control panel in a small window (the dashboard's iframe is ~760 px wide)."""
+        try:
+            width = float(client.camera.image_width)
+        except Exception:  # noqa: BLE001 - no camera report yet: keep the default
+            return
+        if width > 0 and width < PANEL_WIDTH / 0.36:
+            try:
+                client.gui.main_panel.set_width(max(MIN_PANEL_WIDTH, int(0.36 * width)))
+            except Exception:  # noqa: BLE001 - cosmetic
+                log.debug("viewer: could not size the panel", exc_info=True)
 
     def _on_disconnect(self, client: Any) -> None:
         with self._lock:
