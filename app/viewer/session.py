@@ -49,6 +49,7 @@ class SessionFeed:
         self.version = 0
         self.info_version = 0
         self.created = time.monotonic()
+        self.updated = self.created
 
     def set_info(self, info: dict[str, Any], params: LegParams | None = None) -> None:
         changed = False
@@ -82,7 +83,13 @@ class SessionFeed:
         q, qr, tau, err = (_arr(msg.get(k)) for k in ("q", "q_ref", "tau", "error"))
         self.history.append(t, np.concatenate([q, qr, tau, err]))
         self.version += 1
+        self.updated = time.monotonic()
         return True
+
+    def mark_ended(self) -> None:
+        self.ended = True
+        self.state = "ended"
+        self.version += 1
 
     def ingest_event(self, msg: dict[str, Any]) -> None:
         kind = msg.get("kind")
@@ -133,6 +140,8 @@ class Feeds:
         self.feeds: dict[int, SessionFeed] = {}
         self.lock = threading.Lock()
         self.list_version = 0
+        self._gone: set[int] = set()      # ended feeds dropped from the list (their last state stays on the bus)
+        self._next_check = 0.0
 
     def close(self) -> None:
         if self.sub is not None:
@@ -161,6 +170,7 @@ class Feeds:
         ended = sorted((f for f in self.feeds.values() if f.ended), key=lambda f: f.created)
         for f in ended[:-KEEP_ENDED] if len(ended) > KEEP_ENDED else []:
             del self.feeds[f.sid]
+            self._gone.add(f.sid)
 
     def poll(self) -> bool:
         """Read the bus; returns whether any feed changed."""
@@ -174,25 +184,43 @@ class Feeds:
                     continue
                 sid = int(sid)
                 if ev.get("type") == "session" and ev.get("action") == "created":
+                    self._gone.discard(sid)
                     f = self.feeds.get(sid)
                     if f is not None and f.ended:       # a new run reuses nothing of an old one
                         del self.feeds[sid]
                     f = self._feed(sid, ev)
                     f.set_info(ev, self._params_of(sid)[1])
                     self.list_version += 1
+                elif sid in self._gone:
+                    continue
                 else:
                     f = self._feed(sid)
                     was = f.ended
                     f.ingest_event(ev)
                     if f.ended != was:
                         self.list_version += 1
+                        self._trim()
                 changed = True
             for sid, msg in self.sub.latest_all().items():
-                f = self.feeds.get(int(sid))
+                sid = int(sid)
+                if sid in self._gone:
+                    continue
+                f = self.feeds.get(sid)
                 if f is None:
-                    f = self._feed(int(sid), msg)
+                    f = self._feed(sid, msg)
+                    if self.manager is not None and self.manager.get(sid) is None:
+                        f.mark_ended()          # a state left on the bus by a session that is over
                 if f.ingest_state(msg):
                     changed = True
+            now = time.monotonic()
+            if self.manager is not None and now >= self._next_check:
+                # a runner that went away without an "ended" message reaching us: its session is over
+                self._next_check = now + 1.0
+                for f in self.feeds.values():
+                    if not f.ended and now - f.updated > 2.0 and self.manager.get(f.sid) is None:
+                        f.mark_ended()
+                        self.list_version += 1
+                        changed = True
         return changed
 
     def options(self) -> list[tuple[int, str]]:

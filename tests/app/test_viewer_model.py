@@ -121,3 +121,34 @@ def test_engine_pause_and_reset() -> None:
     assert e.t == pytest.approx(0.07 + 0.1)                   # a stall: at most 0.1 s at once
     e.reset()
     assert e.t == 0.0 and len(e.history) == 1
+
+
+def test_feeds_track_sessions_from_the_bus_and_forget_old_ones() -> None:
+    from app.bus import StateBus
+    from app.viewer import session as sess
+
+    class Manager:
+        live: set[int] = set()
+
+        def get(self, sid: int):  # the runner, if live
+            return None if sid not in self.live else type("R", (), {"patient_info": {}, "ex": None})()
+
+    bus, mgr = StateBus(), Manager()
+    bus.publish({"type": "state", "session_id": 1, "t": 3.0, "q": [0, 0, 0], "state": "running"})  # long over
+    feeds = sess.Feeds(bus, mgr)
+    feeds.poll()
+    assert feeds.get(1).ended                                  # no runner: not offered as live
+    for sid in range(2, 2 + sess.KEEP_ENDED + 3):
+        mgr.live.add(sid)
+        bus.publish({"type": "session", "action": "created", "session_id": sid, "patient": {"code": f"P{sid}"}})
+        bus.publish({"type": "state", "session_id": sid, "t": 0.1, "q": [0.1, 0, 0], "state": "running"})
+        feeds.poll()
+        assert feeds.newest_live() == sid
+        mgr.live.discard(sid)
+        bus.publish({"type": "status", "session_id": sid, "state": "ended", "trip": None})
+        feeds.poll()
+        assert feeds.get(sid).ended and feeds.newest_live() is None
+    feeds.poll()
+    assert len(feeds.feeds) == sess.KEEP_ENDED                 # the oldest ended ones are dropped ...
+    assert feeds.get(2) is None                                # ... and not resurrected by their last state
+    assert "P3" not in " ".join(lab for _, lab in feeds.options())
