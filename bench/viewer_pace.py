@@ -114,7 +114,7 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
             tick_times.append((now - t_prev) / dticks)
         last_ticks, t_prev = r.ticks, now
         ft.append(viewer.frame_time)
-    cpu1, wall1, sim1 = os.times(), time.monotonic(), r.sim.t
+    cpu1, wall1, sim1, frames1 = os.times(), time.monotonic(), r.sim.t, viewer.frame_count
     seen = {}
     if proc is not None:
         out = proc.communicate(timeout=60)[0]
@@ -127,7 +127,7 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
             "lag_med_ms": 1e3 * np.median(lag), "lag_p99_ms": 1e3 * np.percentile(lag, 99),
             "lag_max_ms": 1e3 * lag.max(), "lag_max_at_s": lag_at[int(np.argmax(lag))], "tick_ms": 1e3 * np.mean(tick_times),
             "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
-            "frame_ms": 1e3 * float(np.mean(ft)), "viewer_fps": (viewer.frame_count - frames0) / (wall1 - wall0),
+            "frame_ms": 1e3 * float(np.mean(ft)), "viewer_fps": (frames1 - frames0) / (wall1 - wall0),
             "plot_hz": float(np.mean([v["plot_updates_per_s"] for v in vs])) if vs else float("nan"),
             "kB_s": float(np.mean([v["kbytes_per_s"] for v in vs])) if vs else float("nan"),
             "cpu": ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / (wall1 - wall0)}
