@@ -7,7 +7,7 @@ STAMP   := $(VENV)/.installed
 TSTAMP  := $(VENV)/.installed-test
 BSTAMP  := $(VENV)/.installed-bench
 
-.PHONY: serve test bench reproduce demo clean
+.PHONY: serve test bench reproduce demo clean proof
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -40,3 +40,6 @@ reproduce: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+proof: $(TSTAMP)
+	$(BIN)/python -m pytest -q -m proof tests/proof

@@ -26,6 +26,7 @@ from app.api.routes import auth, comparisons, dashboard, health, patients, sessi
 from app.db import make_engine, make_sessionmaker, migrate
 from app.errors import Conflict, FieldError, NotFound
 from app.runner import RunnerManager
+from app.schemas import error_responses
 from app.security import LoginRateLimiter, random_password
 from app.settings import Settings, get_settings
 
@@ -186,6 +187,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
+            # FastAPI's answer to a body it cannot decode (e.g. not UTF-8): bad input, so 422 like the rest
+            return JSONResponse({"detail": [{"type": "json_invalid", "loc": ["body"],
+                                             "msg": "the body could not be decoded"}]}, status_code=422)
         return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(Exception)
@@ -193,8 +198,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log.exception("unhandled error", exc_info=exc)
         return JSONResponse({"detail": "internal error"}, status_code=500)
 
-    for r in (health.router, auth.router, patients.router, sessions.router, comparisons.router, dashboard.router):
-        app.include_router(r, prefix=API)
+    app.include_router(health.router, prefix=API)
+    for r in (auth.router, patients.router, sessions.router, comparisons.router, dashboard.router):
+        app.include_router(r, prefix=API, responses=error_responses(401, 403, 404, 409, 413))
 
     if STATIC_DIR.is_dir():
         from fastapi.staticfiles import StaticFiles

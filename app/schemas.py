@@ -282,3 +282,18 @@ class AuditOut(Out):
     entity_type: str
     entity_id: int | None
     detail: dict[str, Any] | None
+
+
+class ErrorOut(BaseModel):
+    """An error other than a validation failure: ``detail`` says what went wrong."""
+
+    detail: str | list[Any] | dict[str, Any]
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for the error statuses a route can answer with."""
+    text = {401: "Not authenticated (no, an expired or a revoked token)",
+            403: "Not allowed (administrators only, or a cookie-authenticated change without X-Requested-With)",
+            404: "Unknown id", 409: "The current state does not allow this", 413: "Request body too large",
+            429: "Too many failed logins (see Retry-After)"}
+    return {c: {"model": ErrorOut, "description": text[c]} for c in codes}

@@ -9,13 +9,13 @@ from fastapi.security import OAuth2PasswordRequestForm
 
 from app import crud
 from app.api.deps import AdminDep, DBDep, UserDep, oauth2_scheme, token_from
-from app.schemas import AuditOut, Page, TokenOut, UserCreate, UserOut
+from app.schemas import error_responses, AuditOut, Page, TokenOut, UserCreate, UserOut
 from app.security import COOKIE_NAME, verify_password
 
 router = APIRouter(tags=["auth"])
 
 
-@router.post("/auth/token", response_model=TokenOut)
+@router.post("/auth/token", response_model=TokenOut, responses=error_responses(429))
 def login(request: Request, response: Response, form: Annotated[OAuth2PasswordRequestForm, Depends()], db: DBDep,
           cookie: Annotated[bool, Query(description="also set the HttpOnly session cookie (dashboard)")] = False
           ) -> TokenOut:

@@ -331,7 +331,9 @@ def _rows(request: Request, sid: int, decimate: int, fmt: str) -> Iterator[str]:
             k += 1
 
 
-@router.get("/sessions/{session_id}/export.csv")
+@router.get("/sessions/{session_id}/export.csv", response_class=StreamingResponse,
+            responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
+                             "description": "CSV, one row per sample"}})
 def export_csv(session_id: Id, request: Request, user: UserDep, db: DBDep,
                decimate: Annotated[int, Query(ge=1, le=10**7)] = 1) -> StreamingResponse:
     """Every sample as CSV (header row first; empty cells for non-finite values)."""
@@ -346,7 +348,9 @@ def export_csv(session_id: Id, request: Request, user: UserDep, db: DBDep,
                              headers={"Content-Disposition": f'attachment; filename="session-{session_id}.csv"'})
 
 
-@router.get("/sessions/{session_id}/export.json")
+@router.get("/sessions/{session_id}/export.json", response_class=StreamingResponse,
+            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
+                             "description": "The whole session log"}})
 def export_json(session_id: Id, request: Request, user: UserDep, db: DBDep,
                 decimate: Annotated[int, Query(ge=1, le=10**7)] = 1) -> StreamingResponse:
     """The whole session log as JSON: session, prescription, patient code, summary, events, samples
