@@ -8,6 +8,7 @@ arrays of shape ``(len(t), 3)``; derivatives are analytic, not differenced.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -223,7 +224,9 @@ class Gait(Trajectory):
         if not 0 < self.scale <= 1:
             raise ValueError(f"scale: must be in (0, 1], got {self.scale}")
 
+    @cached_property
     def _splines(self) -> list[CubicSpline]:
+        """The three periodic splines (built once per object; evaluate() runs every runner tick)."""
         out = []
         for name in ("hip", "knee", "ankle"):
             pct, deg = GAIT_KEYPOINTS[name]
@@ -236,8 +239,8 @@ class Gait(Trajectory):
     def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
         t = _times(t)
         tm = np.mod(t, self.period)
-        clin = np.stack([s(tm) for s in self._splines()], axis=1)
-        dclin = np.stack([s(tm, 1) for s in self._splines()], axis=1)
-        ddclin = np.stack([s(tm, 2) for s in self._splines()], axis=1)
+        clin = np.stack([s(tm) for s in self._splines], axis=1)
+        dclin = np.stack([s(tm, 1) for s in self._splines], axis=1)
+        ddclin = np.stack([s(tm, 2) for s in self._splines], axis=1)
         sign = np.array([1.0, -1.0, 1.0])  # knee flexion = -theta2
         return clinical_to_joint(clin), dclin * sign, ddclin * sign

@@ -67,19 +67,8 @@ def _rom() -> Exercise:
     return Exercise("rom", "ROM cycles: hip 10-50°, knee 10-70°, ankle 0-10° (6 s)", traj, tuple(low))
 
 
-class _Gait(Gait):
-    """:class:`core.trajectory.Gait` with its splines built once (it rebuilds them on every call)."""
-
-    def _splines(self):  # type: ignore[override]
-        cached = self.__dict__.get("_cached_splines")
-        if cached is None:
-            cached = Gait._splines(self)
-            self.__dict__["_cached_splines"] = cached
-        return cached
-
-
 def _gait() -> Exercise:
-    g = _Gait(period=4.0, scale=0.8)
+    g = Gait(period=4.0, scale=0.8)
     return Exercise("gait", "Gait-like pattern (4 s cycle, 80 % of normative range)", g, tuple(g(0.0)[0]))
 
 
