@@ -50,30 +50,38 @@ N_RECORD = 7  # q, qd, tau_cmd, tau_joint, current, voltage per record + theta n
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def inertia_coefficients(p, o):
+    """The six inertia constants of the closed form, from the body parameters at ``p[o:o + 16]``:
+
+    A = I1 + m1 a1² + (m2 + m3) L1²,  B = I2 + m2 a2² + m3 L2²,  Cc = I3 + m3 a3²,
+    D = (m2 a2 + m3 L2) L1,  E = m3 a3 L1,  F = m3 a3 L2,
+    so that, e.g., M33 = Cc, M23 = Cc + F cos θ3, M11 = A + B + Cc + 2(D c2 + E c23 + F c3).
+    """
+    m1, m2, m3 = p[o], p[o + 1], p[o + 2]
+    L1, L2 = p[o + 3], p[o + 4]
+    a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
+    A = p[o + 9] + m1 * a1 * a1 + (m2 + m3) * L1 * L1
+    B = p[o + 10] + m2 * a2 * a2 + m3 * L2 * L2
+    Cc = p[o + 11] + m3 * a3 * a3
+    return A, B, Cc, (m2 * a2 + m3 * L2) * L1, m3 * a3 * L1, m3 * a3 * L2
+
+
+@njit(cache=True, error_model='numpy')
 def mass_matrix(p, q, M):
     """Joint-space inertia matrix M(q) of Eq. (1), written into ``M`` (3x3)."""
-    m1, m2, m3 = p[0], p[1], p[2]
-    L1, L2 = p[3], p[4]
-    a1, a2, a3 = p[6], p[7], p[8]
-    I1, I2, I3 = p[9], p[10], p[11]
-    A = I1 + m1 * a1 * a1 + (m2 + m3) * L1 * L1
-    B = I2 + m2 * a2 * a2 + m3 * L2 * L2
-    Cc = I3 + m3 * a3 * a3
-    D = (m2 * a2 + m3 * L2) * L1
-    E = m3 * a3 * L1
-    F = m3 * a3 * L2
-    c2 = math.cos(q[1])
-    c3 = math.cos(q[2])
-    c23 = math.cos(q[1] + q[2])
-    M[2, 2] = Cc + p[15]
-    M[1, 2] = Cc + F * c3
-    M[0, 2] = Cc + E * c23 + F * c3
-    M[1, 1] = B + Cc + 2.0 * F * c3 + p[14]
-    M[0, 1] = B + Cc + D * c2 + E * c23 + 2.0 * F * c3
-    M[0, 0] = A + B + Cc + 2.0 * (D * c2 + E * c23 + F * c3) + p[13]
-    M[1, 0] = M[0, 1]
-    M[2, 0] = M[0, 2]
-    M[2, 1] = M[1, 2]
+    body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, M, np.empty(3), np.empty(3))
+
+
+@njit(cache=True, error_model='numpy')
+def coriolis_vector(p, q, qd, V):
+    """Velocity coupling V(q, qd) = C(q, qd) qd of Eq. (1), into ``V`` (closed form)."""
+    body_terms(p, 0, q[0], q[1], q[2], qd[0], qd[1], qd[2], np.empty((3, 3)), V, np.empty(3))
+
+
+@njit(cache=True, error_model='numpy')
+def gravity_vector(p, q, G):
+    """Gravity torques G(q) of Eq. (1) into ``G``; gravity along -y, theta1 from +x."""
+    body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, np.empty((3, 3)), np.empty(3), G)
 
 
 @njit(cache=True, error_model='numpy')
@@ -81,14 +89,11 @@ def coriolis_matrix(p, q, qd, C):
     """Christoffel-form C(q, qd) of Eq. (6) into ``C``: C_ij = sum_k c_ijk qd_k.
 
     c_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2, so that dM/dt - 2C is
-    skew-symmetric (the property used in Eq. (9)).
+    skew-symmetric (the property used in Eq. (9)). Built from the derivatives
+    of M, independently of the closed form of V used in the simulation (the
+    tests check C qd = V).
     """
-    m2, m3 = p[1], p[2]
-    L1, L2 = p[3], p[4]
-    a2, a3 = p[7], p[8]
-    D = (m2 * a2 + m3 * L2) * L1
-    E = m3 * a3 * L1
-    F = m3 * a3 * L2
+    _, _, _, D, E, F = inertia_coefficients(p, 0)
     s2 = math.sin(q[1])
     s3 = math.sin(q[2])
     s23 = math.sin(q[1] + q[2])
@@ -112,45 +117,6 @@ def coriolis_matrix(p, q, qd, C):
             for k in range(3):
                 acc += 0.5 * (d[k, i, j] + d[j, i, k] - d[i, j, k]) * qd[k]
             C[i, j] = acc
-
-
-@njit(cache=True, inline='always', error_model='numpy')
-def coriolis_vector(p, q, qd, V):
-    """Velocity coupling V(q, qd) = C(q, qd) qd of Eq. (1), into ``V`` (closed form)."""
-    m2, m3 = p[1], p[2]
-    L1, L2 = p[3], p[4]
-    a2, a3 = p[7], p[8]
-    D = (m2 * a2 + m3 * L2) * L1
-    E = m3 * a3 * L1
-    F = m3 * a3 * L2
-    s2 = math.sin(q[1])
-    s3 = math.sin(q[2])
-    s23 = math.sin(q[1] + q[2])
-    w1, w2, w3 = qd[0], qd[1], qd[2]
-    # Closed form of sum_jk (dM_ij/dq_k - dM_jk/dq_i / 2) qd_j qd_k (checked against
-    # coriolis_matrix(q, qd) @ qd in the tests).
-    V[0] = -(D * s2 * w2 * (2.0 * w1 + w2)
-             + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
-             + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3))
-    V[1] = (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)
-    V[2] = E * s23 * w1 * w1 + F * s3 * (w1 + w2) * (w1 + w2)
-
-
-@njit(cache=True, inline='always', error_model='numpy')
-def gravity_vector(p, q, G):
-    """Gravity torques G(q) of Eq. (1) into ``G``; gravity along -y, theta1 from +x."""
-    m1, m2, m3 = p[0], p[1], p[2]
-    L1, L2 = p[3], p[4]
-    a1, a2, a3 = p[6], p[7], p[8]
-    g = p[12]
-    c1 = math.cos(q[0])
-    c12 = math.cos(q[0] + q[1])
-    c123 = math.cos(q[0] + q[1] + q[2])
-    g3 = g * m3 * a3 * c123
-    g2 = g * (m2 * a2 + m3 * L2) * c12 + g3
-    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * c1 + g2
-    G[1] = g2
-    G[2] = g3
 
 
 _INV6, _INV12, _INV20, _INV30, _INV42, _INV56, _INV72 = (1 / 6, 1 / 12, 1 / 20, 1 / 30, 1 / 42, 1 / 56, 1 / 72)
@@ -192,22 +158,10 @@ def trig(q1, q2, q3, tr):
 def body_terms_trig(p, o, tr, w1, w2, w3, M, V, G):
     """M(q), V(q, qd) and G(q) at once from the joint angles' cosines and sines ``tr``
     (see :func:`trig`); body parameters at ``p[o:o + 16]``. The hot path."""
-    m1, m2, m3 = p[o], p[o + 1], p[o + 2]
-    L1, L2 = p[o + 3], p[o + 4]
-    a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
-    g = p[o + 12]
-    Cc = p[o + 11] + m3 * a3 * a3
-    B = p[o + 10] + m2 * a2 * a2 + m3 * L2 * L2
-    A = p[o + 9] + m1 * a1 * a1 + (m2 + m3) * L1 * L1
-    D = (m2 * a2 + m3 * L2) * L1
-    E = m3 * a3 * L1
-    F = m3 * a3 * L2
+    A, B, Cc, D, E, F = inertia_coefficients(p, o)
     c1, s1, c2, s2, c3, s3 = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5]
     c23 = c2 * c3 - s2 * s3
     s23 = s2 * c3 + c2 * s3
-    c12 = c1 * c2 - s1 * s2
-    s12 = s1 * c2 + c1 * s2
-    c123 = c12 * c3 - s12 * s3
     M[2, 2] = Cc + p[o + 15]
     M[1, 2] = Cc + F * c3
     M[0, 2] = Cc + E * c23 + F * c3
@@ -217,17 +171,14 @@ def body_terms_trig(p, o, tr, w1, w2, w3, M, V, G):
     M[1, 0] = M[0, 1]
     M[2, 0] = M[0, 2]
     M[2, 1] = M[1, 2]
+    # V = C(q, qd) qd in closed form: sum_jk (dM_ij/dq_k - dM_jk/dq_i / 2) qd_j qd_k (Eq. 6).
     w12 = w1 + w2
     V[0] = -(D * s2 * w2 * (2.0 * w1 + w2)
              + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
              + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3))
     V[1] = (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)
     V[2] = E * s23 * w1 * w1 + F * s3 * w12 * w12
-    g3 = g * m3 * a3 * c123
-    g2 = g * (m2 * a2 + m3 * L2) * c12 + g3
-    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * c1 + g2
-    G[1] = g2
-    G[2] = g3
+    gravity_trig(p, o, tr, G)
 
 
 @njit(cache=True, error_model='numpy')
