@@ -33,7 +33,7 @@ test: $(TSTAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(BSTAMP)
-	$(BIN)/python -m bench
+	$(BIN)/python -m bench --all
 
 reproduce: $(STAMP)
 	$(BIN)/rehab reproduce

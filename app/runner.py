@@ -327,7 +327,9 @@ class SessionRunner(threading.Thread):
             self.sim.clear_trip()
             self._trip(trip, cut=not self.supervisor.allows_controlled_stop(trip) or self.mode == "stopping")
         elif second is not None:
-            self._trip(second, cut=not self.supervisor.allows_controlled_stop(second))
+            # the recorded state broke a limit that the control loop, reading the encoders, did not see: the
+            # sensors disagree with the leg, and a controlled stop would steer by them, so cut the drive
+            self._trip(second, cut=True)
 
     def _publish(self, res: Any) -> None:
         if res is not None and len(res.t):

@@ -89,7 +89,33 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="short runs (smoke test; figures are noisy)")
     ap.add_argument("--batch", type=int, default=1000, help="parameter sets in the batch benchmark")
+    ap.add_argument("--all", action="store_true",
+                    help="also the proof sections: fault injection (bench.faults), API load with 50 clients on "
+                         "1 000 sessions (bench.service_load) and live-session capacity (app.bench_sessions)")
     args = ap.parse_args(argv)
+    if args.all:
+        rc = _core(args)
+        return rc or _proof_sections(args.quick)
+    return _core(args)
+
+
+def _proof_sections(quick: bool) -> int:
+    """The fault table, the API load and the live-session capacity, each in a fresh interpreter."""
+    sections = [
+        ("Fault injection (python -m bench.faults)", ["-m", "bench.faults"]),
+        ("API load (python -m bench.service_load)",
+         ["-m", "bench.service_load"] + (["--sessions", "100", "--clients", "10", "--requests", "5"] if quick else [])),
+        ("Live sessions (python -m app.bench_sessions)",
+         ["-m", "app.bench_sessions"] + (["--seconds", "3", "--sessions", "1", "10"] if quick else [])),
+    ]
+    rc = 0
+    for title, cmd in sections:
+        print(f"\n## {title}\n", flush=True)
+        rc |= subprocess.call([sys.executable, *cmd])
+    return rc
+
+
+def _core(args: argparse.Namespace) -> int:
 
     from core.control import CGPD, IDPD
     from core.params import LegParams

@@ -544,7 +544,7 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
             for i in range(3):
                 y = x[i] + noise[step, i]
                 res = pp[P_ENC_RES + i]
-                if res > 0.0:
+                if res > 0.0 and math.isfinite(y):  # a NaN/inf reading must stay non-finite (floor would garble it)
                     y = res * math.floor(y / res + 0.5)
                 qm[i] = y
             if mem[9] < 0.5:

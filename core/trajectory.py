@@ -38,6 +38,27 @@ def _times(t: Array | float) -> Array:
     return np.atleast_1d(np.asarray(t, dtype=float))
 
 
+def _check_scalar(value: float, name: str, *, finite: bool = True, positive: bool = False,
+                  non_negative: bool = False) -> float:
+    """``value`` as a float, or ValueError naming ``name`` (NaN is never accepted; inf only if not ``finite``)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number, got {value!r}") from None
+    if np.isnan(v) or (finite and not np.isfinite(v)):
+        raise ValueError(f"{name}: must be finite, got {v}")
+    if positive and not v > 0:
+        raise ValueError(f"{name}: must be positive, got {v}")
+    if non_negative and not v >= 0:
+        raise ValueError(f"{name}: must be non-negative, got {v}")
+    return v
+
+
+def _check_duration(value: float) -> None:
+    """A trajectory's natural length: non-negative, ``inf`` for an endless one, never NaN."""
+    _check_scalar(value, "duration", finite=False, non_negative=True)
+
+
 @dataclass(frozen=True)
 class Step(Trajectory):
     """Constant set-point ``target`` from ``t0`` on (``initial`` before), as in Fig. 4a."""
@@ -46,6 +67,12 @@ class Step(Trajectory):
     t0: float = 0.0
     initial: Sequence[float] | Array = (0.0, 0.0, 0.0)
     duration: float = float("inf")
+
+    def __post_init__(self) -> None:
+        as_joint_vector(self.target, "target")
+        as_joint_vector(self.initial, "initial")
+        _check_scalar(self.t0, "t0")
+        _check_duration(self.duration)
 
     def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
         t = _times(t)
@@ -69,6 +96,11 @@ class Sine(Trajectory):
     offset: Sequence[float] | Array = (0.0, 0.0, 0.0)
     phase: float | Sequence[float] = 0.0
     duration: float = float("inf")
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude", "omega", "offset", "phase"):
+            as_joint_vector(getattr(self, name), name)
+        _check_duration(self.duration)
 
     def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
         t = _times(t)[:, None]
@@ -140,8 +172,8 @@ class Waypoints(Trajectory):
 
 def MinimumJerk(start: Sequence[float], end: Sequence[float], duration: float, t0: float = 0.0) -> Waypoints:
     """Point-to-point minimum-jerk move (Flash & Hogan 1985) from ``start`` to ``end``."""
-    if not duration > 0:
-        raise ValueError(f"duration: must be positive, got {duration}")
+    duration = _check_scalar(duration, "duration", positive=True)
+    t0 = _check_scalar(t0, "t0")
     a, b = as_joint_vector(start, "start"), as_joint_vector(end, "end")
     if t0 > 0:
         return Waypoints(np.array([0.0, t0, t0 + duration]), np.stack([a, a, b]))
@@ -161,8 +193,14 @@ def RomCycle(low: Sequence[float], high: Sequence[float], period: float, *, cycl
     (default ``low``) to ``low`` first.
     """
     low_v, high_v = as_joint_vector(low, "low"), as_joint_vector(high, "high")
-    if not period > 0:
-        raise ValueError(f"period: must be positive, got {period}")
+    period = _check_scalar(period, "period", positive=True)
+    hold = _check_scalar(hold, "hold")
+    if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)):
+        raise ValueError(f"cycles: must be a whole number, got {cycles!r}")
+    if isinstance(warmup_cycles, bool) or not isinstance(warmup_cycles, (int, np.integer)):
+        raise ValueError(f"warmup_cycles: must be a whole number, got {warmup_cycles!r}")
+    if lead_in is not None:
+        lead_in = _check_scalar(lead_in, "lead_in", non_negative=True)
     if hold < 0 or 2 * hold >= period:
         raise ValueError(f"hold: must be in [0, period/2), got {hold} for period {period}")
     if cycles < 1:
@@ -219,8 +257,8 @@ class Gait(Trajectory):
     duration: float = float("inf")
 
     def __post_init__(self) -> None:
-        if not self.period > 0:
-            raise ValueError(f"period: must be positive, got {self.period}")
+        _check_scalar(self.period, "period", positive=True)
+        _check_duration(self.duration)
         if not 0 < self.scale <= 1:
             raise ValueError(f"scale: must be in (0, 1], got {self.scale}")
 

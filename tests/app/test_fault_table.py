@@ -1,0 +1,42 @@
+"""The fault-injection table of ``python -m bench.faults``, asserted (no timing is asserted).
+
+One case per cause through ``core.simulate.LiveSimulation`` and
+``core.safety.Supervisor`` with the session runner's reactions: every fault
+is detected and recorded as a safety event, motion stops (controlled stop or
+drive cut), no joint leaves the software ROM by more than 2 degrees, and
+nothing can resume without a reset.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.faults import CASES, run_all
+
+EXPECTED_CAUSE = {
+    "sensor NaN": {"non_finite"},
+    "encoder dropout": {"velocity", "position", "tracking_error", "torque"},
+    "encoder jump": {"position", "tracking_error", "torque", "velocity"},
+    "spasm pulse": {"velocity", "tracking_error", "torque", "position"},
+    "overspeed reference": {"velocity", "tracking_error", "torque", "position"},
+    "runaway gains": {"velocity", "torque", "tracking_error", "position", "non_finite"},
+    "watchdog timeout": {"watchdog"},
+    "emergency stop": {"emergency_stop"},
+}
+
+
+@pytest.fixture(scope="module")
+def outcomes() -> dict:
+    return {o.case: o for o in run_all()}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_fault_is_stopped_recorded_and_latched(outcomes: dict, case: str) -> None:
+    o = outcomes[case]
+    assert o.event_recorded, o
+    assert o.cause in EXPECTED_CAUSE[case], o
+    assert o.stop_s is not None, f"{case}: motion did not stop: {o}"
+    assert o.excursion_deg <= 2.0, o
+    assert not o.resumes_without_reset, o
+    if case in ("sensor NaN", "emergency stop"):
+        assert o.reaction == "drive cut"
