@@ -109,6 +109,9 @@ def _proof_sections(quick: bool) -> int:
         ("Live sessions (python -m app.bench_sessions)",
          ["-m", "app.bench_sessions"] + (["--seconds", "3", "--sessions", "1", "10"] if quick else
                                          ["--sessions", "1", "10", "20", "30"])),
+        ("Telemetry latency (python -m bench.telemetry_latency)",
+         ["-m", "bench.telemetry_latency"] + (["--sessions", "1", "--seconds", "2"] if quick else
+                                              ["--sessions", "1", "10", "20"])),
         ("Durability: kill -9 during live sessions (python -m bench.durability)",
          ["-m", "bench.durability"] + (["--cycles", "2"] if quick else [])),
     ]
