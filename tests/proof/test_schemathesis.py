@@ -5,7 +5,8 @@ Every operation of ``/openapi.json`` gets generated requests, schema-valid
 administrator to a real server holding a patient, a prescription, a finished
 session with samples and a scheduled one (so small ids hit real rows). Every
 response must be a non-5xx that the description allows: a documented status
-code, content type, headers and body schema. At least 1000 cases in all.
+code, content type, headers and body schema; every schema-invalid request must
+be refused with a 4xx. At least 1000 cases in all.
 
 Run with ``make proof`` (``pytest -m proof``); the normal run deselects it.
 """
@@ -23,15 +24,16 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis.errors import Unsatisfiable
 from schemathesis.checks import not_a_server_error
 from schemathesis.generation.modes import GenerationMode
-from schemathesis.specs.openapi.checks import (content_type_conformance, response_headers_conformance,
-                                               response_schema_conformance, status_code_conformance)
+from schemathesis.specs.openapi.checks import (content_type_conformance, negative_data_rejection,
+                                               response_headers_conformance, response_schema_conformance,
+                                               status_code_conformance)
 
 from app_test_support import Server, hip_rom, login, new_patient, start_server, wait_ended
 
 pytestmark = pytest.mark.proof
 
-CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_headers_conformance,
-          response_schema_conformance]
+CHECKS = [negative_data_rejection, not_a_server_error, status_code_conformance, content_type_conformance,
+          response_headers_conformance, response_schema_conformance]
 TOTAL_CASES = 2400
 COUNTS: Counter = Counter()
 STATUS: Counter = Counter()
