@@ -195,8 +195,8 @@ def test_plots_and_scene_update_rates_and_late_joiner(viewer: Viewer, bus: State
             np.testing.assert_allclose(data[3][-1], -np.degrees(moving(t_last)[1]), atol=1e-6)
         assert plot_hz >= 20.0, plot_hz
         assert scene_hz >= 30.0, scene_hz                         # (nearly) every 50 Hz state reaches the scene
-        # publishing never waited for the viewer
-        assert np.percentile(pub.publish_times, 99) < 0.002
+        # That publishing never waits for a viewer is a property of the bus (tests/app/test_api_telemetry.py
+        # stalls a subscriber); its timing is measured in bench/viewer_pace.py, not asserted here.
 
 
 def test_two_viewers_watch_different_sessions_and_one_switches(viewer: Viewer, bus: StateBus) -> None:
