@@ -18,40 +18,21 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import tempfile
-import threading
 import time
 
-import httpx
 import numpy as np
-import uvicorn
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run(n: int, seconds: float) -> dict:
     """Run ``n`` concurrent sessions for ``seconds`` and return the figures."""
-    from app.main import create_app
+    from app.local_server import start_in_process
     from app.settings import Settings
 
     data = tempfile.mkdtemp(prefix="rehab-bench-")
     settings = Settings(data_dir=data, viewer=False)
-    app = create_app(settings)
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    th = threading.Thread(target=server.run, daemon=True)
-    th.start()
-    while not server.started:
-        time.sleep(0.02)
-    c = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60)
-    tok = c.post("/api/v1/auth/token", data={"username": "admin",
-                                              "password": app.state.initial_admin_password}).json()["access_token"]
-    c.headers["Authorization"] = f"Bearer {tok}"
+    local = start_in_process(settings)
+    app, server, th, c = local.app, local.server, local.thread, local.client
     sids = []
     for i in range(n):
         pid = c.post("/api/v1/patients", json={"code": f"B{i}", "leg_side": "right", "body_mass_kg": 75,

@@ -19,7 +19,6 @@ import random
 import re
 import signal
 import sqlite3
-import subprocess
 import sys
 import tempfile
 import threading
@@ -28,37 +27,8 @@ from pathlib import Path
 
 import httpx
 
+from app.local_server import free_port, serve_subprocess, wait_healthy
 from app.samples import decode
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _serve(data: Path, port: int) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    env.pop("DATABASE_URL", None)
-    return subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", str(data),
-                             "--no-viewer", "--log-level", "warning"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
-
-
-def _wait_health(base: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError("server exited")
-        try:
-            if httpx.get(base + "/api/v1/health", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise RuntimeError("server did not become healthy")
 
 
 def check_file(db: Path, sids: list[int], t_at_kill: dict[int, float]) -> tuple[bool, float, int]:
@@ -101,14 +71,14 @@ def main(argv: list[str] | None = None) -> int:
           "previous sessions interrupted |")
     print("|---:|---:|---:|---|---:|---:|---|")
     for cycle in range(1, args.cycles + 1):
-        port = _free_port()
+        port = free_port()
         base = f"http://127.0.0.1:{port}"
-        proc = _serve(data, port)
+        proc = serve_subprocess(data, port)
         try:
             if password is None:
                 m = re.search(r"password '([^']+)'", proc.stdout.readline())
                 password = m.group(1) if m else ""
-            _wait_health(base, proc)
+            wait_healthy(base, proc)
             c = httpx.Client(base_url=base, timeout=30)
             tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": password}).json()["access_token"]
             c.headers["Authorization"] = f"Bearer {tok}"
@@ -161,10 +131,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{'yes' if prev_ok else 'NO'} |", flush=True)
         previous = sids
     # the last cycle's sessions, after one more restart
-    port = _free_port()
-    proc = _serve(data, port)
+    port = free_port()
+    proc = serve_subprocess(data, port)
     try:
-        _wait_health(f"http://127.0.0.1:{port}", proc)
+        wait_healthy(f"http://127.0.0.1:{port}", proc)
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
             tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": password}).json()["access_token"]
             c.headers["Authorization"] = f"Bearer {tok}"

@@ -32,15 +32,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from app.local_server import free_port
+
 PASSWORD = "bench-password-123"
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def recorded_run(n_samples: int) -> tuple[np.ndarray, dict[str, np.ndarray], object]:
@@ -161,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     size_mb = (data / "rehab.db").stat().st_size / 1e6
     print(f"store: {args.sessions} sessions x {args.samples} samples, {size_mb:.0f} MB, built in "
           f"{time.perf_counter() - t0:.1f} s")
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "REHAB_LOGIN_MAX_FAILURES": "1000"}
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--data-dir", str(data), "--port", str(port),
                              "--no-viewer", "--log-level", "warning"], env=env, stdout=subprocess.DEVNULL)

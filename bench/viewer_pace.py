@@ -30,11 +30,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -45,32 +43,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start_service():
-    import httpx
-    import uvicorn
-
-    from app.main import create_app
+    from app.local_server import free_port, start_in_process
     from app.settings import Settings
 
-    settings = Settings(data_dir=tempfile.mkdtemp(prefix="rehab-viewer-bench-"), viewer=True, viewer_port=_free_port())
-    app = create_app(settings)
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    th = threading.Thread(target=server.run, daemon=True)
-    th.start()
-    while not server.started:
-        time.sleep(0.02)
-    c = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60)
-    tok = c.post("/api/v1/auth/token", data={"username": "admin",
-                                              "password": app.state.initial_admin_password}).json()["access_token"]
-    c.headers["Authorization"] = f"Bearer {tok}"
-    return app, server, th, c
+    settings = Settings(data_dir=tempfile.mkdtemp(prefix="rehab-viewer-bench-"), viewer=True, viewer_port=free_port())
+    local = start_in_process(settings)
+    return local.app, local.server, local.thread, local.client
 
 
 def _session(c) -> int:

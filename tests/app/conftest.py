@@ -4,7 +4,6 @@ and an httpx client logged in as the bootstrap administrator."""
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -14,15 +13,9 @@ import httpx
 import pytest
 import uvicorn
 
+from app.local_server import free_port, run_uvicorn  # noqa: F401 - free_port is re-exported to the tests
 from app.main import create_app
 from app.settings import Settings
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -102,18 +95,7 @@ def start_server(data_dir: Any, login_as: tuple[str, str] | None = None, **overr
         kw["database_url"] = db_url
     settings = Settings(**kw)
     app = create_app(settings)
-    port = free_port()
-    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio", lifespan="on")
-    server = uvicorn.Server(config)
-    th = threading.Thread(target=server.run, daemon=True)
-    th.start()
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        if server.started:
-            break
-        time.sleep(0.02)
-    assert server.started, "server did not start"
+    server, th, base = run_uvicorn(app, ws="websockets-sansio", lifespan="on")
     client = httpx.Client(base_url=base, timeout=60)
     assert client.get("/api/v1/health").status_code == 200
     username, password = login_as or ("admin", app.state.initial_admin_password)

@@ -11,7 +11,6 @@ import re
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,44 +18,23 @@ import httpx
 import pytest
 
 from app.samples import decode
-from conftest import free_port, hip_rom
+from app.local_server import free_port, serve_subprocess, wait_healthy
+from conftest import hip_rom
 
 pytestmark = pytest.mark.skipif(bool(os.environ.get("TEST_DATABASE_URL")), reason="SQLite file test")
-
-
-def _serve(data: Path, port: int) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    env.pop("DATABASE_URL", None)
-    return subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", str(data),
-                             "--no-viewer", "--log-level", "warning"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
-
-
-def _wait_health(base: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited: {proc.stdout.read() if proc.stdout else ''}")
-        try:
-            if httpx.get(base + "/api/v1/health", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise AssertionError("server did not become healthy")
 
 
 def test_kill_9_during_a_live_session(tmp_path: Path) -> None:
     data = tmp_path / "data"
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    proc = _serve(data, port)
+    proc = serve_subprocess(data, port)
     try:
         line = proc.stdout.readline()
         m = re.search(r"password '([^']+)'", line)
         assert m, line
         password = m.group(1)
-        _wait_health(base, proc)
+        wait_healthy(base, proc)
         c = httpx.Client(base_url=base, timeout=30)
         tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": password}).json()["access_token"]
         c.headers["Authorization"] = f"Bearer {tok}"
@@ -103,9 +81,9 @@ def test_kill_9_during_a_live_session(tmp_path: Path) -> None:
     # restart: the session is interrupted, the log is readable, the store is intact
     port2 = free_port()
     base2 = f"http://127.0.0.1:{port2}"
-    proc2 = _serve(data, port2)
+    proc2 = serve_subprocess(data, port2)
     try:
-        _wait_health(base2, proc2)
+        wait_healthy(base2, proc2)
         c = httpx.Client(base_url=base2, timeout=30)
         tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": password}).json()["access_token"]
         c.headers["Authorization"] = f"Bearer {tok}"

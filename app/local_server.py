@@ -1,0 +1,92 @@
+"""Run the service locally for tests and benchmarks: in this process (uvicorn in a thread)
+or as a real ``rehab serve`` subprocess. One place for what every harness needs."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_uvicorn(app: Any, port: int | None = None, timeout: float = 30.0, **config: Any) -> tuple[Any, threading.Thread, str]:
+    """Serve ``app`` on 127.0.0.1 in a daemon thread; returns (server, thread, base URL) once it is up."""
+    import uvicorn
+
+    port = port or free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", **config))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    deadline = time.monotonic() + timeout
+    while not server.started:
+        if time.monotonic() > deadline or not th.is_alive():
+            raise RuntimeError("the in-process server did not start")
+        time.sleep(0.02)
+    return server, th, f"http://127.0.0.1:{port}"
+
+
+@dataclass
+class LocalServer:
+    """An in-process service with a client logged in as the generated administrator."""
+
+    app: Any
+    server: Any
+    thread: threading.Thread
+    base: str
+    client: httpx.Client
+
+    def stop(self) -> None:
+        self.client.close()
+        self.server.should_exit = True
+        self.thread.join(timeout=30)
+
+
+def start_in_process(settings: Any) -> LocalServer:
+    """``create_app(settings)`` served in a thread, with an admin-authenticated ``httpx.Client``."""
+    from app.main import create_app
+
+    app = create_app(settings)
+    server, th, base = run_uvicorn(app)
+    client = httpx.Client(base_url=base, timeout=60)
+    token = client.post("/api/v1/auth/token", data={"username": "admin",
+                                                     "password": app.state.initial_admin_password}).json()["access_token"]
+    client.headers["Authorization"] = f"Bearer {token}"
+    return LocalServer(app, server, th, base, client)
+
+
+def serve_subprocess(data_dir: Path, port: int) -> subprocess.Popen:
+    """A real ``rehab serve`` process on SQLite in ``data_dir`` (no viewer), output captured."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("DATABASE_URL", None)
+    return subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", str(data_dir),
+                             "--no-viewer", "--log-level", "warning"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+
+
+def wait_healthy(base: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Wait until ``GET /api/v1/health`` answers 200; RuntimeError (with its output) if the process dies."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited: {proc.stdout.read() if proc.stdout else ''}")
+        try:
+            if httpx.get(base + "/api/v1/health", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    raise RuntimeError(f"server not healthy after {timeout} s")
