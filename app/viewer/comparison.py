@@ -33,7 +33,8 @@ from app.viewer.plots import RollingHistory
 from core.plant import TorquePulse
 from core.scenarios import SCENARIOS, scenario as make_scenario
 from core.simulate import Limits, LiveSimulation
-from core.trajectory import Gait, RomCycle, Sine, Step, Trajectory
+from core.exercises import exercise as core_exercise
+from core.trajectory import Gait, RomCycle, Trajectory
 from core.clinical import clinical_deg_to_joint
 
 CONTROLLERS = ("cgpd", "idpd", "fuzzy")
@@ -72,11 +73,16 @@ def _gait() -> Exercise:
     return Exercise("gait", "Gait-like pattern (4 s cycle, 80 % of normative range)", g, tuple(g(0.0)[0]))
 
 
+def _paper(key: str, label: str) -> Exercise:
+    """The paper's experiment ``key`` exactly as ``rehab reproduce`` runs it (:mod:`core.exercises`)."""
+    ex = core_exercise(key)
+    return Exercise(key, label, ex.reference, tuple(float(v) for v in ex.q0))
+
+
+#: The paper's two references come from core; the ROM and gait ones run endlessly for the demo.
 EXERCISES: dict[str, Exercise] = {
-    "sine": Exercise("sine", "Hip sine 1 rad at 1 rad/s (paper Figs. 4b, 6b, 9)",
-                     Sine(amplitude=(1.0, 0.0, 0.0), omega=1.0), (0.0, 0.0, 0.0)),
-    "step": Exercise("step", "Step to q = (1, 0, 0) rad (paper Fig. 4a)", Step(target=(1.0, 0.0, 0.0)),
-                     (0.0, 0.0, 0.0)),
+    "sine": _paper("sine", "Hip sine 1 rad at 1 rad/s (paper Figs. 4b, 6b, 9)"),
+    "step": _paper("step", "Step to q = (1, 0, 0) rad (paper Fig. 4a)"),
     "rom": _rom(),
     "gait": _gait(),
 }
