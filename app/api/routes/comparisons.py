@@ -10,7 +10,7 @@ from fastapi import APIRouter, Path, Query, Request
 from app import crud
 from app.api.deps import DBDep, UserDep
 from app.errors import FieldError
-from app.exercise import build_exercise, make_scenario, stability_report
+from app.exercise import build_exercise, make_scenario
 from app.schemas import ComparisonCreate, ComparisonOut, Page, PrescriptionCreate
 from app.summary import SummaryAccumulator
 from core.clinical import JOINTS, joint_to_clinical_deg
@@ -32,30 +32,38 @@ def _jsonable(a: Any) -> Any:
 def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreate, settings: Any
                    ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Simulate the three controllers; returns ``(metrics, curves)`` (curves decimated to ``max_points``)."""
-    from core.control import make_controller
-    from core.simulate import simulate
+    from dataclasses import replace
+
+    from core.comparison import compare
+    from core.exercises import Exercise as CoreExercise
+    from core.metrics import Metrics
 
     ex = build_exercise(spec, patient, settings, check_stability=False)
     scenario = body.scenario
     scen = make_scenario(scenario, patient if scenario == "patient" else None)
-    plant, model, control_rate = scen.plant, scen.nominal, scen.control_rate
+    scen = replace(scen, dt=ex.dt)           # the service's integration step
+    control_rate = scen.control_rate
     duration = float(min(body.duration_s, ex.duration + 1.0))
     gains = body.gains or {}
+    plan = CoreExercise(spec.exercise_type, ex.trajectory, np.asarray(ex.q0, dtype=float), duration, "")
     metrics: dict[str, Any] = {"scenario": scenario, "description": scen.description, "duration_s": duration,
                                "control_rate_hz": control_rate, "dt_s": ex.dt, "controllers": {}}
     curves: dict[str, Any] = {}
     results = {}
     for name in CONTROLLERS:
+        # core.comparison.compare: the scenario's plant and nominal model, checked for stability first
         try:
-            ctrl = make_controller(name, gains.get(name), model=model)  # the scenario's nominal model
+            entry = compare(plan, scen, duration=duration, gains={name: gains.get(name)}, controllers=(name,),
+                            seed=0, record_every=4).entries[name]
         except (TypeError, ValueError) as exc:
             raise FieldError(f"gains.{name}", f"invalid gains for {name}: {exc}") from None
-        rep = stability_report(ctrl, plant, ex.dt, control_rate, ex.trajectory)
-        if rep.get("stable") is False:
-            raise FieldError(f"gains.{name}", f"the stability check rejects {name}: {rep.get('message', '')}",
+        rep = {"checked": True, "stable": entry.stability.stable, "message": entry.stability.message}
+        if np.isfinite(entry.stability.spectral_radius):
+            rep["spectral_radius"] = float(entry.stability.spectral_radius)
+        if not entry.stability.stable:
+            raise FieldError(f"gains.{name}", f"the stability check rejects {name}: {rep['message']}",
                              source="core.stability")
-        res = simulate(ctrl, ex.trajectory, duration, plant=plant, dt=ex.dt, control_rate=control_rate, q0=ex.q0,
-                       seed=0, record_every=4)
+        res = entry.result
         results[name] = res
         acc = SummaryAccumulator()
         acc.update(res.t, res.q, res.tau, res.error)
@@ -63,16 +71,10 @@ def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreat
         m: dict[str, Any] = {k: s[k] for k in ("rms_error_deg", "max_error_deg", "ise_rad2s", "peak_torque_nm",
                                                "rms_torque_nm")}
         m["stability"] = rep
-        try:
-            from core.metrics import evaluate
-
-            ev = evaluate(res)
+        ev: Metrics | None = entry.metrics
+        if ev is not None:
             for key in METRIC_NAMES:
-                v = getattr(ev, key, None) if not isinstance(ev, dict) else ev.get(key)
-                if v is not None:
-                    m[key] = dict(zip(JOINTS, _jsonable(v)))
-        except ImportError:
-            pass
+                m[key] = dict(zip(JOINTS, _jsonable(getattr(ev, key))))
         metrics["controllers"][name] = m
     any_res = results[CONTROLLERS[0]]
     n = any_res.t.size
