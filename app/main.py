@@ -25,6 +25,7 @@ from app import crud, hooks
 from app.api.routes import auth, comparisons, dashboard, health, patients, sessions
 from app.db import make_engine, make_sessionmaker, migrate
 from app.errors import Conflict, FieldError, NotFound
+from app.gc_pause import freeze_startup_objects
 from app.runner import RunnerManager
 from app.schemas import error_responses
 from app.security import LoginRateLimiter, random_password
@@ -144,6 +145,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = sm
         app.state.manager = RunnerManager(settings, sm)
         app.state.viewer = hooks.start_viewer(settings, app.state.manager.bus, app.state.manager)
+        freeze_startup_objects()   # after everything long-lived exists (viewer included)
         try:
             yield
         finally:

@@ -9,23 +9,9 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from app.gc_pause import freeze_startup_objects
+
 log = logging.getLogger("rehab.viewer")
-
-
-def freeze_startup_objects() -> None:
-    """Move every object alive now (the imported libraries: ~250 000 objects) out of the cyclic GC's reach.
-
-    A full (generation 2) collection stops every thread, the session runners'
-    control loops included, for as long as it scans the heap: 150-200 ms on the
-    service's heap, triggered sooner or later by any burst of allocations (a
-    few viewers connecting is one). Objects that exist at startup live for the
-    whole process anyway; after ``gc.freeze()`` a full collection scans only
-    what was allocated since (measured: the pause falls to a few ms).
-    """
-    import gc
-
-    gc.collect()
-    gc.freeze()
 
 
 class ViewerHandle:
@@ -61,7 +47,6 @@ def start(*, settings: Any, bus: Any, manager: Any) -> ViewerHandle:
     viewer = Viewer(host=host, port=int(getattr(settings, "viewer_port", 8080)), bus=bus, manager=manager,
                     comparison=True, default_view="auto")
     viewer.start()
-    freeze_startup_objects()
     log.info("viewer on %s", viewer.url)
     return ViewerHandle(viewer)
 
