@@ -46,177 +46,168 @@ P_ENC_RES = 63       # encoder resolution [rad] (3), 0 = ideal
 P_VEL_TAU = 66       # velocity-estimate filter time constant [s]
 PLANT_SIZE = 67
 
-N_RECORD = 7  # q, qd, tau_cmd, tau_joint, current, voltage per record + theta norm
+#: Let LLVM fuse a * b + c into one fused multiply-add (a single rounding, so
+#: never less accurate); no other fast-math licence is taken.
+FMA = {'contract': True}
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def inertia_coefficients(p, o):
-    """The six inertia constants of the closed form, from the body parameters at ``p[o:o + 16]``:
+# The hot path works on scalars and tuples (values in registers): no temporary
+# arrays, no array views and no calls that are not inlined, so the compiled
+# loop does no reference counting per step. Arrays appear only as read-only
+# parameter vectors and as the loop's inputs and outputs.
 
+# --------------------------------------------------------------------- rigid body, Eq. (1)
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def body_constants(p, o):
+    """Constants of the closed-form M, V and G, from the body parameters at ``p[o:o + 16]``.
+
+    Returns (A, B, Cc, D, E, F, J1, J2, J3, K1, K2, K3) with
     A = I1 + m1 a1² + (m2 + m3) L1²,  B = I2 + m2 a2² + m3 L2²,  Cc = I3 + m3 a3²,
-    D = (m2 a2 + m3 L2) L1,  E = m3 a3 L1,  F = m3 a3 L2,
-    so that, e.g., M33 = Cc, M23 = Cc + F cos θ3, M11 = A + B + Cc + 2(D c2 + E c23 + F c3).
+    D = (m2 a2 + m3 L2) L1,  E = m3 a3 L1,  F = m3 a3 L2,  J_i the rotor inertia
+    on joint i, and K1 = g (m1 a1 + (m2 + m3) L1), K2 = g (m2 a2 + m3 L2), K3 = g m3 a3;
+    so that M33 = Cc + J3, M23 = Cc + F cos θ3, M11 = A + B + Cc + 2(D c2 + E c23 + F c3) + J1,
+    G3 = K3 cos(θ1 + θ2 + θ3). Computed once per run, not per derivative.
     """
     m1, m2, m3 = p[o], p[o + 1], p[o + 2]
     L1, L2 = p[o + 3], p[o + 4]
     a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
+    g = p[o + 12]
     A = p[o + 9] + m1 * a1 * a1 + (m2 + m3) * L1 * L1
     B = p[o + 10] + m2 * a2 * a2 + m3 * L2 * L2
     Cc = p[o + 11] + m3 * a3 * a3
-    return A, B, Cc, (m2 * a2 + m3 * L2) * L1, m3 * a3 * L1, m3 * a3 * L2
+    return (A, B, Cc, (m2 * a2 + m3 * L2) * L1, m3 * a3 * L1, m3 * a3 * L2, p[o + 13], p[o + 14], p[o + 15],
+            g * (m1 * a1 + (m2 + m3) * L1), g * (m2 * a2 + m3 * L2), g * m3 * a3)
 
 
-@njit(cache=True, error_model='numpy')
-def mass_matrix(p, q, M):
-    """Joint-space inertia matrix M(q) of Eq. (1), written into ``M`` (3x3)."""
-    body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, M, np.empty(3), np.empty(3))
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def trig(q1, q2, q3):
+    """(cos q1, sin q1, cos q2, sin q2, cos q3, sin q3)."""
+    return math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2), math.cos(q3), math.sin(q3)
 
 
-@njit(cache=True, error_model='numpy')
-def coriolis_vector(p, q, qd, V):
-    """Velocity coupling V(q, qd) = C(q, qd) qd of Eq. (1), into ``V`` (closed form)."""
-    body_terms(p, 0, q[0], q[1], q[2], qd[0], qd[1], qd[2], np.empty((3, 3)), V, np.empty(3))
+_INV6, _INV12, _INV20, _INV30, _INV42 = (1 / 6, 1 / 12, 1 / 20, 1 / 30, 1 / 42)
 
 
-@njit(cache=True, error_model='numpy')
-def gravity_vector(p, q, G):
-    """Gravity torques G(q) of Eq. (1) into ``G``; gravity along -y, theta1 from +x."""
-    body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, np.empty((3, 3)), np.empty(3), G)
-
-
-@njit(cache=True, error_model='numpy')
-def coriolis_matrix(p, q, qd, C):
-    """Christoffel-form C(q, qd) of Eq. (6) into ``C``: C_ij = sum_k c_ijk qd_k.
-
-    c_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2, so that dM/dt - 2C is
-    skew-symmetric (the property used in Eq. (9)). Built from the derivatives
-    of M, independently of the closed form of V used in the simulation (the
-    tests check C qd = V).
-    """
-    _, _, _, D, E, F = inertia_coefficients(p, 0)
-    s2 = math.sin(q[1])
-    s3 = math.sin(q[2])
-    s23 = math.sin(q[1] + q[2])
-    # dM/dq2 (index 1) and dM/dq3 (index 2); M does not depend on q1.
-    d = np.zeros((3, 3, 3))
-    d[1, 0, 0] = -2.0 * (D * s2 + E * s23)
-    d[1, 0, 1] = -(D * s2 + E * s23)
-    d[1, 0, 2] = -E * s23
-    d[2, 0, 0] = -2.0 * (E * s23 + F * s3)
-    d[2, 0, 1] = -(E * s23) - 2.0 * F * s3
-    d[2, 0, 2] = -(E * s23 + F * s3)
-    d[2, 1, 1] = -2.0 * F * s3
-    d[2, 1, 2] = -F * s3
-    for k in range(1, 3):
-        d[k, 1, 0] = d[k, 0, 1]
-        d[k, 2, 0] = d[k, 0, 2]
-        d[k, 2, 1] = d[k, 1, 2]
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += 0.5 * (d[k, i, j] + d[j, i, k] - d[i, j, k]) * qd[k]
-            C[i, j] = acc
-
-
-_INV6, _INV12, _INV20, _INV30, _INV42, _INV56, _INV72 = (1 / 6, 1 / 12, 1 / 20, 1 / 30, 1 / 42, 1 / 56, 1 / 72)
-
-
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def sincos_near(c0, s0, d):
     """cos and sin of (a + d) from c0 = cos a, s0 = sin a.
 
-    For |d| <= 0.02 rad the increments use their Taylor series to the d^9
-    term (truncation < 1e-23) and the angle-addition formulas, so the result
+    For |d| <= 0.02 rad the increments use their Taylor series, truncated
+    where the next term is below half an ulp (to d^4 / d^5 for |d| <= 0.005,
+    to d^6 / d^7 up to 0.02), and the angle-addition formulas, so the result
     equals cos/sin to rounding; larger d falls back to ``math``. RK4's stage
     states differ from the step's start by q̇·dt/2 ≈ 1e-4 rad, so the loop
     needs the transcendental functions once per step instead of once per stage.
     """
-    if abs(d) <= 0.02:
-        d2 = d * d
-        # Horner form with reciprocal constants (multiplications, no division latency).
-        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * _INV12 * (1.0 - d2 * _INV30 * (1.0 - d2 * _INV56)))
-        sd = d * (1.0 - d2 * _INV6 * (1.0 - d2 * _INV20 * (1.0 - d2 * _INV42 * (1.0 - d2 * _INV72))))
+    a = abs(d)
+    d2 = d * d
+    if a <= 0.005:
+        # Dropped terms: d^6/720 < 2.2e-17 and d^7/5040 < 1.2e-17 |d| (below half an ulp).
+        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * _INV12)
+        sd = d * (1.0 - d2 * _INV6 * (1.0 - d2 * _INV20))
+    elif a <= 0.02:
+        # Dropped terms: d^8/40320 < 6.4e-19 and d^9/362880 < 7.1e-20 |d|.
+        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * _INV12 * (1.0 - d2 * _INV30))
+        sd = d * (1.0 - d2 * _INV6 * (1.0 - d2 * _INV20 * (1.0 - d2 * _INV42)))
     else:
         cd = math.cos(d)
         sd = math.sin(d)
     return c0 * cd - s0 * sd, s0 * cd + c0 * sd
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def trig(q1, q2, q3, tr):
-    """tr = [cos q1, sin q1, cos q2, sin q2, cos q3, sin q3]."""
-    tr[0] = math.cos(q1)
-    tr[1] = math.sin(q1)
-    tr[2] = math.cos(q2)
-    tr[3] = math.sin(q2)
-    tr[4] = math.cos(q3)
-    tr[5] = math.sin(q3)
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def trig_near(tb, d1, d2, d3):
+    """:func:`trig` of (q + d) from ``tb = trig(q)`` (see :func:`sincos_near`)."""
+    c1, s1 = sincos_near(tb[0], tb[1], d1)
+    c2, s2 = sincos_near(tb[2], tb[3], d2)
+    c3, s3 = sincos_near(tb[4], tb[5], d3)
+    return c1, s1, c2, s2, c3, s3
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def body_terms_trig(p, o, tr, w1, w2, w3, M, V, G):
-    """M(q), V(q, qd) and G(q) at once from the joint angles' cosines and sines ``tr``
-    (see :func:`trig`); body parameters at ``p[o:o + 16]``. The hot path."""
-    A, B, Cc, D, E, F = inertia_coefficients(p, o)
-    c1, s1, c2, s2, c3, s3 = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5]
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def mass_terms(k, tr):
+    """The six distinct entries (M11, M12, M13, M22, M23, M33) of M(q), Eq. (1), from
+    :func:`body_constants` ``k`` and :func:`trig` ``tr``."""
+    A, B, Cc, D, E, F = k[0], k[1], k[2], k[3], k[4], k[5]
+    c2, s2, c3, s3 = tr[2], tr[3], tr[4], tr[5]
     c23 = c2 * c3 - s2 * s3
+    return (A + B + Cc + 2.0 * (D * c2 + E * c23 + F * c3) + k[6],
+            B + Cc + D * c2 + E * c23 + 2.0 * F * c3,
+            Cc + E * c23 + F * c3,
+            B + Cc + 2.0 * F * c3 + k[7],
+            Cc + F * c3,
+            Cc + k[8])
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def velocity_terms(k, tr, w1, w2, w3):
+    """V(q, qd) = C(q, qd) qd of Eq. (1) in closed form:
+    V_i = sum_jk (dM_ij/dq_k - dM_jk/dq_i / 2) qd_j qd_k (Eq. 6)."""
+    D, E, F = k[3], k[4], k[5]
+    c2, s2, c3, s3 = tr[2], tr[3], tr[4], tr[5]
     s23 = s2 * c3 + c2 * s3
-    M[2, 2] = Cc + p[o + 15]
-    M[1, 2] = Cc + F * c3
-    M[0, 2] = Cc + E * c23 + F * c3
-    M[1, 1] = B + Cc + 2.0 * F * c3 + p[o + 14]
-    M[0, 1] = B + Cc + D * c2 + E * c23 + 2.0 * F * c3
-    M[0, 0] = A + B + Cc + 2.0 * (D * c2 + E * c23 + F * c3) + p[o + 13]
-    M[1, 0] = M[0, 1]
-    M[2, 0] = M[0, 2]
-    M[2, 1] = M[1, 2]
-    # V = C(q, qd) qd in closed form: sum_jk (dM_ij/dq_k - dM_jk/dq_i / 2) qd_j qd_k (Eq. 6).
     w12 = w1 + w2
-    V[0] = -(D * s2 * w2 * (2.0 * w1 + w2)
-             + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
-             + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3))
-    V[1] = (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)
-    V[2] = E * s23 * w1 * w1 + F * s3 * w12 * w12
-    gravity_trig(p, o, tr, G)
+    return (-(D * s2 * w2 * (2.0 * w1 + w2)
+              + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
+              + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)),
+            (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3),
+            E * s23 * w1 * w1 + F * s3 * w12 * w12)
 
 
-@njit(cache=True, error_model='numpy')
-def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
-    """M, V and G at (q, qd) (:func:`body_terms_trig` after :func:`trig`); equal to
-    :func:`mass_matrix`, :func:`coriolis_vector` and :func:`gravity_vector` (tested)."""
-    tr = np.empty(6)
-    trig(q1, q2, q3, tr)
-    body_terms_trig(p, o, tr, w1, w2, w3, M, V, G)
-
-
-@njit(cache=True, inline='always', error_model='numpy')
-def gravity_trig(p, o, tr, G):
-    """G(q) of Eq. (1) from ``tr`` (see :func:`trig`), body parameters at ``p[o:o + 16]``."""
-    m1, m2, m3 = p[o], p[o + 1], p[o + 2]
-    L1, L2 = p[o + 3], p[o + 4]
-    a1, a2, a3 = p[o + 6], p[o + 7], p[o + 8]
-    g = p[o + 12]
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def gravity_terms(k, tr):
+    """G(q) of Eq. (1); gravity along -y, θ1 from +x (relative angles)."""
     c1, s1, c2, s2, c3, s3 = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5]
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2
-    g3 = g * m3 * a3 * (c12 * c3 - s12 * s3)
-    g2 = g * (m2 * a2 + m3 * L2) * c12 + g3
-    G[0] = g * (m1 * a1 + (m2 + m3) * L1) * c1 + g2
-    G[1] = g2
-    G[2] = g3
+    g3 = k[11] * (c12 * c3 - s12 * s3)
+    g2 = k[10] * c12 + g3
+    return k[9] * c1 + g2, g2, g3
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def solve3(M, b, out):
-    """Solve the symmetric 3x3 system M out = b by the adjugate (one division).
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _christoffel(d, w, i, j):
+    acc = 0.0
+    for kk in range(3):
+        acc += 0.5 * (d[kk * 9 + i * 3 + j] + d[j * 9 + i * 3 + kk] - d[i * 9 + j * 3 + kk]) * w[kk]
+    return acc
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def christoffel_matrix(k, tr, w1, w2, w3):
+    """Christoffel-form C(q, qd) of Eq. (6), row-major 9-tuple: C_ij = sum_k c_ijk qd_k,
+    c_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2, so that dM/dt - 2C is
+    skew-symmetric (the property used in Eq. (9)). Built from the derivatives
+    of M, independently of :func:`velocity_terms` (the tests check C qd = V).
+    """
+    D, E, F = k[3], k[4], k[5]
+    c2, s2, c3, s3 = tr[2], tr[3], tr[4], tr[5]
+    s23 = s2 * c3 + c2 * s3
+    a = D * s2 + E * s23
+    b = E * s23 + F * s3
+    es = E * s23
+    fs = F * s3
+    # d[kk * 9 + i * 3 + j] = dM_ij / dq_kk; M does not depend on q1.
+    d = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+         -2.0 * a, -a, -es, -a, 0.0, 0.0, -es, 0.0, 0.0,
+         -2.0 * b, -es - 2.0 * fs, -b, -es - 2.0 * fs, -2.0 * fs, -fs, -b, -fs, 0.0)
+    w = (w1, w2, w3)
+    return (_christoffel(d, w, 0, 0), _christoffel(d, w, 0, 1), _christoffel(d, w, 0, 2),
+            _christoffel(d, w, 1, 0), _christoffel(d, w, 1, 1), _christoffel(d, w, 1, 2),
+            _christoffel(d, w, 2, 0), _christoffel(d, w, 2, 1), _christoffel(d, w, 2, 2))
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def solve_sym3(m, b0, b1, b2):
+    """Solve M x = b for the symmetric M given as (M11, M12, M13, M22, M23, M33),
+    by the adjugate (one division).
 
     Cheaper on the hot path than a Cholesky factorisation (whose square roots
     and divisions form a serial latency chain); M is well conditioned here
     (a positive-definite inertia matrix), and the tests compare it with numpy.
     """
-    a00, a01, a02 = M[0, 0], M[0, 1], M[0, 2]
-    a11, a12, a22 = M[1, 1], M[1, 2], M[2, 2]
+    a00, a01, a02, a11, a12, a22 = m[0], m[1], m[2], m[3], m[4], m[5]
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
@@ -224,31 +215,171 @@ def solve3(M, b, out):
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    b0, b1, b2 = b[0], b[1], b[2]
-    out[0] = (c00 * b0 + c01 * b1 + c02 * b2) * inv_det
-    out[1] = (c01 * b0 + c11 * b1 + c12 * b2) * inv_det
-    out[2] = (c02 * b0 + c12 * b1 + c22 * b2) * inv_det
+    return ((c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
+            (c01 * b0 + c11 * b1 + c12 * b2) * inv_det,
+            (c02 * b0 + c12 * b1 + c22 * b2) * inv_det)
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def friction_at(fp, o, i, v):
-    """Smoothed Stribeck friction torque of joint ``i`` at velocity ``v``
-    (see :class:`core.params.FrictionParams`); parameters at ``fp[o:o + 15]``."""
-    r = v / fp[o + 9 + i]
-    Fs = fp[o + i]
-    Fc = fp[o + 3 + i]
-    return (Fc + (Fs - Fc) * math.exp(-r * r)) * math.tanh(v / fp[o + 12 + i]) + fp[o + 6 + i] * v
+# Array-writing forms for Python callers (core.dynamics, core.feasibility, core.stability).
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
+    """M(q), V(q, qd) and G(q) of Eq. (1) into ``M`` (3x3), ``V``, ``G``; body parameters at ``p[o:o + 16]``."""
+    k = body_constants(p, o)
+    tr = trig(q1, q2, q3)
+    m = mass_terms(k, tr)
+    M[0, 0], M[0, 1], M[0, 2] = m[0], m[1], m[2]
+    M[1, 0], M[1, 1], M[1, 2] = m[1], m[3], m[4]
+    M[2, 0], M[2, 1], M[2, 2] = m[2], m[4], m[5]
+    V[0], V[1], V[2] = velocity_terms(k, tr, w1, w2, w3)
+    G[0], G[1], G[2] = gravity_terms(k, tr)
 
 
-@njit(cache=True, error_model='numpy')
-def scratch(n_theta):
-    """Scratch buffers (allocated once per run): two 3x3 matrices, 12 rows of 3, fuzzy space."""
-    return np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((12, 3)), np.zeros(16 + max(n_theta, 1))
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def mass_matrix(p, q, M):
+    """Joint-space inertia matrix M(q) of Eq. (1), written into ``M`` (3x3)."""
+    body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, M, np.empty(3), np.empty(3))
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def control_law(idpd, fuzzy, c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
-    """Torque of the controller at the measured state ``qm = [q, qd]``.
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def coriolis_vector(p, q, qd, V):
+    """Velocity coupling V(q, qd) = C(q, qd) qd of Eq. (1), into ``V`` (closed form)."""
+    body_terms(p, 0, q[0], q[1], q[2], qd[0], qd[1], qd[2], np.empty((3, 3)), V, np.empty(3))
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def gravity_vector(p, q, G):
+    """Gravity torques G(q) of Eq. (1) into ``G``; gravity along -y, theta1 from +x."""
+    body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, np.empty((3, 3)), np.empty(3), G)
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def coriolis_matrix(p, q, qd, C):
+    """Christoffel-form C(q, qd) of Eq. (6) into ``C`` (see :func:`christoffel_matrix`)."""
+    c = christoffel_matrix(body_constants(p, 0), trig(q[0], q[1], q[2]), qd[0], qd[1], qd[2])
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = c[3 * i + j]
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def solve3(M, b, out):
+    """Solve the symmetric 3x3 system M out = b (:func:`solve_sym3`)."""
+    out[0], out[1], out[2] = solve_sym3((M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2]), b[0], b[1], b[2])
+
+
+# ------------------------------------------------------------------------ controllers
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _gain_row(c, acc, i, e, v):
+    """acc + sum_j (Kp_ij e_j + Kd_ij v_j), gains from the packed controller ``c``."""
+    r = 3 * i
+    acc += c[C_KP + r] * e[0] + c[C_KD + r] * v[0]
+    acc += c[C_KP + r + 1] * e[1] + c[C_KD + r + 1] * v[1]
+    acc += c[C_KP + r + 2] * e[2] + c[C_KD + r + 2] * v[2]
+    return acc
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _cgpd_law(c, kc, tr, qm, e):
+    """Eq. (11): tau = G^(q) + Kp e - Kd qd."""
+    G = gravity_terms(kc, tr)
+    v = (-qm[3], -qm[4], -qm[5])
+    return _gain_row(c, G[0], 0, e, v), _gain_row(c, G[1], 1, e, v), _gain_row(c, G[2], 2, e, v)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _idpd_law(c, kc, tr, qm, e, de, ref, h):
+    """Eqs. (12), (14): tau = M^(q)(qdd_d + Kp e + Kd de) + V^(q, qd) + G^(q)."""
+    m = mass_terms(kc, tr)
+    V = velocity_terms(kc, tr, qm[3], qm[4], qm[5])
+    G = gravity_terms(kc, tr)
+    u0 = _gain_row(c, ref[h, 6], 0, e, de)
+    u1 = _gain_row(c, ref[h, 7], 1, e, de)
+    u2 = _gain_row(c, ref[h, 8], 2, e, de)
+    return (V[0] + G[0] + m[0] * u0 + m[1] * u1 + m[2] * u2,
+            V[1] + G[1] + m[1] * u0 + m[3] * u1 + m[4] * u2,
+            V[2] + G[2] + m[2] * u0 + m[4] * u1 + m[5] * u2)
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def _fuzzy_law(c, kc, tr, qm, e, de, ref, h, th, toff, dth, doff, wf):
+    """Adaptive fuzzy sliding law (see :func:`control_law` and :mod:`core.control.fuzzy`);
+    theta read from ``th[toff:]``, its rate written to ``dth[doff:]``, ``wf`` scratch."""
+    f = C_FUZZY
+    lam = (c[f + F_LAMBDA], c[f + F_LAMBDA + 1], c[f + F_LAMBDA + 2])
+    s = (de[0] + lam[0] * e[0], de[1] + lam[1] * e[1], de[2] + lam[2] * e[2])
+    if c[f + F_FF] > 0.5:
+        # Nominal-model feed-forward: M^(qdd_d + L de) + C^(q, qd)(qd_d + L e) + G^
+        m = mass_terms(kc, tr)
+        Cm = christoffel_matrix(kc, tr, qm[3], qm[4], qm[5])
+        G = gravity_terms(kc, tr)
+        a = (ref[h, 6] + lam[0] * de[0], ref[h, 7] + lam[1] * de[1], ref[h, 8] + lam[2] * de[2])
+        b = (ref[h, 3] + lam[0] * e[0], ref[h, 4] + lam[1] * e[1], ref[h, 5] + lam[2] * e[2])
+        ff = (G[0] + (m[0] * a[0] + Cm[0] * b[0]) + (m[1] * a[1] + Cm[1] * b[1]) + (m[2] * a[2] + Cm[2] * b[2]),
+              G[1] + (m[1] * a[0] + Cm[3] * b[0]) + (m[3] * a[1] + Cm[4] * b[1]) + (m[4] * a[2] + Cm[5] * b[2]),
+              G[2] + (m[2] * a[0] + Cm[6] * b[0]) + (m[4] * a[1] + Cm[7] * b[1]) + (m[5] * a[2] + Cm[8] * b[2]))
+    else:
+        ff = (0.0, 0.0, 0.0)
+    return (ff[0] + _fuzzy_joint(c, 0, qm[0], qm[3], s[0], th, toff, dth, doff, wf),
+            ff[1] + _fuzzy_joint(c, 1, qm[1], qm[4], s[1], th, toff, dth, doff, wf),
+            ff[2] + _fuzzy_joint(c, 2, qm[2], qm[5], s[2], th, toff, dth, doff, wf))
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _fuzzy_joint(c, i, q, qd, si, th, toff, dth, doff, wf):
+    """Joint ``i``'s fuzzy approximation, sliding terms and adaptation (see :func:`_fuzzy_law`):
+    returns F^(q, qd | theta_i) + K_D s + W tanh(s / phi) and writes dtheta_i."""
+    f = C_FUZZY
+    nq = int(c[f + F_NQ])
+    nv = int(c[f + F_NV])
+    nr = nq * nv
+    cen = f + F_CENTRES
+    for a_ in range(nq):
+        z = (q - c[cen + a_]) / c[f + F_WQ]
+        wf[a_] = math.exp(-0.5 * z * z)
+    for b_ in range(nv):
+        z = (qd - c[cen + nq + b_]) / c[f + F_WV]
+        wf[nq + b_] = math.exp(-0.5 * z * z)
+    total = 0.0
+    x0 = nq + nv
+    for a_ in range(nq):
+        for b_ in range(nv):
+            w = wf[a_] * wf[nq + b_]       # product inference
+            wf[x0 + a_ * nv + b_] = w
+            total += w
+    fhat = 0.0
+    base = i * nr
+    gam = c[f + F_GAMMA + i]
+    sig = c[f + F_SIGMA + i]
+    thmax = c[f + F_THMAX + i]
+    for r in range(nr):
+        xi = wf[x0 + r] / total          # centre-average defuzzification
+        t_ = th[toff + base + r]
+        fhat += t_ * xi
+        d = gam * (si * xi - sig * t_)
+        # Projection: do not let a component leave [-thmax, thmax].
+        if (t_ >= thmax and d > 0.0) or (t_ <= -thmax and d < 0.0):
+            d = 0.0
+        dth[doff + base + r] = d
+    return fhat + c[f + F_KD + i] * si + c[f + F_W + i] * math.tanh(si / c[f + F_PHI + i])
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _law(idpd, fuzzy, c, kc, tr, qm, ref, h, th, toff, dth, doff, wf):
+    """Torque of the controller at the measured state ``qm = (q, qd)`` (see :func:`control_law`)."""
+    e = (ref[h, 0] - qm[0], ref[h, 1] - qm[1], ref[h, 2] - qm[2])
+    de = (ref[h, 3] - qm[3], ref[h, 4] - qm[4], ref[h, 5] - qm[5])
+    if fuzzy is not None:
+        return _fuzzy_law(c, kc, tr, qm, e, de, ref, h, th, toff, dth, doff, wf)
+    if idpd is not None:
+        return _idpd_law(c, kc, tr, qm, e, de, ref, h)
+    return _cgpd_law(c, kc, tr, qm, e)
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def control_law(idpd, fuzzy, c, qm, ref, h, th, toff, tau, dth, doff):
+    """Torque of the controller at the measured state ``qm = [q, qd]``, into ``tau``.
 
     The law is chosen by type: ``idpd`` / ``fuzzy`` are ``None`` or an array
     (flag); both ``None`` is CGPD. numba compiles one specialisation per law.
@@ -259,187 +390,136 @@ def control_law(idpd, fuzzy, c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm,
         s = de + Lambda e;  tau = [ff] + F^(x | theta) + K_D s + W tanh(s / phi)
         dtheta_i = Gamma_i (s_i xi(x_i) - sigma_i theta_i), with projection.
     with e = q_d - q, de = qd_d - qd and the reference ``ref[h] = [q_d, qd_d, qdd_d]``.
-    ``tr`` holds the cosines and sines of q (:func:`trig`). theta is read from
-    ``th[toff:]`` and its rate written to ``dth[doff:]`` (the adaptive law only). ``M``, ``Cm``, ``wv``, ``wf`` are scratch space.
+    theta is read from ``th[toff:]`` and its rate written to ``dth[doff:]`` (the
+    adaptive law only). The compiled loop calls the same law (:func:`_law`).
     """
-    for i in range(3):
-        wv[0, i] = ref[h, i] - qm[i]           # e
-        wv[1, i] = ref[h, 3 + i] - qm[3 + i]   # de
-    if fuzzy is not None:
-        _fuzzy_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
-    elif idpd is not None:
-        _idpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+    wf = np.zeros(16 + max(th.shape[0], 1))
+    q = (qm[0], qm[1], qm[2], qm[3], qm[4], qm[5])
+    tau[0], tau[1], tau[2] = _law(idpd, fuzzy, c, body_constants(c, C_BODY), trig(qm[0], qm[1], qm[2]), q, ref, h,
+                                  th, toff, dth, doff, wf)
+
+
+# ------------------------------------------------------------------------------ plant
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def friction_at(fp, o, i, v):
+    """Smoothed Stribeck friction torque of joint ``i`` at velocity ``v``
+    (see :class:`core.params.FrictionParams`); parameters at ``fp[o:o + 15]``."""
+    r = v / fp[o + 9 + i]
+    Fs = fp[o + i]
+    Fc = fp[o + 3 + i]
+    return (Fc + (Fs - Fc) * math.exp(-r * r)) * math.tanh(v / fp[o + 12 + i]) + fp[o + 6 + i] * v
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _joint(pp, motor, friction, spastic, i, tau_cmd, v, cur, tau_ext):
+    """One joint's drive and resistive torques: (net joint torque, di/dt, tau_joint, voltage).
+
+    Motor drive (when modelled): i_ref = clip(tau_cmd / (Kg Km), ±i_max),
+    u = clip(Rm i_ref + Ke Kg qd + kc (i_ref - i), ±v_max), Lm di/dt = u - Rm i - Ke Kg qd,
+    tau_joint = Kg Km i; otherwise tau_joint = tau_cmd (an ideal torque source).
+    net = tau_joint + tau_ext - friction - spasticity.
+    """
+    if motor is not None:
+        mo = P_MOTOR
+        Km = pp[mo + i]
+        Ke = pp[mo + 3 + i]
+        Lm = pp[mo + 6 + i]
+        Rm = pp[mo + 9 + i]
+        Kg = pp[mo + 12 + i]
+        vmax = pp[mo + 15 + i]
+        imax = pp[mo + 18 + i]
+        kc = pp[mo + 21 + i]
+        iref = tau_cmd / (Kg * Km)
+        iref = min(max(iref, -imax), imax)
+        u = Rm * iref + Ke * Kg * v + kc * (iref - cur)
+        u = min(max(u, -vmax), vmax)
+        di = (u - Rm * cur - Ke * Kg * v) / Lm
+        tj = Kg * Km * cur
     else:
-        _cgpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf)
+        di = 0.0
+        tj = tau_cmd
+        u = 0.0
+    net = tj + tau_ext
+    if friction is not None:
+        net -= friction_at(pp, P_FRICTION, i, v)
+    if spastic is not None:
+        k = pp[P_SPASTIC + i]
+        excess = abs(v) - pp[P_SPASTIC + 3 + i]
+        if excess > 0.0:
+            net -= k * excess * (1.0 if v > 0.0 else -1.0)
+    return net, di, tj, u
 
 
-@njit(cache=True, error_model='numpy')
-def _cgpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
-    """Eq. (11) (see :func:`control_law`); wv[0] holds e."""
-    gravity_trig(c, C_BODY, tr, wv[2])
-    for i in range(3):
-        acc = wv[2, i]
-        for j in range(3):
-            acc += c[C_KP + 3 * i + j] * wv[0, j] - c[C_KD + 3 * i + j] * qm[3 + j]
-        tau[i] = acc
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _plant(pp, kb, motor, friction, spastic, s, tr, tau, dist, hd):
+    """Time derivative of the plant state ``s`` (9-tuple q, qd, current) and
+    (tau_joint, voltage): rigid body, Eq. (1),
+    M(q) qdd + V(q, qd) + G(q) = tau_joint - tau_friction - tau_spastic + tau_ext,
+    with tau_ext = ``dist[hd]``; see :func:`_joint` for the drive."""
+    n0, di0, tj0, u0 = _joint(pp, motor, friction, spastic, 0, tau[0], s[3], s[6], dist[hd, 0])
+    n1, di1, tj1, u1 = _joint(pp, motor, friction, spastic, 1, tau[1], s[4], s[7], dist[hd, 1])
+    n2, di2, tj2, u2 = _joint(pp, motor, friction, spastic, 2, tau[2], s[5], s[8], dist[hd, 2])
+    V = velocity_terms(kb, tr, s[3], s[4], s[5])
+    G = gravity_terms(kb, tr)
+    a = solve_sym3(mass_terms(kb, tr), n0 - V[0] - G[0], n1 - V[1] - G[1], n2 - V[2] - G[2])
+    return (s[3], s[4], s[5], a[0], a[1], a[2], di0, di1, di2), (tj0, tj1, tj2, u0, u1, u2)
 
 
-@njit(cache=True, error_model='numpy')
-def _idpd_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
-    """Eqs. (12), (14) (see :func:`control_law`); wv[0], wv[1] hold e, de."""
-    body_terms_trig(c, C_BODY, tr, qm[3], qm[4], qm[5], M, wv[3], wv[2])
-    for i in range(3):
-        acc = ref[h, 6 + i]
-        for j in range(3):
-            acc += c[C_KP + 3 * i + j] * wv[0, j] + c[C_KD + 3 * i + j] * wv[1, j]
-        wv[4, i] = acc
-    for i in range(3):
-        acc = wv[3, i] + wv[2, i]
-        for j in range(3):
-            acc += M[i, j] * wv[4, j]
-        tau[i] = acc
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def plant_derivative(pp, motor, friction, spastic, x, tau_cmd, tau_ext, dx, aux):
+    """Time derivative of the plant state ``x[0:9]`` (q, qd, motor current) under
+    the commanded torque ``tau_cmd`` and external torque ``tau_ext``, into ``dx[0:9]``;
+    ``aux`` receives [tau_joint(3), voltage(3)]. The compiled loop uses the same
+    code (:func:`_plant`).
 
-
-@njit(cache=True, error_model='numpy')
-def _fuzzy_law(c, qm, tr, ref, h, th, toff, tau, dth, doff, M, Cm, wv, wf):
-    """Adaptive fuzzy law (see :func:`control_law` and :mod:`core.control.fuzzy`)."""
-    f = C_FUZZY
-    nq = int(c[f + F_NQ])
-    nv = int(c[f + F_NV])
-    nr = nq * nv
-    wq = c[f + F_WQ]
-    width_v = c[f + F_WV]
-    cen = f + F_CENTRES
-    for i in range(3):
-        wv[5, i] = wv[1, i] + c[f + F_LAMBDA + i] * wv[0, i]   # s
-    if c[f + F_FF] > 0.5:
-        # Nominal-model feed-forward: M^(qdd_d + L de) + C^(q, qd)(qd_d + L e) + G^
-        body_terms_trig(c, C_BODY, tr, qm[3], qm[4], qm[5], M, wv[3], wv[2])
-        coriolis_matrix(c[C_BODY:C_BODY + 16], qm[0:3], qm[3:6], Cm)
-        for i in range(3):
-            wv[6, i] = ref[h, 6 + i] + c[f + F_LAMBDA + i] * wv[1, i]
-            wv[7, i] = ref[h, 3 + i] + c[f + F_LAMBDA + i] * wv[0, i]
-        for i in range(3):
-            acc = wv[2, i]
-            for j in range(3):
-                acc += M[i, j] * wv[6, j] + Cm[i, j] * wv[7, j]
-            tau[i] = acc
-    else:
-        for i in range(3):
-            tau[i] = 0.0
-    for i in range(3):
-        for a_ in range(nq):
-            z = (qm[i] - c[cen + a_]) / wq
-            wf[a_] = math.exp(-0.5 * z * z)
-        for b_ in range(nv):
-            z = (qm[3 + i] - c[cen + nq + b_]) / width_v
-            wf[nq + b_] = math.exp(-0.5 * z * z)
-        total = 0.0
-        x0 = nq + nv
-        for a_ in range(nq):
-            for b_ in range(nv):
-                w = wf[a_] * wf[nq + b_]       # product inference
-                wf[x0 + a_ * nv + b_] = w
-                total += w
-        fhat = 0.0
-        base = i * nr
-        si = wv[5, i]
-        gam = c[f + F_GAMMA + i]
-        sig = c[f + F_SIGMA + i]
-        thmax = c[f + F_THMAX + i]
-        for r in range(nr):
-            xi = wf[x0 + r] / total          # centre-average defuzzification
-            t_ = th[toff + base + r]
-            fhat += t_ * xi
-            d = gam * (si * xi - sig * t_)
-            # Projection: do not let a component leave [-thmax, thmax].
-            if (t_ >= thmax and d > 0.0) or (t_ <= -thmax and d < 0.0):
-                d = 0.0
-            dth[doff + base + r] = d
-        tau[i] += fhat + c[f + F_KD + i] * si + c[f + F_W + i] * math.tanh(si / c[f + F_PHI + i])
-
-
-@njit(cache=True, error_model='numpy')
-def plant_derivative(pp, motor, friction, spastic, x, tr, tau_cmd, dist, hd, dx, aux, M, wv):
-    """Time derivative of the plant state (rigid body + optional motors).
-
-    Rigid body, Eq. (1): M(q) qdd + V(q, qd) + G(q) = tau_joint - tau_friction - tau_spastic + tau_ext
-    with tau_ext = ``dist[hd]``. Motor drive (when modelled):
-    i_ref = clip(tau_cmd / (Kg Km), +-i_max), u = clip(Rm i_ref + Ke Kg qd + kc (i_ref - i), +-v_max),
-    Lm di/dt = u - Rm i - Ke Kg qd, tau_joint = Kg Km i. ``aux`` receives [tau_joint(3), voltage(3)].
-
-    ``tr`` holds the cosines and sines of q (:func:`trig`).
     ``motor``, ``friction`` and ``spastic`` are ``None`` when that part is not
     modelled (numba then compiles the branch away: a disabled part costs
     nothing) and any array (the flag) when it is; its parameters are read from ``pp``.
     """
-    if motor is not None:
-        mo = P_MOTOR
-        for i in range(3):
-            Km = pp[mo + i]
-            Ke = pp[mo + 3 + i]
-            Lm = pp[mo + 6 + i]
-            Rm = pp[mo + 9 + i]
-            Kg = pp[mo + 12 + i]
-            vmax = pp[mo + 15 + i]
-            imax = pp[mo + 18 + i]
-            kc = pp[mo + 21 + i]
-            cur = x[6 + i]
-            iref = tau_cmd[i] / (Kg * Km)
-            iref = min(max(iref, -imax), imax)
-            u = Rm * iref + Ke * Kg * x[3 + i] + kc * (iref - cur)
-            u = min(max(u, -vmax), vmax)
-            dx[6 + i] = (u - Rm * cur - Ke * Kg * x[3 + i]) / Lm
-            aux[i] = Kg * Km * cur
-            aux[3 + i] = u
-    else:
-        for i in range(3):
-            dx[6 + i] = 0.0
-            aux[i] = tau_cmd[i]
-            aux[3 + i] = 0.0
-    for i in range(3):
-        wv[8, i] = aux[i] + dist[hd, i]
-    if friction is not None:
-        for i in range(3):
-            wv[8, i] -= friction_at(pp, P_FRICTION, i, x[3 + i])
-    if spastic is not None:
-        for i in range(3):
-            k = pp[P_SPASTIC + i]
-            v = x[3 + i]
-            excess = abs(v) - pp[P_SPASTIC + 3 + i]
-            if excess > 0.0:
-                wv[8, i] -= k * excess * (1.0 if v > 0.0 else -1.0)
-    body_terms_trig(pp, P_BODY, tr, x[3], x[4], x[5], M, wv[3], wv[2])
-    for i in range(3):
-        wv[10, i] = wv[8, i] - wv[3, i] - wv[2, i]
-    solve3(M, wv[10], wv[11])
-    for i in range(3):
-        dx[i] = x[3 + i]
-        dx[3 + i] = wv[11, i]
+    s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8])
+    ext = np.empty((1, 3))
+    ext[0, 0], ext[0, 1], ext[0, 2] = tau_ext[0], tau_ext[1], tau_ext[2]
+    ds, ax = _plant(pp, body_constants(pp, P_BODY), motor, friction, spastic, s, trig(x[0], x[1], x[2]),
+                    (tau_cmd[0], tau_cmd[1], tau_cmd[2]), ext, 0)
+    for r in range(9):
+        dx[r] = ds[r]
+    for r in range(6):
+        aux[r] = ax[r]
 
 
-@njit(cache=True, inline='always', error_model='numpy')
-def _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, xb, tb, ts, ref, dist, h, continuous, tau_hold,
-                dx, tau_out, aux, qm, M, Cm, wv, wf):
-    """Closed-loop derivative at the stage state ``x``; ``xb``/``tb`` are the step's
-    start state and its trigonometry, from which ``ts`` (this stage's) is derived.
-    In continuous mode the controller is evaluated here on the true state."""
-    n = x.shape[0]
-    for i in range(3):
-        ts[2 * i], ts[2 * i + 1] = sincos_near(tb[2 * i], tb[2 * i + 1], x[i] - xb[i])
+# ----------------------------------------------------------------------- closed loop
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _stage(idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, s, tr, ref, dist, h, hd, continuous, hold,
+           ths, kth, koff, wf):
+    """Closed-loop derivative at the RK4 stage state ``s`` whose joint angles' cosines
+    and sines are ``tr``. In continuous mode the controller is evaluated here on
+    the true state (theta at ``ths``, its rate into ``kth[koff:]``); sampled, the
+    held torque ``hold`` acts. The reference is ``ref[h]``, the external torque
+    ``dist[hd]``. Returns (ds, tau, (tau_joint, voltage))."""
     if continuous:
-        for i in range(6):
-            qm[i] = x[i]
-        control_law(idpd, fuzzy, c, qm, ts, ref, h, x, 9, tau_out, dx, 9, M, Cm, wv, wf)
+        tau = _law(idpd, fuzzy, c, kc, tr, (s[0], s[1], s[2], s[3], s[4], s[5]), ref, h, ths, 0, kth, koff, wf)
     else:
-        for i in range(3):
-            tau_out[i] = tau_hold[i]
-        for r in range(9, n):
-            dx[r] = 0.0
-    plant_derivative(pp, motor, friction, spastic, x, ts, tau_out, dist, h, dx, aux, M, wv)
+        tau = hold
+    ds, aux = _plant(pp, kb, motor, friction, spastic, s, tr, tau, dist, hd)
+    return ds, tau, aux
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _trig_from(tb, s, s0):
+    """:func:`trig` of the stage state ``s`` from ``tb = trig`` of the step's start ``s0``."""
+    return trig_near(tb, s[0] - s0[0], s[1] - s0[1], s[2] - s0[2])
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _axpy(a, k, s):
+    """s + a k for 9-tuples."""
+    return (s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2], s[3] + a * k[3], s[4] + a * k[4],
+            s[5] + a * k[5], s[6] + a * k[6], s[7] + a * k[7], s[8] + a * k[8])
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def _project_theta(c, x):
     """Projection of the fuzzy consequents onto the box |theta_ij| <= theta_max,i
     after each update (the rate-level projection alone lets one step overshoot)."""
@@ -460,9 +540,9 @@ TRIP_NONE, TRIP_NONFINITE, TRIP_POSITION, TRIP_VELOCITY, TRIP_TORQUE, TRIP_TRACK
 MEM_SIZE = 10
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def _check_limits(limits, qm, tau, ref, h, status, step):
-    """Per-step safety check of the measured state ``qm = [q, qd]``, torque and
+    """Per-step safety check of the measured state ``qm = (q, qd)``, torque and
     tracking error; limits = [q_min(3) q_max(3) qd_max(3) tau_max(3) e_max(3)]."""
     for i in range(3):
         if not (math.isfinite(qm[i]) and math.isfinite(qm[3 + i]) and math.isfinite(tau[i])):
@@ -488,13 +568,24 @@ def _check_limits(limits, qm, tau, ref, h, status, step):
     return False
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _encoder(pp, i, y):
+    """Encoder reading of joint ``i``: ``y`` (true angle + noise) quantised to the resolution.
+    A NaN/inf reading stays non-finite (floor would garble it into a number)."""
+    res = pp[P_ENC_RES + i]
+    if res > 0.0 and math.isfinite(y):
+        return res * math.floor(y / res + 0.5)
+    return y
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
 def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
               include_end, limits, out_x, out_tau, out_aux, status):
     """Fixed-step RK4 over ``n_steps`` steps of ``dt``, advancing ``x`` and ``mem`` in place.
 
     ``ref`` (2 n_steps + 1, 9) and ``dist`` (2 n_steps + 1, 3) are sampled on the
-    half-step grid t = k dt / 2 of this call. ``ctrl_every = 0`` evaluates the
+    half-step grid t = k dt / 2 of this call; a ``dist`` of one row (or a
+    ``noise`` of one row) holds at every instant. ``ctrl_every = 0`` evaluates the
     controller at every RK4 stage (continuous time, the paper's Simulink
     setting); ``ctrl_every = N`` samples it every N steps with zero-order hold,
     reading the encoder (``noise`` (n_steps + 1, 3) added, then quantised) and
@@ -513,97 +604,126 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
     ``out_tau`` (commanded torque) and ``out_aux`` (joint torque, motor voltage).
     Returns the number of records written.
     """
+    m = max(x.shape[0] - 9, 1)
+    return _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every,
+                 record_every, include_end, limits, out_x, out_tau, out_aux, status,
+                 np.zeros(m), np.zeros(4 * m), np.zeros(m), np.zeros(16 + m))
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA, _nrt=False)
+def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
+          include_end, limits, out_x, out_tau, out_aux, status, ths, kth, dtheta, wf):
+    """The loop of :func:`integrate`, given its scratch arrays: ``ths`` (the adaptive
+    parameters at an RK4 stage), ``kth`` (their rates at the four stages),
+    ``dtheta`` (their rate at a control instant) and ``wf`` (fuzzy memberships).
+
+    Compiled without the runtime's reference counting (``_nrt=False``): it
+    allocates nothing, and the arrays it hands to the inlined stage functions
+    then cost no atomic increments per step (they cost more than the dynamics).
+    A ``dist`` or ``noise`` of one row is used at every step (no disturbance /
+    no encoder noise needs no full-length array of zeros).
+    """
     n = x.shape[0]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xt = np.empty(n)
-    tau = np.zeros(3)
-    tau_hold = np.zeros(3)
-    aux = np.zeros(6)
-    dtheta = np.zeros(max(n - 9, 1))
-    qm = np.zeros(6)
-    M, Cm, wv, wf = scratch(n - 9)
-    tb = np.zeros(6)
-    ts = np.zeros(6)
-    tm = np.zeros(6)
+    m = max(n - 9, 1)
+    kb = body_constants(pp, P_BODY)     # the plant's rigid body
+    kc = body_constants(c, C_BODY)      # the controller's nominal model
     continuous = ctrl_every == 0
+    adapt_stages = continuous and fuzzy is not None
     Ts = dt * ctrl_every
+    half = 0.5 * dt
+    sixth = dt / 6.0
     vtau = pp[P_VEL_TAU]
-    for i in range(3):
-        tau_hold[i] = mem[i]
+    d_row = 1 if dist.shape[0] > 1 else 0
+    n_row = 1 if noise.shape[0] > 1 else 0
+    hold = (mem[0], mem[1], mem[2])
+    s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8])
+    qm = (x[0], x[1], x[2], x[3], x[4], x[5])
     rec = 0
     status[0] = TRIP_NONE
     for step in range(n_steps + 1):
         h = 2 * step
+        hd = h * d_row
         is_ctrl = continuous or step % ctrl_every == 0
         if step == n_steps and not include_end:
             break
         if not continuous and is_ctrl:
-            for i in range(3):
-                y = x[i] + noise[step, i]
-                res = pp[P_ENC_RES + i]
-                if res > 0.0 and math.isfinite(y):  # a NaN/inf reading must stay non-finite (floor would garble it)
-                    y = res * math.floor(y / res + 0.5)
-                qm[i] = y
+            k = step * n_row
+            y0 = _encoder(pp, 0, s[0] + noise[k, 0])
+            y1 = _encoder(pp, 1, s[1] + noise[k, 1])
+            y2 = _encoder(pp, 2, s[2] + noise[k, 2])
             if mem[9] < 0.5:
-                for i in range(3):
-                    mem[3 + i] = qm[i]
-                    mem[6 + i] = x[3 + i]
+                mem[3], mem[4], mem[5] = y0, y1, y2
+                mem[6], mem[7], mem[8] = s[3], s[4], s[5]
                 mem[9] = 1.0
             else:
                 alpha = Ts / (vtau + Ts)
-                for i in range(3):
-                    mem[6 + i] += alpha * ((qm[i] - mem[3 + i]) / Ts - mem[6 + i])
-                    mem[3 + i] = qm[i]
-            for i in range(3):
-                qm[3 + i] = mem[6 + i]
-            trig(qm[0], qm[1], qm[2], tm)
-            control_law(idpd, fuzzy, c, qm, tm, ref, h, x, 9, tau_hold, dtheta, 0, M, Cm, wv, wf)
-            for i in range(3):
-                mem[i] = tau_hold[i]
+                mem[6] += alpha * ((y0 - mem[3]) / Ts - mem[6])
+                mem[7] += alpha * ((y1 - mem[4]) / Ts - mem[7])
+                mem[8] += alpha * ((y2 - mem[5]) / Ts - mem[8])
+                mem[3], mem[4], mem[5] = y0, y1, y2
+            qm = (y0, y1, y2, mem[6], mem[7], mem[8])
+            hold = _law(idpd, fuzzy, c, kc, trig(y0, y1, y2), qm, ref, h, x, 9, dtheta, 0, wf)
+            mem[0], mem[1], mem[2] = hold
             for r in range(9, n):
                 x[r] += Ts * dtheta[r - 9]
             if fuzzy is not None:
                 _project_theta(c, x)
-        trig(x[0], x[1], x[2], tb)
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, x, x, tb, ts, ref, dist, h, continuous, tau_hold, k1, tau,
-                    aux, qm, M, Cm, wv, wf)
+        elif continuous:
+            qm = (s[0], s[1], s[2], s[3], s[4], s[5])
+        tb = trig(s[0], s[1], s[2])
+        # The four RK4 stages: stage j evaluates at s + a_j k_(j-1), t + c_j dt and enters
+        # the step with weight w_j; a = c = (0, 1/2, 1/2, 1), w = (1, 2, 2, 1) / 6. A loop,
+        # not four copies: the inlined stage is compiled once (a third of the compile time).
+        acc = s
+        kj = s
         tripped = False
-        if is_ctrl:
-            # qm holds the measured state (continuous mode: the true state).
-            tripped = _check_limits(limits, qm, tau, ref, h, status, step)
-        if step % record_every == 0 or tripped:
-            for r in range(n):
-                out_x[rec, r] = x[r]
-            for i in range(3):
-                out_tau[rec, i] = tau[i]
-            for i in range(6):
-                out_aux[rec, i] = aux[i]
-            rec += 1
+        for j in range(4):
+            a_j = 0.0 if j == 0 else (dt if j == 3 else half)
+            w_j = 1.0 if (j == 0 or j == 3) else 2.0
+            hj = h + (j + 1) // 2
+            if adapt_stages:
+                for r in range(n - 9):
+                    ths[r] = x[9 + r] if j == 0 else x[9 + r] + a_j * kth[(j - 1) * m + r]
+            if j == 0:
+                sj = s
+                tr = tb
+            else:
+                sj = _axpy(a_j, kj, s)
+                tr = _trig_from(tb, sj, s)
+            kj, tau, aux = _stage(idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, sj, tr, ref, dist,
+                                  hj, hj * d_row, continuous, hold, ths, kth, j * m, wf)
+            if j == 0:
+                if is_ctrl:
+                    # qm is the measured state (continuous mode: the true state).
+                    tripped = _check_limits(limits, qm, tau, ref, h, status, step)
+                if step % record_every == 0 or tripped:
+                    for r in range(9):
+                        out_x[rec, r] = s[r]
+                    for r in range(9, n):
+                        out_x[rec, r] = x[r]
+                    for i in range(3):
+                        out_tau[rec, i] = tau[i]
+                    for i in range(6):
+                        out_aux[rec, i] = aux[i]
+                    rec += 1
+                if tripped or step == n_steps:
+                    break
+                acc = kj
+            else:
+                acc = _axpy(w_j, kj, acc)
         if tripped or step == n_steps:
             break
-        for r in range(n):
-            xt[r] = x[r] + 0.5 * dt * k1[r]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, x, tb, ts, ref, dist, h + 1, continuous, tau_hold, k2,
-                    tau, aux, qm, M, Cm, wv, wf)
-        for r in range(n):
-            xt[r] = x[r] + 0.5 * dt * k2[r]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, x, tb, ts, ref, dist, h + 1, continuous, tau_hold, k3,
-                    tau, aux, qm, M, Cm, wv, wf)
-        for r in range(n):
-            xt[r] = x[r] + dt * k3[r]
-        _derivative(idpd, fuzzy, c, pp, motor, friction, spastic, xt, x, tb, ts, ref, dist, h + 2, continuous, tau_hold, k4,
-                    tau, aux, qm, M, Cm, wv, wf)
-        for r in range(n):
-            x[r] += dt / 6.0 * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
-        if fuzzy is not None and continuous:
+        s = _axpy(sixth, acc, s)
+        if adapt_stages:
+            for r in range(n - 9):
+                x[9 + r] += sixth * (kth[r] + 2.0 * kth[m + r] + 2.0 * kth[2 * m + r] + kth[3 * m + r])
             _project_theta(c, x)
+    for r in range(9):
+        x[r] = s[r]
     return rec
 
 
-@njit(cache=True, parallel=True, error_model='numpy')
+@njit(cache=True, parallel=True, error_model='numpy', fastmath=FMA)
 def integrate_batch(idpd, fuzzy, C, PP, motor, friction, spastic, X, MEM, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
                     include_end, limits, out_x, out_tau, out_aux, status, counts):
     """:func:`integrate` for each row of C (controllers), PP (plants), X (states), MEM."""

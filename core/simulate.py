@@ -138,14 +138,15 @@ def _noise_block(seed: int, block: int) -> np.ndarray:
 
 
 def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarray:
-    """Encoder noise for steps ``first_step .. first_step + n - 1``, shape (n, 3).
+    """Encoder noise for steps ``first_step .. first_step + n - 1``, shape (n, 3);
+    one row of zeros when the plant's encoder adds none (the compiled loop holds
+    a one-row array at every step).
 
     Drawn in fixed blocks keyed by (seed, block index), so any split of a run
     into chunks sees the same noise (reproducible, chunk-independent).
     """
-    out = np.zeros((n, 3))
     if plant.encoder is None or not np.any(plant.encoder.noise_std > 0) or n == 0:
-        return out
+        return np.zeros((1, 3))
     b0, b1 = first_step // NOISE_BLOCK, (first_step + n - 1) // NOISE_BLOCK
     blocks = [_noise_block(seed, b) for b in range(b0, b1 + 1)]
     allnoise = np.concatenate(blocks)
@@ -154,13 +155,17 @@ def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarra
 
 
 def _grids(reference: Trajectory, plant: Plant, step0: int, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Reference and disturbance on the half-step grid of steps ``step0 .. step0 + n``.
+    """Reference and disturbance on the half-step grid of steps ``step0 .. step0 + n``
+    (the disturbance is one row of zeros when the plant has none).
 
     Times are computed from the absolute half-step index, so a run split into
     chunks sees bit-identical reference values."""
     th = 0.5 * dt * (2 * step0 + np.arange(2 * n + 1))
     q, qd, qdd = reference.evaluate(th)
-    ref = np.ascontiguousarray(np.concatenate([q, qd, qdd], axis=1))
+    ref = np.empty((th.size, 9))
+    ref[:, 0:3], ref[:, 3:6], ref[:, 6:9] = q, qd, qdd
+    if not plant.disturbances:
+        return ref, np.zeros((1, 3))
     return ref, np.ascontiguousarray(plant.disturbance_torque(th))
 
 

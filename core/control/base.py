@@ -92,9 +92,7 @@ class Controller:
         ref = np.concatenate(args[2:5])[None, :]
         th = np.ascontiguousarray(self.theta, dtype=float)
         th = th if th.size else np.zeros(1)
-        tr = np.empty(6)
-        kernels.trig(qm[0], qm[1], qm[2], tr)
-        kernels.control_law(*self.flags(), self.pack(), qm, tr, ref, 0, th, 0, tau, dtheta, 0, *kernels.scratch(self.theta.size))
+        kernels.control_law(*self.flags(), self.pack(), qm, ref, 0, th, 0, tau, dtheta, 0)
         dtheta = dtheta[:self.theta.size]
         return tau, dtheta
 

@@ -18,13 +18,9 @@ from core.trajectory import Sine, Step
 
 def _derivative(plant: Plant, x: np.ndarray, tau_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's plant derivative at state x (no controller), and aux = [tau_joint, voltage]."""
-    pp = plant.pack()
-    tr = np.empty(6)
-    kernels.trig(x[0], x[1], x[2], tr)
     dx, aux = np.zeros(x.size), np.zeros(6)
-    M, _, wv, _ = kernels.scratch(0)
-    kernels.plant_derivative(pp, *plant.flags(), x, tr, np.ascontiguousarray(tau_cmd, dtype=float),
-                             np.zeros((1, 3)), 0, dx, aux, M, wv)
+    kernels.plant_derivative(plant.pack(), *plant.flags(), x, np.ascontiguousarray(tau_cmd, dtype=float),
+                             np.zeros(3), dx, aux)
     return dx, aux
 
 
