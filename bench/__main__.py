@@ -147,7 +147,7 @@ def _core(args: argparse.Namespace) -> int:
 
     # 1. Real time factor -----------------------------------------------------
     n_steps = int(round(duration / dt))
-    wall = best_of(lambda: simulate(CGPD(), reference, duration, dt=dt), 3)
+    wall = best_of(lambda: simulate(CGPD(), reference, duration, dt=dt), 10)
     rtf = duration / wall
     ours_step = wall / n_steps
     rows.append(("CGPD, ideal plant, dt 0.25 ms", f"{duration:g} s simulated in {wall * 1e3:.1f} ms",

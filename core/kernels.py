@@ -268,6 +268,30 @@ def solve3(M, b, out):
     out[0], out[1], out[2] = solve_sym3((M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2]), b[0], b[1], b[2])
 
 
+@njit(cache=True, error_model='numpy')
+def sine_grid(sin, cos, A, w, off, out):
+    """Fill ``out`` (n, 9) with [q_d, qd_d, qdd_d] of q_d = off + A sin(w t + phase):
+    off + A sin, A w cos, -A w² sin, from ``sin`` and ``cos`` of the argument,
+    shape (n, 3), or (n, 1) when the joints share it (see :class:`core.trajectory.Sine`)."""
+    js = 1 if sin.shape[1] > 1 else 0
+    a0, a1, a2 = A[0], A[1], A[2]
+    v0, v1, v2 = A[0] * w[0], A[1] * w[1], A[2] * w[2]
+    c0, c1, c2 = -A[0] * w[0] ** 2, -A[1] * w[1] ** 2, -A[2] * w[2] ** 2
+    o0, o1, o2 = off[0], off[1], off[2]
+    for k in range(out.shape[0]):
+        s0, s1, s2 = sin[k, 0], sin[k, js], sin[k, 2 * js]
+        k0, k1, k2 = cos[k, 0], cos[k, js], cos[k, 2 * js]
+        out[k, 0] = o0 + a0 * s0
+        out[k, 1] = o1 + a1 * s1
+        out[k, 2] = o2 + a2 * s2
+        out[k, 3] = v0 * k0
+        out[k, 4] = v1 * k1
+        out[k, 5] = v2 * k2
+        out[k, 6] = c0 * s0
+        out[k, 7] = c1 * s1
+        out[k, 8] = c2 * s2
+
+
 # ------------------------------------------------------------------------ controllers
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
@@ -507,12 +531,6 @@ def _stage(idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, s, tr, ref, dis
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
-def _trig_from(tb, s, s0):
-    """:func:`trig` of the stage state ``s`` from ``tb = trig`` of the step's start ``s0``."""
-    return trig_near(tb, s[0] - s0[0], s[1] - s0[1], s[2] - s0[2])
-
-
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def _axpy(a, k, s):
     """s + a k for 9-tuples."""
     return (s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2], s[3] + a * k[3], s[4] + a * k[4],
@@ -580,7 +598,7 @@ def _encoder(pp, i, y):
 
 @njit(cache=True, error_model='numpy', fastmath=FMA)
 def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
-              include_end, limits, out_x, out_tau, out_aux, status):
+              include_end, limits, out_x, out_tau, out_aux, out_ref, status):
     """Fixed-step RK4 over ``n_steps`` steps of ``dt``, advancing ``x`` and ``mem`` in place.
 
     ``ref`` (2 n_steps + 1, 9) and ``dist`` (2 n_steps + 1, 3) are sampled on the
@@ -601,18 +619,20 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
     in continuous mode); on a trip the loop stops there, ``status`` receives
     [code, joint, step] and the state at that step is the last record.
     Records every ``record_every`` steps (step 0 included) into ``out_x``,
-    ``out_tau`` (commanded torque) and ``out_aux`` (joint torque, motor voltage).
+    ``out_tau`` (commanded torque), ``out_aux`` (joint torque, motor voltage) and
+    ``out_ref`` (the reference row [q_d, qd_d, qdd_d]); an ``out_aux`` or
+    ``out_ref`` with no rows is not recorded.
     Returns the number of records written.
     """
     m = max(x.shape[0] - 9, 1)
     return _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every,
-                 record_every, include_end, limits, out_x, out_tau, out_aux, status,
+                 record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status,
                  np.zeros(m), np.zeros(4 * m), np.zeros(m), np.zeros(16 + m))
 
 
 @njit(cache=True, error_model='numpy', fastmath=FMA, _nrt=False)
 def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
-          include_end, limits, out_x, out_tau, out_aux, status, ths, kth, dtheta, wf):
+          include_end, limits, out_x, out_tau, out_aux, out_ref, status, ths, kth, dtheta, wf):
     """The loop of :func:`integrate`, given its scratch arrays: ``ths`` (the adaptive
     parameters at an RK4 stage), ``kth`` (their rates at the four stages),
     ``dtheta`` (their rate at a control instant) and ``wf`` (fuzzy memberships).
@@ -635,6 +655,8 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise
     vtau = pp[P_VEL_TAU]
     d_row = 1 if dist.shape[0] > 1 else 0
     n_row = 1 if noise.shape[0] > 1 else 0
+    a_row = out_aux.shape[0] > 0
+    r_row = out_ref.shape[0] > 0
     hold = (mem[0], mem[1], mem[2])
     s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8])
     qm = (x[0], x[1], x[2], x[3], x[4], x[5])
@@ -689,7 +711,9 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise
                 tr = tb
             else:
                 sj = _axpy(a_j, kj, s)
-                tr = _trig_from(tb, sj, s)
+                # The stage's angles are q + a_j qd_(j-1): their trigonometry from the step's,
+                # with the increment a_j qd_(j-1) taken as is (one subtraction off the critical path).
+                tr = trig_near(tb, a_j * kj[0], a_j * kj[1], a_j * kj[2])
             kj, tau, aux = _stage(idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, sj, tr, ref, dist,
                                   hj, hj * d_row, continuous, hold, ths, kth, j * m, wf)
             if j == 0:
@@ -703,8 +727,12 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise
                         out_x[rec, r] = x[r]
                     for i in range(3):
                         out_tau[rec, i] = tau[i]
-                    for i in range(6):
-                        out_aux[rec, i] = aux[i]
+                    if a_row:
+                        for i in range(6):
+                            out_aux[rec, i] = aux[i]
+                    if r_row:
+                        for i in range(9):
+                            out_ref[rec, i] = ref[h, i]
                     rec += 1
                 if tripped or step == n_steps:
                     break
@@ -725,8 +753,9 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise
 
 @njit(cache=True, parallel=True, error_model='numpy', fastmath=FMA)
 def integrate_batch(idpd, fuzzy, C, PP, motor, friction, spastic, X, MEM, ref, dist, noise, dt, n_steps, ctrl_every, record_every,
-                    include_end, limits, out_x, out_tau, out_aux, status, counts):
+                    include_end, limits, out_x, out_tau, out_aux, out_ref, status, counts):
     """:func:`integrate` for each row of C (controllers), PP (plants), X (states), MEM."""
     for b in prange(C.shape[0]):
         counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, X[b], MEM[b], ref, dist, noise, dt, n_steps, ctrl_every,
-                              record_every, include_end, limits, out_x[b], out_tau[b], out_aux[b], status[b])
+                              record_every, include_end, limits, out_x[b], out_tau[b], out_aux[b], out_ref[b],
+                              status[b])

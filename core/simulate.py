@@ -24,6 +24,8 @@ from core.trajectory import Trajectory
 
 DEFAULT_DT = 2.5e-4
 NOISE_BLOCK = 4096
+#: Steps per kernel call in :func:`simulate` (its reference grid, 1.2 MB, stays in cache).
+CHUNK_STEPS = 8192
 TRIP_CAUSES = {
     kernels.TRIP_NONFINITE: "non_finite",
     kernels.TRIP_POSITION: "position_limit",
@@ -161,9 +163,9 @@ def _grids(reference: Trajectory, plant: Plant, step0: int, dt: float, n: int) -
     Times are computed from the absolute half-step index, so a run split into
     chunks sees bit-identical reference values."""
     th = 0.5 * dt * (2 * step0 + np.arange(2 * n + 1))
-    q, qd, qdd = reference.evaluate(th)
-    ref = np.empty((th.size, 9))
-    ref[:, 0:3], ref[:, 3:6], ref[:, 6:9] = q, qd, qdd
+    ref = np.ascontiguousarray(reference.sample(th), dtype=float)
+    if ref.shape != (th.size, 9):
+        raise ValueError(f"reference: sample() returned shape {ref.shape}, expected ({th.size}, 9)")
     if not plant.disturbances:
         return ref, np.zeros((1, 3))
     return ref, np.ascontiguousarray(plant.disturbance_torque(th))
@@ -179,18 +181,51 @@ def _check_setup(controller: Controller, plant: Plant, ctrl_every: int) -> None:
         raise ValueError("control_rate: an encoder model needs sampled control; give control_rate in Hz")
 
 
-def _result(controller, ref, x, tau, aux, count, step0, dt, record_every, control_rate, status, limits) -> SimulationResult:
-    n = abs(count)
-    idx = np.arange(n) * record_every
-    trip = None
+def _record_steps(count: int, record_every: int, status: np.ndarray) -> np.ndarray:
+    """Local step index of each record one kernel call wrote (a trip step is the last)."""
+    idx = np.arange(abs(int(count))) * record_every
     if status[0] != kernels.TRIP_NONE:
         idx[-1] = status[2]
-        trip = _trip(status, x[n - 1], tau[n - 1], ref[2 * status[2]], (step0 + status[2]) * dt, limits)
-    r = ref[2 * idx]
+    return idx
+
+
+def _record_buffers(n_rec: int, n_x: int, plant: Plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The kernel's record buffers (out_x, out_tau, out_aux, out_ref), carved from one block.
+
+    One allocation instead of four: numpy backs a block of 4 MiB or more with
+    transparent huge pages, so filling 40 000 records costs a few page faults
+    instead of about two thousand (1.6 ms -> 0.25 ms measured, more than the
+    rest of the bookkeeping).
+    """
+    n_aux = _aux_rows(plant, n_rec)
+    sizes = (n_rec * n_x, n_rec * 3, n_aux * 6, n_rec * 9)
+    block = np.empty(sum(sizes))
+    cuts = np.cumsum((0,) + sizes)
+    x, tau, aux, ref = (block[a:b] for a, b in zip(cuts[:-1], cuts[1:]))
+    return x.reshape(n_rec, n_x), tau.reshape(n_rec, 3), aux.reshape(n_aux, 6), ref.reshape(n_rec, 9)
+
+
+def _aux_rows(plant: Plant, n_rec: int) -> int:
+    """Rows of the [tau_joint, voltage] record buffer: none without a motor model (the joint
+    torque is then the commanded torque and the voltage zero; nothing to record)."""
+    return n_rec if plant.motor is not None else 0
+
+
+def _result(controller, steps, x, tau, aux, rows, dt, control_rate, status, limits) -> SimulationResult:
+    """The records (absolute ``steps``, kernel outputs ``x``, ``tau``, ``aux``, ``rows``) as a
+    :class:`SimulationResult`."""
+    n = steps.size
+    trip = None
+    if status[0] != kernels.TRIP_NONE:
+        trip = _trip(status, x[n - 1], tau[n - 1], rows[n - 1], steps[n - 1] * dt, limits)
+    if len(aux):
+        tau_joint, voltage = aux[:n, 0:3], aux[:n, 3:6]
+    else:  # ideal torque sources (see _aux_rows)
+        tau_joint, voltage = tau[:n], np.zeros((n, 3))
     # Views into the run's own output buffers (no copies: nothing else holds them).
     return SimulationResult(
-        t=(step0 + idx) * dt, q=x[:n, 0:3], qd=x[:n, 3:6], q_ref=r[:, 0:3], qd_ref=r[:, 3:6], qdd_ref=r[:, 6:9],
-        tau=tau[:n], tau_joint=aux[:n, 0:3], current=x[:n, 6:9], voltage=aux[:n, 3:6], theta=x[:n, 9:],
+        t=steps * dt, q=x[:n, 0:3], qd=x[:n, 3:6], q_ref=rows[:n, 0:3], qd_ref=rows[:n, 3:6], qdd_ref=rows[:n, 6:9],
+        tau=tau[:n], tau_joint=tau_joint, current=x[:n, 6:9], voltage=voltage, theta=x[:n, 9:],
         controller=controller.name, dt=dt, control_rate=control_rate, trip=trip)
 
 
@@ -246,19 +281,33 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
     if record_every < 1:
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
     n = int(round(duration / dt))
-    ref, dist = _grids(reference, plant, 0, dt, n)
     x = _initial_state(controller, q0, qd0)
     mem = np.zeros(kernels.MEM_SIZE)
-    noise = encoder_noise(plant, seed, 0, n + 1)
     lim = (limits or Limits()).pack()
     n_rec = n // record_every + 2
-    out_x = np.empty((n_rec, x.size))
-    out_tau = np.empty((n_rec, 3))
-    out_aux = np.empty((n_rec, 6))
+    out_x, out_tau, out_aux, out_ref = _record_buffers(n_rec, x.size, plant)
+    steps = np.empty(n_rec, dtype=np.int64)
     status = np.zeros(3, dtype=np.int64)
-    count = kernels.integrate(*controller.flags(), controller.pack(), plant.pack(), *plant.flags(), x, mem, ref, dist, noise, dt, n,
-                              ce, record_every, True, lim, out_x, out_tau, out_aux, status)
-    return _result(controller, ref, out_x, out_tau, out_aux, count, 0, dt, record_every, control_rate, status, lim)
+    args = (*controller.flags(), controller.pack(), plant.pack(), *plant.flags(), x, mem)
+    # In chunks whose lengths are whole control and record periods: the chunk's reference grid stays
+    # in cache and a long run needs no grid of its full length; chunked equals one call bit for bit.
+    granule = int(np.lcm(max(ce, 1), record_every))
+    chunk = max(1, CHUNK_STEPS // granule) * granule
+    step = rec = 0
+    while True:
+        m = min(chunk, n - step)
+        last = step + m == n
+        ref, dist = _grids(reference, plant, step, dt, m)
+        noise = encoder_noise(plant, seed, step, m + 1)
+        count = kernels.integrate(*args, ref, dist, noise, dt, m, ce, record_every, last, lim, out_x[rec:],
+                                  out_tau[rec:], out_aux[rec:], out_ref[rec:], status)
+        idx = _record_steps(count, record_every, status)
+        steps[rec:rec + idx.size] = step + idx
+        rec += idx.size
+        if last or status[0] != kernels.TRIP_NONE:
+            break
+        step += m
+    return _result(controller, steps[:rec], out_x, out_tau, out_aux, out_ref, dt, control_rate, status, lim)
 
 
 @dataclass
@@ -324,15 +373,16 @@ def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, dur
     n_rec = n // record_every + 2
     out_x = np.empty((B, n_rec, X.shape[1]))
     out_tau = np.empty((B, n_rec, 3))
-    out_aux = np.empty((B, n_rec, 6))
+    out_aux = np.empty((B, _aux_rows(plants[0], n_rec), 6))
+    out_ref = np.empty((B, n_rec if keep_results else 1, 9))
     status = np.zeros((B, 3), dtype=np.int64)
     counts = np.zeros(B, dtype=np.int64)
     kernels.integrate_batch(*controllers[0].flags(), C, PP, *plants[0].flags(), X, MEM, ref, dist, noise, dt, n, ce, record_every, True,
-                            lim, out_x, out_tau, out_aux, status, counts)
+                            lim, out_x, out_tau, out_aux, out_ref, status, counts)
     results = []
     if keep_results:
-        results = [_result(controllers[b], ref, out_x[b], out_tau[b], out_aux[b], counts[b], 0, dt, record_every,
-                           control_rate, status[b], lim) for b in range(B)]
+        results = [_result(controllers[b], _record_steps(counts[b], record_every, status[b]), out_x[b], out_tau[b],
+                           out_aux[b], out_ref[b], dt, control_rate, status[b], lim) for b in range(B)]
     m = int(np.abs(counts).min())
     idx = np.arange(m) * record_every
     return BatchResult(t=idx * dt, q=out_x[:, :m, 0:3], qd=out_x[:, :m, 3:6], tau=out_tau[:, :m],
@@ -415,16 +465,14 @@ class LiveSimulation:
         n = max(1, int(round(seconds / (self.dt * self.granule)))) * self.granule
         ref, dist = _grids(self.reference, self.plant, self.step, self.dt, n)
         noise = encoder_noise(self.plant, self.seed, self.step, n + 1)
-        out_x = np.empty((n // self.record_every + 2, self.x.size))
-        out_tau = np.empty((out_x.shape[0], 3))
-        out_aux = np.empty((out_x.shape[0], 6))
+        out_x, out_tau, out_aux, out_ref = _record_buffers(n // self.record_every + 2, self.x.size, self.plant)
         status = np.zeros(3, dtype=np.int64)
         count = kernels.integrate(*self.controller.flags(), self._packed[0], self._packed[1], *self.plant.flags(),
                                   self.x, self.mem, ref,
                                   dist, noise, self.dt, n, self.ctrl_every, self.record_every, False, self._lim,
-                                  out_x, out_tau, out_aux, status)
-        res = _result(self.controller, ref, out_x, out_tau, out_aux, count, self.step, self.dt, self.record_every,
-                      self.control_rate, status, self._lim)
+                                  out_x, out_tau, out_aux, out_ref, status)
+        res = _result(self.controller, self.step + _record_steps(count, self.record_every, status), out_x, out_tau,
+                      out_aux, out_ref, self.dt, self.control_rate, status, self._lim)
         if res.trip is not None:
             self.trip = res.trip
             self.step += int(status[2])

@@ -79,7 +79,7 @@ def _one_period(controller: Controller, plant: Plant, dt: float, ce: int, z: np.
     out_aux = np.empty((steps + 2, 6))
     status = np.zeros(3, dtype=np.int64)
     kernels.integrate(*controller.flags(), controller.pack(), plant.pack(), *plant.flags(), x, mem, ref, dist, noise,
-                      dt, steps, ce, steps, False, lim, out_x, out_tau, out_aux, status)
+                      dt, steps, ce, steps, False, lim, out_x, out_tau, out_aux, np.empty((0, 9)), status)
     return np.concatenate([x, mem[3:9]]) if ce else x
 
 

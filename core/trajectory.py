@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from core import kernels
 from core.clinical import clinical_to_joint
 from core.params import as_joint_vector
 
@@ -32,6 +33,13 @@ class Trajectory:
     def __call__(self, t: float) -> tuple[Array, Array, Array]:
         q, qd, qdd = self.evaluate(np.array([t], dtype=float))
         return q[0], qd[0], qdd[0]
+
+    def sample(self, t: Array | float) -> Array:
+        """``[q_d, qd_d, qdd_d]`` side by side, shape ``(n, 9)``: the simulator's reference grid."""
+        q, qd, qdd = self.evaluate(t)
+        out = np.empty((q.shape[0], 9))
+        out[:, 0:3], out[:, 3:6], out[:, 6:9] = q, qd, qdd
+        return out
 
 
 def _times(t: Array | float) -> Array:
@@ -103,13 +111,23 @@ class Sine(Trajectory):
         _check_duration(self.duration)
 
     def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
-        t = _times(t)[:, None]
+        out = self.sample(t)
+        return out[:, 0:3], out[:, 3:6], out[:, 6:9]
+
+    def sample(self, t: Array | float) -> Array:
+        """``[q_d, qd_d, qdd_d]``, shape ``(n, 9)``, written in place (the simulator's hot path:
+        one sine and one cosine per instant when the joints share ``omega`` and ``phase``)."""
+        t = _times(t)
         A = as_joint_vector(self.amplitude, "amplitude")
         w = as_joint_vector(self.omega, "omega")
         ph = as_joint_vector(self.phase, "phase")
-        arg = w * t + ph
-        q = as_joint_vector(self.offset, "offset") + A * np.sin(arg)
-        return q, A * w * np.cos(arg), -A * w**2 * np.sin(arg)
+        if np.all(w == w[0]) and np.all(ph == ph[0]):
+            arg = (w[0] * t + ph[0])[:, None]
+        else:
+            arg = t[:, None] * w + ph
+        out = np.empty((t.size, 9))
+        kernels.sine_grid(np.sin(arg), np.cos(arg), A, w, as_joint_vector(self.offset, "offset"), out)
+        return out
 
 
 def _min_jerk(s: Array) -> tuple[Array, Array, Array]:

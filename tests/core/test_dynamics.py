@@ -283,3 +283,17 @@ def test_random_parameters_against_pinocchio(p, seed):
         a_pin = pin.aba(model, data, q[k], qd[k], tau[k])
         M = dyn.mass_matrix(q[k])
         assert_close(M @ a_ours, M @ a_pin, what="aba")
+
+
+# ------------------------------------------------------ trigonometry of the RK4 stages
+
+@pytest.mark.parametrize("d", [0.0, 1e-9, -3e-6, 1e-4, -2.4e-3, 0.005, -0.0050001, 0.011, -0.02, 0.0200001, 0.3, -2.0])
+def test_sincos_near_equals_math_to_rounding(d):
+    """The loop takes cos/sin of a stage's angle a + d from those of a, with truncated Taylor
+    series for |d| <= 0.02 (two tiers) and math beyond: equal to math.cos/sin to an ulp or two
+    (the angle-addition formula itself rounds a few ulp when d is large)."""
+    from core.kernels import sincos_near
+    tol = 4.5e-16 if abs(d) <= 0.02 else 1.2e-15
+    for a in np.linspace(-3.0, 3.0, 41):
+        c, s = sincos_near(math.cos(a), math.sin(a), d)
+        assert abs(c - math.cos(a + d)) <= tol and abs(s - math.sin(a + d)) <= tol, (a, d)

@@ -195,13 +195,65 @@ def test_idpd_error_obeys_linear_closed_loop():
 
 
 def test_records_align_with_reference():
+    """Every record's reference row is the reference at the record's time, across chunks
+    (20 000 steps: three kernel calls of 8 190 steps, record_every 7)."""
     ref = Gait(period=3.0)
-    res = simulate(IDPD(), ref, 1.0, dt=5e-4, record_every=7)
+    res = simulate(IDPD(), ref, 5.0, dt=2.5e-4, record_every=7)
     q, qd, qdd = ref.evaluate(res.t)
-    np.testing.assert_array_equal(res.t, np.arange(res.t.size) * 7 * 5e-4)
+    np.testing.assert_array_equal(res.t, np.arange(res.t.size) * 7 * 2.5e-4)
+    assert res.t.size == 20000 // 7 + 1
     np.testing.assert_array_equal(res.q_ref, q)
     np.testing.assert_array_equal(res.qd_ref, qd)
+    np.testing.assert_array_equal(res.qdd_ref, qdd)
     np.testing.assert_array_equal(res.error, res.q_ref - res.q)
+
+
+def test_ideal_torque_source_records():
+    """Without a motor model the joint torque is the commanded torque and the voltage zero."""
+    res = simulate(CGPD(), Sine(), 0.2)
+    np.testing.assert_array_equal(res.tau_joint, res.tau)
+    assert res.voltage.shape == res.tau.shape and not res.voltage.any()
+    assert not res.current.any()
+    motor = simulate(IDPD(), Sine(), 0.2, plant=Plant(motor=MotorParams()))
+    assert np.abs(motor.tau_joint - motor.tau).max() > 1e-3   # the current lags the command
+    assert np.abs(motor.voltage).max() > 0.1
+
+
+def _chunk_case(name):
+    from core.scenarios import scenario
+    from core.simulate import Limits
+    ref = Sine(amplitude=(0.5, -0.4, 0.2), omega=(1.0, 1.7, 2.3), offset=(0.0, -0.2, 0.1))
+    if name == "continuous":
+        return lambda: simulate(CGPD(), ref, 0.6, record_every=3, q0=(0.1, 0.0, -0.1))
+    if name == "sampled-encoder":
+        sc = scenario("patient")
+        return lambda: simulate(sc.controller("idpd"), ref, 1.0, plant=sc.plant, control_rate=1000.0,
+                                record_every=6, seed=7)
+    if name == "fuzzy-motor":
+        return lambda: simulate(AdaptiveFuzzy(), ref, 0.5, plant=Plant(motor=MotorParams(), friction=FrictionParams()))
+    if name == "disturbance":
+        plant = Plant().with_disturbances(TorquePulse(1, 5.0, 0.4, 0.05))
+        return lambda: simulate(IDPD(), ref, 0.6, plant=plant)
+    if name == "trip":
+        return lambda: simulate(CGPD(), Step(target=(1.0, 0.0, 0.0)), 1.0, limits=Limits(q_max=(0.9, 3.0, 3.0)))
+    raise AssertionError(name)
+
+
+@pytest.mark.parametrize("case", ["continuous", "sampled-encoder", "fuzzy-motor", "disturbance", "trip"])
+def test_chunked_run_equals_one_kernel_call(monkeypatch, case):
+    """simulate() integrates in kernel calls of CHUNK_STEPS steps (rounded to whole control and
+    record periods); any chunk length gives the same records bit for bit, a trip included."""
+    import core.simulate as sim
+    run = _chunk_case(case)
+    monkeypatch.setattr(sim, "CHUNK_STEPS", 10**9)
+    whole = run()
+    assert (whole.trip is not None) == (case == "trip")
+    for chunk in (1, 97, 1000):
+        monkeypatch.setattr(sim, "CHUNK_STEPS", chunk)
+        part = run()
+        for name in ("t", "q", "qd", "q_ref", "qd_ref", "qdd_ref", "tau", "tau_joint", "current", "voltage", "theta"):
+            assert np.array_equal(getattr(part, name), getattr(whole, name)), f"chunk {chunk}: {name} differs"
+        assert part.trip == whole.trip
 
 
 def test_live_chunks_equal_single_run_with_moving_reference():

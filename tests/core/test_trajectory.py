@@ -76,6 +76,31 @@ def test_sine_values():
     np.testing.assert_allclose(q[0], [1.0, 0.0, 0.0], atol=1e-15)
 
 
+@pytest.mark.parametrize("omega, phase", [(2.0, 0.3), ((1.0, 2.5, 4.0), (0.0, 1.0, -2.0)), ((1.5, 1.5, 1.5), (0.0, 0.0, 0.1))],
+                         ids=["shared", "distinct", "shared-omega-distinct-phase"])
+def test_sine_sample_is_the_closed_form(omega, phase):
+    """sample() (the simulator's grid; one sin and cos per instant when the joints share the
+    argument) equals the closed form per joint, bit for bit, and evaluate() its columns."""
+    A, off = np.array([0.4, -0.6, 0.2]), np.array([0.3, -0.5, 1.57])
+    traj = Sine(amplitude=A, omega=omega, offset=off, phase=phase)
+    t = np.linspace(0.0, 7.0, 501)
+    w, ph = np.broadcast_to(omega, 3), np.broadcast_to(phase, 3)
+    arg = w * t[:, None] + ph
+    expected = np.hstack([off + A * np.sin(arg), A * w * np.cos(arg), -A * w**2 * np.sin(arg)])
+    got = traj.sample(t)
+    assert got.shape == (501, 9)
+    np.testing.assert_array_equal(got, expected)
+    q, qd, qdd = traj.evaluate(t)
+    np.testing.assert_array_equal(np.hstack([q, qd, qdd]), expected)
+
+
+def test_default_sample_stacks_evaluate():
+    """The base-class sample() is [q, qd, qdd] of evaluate() side by side."""
+    traj = MinimumJerk((0.0, 0.1, 0.2), (1.0, -0.5, 0.3), 2.0)
+    t = np.linspace(-0.5, 2.5, 77)
+    np.testing.assert_array_equal(traj.sample(t), np.hstack(traj.evaluate(t)))
+
+
 # ----------------------------------------------------------- MinimumJerk
 
 def test_minimum_jerk():
