@@ -3,8 +3,9 @@
 Every figure is measured in this run on this machine, and speed is reported
 as a ratio against a peer measured side by side:
 
-1. 10 s of CGPD (paper gains) on the ideal plant at dt = 0.25 ms, after a
-   warm-up call: the real-time factor (simulated s per wall-clock s).
+1. 10 s of CGPD (paper gains) on the ideal plant at dt = 0.25 ms, best of 10
+   calls after a warm-up call: the real-time factor (simulated s per
+   wall-clock s) of everything ``simulate()`` does.
 2. Cost per RK4 step of the same closed loop: ours vs MuJoCo (RK4, 0.25 ms,
    stepped from Python with the CGPD torque computed in numpy each step) and
    vs a plain-numpy RK4 loop (:class:`bench.models.NumpyLeg`).

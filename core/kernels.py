@@ -7,6 +7,13 @@ and :mod:`core.control`, the kernels only compute). The Python classes in
 wrappers; the single-run loop and the batch loop call the same
 :func:`integrate`, so a batch equals a loop of single runs bit for bit.
 
+The hot path (everything :func:`_loop` inlines) takes and returns scalars and
+tuples: the dynamics in closed form (:func:`mass_terms`, :func:`velocity_terms`,
+:func:`gravity_terms`, :func:`solve_sym3`), the laws and the plant. The
+array-writing forms (:func:`body_terms`, :func:`mass_matrix`,
+:func:`control_law`, :func:`plant_derivative`, ...) wrap the same functions for
+Python callers and the tests.
+
 Packed body vector ``p`` (:meth:`core.params.LegParams.pack`)::
 
     p[0:3] m   p[3:6] L   p[6:9] a   p[9:12] I (centroidal)   p[12] g   p[13:16] rotor
@@ -326,7 +333,7 @@ def _idpd_law(c, kc, tr, qm, e, de, ref, h):
             V[2] + G[2] + m[2] * u0 + m[4] * u1 + m[5] * u2)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model='numpy', fastmath=FMA, _nrt=False)
 def _fuzzy_law(c, kc, tr, qm, e, de, ref, h, th, toff, dth, doff, wf):
     """Adaptive fuzzy sliding law (see :func:`control_law` and :mod:`core.control.fuzzy`);
     theta read from ``th[toff:]``, its rate written to ``dth[doff:]``, ``wf`` scratch."""
@@ -624,6 +631,16 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, n
     ``out_ref`` with no rows is not recorded.
     Returns the number of records written.
     """
+    # The loop does not check bounds: check the buffers once here.
+    n_rec = n_steps // record_every + 2
+    if x.shape[0] < 9 or out_x.shape[0] < n_rec or out_x.shape[1] != x.shape[0] or out_tau.shape[0] < n_rec:
+        raise ValueError("integrate: state or record buffers too small")
+    if (out_aux.shape[0] != 0 and out_aux.shape[0] < n_rec) or (out_ref.shape[0] != 0 and out_ref.shape[0] < n_rec):
+        raise ValueError("integrate: out_aux/out_ref need no rows or one per record")
+    if ref.shape[0] < 2 * n_steps + 1 or ref.shape[1] < 9 or (dist.shape[0] != 1 and dist.shape[0] < 2 * n_steps + 1):
+        raise ValueError("integrate: ref/dist shorter than the half-step grid")
+    if (noise.shape[0] != 1 and noise.shape[0] < n_steps + 1) or mem.shape[0] < MEM_SIZE or limits.shape[0] < 15:
+        raise ValueError("integrate: noise, mem or limits too short")
     m = max(x.shape[0] - 9, 1)
     return _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise, dt, n_steps, ctrl_every,
                  record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status,

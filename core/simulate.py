@@ -374,7 +374,7 @@ def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, dur
     out_x = np.empty((B, n_rec, X.shape[1]))
     out_tau = np.empty((B, n_rec, 3))
     out_aux = np.empty((B, _aux_rows(plants[0], n_rec), 6))
-    out_ref = np.empty((B, n_rec if keep_results else 1, 9))
+    out_ref = np.empty((B, n_rec if keep_results else 0, 9))
     status = np.zeros((B, 3), dtype=np.int64)
     counts = np.zeros(B, dtype=np.int64)
     kernels.integrate_batch(*controllers[0].flags(), C, PP, *plants[0].flags(), X, MEM, ref, dist, noise, dt, n, ce, record_every, True,

@@ -272,3 +272,34 @@ def test_live_chunks_equal_single_run_with_moving_reference():
     for name in ("t", "q", "tau"):
         got = np.concatenate([getattr(p, name) for p in parts])
         assert np.array_equal(got, getattr(whole, name)[:got.shape[0]]), f"{name} differs"
+
+
+def test_integrate_refuses_short_buffers():
+    """The compiled loop does not check bounds, so integrate() checks its buffers once:
+    a record buffer shorter than the records, or an out_ref of one row, is refused."""
+    c, p = CGPD(), Plant()
+
+    def call(out_x_rows=12, out_ref=np.empty((0, 9)), ref_rows=21):
+        kernels.integrate(*c.flags(), c.pack(), p.pack(), *p.flags(), np.zeros(9), np.zeros(kernels.MEM_SIZE),
+                          np.zeros((ref_rows, 9)), np.zeros((1, 3)), np.zeros((1, 3)), 1e-3, 10, 0, 1, True,
+                          np.full(15, np.inf), np.empty((out_x_rows, 9)), np.empty((12, 3)), np.empty((0, 6)),
+                          out_ref, np.zeros(3, np.int64))
+
+    call()  # 10 steps, 11 records: 12 rows suffice
+    with pytest.raises(ValueError, match="record buffers"):
+        call(out_x_rows=5)
+    with pytest.raises(ValueError, match="out_ref"):
+        call(out_ref=np.empty((1, 9)))
+    with pytest.raises(ValueError, match="half-step grid"):
+        call(ref_rows=20)
+
+
+def test_batch_without_results_keeps_the_stacked_records():
+    """keep_results=False records no reference rows but the stacked q and tau equal the full batch's."""
+    controllers = [IDPD(Kp=100.0 * g, Kd=20.0 * g) for g in (0.5, 1.0, 2.0)]
+    full = simulate_batch(controllers, Sine(), 0.5, dt=1e-3, record_every=10)
+    lean = simulate_batch(controllers, Sine(), 0.5, dt=1e-3, record_every=10, keep_results=False)
+    assert lean.results == [] and len(full.results) == 3
+    np.testing.assert_array_equal(lean.q, full.q)
+    np.testing.assert_array_equal(lean.tau, full.tau)
+    np.testing.assert_array_equal(lean.q_ref, full.q_ref)
