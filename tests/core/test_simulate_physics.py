@@ -259,9 +259,10 @@ def test_chunked_run_equals_one_kernel_call(monkeypatch, case):
 def test_live_chunks_equal_single_run_with_moving_reference():
     """LiveSimulation documents that a run split into chunks equals one simulate() call exactly.
 
-    With a time-varying reference it does not: each chunk evaluates its reference on
-    t0 + 0.5 dt k, which rounds differently from simulate's 0.5 dt (k + 2 step0);
-    the states then differ by ~1e-17 rad and the torques by ~1e-14 N m.
+    With a time-varying reference this once failed: each chunk evaluated its reference on
+    t0 + 0.5 dt k, which rounds differently from 0.5 dt (k + 2 step0), and the states
+    differed by ~1e-17 rad (torques ~1e-14 N m). The grid's times now come from the
+    absolute half-step index.
     """
     from core.simulate import LiveSimulation
 
