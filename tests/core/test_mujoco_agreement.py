@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core import kernels
+from bench.zero import ZeroTorque
 from core.control import CGPD
 from core.params import LegParams
 from core.plant import Plant
@@ -23,19 +23,6 @@ from core.trajectory import Sine, Step
 mujoco = pytest.importorskip("mujoco")
 
 
-class ZeroTorque(CGPD):
-    """tau = 0 exactly (nominal g = 0, packed gains zeroed); core.control has no passive controller."""
-
-    name = "zero"
-
-    def __init__(self) -> None:
-        super().__init__(Kp=1.0, Kd=1.0, model=LegParams(g=0.0))
-
-    def pack(self):
-        c = super().pack()
-        c[kernels.C_KP:kernels.C_KP + 9] = 0.0
-        c[kernels.C_KD:kernels.C_KD + 9] = 0.0
-        return c
 
 
 def mj_model(p: LegParams, dt: float):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench.zero import ZeroTorque
 from core import kernels
 from core.control import CGPD, IDPD, AdaptiveFuzzy
 from core.dynamics import LegDynamics
@@ -14,22 +15,6 @@ from core.simulate import DEFAULT_DT, simulate, simulate_batch
 from core.trajectory import Gait, MinimumJerk, Sine, Step
 
 
-class ZeroTorque(CGPD):
-    """tau = 0 exactly: a CGPD with Ĝ = 0 (nominal g = 0) and its packed gains zeroed.
-
-    core.control has no passive controller (gains must be positive-definite).
-    """
-
-    name = "zero"
-
-    def __init__(self) -> None:
-        super().__init__(Kp=1.0, Kd=1.0, model=LegParams(g=0.0))
-
-    def pack(self):
-        c = super().pack()
-        c[kernels.C_KP:kernels.C_KP + 9] = 0.0
-        c[kernels.C_KD:kernels.C_KD + 9] = 0.0
-        return c
 
 
 def energy(dyn: LegDynamics, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
