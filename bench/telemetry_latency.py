@@ -28,7 +28,7 @@ import httpx
 import numpy as np
 import websockets
 
-from bench.durability import _free_port, _serve, _wait_health
+from app.local_server import free_port, serve_subprocess, wait_healthy
 
 
 async def _watch(url: str, seconds: float) -> tuple[list[float], list[float]]:
@@ -47,14 +47,14 @@ async def _watch(url: str, seconds: float) -> tuple[list[float], list[float]]:
 
 def run(n: int, seconds: float) -> dict:
     data = Path(tempfile.mkdtemp(prefix="rehab-telemetry-"))
-    port = _free_port()
+    port = free_port()
     base = f"http://127.0.0.1:{port}"
-    proc = _serve(data, port)
+    proc = serve_subprocess(data, port)
     try:
         import re
 
         m = re.search(r"password '([^']+)'", proc.stdout.readline())
-        _wait_health(base, proc)
+        wait_healthy(base, proc)
         c = httpx.Client(base_url=base, timeout=30)
         tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": m.group(1)}).json()["access_token"]
         c.headers["Authorization"] = f"Bearer {tok}"
