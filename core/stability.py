@@ -167,8 +167,9 @@ def check_stability(controller: Controller, plant: Plant | None = None, *, dt: f
                f"use a smaller dt or lower derivative gains")
     else:
         msg = (f"unstable: {controller.name} with these gains sampled at {control_rate:g} Hz diverges on this plant "
-               f"(spectral radius {rho:.3g} > 1 at pose {np.round(poses[worst], 3).tolist()} rad); "
-               f"raise the control rate or lower the gains (Kd in particular)")
+               f"(spectral radius {rho:.6g} per {period * 1e3:g} ms: growth {growth:.3g}/s > {MAX_GROWTH_RATE:g}/s at "
+               f"pose {np.round(poses[worst], 3).tolist()} rad); raise the control rate or "
+               f"{controller.sampled_remedy}")
     return StabilityReport(stable=stable, spectral_radius=rho, growth_rate=float(growth), worst_pose=poses[worst], mode=mode, message=msg, radii=radii)
 
 

@@ -43,6 +43,9 @@ class Controller:
 
     kind: int = -1
     name: str = ""
+    #: What to change when :func:`core.stability.check_stability` refuses the law sampled
+    #: (measured per law: for the PD laws less derivative gain helps, for the fuzzy law less K_D hurts).
+    sampled_remedy: str = "lower the gains (Kd in particular)"
 
     def __init__(self, model: LegParams | None = None) -> None:
         self.model = model if model is not None else LegParams()

@@ -51,6 +51,9 @@ class AdaptiveFuzzy(Controller):
 
     kind = kernels.FUZZY_KIND
     name = "Fuzzy"
+    # Patient plant, hip ROM at 1 kHz (growth rate of the linearised loop; refused above 0.1/s):
+    # defaults 0.16/s; gamma / 2 -0.002/s; Lambda 4 -0.004/s; K_D x 2 -0.004/s; K_D / 2 1.24/s.
+    sampled_remedy = "lower the adaptation rates gamma or Lambda (a lower K_D makes it worse)"
 
     def __init__(self, Lambda: float | Sequence[float] = 8.0, K_D: float | Sequence[float] = (20.0, 10.0, 2.0),
                  W: float | Sequence[float] = (2.0, 1.0, 0.1), phi: float | Sequence[float] = 0.05,

@@ -40,6 +40,28 @@ def test_rejects_paper_cgpd_sampled_at_1khz_on_ideal_plant():
     assert "1000 Hz" in r.message and r.mode == "sampled at 1000 Hz"
 
 
+def test_refusal_advises_what_helps_that_law():
+    """The sampled-mode message names the remedy that works for the law it refuses. The fuzzy
+    controller on the patient plant (hip ROM, 1 kHz) is refused with its defaults; halving
+    gamma or Lambda passes, halving K_D (the PD laws' remedy) makes it worse."""
+    from core.exercises import exercise
+    sc, ref = scenario("patient"), exercise("hip-rom").reference
+
+    def check(**gains):
+        return check_stability(sc.controller("fuzzy", gains or None), sc.plant, dt=sc.dt,
+                               control_rate=sc.control_rate, reference=ref)
+
+    refused = check()
+    assert not refused.stable
+    assert "gamma" in refused.message and "Kd in particular" not in refused.message
+    assert f"growth {refused.growth_rate:.3g}/s" in refused.message
+    assert check(gamma=(1000.0, 500.0, 20.0)).stable
+    assert check(Lambda=4.0).stable
+    assert check(K_D=(10.0, 5.0, 1.0)).growth_rate > refused.growth_rate
+    pd = check_stability(CGPD(), dt=2.5e-4, control_rate=1000.0)
+    assert "Kd in particular" in pd.message and "gamma" not in pd.message
+
+
 def test_accepts_paper_cgpd_at_quarter_ms_continuous():
     r = check_stability(CGPD(), dt=2.5e-4)
     assert r.stable and bool(r)
