@@ -26,22 +26,15 @@ import numpy as np
 
 def run(n: int, seconds: float) -> dict:
     """Run ``n`` concurrent sessions for ``seconds`` and return the figures."""
-    from app.local_server import start_in_process
+    from app.local_server import hip_rom_session, start_in_process
     from app.settings import Settings
 
     data = tempfile.mkdtemp(prefix="rehab-bench-")
     settings = Settings(data_dir=data, viewer=False)
     local = start_in_process(settings)
     app, server, th, c = local.app, local.server, local.thread, local.client
-    sids = []
-    for i in range(n):
-        pid = c.post("/api/v1/patients", json={"code": f"B{i}", "leg_side": "right", "body_mass_kg": 75,
-                                               "height_m": 1.75}).json()["id"]
-        rx = c.post("/api/v1/prescriptions", json={"patient_id": pid, "exercise_type": "hip_rom",
-                                                   "hip_flexion_min_deg": 0, "hip_flexion_max_deg": 40,
-                                                   "period_s": 4, "repetitions": 100}).json()["id"]
-        sids.append(c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"])
-    for sid in sids:
+    sids = [hip_rom_session(c, f"B{i}", repetitions=100, start=False) for i in range(n)]
+    for sid in sids:  # started together, after all are scheduled
         c.post(f"/api/v1/sessions/{sid}/start")
     mgr = app.state.manager
     time.sleep(1.0)

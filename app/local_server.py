@@ -4,6 +4,7 @@ or as a real ``rehab serve`` subprocess. One place for what every harness needs.
 from __future__ import annotations
 
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -61,11 +62,45 @@ def start_in_process(settings: Any) -> LocalServer:
 
     app = create_app(settings)
     server, th, base = run_uvicorn(app)
-    client = httpx.Client(base_url=base, timeout=60)
-    token = client.post("/api/v1/auth/token", data={"username": "admin",
-                                                     "password": app.state.initial_admin_password}).json()["access_token"]
-    client.headers["Authorization"] = f"Bearer {token}"
+    client = admin_client(base, app.state.initial_admin_password, timeout=60)
     return LocalServer(app, server, th, base, client)
+
+
+def first_admin_password(proc: subprocess.Popen) -> str:
+    """The administrator password a ``rehab serve`` on an empty store prints once, on its first line."""
+    line = proc.stdout.readline() if proc.stdout else ""
+    m = re.search(r"password '([^']+)'", line)
+    if m is None:
+        raise RuntimeError(f"no administrator password in the server's first line: {line!r}")
+    return m.group(1)
+
+
+def admin_client(base: str, password: str, timeout: float = 30.0) -> httpx.Client:
+    """An ``httpx.Client`` on ``base`` logged in as ``admin`` (bearer token in its headers)."""
+    client = httpx.Client(base_url=base, timeout=timeout)
+    r = client.post("/api/v1/auth/token", data={"username": "admin", "password": password})
+    r.raise_for_status()
+    client.headers["Authorization"] = f"Bearer {r.json()['access_token']}"
+    return client
+
+
+def hip_rom_session(client: httpx.Client, code: str, *, repetitions: int = 20, start: bool = True,
+                    **prescription: Any) -> int:
+    """A patient ``code`` (75 kg, 1.75 m), a hip ROM prescription (0-40 deg, 4 s cycles, the service's
+    defaults otherwise) and a session on it, started unless ``start`` is false; returns the session id."""
+    r = client.post("/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 75.0,
+                                              "height_m": 1.75})
+    r.raise_for_status()
+    r = client.post("/api/v1/prescriptions", json={
+        "patient_id": r.json()["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0.0,
+        "hip_flexion_max_deg": 40.0, "period_s": 4.0, "repetitions": repetitions, **prescription})
+    r.raise_for_status()
+    r = client.post("/api/v1/sessions", json={"prescription_id": r.json()["id"]})
+    r.raise_for_status()
+    sid = r.json()["id"]
+    if start:
+        client.post(f"/api/v1/sessions/{sid}/start").raise_for_status()
+    return sid
 
 
 def serve_subprocess(data_dir: Path, port: int) -> subprocess.Popen:

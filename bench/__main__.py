@@ -129,7 +129,7 @@ def _core(args: argparse.Namespace) -> int:
     from core.params import LegParams
     from core.plant import Plant
     from core.simulate import simulate, simulate_batch
-    from core.trajectory import Sine, Step
+    from core.trajectory import Sine
 
     quick = args.quick
     dt = 2.5e-4

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import random
-import re
 import signal
 import sqlite3
 import sys
@@ -27,7 +26,8 @@ from pathlib import Path
 
 import httpx
 
-from app.local_server import free_port, serve_subprocess, wait_healthy
+from app.local_server import (admin_client, first_admin_password, free_port, hip_rom_session, serve_subprocess,
+                              wait_healthy)
 from app.samples import decode
 
 
@@ -76,24 +76,12 @@ def main(argv: list[str] | None = None) -> int:
         proc = serve_subprocess(data, port)
         try:
             if password is None:
-                m = re.search(r"password '([^']+)'", proc.stdout.readline())
-                password = m.group(1) if m else ""
+                password = first_admin_password(proc)
             wait_healthy(base, proc)
-            c = httpx.Client(base_url=base, timeout=30)
-            tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": password}).json()["access_token"]
-            c.headers["Authorization"] = f"Bearer {tok}"
+            c = admin_client(base, password)
             prev_ok = all(c.get(f"/api/v1/sessions/{s}").json()["state"] == "interrupted" for s in previous)
             prev_ok &= all(c.get(f"/api/v1/sessions/{s}/summary").status_code == 200 for s in previous)
-            sids = []
-            for k in range(args.sessions):
-                pid = c.post("/api/v1/patients", json={"code": f"K{cycle}-{k}", "leg_side": "right",
-                                                       "body_mass_kg": 70, "height_m": 1.7}).json()["id"]
-                rx = c.post("/api/v1/prescriptions", json={
-                    "patient_id": pid, "exercise_type": "hip_rom", "hip_flexion_min_deg": 0.0,
-                    "hip_flexion_max_deg": 40.0, "period_s": 4.0, "repetitions": 20}).json()["id"]
-                sid = c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
-                assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
-                sids.append(sid)
+            sids = [hip_rom_session(c, f"K{cycle}-{k}") for k in range(args.sessions)]
             stop_writes = threading.Event()
 
             def writer() -> None:  # API writes in flight when the kill comes

@@ -55,7 +55,7 @@ from app.settings import Settings
 from core.clinical import joint_to_clinical_deg
 from core.control import CGPD
 from core.plant import TorquePulse
-from core.safety import EMERGENCY_STOP, SafetyLimits, Supervisor, Trip
+from core.safety import SafetyLimits, Supervisor, Trip
 from core.simulate import LiveSimulation
 from core.trajectory import MinimumJerk, Trajectory
 

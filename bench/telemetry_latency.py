@@ -24,11 +24,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 import websockets
 
-from app.local_server import free_port, serve_subprocess, wait_healthy
+from app.local_server import (admin_client, first_admin_password, free_port, hip_rom_session, serve_subprocess,
+                              wait_healthy)
 
 
 async def _watch(url: str, seconds: float) -> tuple[list[float], list[float]]:
@@ -51,23 +51,11 @@ def run(n: int, seconds: float) -> dict:
     base = f"http://127.0.0.1:{port}"
     proc = serve_subprocess(data, port)
     try:
-        import re
-
-        m = re.search(r"password '([^']+)'", proc.stdout.readline())
+        password = first_admin_password(proc)
         wait_healthy(base, proc)
-        c = httpx.Client(base_url=base, timeout=30)
-        tok = c.post("/api/v1/auth/token", data={"username": "admin", "password": m.group(1)}).json()["access_token"]
-        c.headers["Authorization"] = f"Bearer {tok}"
-        sids = []
-        for k in range(n):
-            pid = c.post("/api/v1/patients", json={"code": f"T{k}", "leg_side": "right", "body_mass_kg": 70,
-                                                   "height_m": 1.7}).json()["id"]
-            rx = c.post("/api/v1/prescriptions", json={
-                "patient_id": pid, "exercise_type": "hip_rom", "hip_flexion_min_deg": 0.0,
-                "hip_flexion_max_deg": 40.0, "period_s": 4.0, "repetitions": 20}).json()["id"]
-            sid = c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
-            assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
-            sids.append(sid)
+        c = admin_client(base, password)
+        tok = c.headers["Authorization"].removeprefix("Bearer ")
+        sids = [hip_rom_session(c, f"T{k}") for k in range(n)]
         time.sleep(1.0)
         url = f"ws://127.0.0.1:{port}/api/v1/sessions/{sids[0]}/telemetry?token={tok}"
         delivery, age = asyncio.run(_watch(url, seconds))

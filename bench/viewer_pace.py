@@ -53,18 +53,9 @@ def _start_service():
 
 
 def _session(c) -> int:
-    pid = c.post("/api/v1/patients", json={"code": "BENCH-V", "leg_side": "right", "body_mass_kg": 75,
-                                           "height_m": 1.75}).json()["id"]
-    rx = c.post("/api/v1/prescriptions", json={"patient_id": pid, "exercise_type": "hip_rom", "plant": "patient",
-                                               "controller": "cgpd", "hip_flexion_min_deg": 0,
-                                               "hip_flexion_max_deg": 40, "period_s": 4, "repetitions": 500})
-    if rx.status_code != 201:          # older prescription schema: let the defaults choose the plant
-        rx = c.post("/api/v1/prescriptions", json={"patient_id": pid, "exercise_type": "hip_rom",
-                                                   "hip_flexion_min_deg": 0, "hip_flexion_max_deg": 40,
-                                                   "period_s": 4, "repetitions": 500})
-    sid = c.post("/api/v1/sessions", json={"prescription_id": rx.json()["id"]}).json()["id"]
-    assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
-    return sid
+    from app.local_server import hip_rom_session
+
+    return hip_rom_session(c, "BENCH-V", repetitions=500, plant="patient", controller="cgpd")
 
 
 def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:

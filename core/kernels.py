@@ -681,7 +681,6 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, x, mem, ref, dist, noise
     status[0] = TRIP_NONE
     for step in range(n_steps + 1):
         h = 2 * step
-        hd = h * d_row
         is_ctrl = continuous or step % ctrl_every == 0
         if step == n_steps and not include_end:
             break

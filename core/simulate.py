@@ -211,6 +211,18 @@ def _aux_rows(plant: Plant, n_rec: int) -> int:
     return n_rec if plant.motor is not None else 0
 
 
+def _integrate_span(args: tuple, reference: Trajectory, plant: Plant, seed: int, step0: int, n: int, dt: float,
+                    ctrl_every: int, record_every: int, include_end: bool, limits: np.ndarray, out_x: np.ndarray,
+                    out_tau: np.ndarray, out_aux: np.ndarray, out_ref: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """Steps ``step0 .. step0 + n`` in one kernel call (``args`` = flags, packed vectors, x, mem),
+    records written from row 0 of the ``out_*`` buffers; returns the records' absolute steps."""
+    ref, dist = _grids(reference, plant, step0, dt, n)
+    noise = encoder_noise(plant, seed, step0, n + 1)
+    count = kernels.integrate(*args, ref, dist, noise, dt, n, ctrl_every, record_every, include_end, limits, out_x,
+                              out_tau, out_aux, out_ref, status)
+    return step0 + _record_steps(count, record_every, status)
+
+
 def _result(controller, steps, x, tau, aux, rows, dt, control_rate, status, limits) -> SimulationResult:
     """The records (absolute ``steps``, kernel outputs ``x``, ``tau``, ``aux``, ``rows``) as a
     :class:`SimulationResult`."""
@@ -297,13 +309,10 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
     while True:
         m = min(chunk, n - step)
         last = step + m == n
-        ref, dist = _grids(reference, plant, step, dt, m)
-        noise = encoder_noise(plant, seed, step, m + 1)
-        count = kernels.integrate(*args, ref, dist, noise, dt, m, ce, record_every, last, lim, out_x[rec:],
-                                  out_tau[rec:], out_aux[rec:], out_ref[rec:], status)
-        idx = _record_steps(count, record_every, status)
-        steps[rec:rec + idx.size] = step + idx
-        rec += idx.size
+        done = _integrate_span(args, reference, plant, seed, step, m, dt, ce, record_every, last, lim, out_x[rec:],
+                               out_tau[rec:], out_aux[rec:], out_ref[rec:], status)
+        steps[rec:rec + done.size] = done
+        rec += done.size
         if last or status[0] != kernels.TRIP_NONE:
             break
         step += m
@@ -463,16 +472,13 @@ class LiveSimulation:
         if not (np.isfinite(seconds) and seconds > 0):
             raise ValueError(f"seconds: must be positive, got {seconds}")
         n = max(1, int(round(seconds / (self.dt * self.granule)))) * self.granule
-        ref, dist = _grids(self.reference, self.plant, self.step, self.dt, n)
-        noise = encoder_noise(self.plant, self.seed, self.step, n + 1)
         out_x, out_tau, out_aux, out_ref = _record_buffers(n // self.record_every + 2, self.x.size, self.plant)
         status = np.zeros(3, dtype=np.int64)
-        count = kernels.integrate(*self.controller.flags(), self._packed[0], self._packed[1], *self.plant.flags(),
-                                  self.x, self.mem, ref,
-                                  dist, noise, self.dt, n, self.ctrl_every, self.record_every, False, self._lim,
-                                  out_x, out_tau, out_aux, out_ref, status)
-        res = _result(self.controller, self.step + _record_steps(count, self.record_every, status), out_x, out_tau,
-                      out_aux, out_ref, self.dt, self.control_rate, status, self._lim)
+        args = (*self.controller.flags(), self._packed[0], self._packed[1], *self.plant.flags(), self.x, self.mem)
+        steps = _integrate_span(args, self.reference, self.plant, self.seed, self.step, n, self.dt, self.ctrl_every,
+                                self.record_every, False, self._lim, out_x, out_tau, out_aux, out_ref, status)
+        res = _result(self.controller, steps, out_x, out_tau, out_aux, out_ref, self.dt, self.control_rate, status,
+                      self._lim)
         if res.trip is not None:
             self.trip = res.trip
             self.step += int(status[2])

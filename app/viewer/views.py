@@ -15,7 +15,6 @@ browser together. Node names (the tests rely on them)::
 
 from __future__ import annotations
 
-import time
 from typing import Any, Callable
 
 import numpy as np

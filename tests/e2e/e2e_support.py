@@ -8,7 +8,6 @@ Screenshots go to ``test-artifacts/`` at the repository root (git-ignored).
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time

@@ -247,7 +247,7 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.fill("#f-from", today)
     page.fill("#f-to", today)
     page.click("#filter button[type=submit]")
-    page.wait_for_selector(f"#sessions-table tbody tr:has-text('E2E-001')")
+    page.wait_for_selector("#sessions-table tbody tr:has-text('E2E-001')")
     assert page.locator("#sessions-table tbody tr").count() == 1
     shot(page, artifacts, "08-history")
     page.fill("#f-from", "2001-01-01")
