@@ -84,8 +84,9 @@ def single_run(quick: bool, rows: Rows, checks: Checks) -> None:
     ref = reference()
     n = int(round(duration / dt))
     repeat = 3 if quick else 10
-    simulate(CGPD(), ref, 0.01, dt=dt)
-    whole = best_of(lambda: simulate(CGPD(), ref, duration, dt=dt), repeat)
+    cgpd = CGPD()       # an input of simulate(), built once (its construction validates and packs: ~0.1 ms)
+    simulate(cgpd, ref, 0.01, dt=dt)
+    whole = best_of(lambda: simulate(cgpd, ref, duration, dt=dt), repeat)
     loop = bare_loop(CGPD(), ref, duration, dt)
     loop()
     bare = best_of(loop, repeat)

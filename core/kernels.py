@@ -310,19 +310,51 @@ def solve3(M, b, out):
     out[0], out[1], out[2] = solve_sym3((M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2]), b[0], b[1], b[2])
 
 
-@njit(cache=True, error_model='numpy')
-def sine_grid(sin, cos, A, w, off, out):
-    """Fill ``out`` (n, 9) with [q_d, qd_d, qdd_d] of q_d = off + A sin(w t + phase):
-    off + A sin, A w cos, -A w² sin, from ``sin`` and ``cos`` of the argument,
-    shape (n, 3), or (n, 1) when the joints share it (see :class:`core.trajectory.Sine`)."""
-    js = 1 if sin.shape[1] > 1 else 0
+#: Below this |argument| [rad], :func:`core.vecmath.sincos` reduces exactly (its docstring).
+VEC_TRIG_RANGE = 1e5
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def _sincos_rows(t, w, ph, s, c):
+    """s[k], c[k] = sin and cos of w t[k] + ph; a call-free loop LLVM vectorises when every argument
+    is within :data:`VEC_TRIG_RANGE`, else the C library's one by one."""
+    n = t.shape[0]
+    big = 0.0
+    for k in range(n):
+        big = max(big, abs(w * t[k] + ph))
+    if big < VEC_TRIG_RANGE:
+        for k in range(n):
+            s[k], c[k] = vecmath.sincos(w * t[k] + ph)
+    else:
+        for k in range(n):
+            x = w * t[k] + ph
+            s[k], c[k] = math.sin(x), math.cos(x)
+
+
+@njit(cache=True, error_model='numpy', fastmath=FMA)
+def sine_rows(t, A, w, ph, off, shared, out):
+    """Fill ``out`` (n, 9) with [q_d, qd_d, qdd_d] of q_d = off + A sin(w t + phase) at the times ``t``
+    (``shared``: the joints share w[0] and ph[0], one sine and cosine per instant).
+
+    The simulator's reference grid (two points per RK4 step), its sines from :func:`_sincos_rows`:
+    with :func:`core.vecmath.sincos` the loop vectorises (several times the C library's sin and cos
+    one element at a time), within 2 ulp of them (tests/core/test_vecmath.py)."""
+    n = t.shape[0]
+    m = 1 if shared else 3
+    S = np.empty((m, n))
+    C = np.empty((m, n))
+    for i in range(m):
+        _sincos_rows(t, w[i], ph[i], S[i], C[i])
+    js = 0 if shared else 1
     a0, a1, a2 = A[0], A[1], A[2]
     v0, v1, v2 = A[0] * w[0], A[1] * w[1], A[2] * w[2]
     c0, c1, c2 = -A[0] * w[0] ** 2, -A[1] * w[1] ** 2, -A[2] * w[2] ** 2
     o0, o1, o2 = off[0], off[1], off[2]
-    for k in range(out.shape[0]):
-        s0, s1, s2 = sin[k, 0], sin[k, js], sin[k, 2 * js]
-        k0, k1, k2 = cos[k, 0], cos[k, js], cos[k, 2 * js]
+    s0_, s1_, s2_ = S[0], S[js], S[2 * js]
+    k0_, k1_, k2_ = C[0], C[js], C[2 * js]
+    for k in range(n):
+        s0, s1, s2 = s0_[k], s1_[k], s2_[k]
+        k0, k1, k2 = k0_[k], k1_[k], k2_[k]
         out[k, 0] = o0 + a0 * s0
         out[k, 1] = o1 + a1 * s1
         out[k, 2] = o2 + a2 * s2

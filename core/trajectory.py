@@ -121,12 +121,9 @@ class Sine(Trajectory):
         A = as_joint_vector(self.amplitude, "amplitude")
         w = as_joint_vector(self.omega, "omega")
         ph = as_joint_vector(self.phase, "phase")
-        if np.all(w == w[0]) and np.all(ph == ph[0]):
-            arg = (w[0] * t + ph[0])[:, None]
-        else:
-            arg = t[:, None] * w + ph
+        shared = bool(np.all(w == w[0]) and np.all(ph == ph[0]))
         out = np.empty((t.size, 9))
-        kernels.sine_grid(np.sin(arg), np.cos(arg), A, w, as_joint_vector(self.offset, "offset"), out)
+        kernels.sine_rows(t, A, w, ph, as_joint_vector(self.offset, "offset"), shared, out)
         return out
 
 

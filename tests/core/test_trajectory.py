@@ -80,7 +80,8 @@ def test_sine_values():
                          ids=["shared", "distinct", "shared-omega-distinct-phase"])
 def test_sine_sample_is_the_closed_form(omega, phase):
     """sample() (the simulator's grid; one sin and cos per instant when the joints share the
-    argument) equals the closed form per joint, bit for bit, and evaluate() its columns."""
+    argument, from core.vecmath) equals the closed form per joint to the last bits (vecmath's sin and
+    cos are within 2 ulp of the C library's), and evaluate() its columns bit for bit."""
     A, off = np.array([0.4, -0.6, 0.2]), np.array([0.3, -0.5, 1.57])
     traj = Sine(amplitude=A, omega=omega, offset=off, phase=phase)
     t = np.linspace(0.0, 7.0, 501)
@@ -89,9 +90,24 @@ def test_sine_sample_is_the_closed_form(omega, phase):
     expected = np.hstack([off + A * np.sin(arg), A * w * np.cos(arg), -A * w**2 * np.sin(arg)])
     got = traj.sample(t)
     assert got.shape == (501, 9)
-    np.testing.assert_array_equal(got, expected)
+    scale = np.hstack([np.abs(A), np.abs(A * w), np.abs(A * w**2)])    # each column's amplitude
+    # 2 ulp of sin/cos, plus the argument's rounding (w t + phase is one fused multiply-add here)
+    bound = 4 * np.finfo(float).eps * (scale * (1.0 + np.abs(arg).max()) + np.hstack([np.abs(off), np.zeros(6)]))
+    worst = np.abs(got - expected) / bound
+    assert worst.max() <= 1.0, worst.max()
     q, qd, qdd = traj.evaluate(t)
-    np.testing.assert_array_equal(np.hstack([q, qd, qdd]), expected)
+    np.testing.assert_array_equal(np.hstack([q, qd, qdd]), got)
+
+
+def test_sine_sample_past_the_vector_range_uses_the_c_library():
+    """Arguments past kernels.VEC_TRIG_RANGE (where vecmath's reduction is no longer exact) take the
+    C library's sin and cos: a day at 2 rad/s still matches the closed form."""
+    from core.kernels import VEC_TRIG_RANGE
+    traj = Sine(amplitude=(0.4, -0.6, 0.2), omega=2.0)
+    t = np.linspace(VEC_TRIG_RANGE / 2.0 - 5.0, VEC_TRIG_RANGE / 2.0 + 5.0, 201)
+    got = traj.sample(t)
+    np.testing.assert_allclose(got[:, 0:3], np.array([0.4, -0.6, 0.2]) * np.sin(2.0 * t)[:, None], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(got[:, 3:6], np.array([0.8, -1.2, 0.4]) * np.cos(2.0 * t)[:, None], rtol=0, atol=1e-15)
 
 
 def test_default_sample_stacks_evaluate():
