@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from core import kernels
+from core import kernel_cache, kernels, vecmath
 
 #: Default holding torques at the joints [N m] (hip, knee, ankle).
 DEFAULT_HOLDING_TORQUE_NM = (150.0, 100.0, 40.0)
@@ -185,3 +185,6 @@ def coast(plant: Any, x: np.ndarray, t0: float, seconds: float, dt: float, recor
     engaged = None if brakes is None or engage_step >= n else t0 + engage_step * dt
     return CoastResult(t=t, q=out_x[:rec, 0:3], qd=out_x[:rec, 3:6], brake_torque=out_tb[:rec], engaged_at=engaged,
                        x=x)
+
+
+kernel_cache.depends_on(globals(), kernels, vecmath)

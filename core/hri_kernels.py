@@ -32,9 +32,11 @@ import math
 import numpy as np
 from numba import njit
 
+from core import active_patient, kernel_cache, kernels, vecmath
 from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT, PA_FAT, PA_FMIN, PA_ILIM, PA_KH,
                                  PA_KI, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
                                  PA_TREC, PA_TVAR, PA_VAR)
+from core.control import impedance
 from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FRIC, H_KRES, H_LEG, H_OPT, H_REP)
 from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, P_VEL_TAU, TRIP_NONE, _axpy, _check_limits, _encoder,
                           _gain_row, _plant, body_constants, gravity_terms, mass_terms, trig, trig_near,
@@ -362,3 +364,6 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, ref, d
     for r in range(9):
         x[r] = s[r]
     return rec
+
+
+kernel_cache.depends_on(globals(), kernels, vecmath, active_patient, impedance)

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from core import vecmath
+from core import kernel_cache, vecmath
 
 CGPD_KIND = 0
 IDPD_KIND = 1
@@ -985,3 +985,6 @@ def integrate_rows(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, ME
         counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, stiction, X[b], MEM[b], ref, dist,
                               noise, dt, n_steps, ctrl_every, record_every, include_end, limits, out_x[b], out_tau[b],
                               out_aux[b], out_ref[b], status[b])
+
+
+kernel_cache.depends_on(globals(), vecmath)

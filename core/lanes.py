@@ -47,7 +47,7 @@ from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
 from core import kernels as K
-from core import vecmath
+from core import kernel_cache, vecmath
 
 #: Runs per group: 8 doubles = one AVX-512 register or two AVX2 registers (LLVM picks the width).
 LANES = 8
@@ -423,3 +423,6 @@ def integrate_lanes(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, M
                ctrl_every, record_every, include_end, limits, b0, min(LANES, B - b0), out_x, out_tau, out_aux,
                out_ref, status, counts)
     read_blocks(W, n_c, n_th, X, MEM)
+
+
+kernel_cache.depends_on(globals(), K, vecmath)
