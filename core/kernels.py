@@ -82,6 +82,22 @@ def _tanh(vec, x):
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def rk4_stage(j, dt):
+    """Stage ``j`` of the classic RK4 step: ``(a_j, w_j, dh)``. The stage evaluates the derivative at
+    s + a_j k_(j-1) and t + c_j dt (``dh`` half-steps after the step's start) and enters the step with
+    weight w_j / 6: a = c = (0, 1/2, 1/2, 1), w = (1, 2, 2, 1)."""
+    a_j = 0.0 if j == 0 else (dt if j == 3 else 0.5 * dt)
+    w_j = 1.0 if (j == 0 or j == 3) else 2.0
+    return a_j, w_j, (j + 1) // 2
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def grid_strides(dist, noise):
+    """Row steps into the disturbance and encoder-noise grids: 0 for the one-row "none" grid."""
+    return (1 if dist.shape[0] > 1 else 0), (1 if noise.shape[0] > 1 else 0)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def ref_row(ref, h):
     """Row ``h`` of the reference grid as a 9-tuple (q_d, qd_d, qdd_d): the laws take values, not the grid."""
     return (ref[h, 0], ref[h, 1], ref[h, 2], ref[h, 3], ref[h, 4], ref[h, 5], ref[h, 6], ref[h, 7], ref[h, 8])
@@ -861,10 +877,8 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
     continuous = ctrl_every == 0
     adapt_stages = continuous and fuzzy is not None
     Ts = dt * ctrl_every
-    half = 0.5 * dt
     sixth = dt / 6.0
-    d_row = 1 if dist.shape[0] > 1 else 0
-    n_row = 1 if noise.shape[0] > 1 else 0
+    d_row, n_row = grid_strides(dist, noise)
     a_row = out_aux.shape[0] > 0
     r_row = out_ref.shape[0] > 0
     hold = (mem[0], mem[1], mem[2])
@@ -893,16 +907,14 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
         elif continuous:
             qm = (s[0], s[1], s[2], s[3], s[4], s[5])
         tb = trig(s[0], s[1], s[2])
-        # The four RK4 stages: stage j evaluates at s + a_j k_(j-1), t + c_j dt and enters
-        # the step with weight w_j; a = c = (0, 1/2, 1/2, 1), w = (1, 2, 2, 1) / 6. A loop,
-        # not four copies: the inlined stage is compiled once (a third of the compile time).
+        # The four RK4 stages (rk4_stage). A loop, not four copies: the inlined stage is
+        # compiled once (a third of the compile time).
         acc = s
         kj = s
         tripped = False
         for j in range(4):
-            a_j = 0.0 if j == 0 else (dt if j == 3 else half)
-            w_j = 1.0 if (j == 0 or j == 3) else 2.0
-            hj = h + (j + 1) // 2
+            a_j, w_j, dh = rk4_stage(j, dt)
+            hj = h + dh
             if adapt_stages:
                 for r in range(n_th):
                     ths[r] = x[9 + r] if j == 0 else x[9 + r] + a_j * kth[(j - 1) * m + r]

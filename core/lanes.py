@@ -190,10 +190,8 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
     continuous = ctrl_every == 0
     adapt_stages = continuous and fuzzy is not None
     Ts = dt * ctrl_every
-    half = 0.5 * dt
     sixth = dt / 6.0
-    d_row = 1 if dist.shape[0] > 1 else 0
-    n_row = 1 if noise.shape[0] > 1 else 0
+    d_row, n_row = K.grid_strides(dist, noise)
     a_row = out_aux.shape[1] > 0
     r_row = out_ref.shape[1] > 0
     for step in range(n_steps + 1):
@@ -231,9 +229,8 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
                     K.project_theta(lane_row(W, R_C * L + l, n_c, L), lane_row(W, r_th * L + l, m, L), 0, n_th)
         # The four RK4 stages (see kernels._loop); the stage trigonometry directly, from core.vecmath.
         for j in range(4):
-            a_j = 0.0 if j == 0 else (dt if j == 3 else half)
-            w_j = 1.0 if (j == 0 or j == 3) else 2.0
-            hj = h + (j + 1) // 2
+            a_j, w_j, dh = K.rk4_stage(j, dt)
+            hj = h + dh
             rj = K.ref_row(ref, hj)
             ext = K.ext_row(dist, hj * d_row)
             if adapt_stages:
