@@ -164,11 +164,19 @@ def fuzzy_law(quick: bool, rows: Rows, checks: Checks) -> None:
     repeat = 2 if quick else 5
     simulate(CGPD(), ref, 0.01)
     cgpd = best_of(lambda: simulate(CGPD(), ref, T), repeat)
-    for rate, label in ((None, "continuous"), (1000.0, "sampled at 1 kHz")):
-        simulate(AdaptiveFuzzy(), ref, 0.01, control_rate=rate)
-        wall = best_of(lambda: simulate(AdaptiveFuzzy(), ref, T, control_rate=rate), repeat)
-        rows.append((f"fuzzy law, {label}, {T:g} s at 0.25 ms", f"{wall / T * 1e3:.2f} ms per simulated s",
-                     f"{T / wall:,.0f}x real time ({wall / cgpd:.1f}x CGPD's cost)"))
+    fuzzy = AdaptiveFuzzy()
+    for dt in (2.5e-4, 1e-3):
+        for rate, label in ((None, "continuous"), (1000.0, "sampled at 1 kHz")):
+            simulate(fuzzy, ref, 0.01, dt=dt, control_rate=rate)
+            wall = best_of(lambda: simulate(fuzzy, ref, T, dt=dt, control_rate=rate), repeat)
+            step = f"{dt * 1e3:g} ms"
+            if dt > 2.5e-4:
+                # how far this step is from one 8x finer (the run's step-size convergence)
+                fine = simulate(fuzzy, ref, T, dt=dt / 8, control_rate=rate, record_every=8)
+                coarse = simulate(fuzzy, ref, T, dt=dt, control_rate=rate)
+                step += f", {np.abs(coarse.q - fine.q).max():.0e} rad from dt/8"
+            rows.append((f"fuzzy law, {label}, {T:g} s at {step}", f"{wall / T * 1e3:.2f} ms per simulated s",
+                         f"{T / wall:,.0f}x real time ({wall / cgpd:.1f}x CGPD's cost at 0.25 ms)"))
     if FUZZY_DATA.exists():
         before = np.load(FUZZY_DATA)
         worst = 0.0
