@@ -32,10 +32,12 @@ def prefer_full_width() -> str | None:
     from numba.core import config
     from numba.core.registry import cpu_target
 
-    if config.CPU_FEATURES is not None or "_toplevel_target_context" in vars(cpu_target):
+    # numba's config sets its attributes from the environment at import (mypy cannot see them)
+    if getattr(config, "CPU_FEATURES", None) is not None or "_toplevel_target_context" in vars(cpu_target):
         return None
     host = llvm.get_host_cpu_features()
     if not host.get("avx512f"):
         return None
-    config.CPU_FEATURES = f"{host.flatten()},{NO_256_PREFERENCE}"
-    return config.CPU_FEATURES
+    features = f"{host.flatten()},{NO_256_PREFERENCE}"
+    setattr(config, "CPU_FEATURES", features)
+    return features
