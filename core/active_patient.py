@@ -87,6 +87,16 @@ NORMATIVE_DAMPING = (5.0, 1.5, 0.05)
 NORMATIVE_EFFORT_GAIN = (100.0, 30.0, 0.5)
 #: Forgetting time τ_f of the tracking intention [s] (the internal model he drops when the load is gone).
 EFFORT_FORGETTING_S = 5.0
+#: The trial-to-trial motor memory (:mod:`core.motor_learning`): retention A and learning rate B per
+#: repetition of its fast and slow process, dimensionless (the error is turned into torque by his own
+#: voluntary stiffness s K_h). Smith, Ghazizadeh & Shadmehr 2006 (PLoS Biol 4:e179), the values of their
+#: two-state model of force-field adaptation: A_f 0.59, B_f 0.21, A_s 0.992, B_s 0.02 (check the source
+#: before quantitative use; fitted to reaching, not to leg exercise).
+LEARNING_RETENTION = (0.59, 0.992)
+LEARNING_RATE = (0.21, 0.02)
+#: Width of one phase sample of that memory [s]: 0.1 s, a 10 Hz memory whose Nyquist frequency (5 Hz) is
+#: his activation bandwidth (finer detail he could not produce).
+LEARNING_BIN_S = 0.1
 #: Intrinsic muscle viscosity of an active patient [N m s/rad] (assumed; with it the patient alone is stable).
 NORMATIVE_VISCOSITY = (5.0, 2.0, 0.1)
 PATTERNS = ("follow", "against")
@@ -94,7 +104,8 @@ PATTERNS = ("follow", "against")
 PA_ON, PA_CAP, PA_KH, PA_BH, PA_ND, PA_TBW, PA_VAR, PA_TVAR = 0, 1, 4, 7, 10, 11, 12, 13
 PA_FAT, PA_EFAT, PA_TREC, PA_FMIN, PA_PATTERN, PA_CC, PA_BODY = 14, 15, 18, 19, 20, 21, 24
 PA_SNOISE, PA_SBIAS, PA_STAU, PA_ILIM, PA_ATAU, PA_KI, PA_TI = 40, 43, 46, 47, 50, 51, 54
-PA_SIZE = 55
+PA_LRN, PA_LBIN, PA_LAF, PA_LBF, PA_LAS, PA_LBS = 55, 56, 57, 58, 59, 60
+PA_SIZE = 61
 
 
 def _non_negative(value, name: str) -> np.ndarray:
@@ -120,6 +131,10 @@ class ActivePatient:
         Fatigue on/off, E_i [J] per joint, τ_rec [s], the lowest fraction of strength F_min.
     pattern
         ``"follow"`` the plan or push ``"against"`` it.
+    learning, learning_retention, learning_rate, learning_bin_s
+        The trial-to-trial feed-forward over the repetition's phase (:mod:`core.motor_learning`): on/off,
+        (A_f, A_s), (B_f, B_s) and the phase sample [s] (defaults :data:`LEARNING_RETENTION`,
+        :data:`LEARNING_RATE`, :data:`LEARNING_BIN_S`).
     effort_gain, effort_forgetting_s
         K_I of the tracking intention at full strength (scaled by s; 0, the default, switches it off;
         :data:`NORMATIVE_EFFORT_GAIN` the assumed value) and its forgetting time τ_f [s].
@@ -145,6 +160,10 @@ class ActivePatient:
     damping: float | Sequence[float] = NORMATIVE_DAMPING
     effort_gain: float | Sequence[float] = 0.0
     effort_forgetting_s: float = EFFORT_FORGETTING_S
+    learning: bool = False
+    learning_retention: tuple[float, float] = LEARNING_RETENTION
+    learning_rate: tuple[float, float] = LEARNING_RATE
+    learning_bin_s: float = LEARNING_BIN_S
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -170,6 +189,15 @@ class ActivePatient:
         object.__setattr__(self, "fatigue_work_j", work)
         if not (np.isfinite(self.effort_forgetting_s) and self.effort_forgetting_s > 0):
             raise ValueError(f"effort_forgetting_s: must be positive, got {self.effort_forgetting_s}")
+        # retention A <= 1 (a memory that grows by itself is not forgetting); rate B < 2 (beyond, even a
+        # perfect model of his limb over-corrects: |A - B| > 1 at the repetition's mean)
+        for name, top in (("learning_retention", 1.0), ("learning_rate", 2.0)):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 2 or not all(np.isfinite(x) and 0.0 <= x <= top for x in v):
+                raise ValueError(f"{name}: two values (fast, slow) between 0 and {top:g}, got {getattr(self, name)}")
+            object.__setattr__(self, name, v)
+        if not (np.isfinite(self.learning_bin_s) and 0.001 <= self.learning_bin_s <= 1.0):
+            raise ValueError(f"learning_bin_s: must be between 0.001 and 1 s, got {self.learning_bin_s}")
         for name in ("co_contraction", "max_torque", "stiffness", "damping", "effort_gain"):
             object.__setattr__(self, name, _non_negative(getattr(self, name), name))
 
@@ -198,6 +226,10 @@ class ActivePatient:
         p[PA_BH:PA_BH + 3] = s * np.asarray(self.damping)
         p[PA_KI:PA_KI + 3] = s * np.asarray(self.effort_gain)
         p[PA_TI] = self.effort_forgetting_s
+        p[PA_LRN] = 1.0 if (self.learning and s > 0) else 0.0
+        p[PA_LBIN] = self.learning_bin_s
+        p[PA_LAF], p[PA_LAS] = self.learning_retention
+        p[PA_LBF], p[PA_LBS] = self.learning_rate
         p[PA_ND] = self.delay_samples(control_period)
         p[PA_TBW] = 1.0 / (2 * np.pi * self.bandwidth_hz)
         p[PA_VAR] = self.variability

@@ -28,6 +28,18 @@ assist-as-needed bounds, else its fixed value) and the load scale over its bound
 is refused when some eigenvalue grows faster than :data:`core.stability.MAX_GROWTH_RATE`; the
 refusal names a remedy found by trying the candidates in turn (more robot damping, more guidance,
 less stiffness).
+
+The patient's trial-to-trial memory (:mod:`core.motor_learning`) is updated only between
+repetitions: within one it is a fixed torque over time, an input of the loop above, not part of it,
+so it changes none of its eigenvalues. What it adds is the map from one repetition to the next,
+checked by :func:`learning_radius` (iterative-learning-control convergence, Bristow et al. 2006): per
+harmonic ω_m = 2π m / T of the repetition (m = 0 .. n/2, n phase samples), with P(jω) the closed
+loop above from his feed-forward torque (entering his activation, not delayed) to the joint angle,
+the map of the two memories [u^f; u^s] is Φ = [[A_f I - B_f Z P, -B_f Z P], [-B_s Z P, A_s I - B_s Z P]]
+(Z = diag(Z_i(jω)) his model of his limb, :func:`core.motor_learning.limb_impedance`); it converges (the repetition-to-repetition error settles) when the spectral radius
+ρ(Φ) < 1 at every harmonic and grid point. Neglected: the phase samples' zero-phase smoothing (box
+mean and linear interpolation, gain <= 1), the central difference his acceleration is taken by (it
+reads sin(ωh)/(ωh) of the true jω) and the clip at his strength.
 """
 
 from __future__ import annotations
@@ -58,6 +70,8 @@ class CoupledReport:
     pose: np.ndarray
     stable: bool
     remedy: str = ""
+    #: ρ(Φ) of the patient's trial-to-trial learning (:func:`learning_radius`); nan when he does not learn
+    learning_radius: float = float("nan")
 
     def __bool__(self) -> bool:
         return self.stable
@@ -156,6 +170,50 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     return A
 
 
+def _learning_inputs(A: np.ndarray, tau_b: float) -> tuple[np.ndarray, np.ndarray]:
+    """(B_u, C) of :func:`learning_radius`: his feed-forward torque enters his activation (rows 9-11 of
+    :func:`coupled_matrix`, through 1 / τ_b, no delay); the output is the joint angle δq."""
+    B = np.zeros((A.shape[0], 3))
+    B[9:12, :] = np.eye(3) / tau_b
+    C = np.zeros((3, A.shape[0]))
+    C[:, 0:3] = np.eye(3)
+    return B, C
+
+
+def learning_radius(A: np.ndarray, patient: ActivePatient, strength: float, period: float,
+                    inertia: np.ndarray) -> tuple[float, float]:
+    """(max ρ(Φ), the frequency [Hz] where it occurs) of the trial-to-trial map at the linearised loop
+    ``A`` (:func:`coupled_matrix`) for a repetition of ``period`` s; ``inertia`` the diagonal of his leg's
+    mass matrix at the pose (module docstring)."""
+    from core.motor_learning import limb_impedance, n_bins
+
+    tau_b = 1.0 / (2 * np.pi * patient.bandwidth_hz)
+    Bu, C = _learning_inputs(A, tau_b)
+    (af, as_), (bf, bs) = patient.learning_retention, patient.learning_rate
+    Kh = strength * np.asarray(patient.stiffness)
+    Bh = strength * np.asarray(patient.damping)
+    eye = np.eye(A.shape[0])
+    worst = (0.0, 0.0)
+    for m in range(n_bins(period, patient.learning_bin_s) // 2 + 1):
+        w = 2 * np.pi * m / period
+        P = C @ np.linalg.solve(1j * w * eye - A, Bu)
+        ZP = np.diag(limb_impedance(inertia, patient.co_contraction, Bh, Kh, w)) @ P
+        Phi = np.block([[af * np.eye(3) - bf * ZP, -bf * ZP], [-bs * ZP, as_ * np.eye(3) - bs * ZP]])
+        rho = float(np.abs(np.linalg.eigvals(Phi)).max())
+        if rho > worst[0]:
+            worst = (rho, w / (2 * np.pi))
+    return worst
+
+
+def _leg_inertia(plant: Plant, pose: np.ndarray) -> np.ndarray:
+    """The diagonal of the patient's leg's own mass matrix at ``pose`` (his internal model of it)."""
+    from core.plant import leg_segments
+
+    M = np.empty((3, 3))
+    kernels.mass_matrix(leg_segments(plant.body, plant.patient).pack(), pose, M)
+    return np.diag(M).copy()
+
+
 def _grid(controller: Impedance, patient: ActivePatient) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     strengths = np.linspace(patient.strength / 4, patient.strength, 4) if patient.strength > 0 else np.zeros(1)
     on, _f, _k, gmin, gmax = controller._adaptation()
@@ -183,9 +241,13 @@ def _plan_speed(reference: Trajectory | None) -> np.ndarray:
     return np.abs(qd).max(axis=0)
 
 
-def _worst(controller, plant, patient, control_rate, poses, speed) -> tuple[float, float, float, np.ndarray]:
+def _worst(controller, plant, patient, control_rate, poses, speed) -> tuple[float, float, float, np.ndarray, float]:
+    """(worst growth rate, its strength, guidance and pose, the worst ρ of the trial-to-trial map or nan)."""
     strengths, guid, loads = _grid(controller, patient)
     worst = (-np.inf, 0.0, 0.0, poses[0])
+    period = controller.repetition[1]
+    learns = patient.learning and patient.strength > 0 and np.isfinite(period)
+    rho = 0.0 if learns else float("nan")
     for pose in poses:
         for s in strengths:
             for g in guid:
@@ -196,7 +258,9 @@ def _worst(controller, plant, patient, control_rate, poses, speed) -> tuple[floa
                         rate = float(np.linalg.eigvals(A).real.max())
                         if rate > worst[0]:
                             worst = (rate, float(s), float(g), pose)
-    return worst
+                        if learns and s > 0:
+                            rho = max(rho, learning_radius(A, patient, float(s), period, _leg_inertia(plant, pose))[0])
+    return (*worst, rho)
 
 
 def _remedies(controller: Impedance) -> list[tuple[str, Impedance]]:
@@ -229,21 +293,28 @@ def check_coupled_stability(controller: Impedance, plant: Plant, patient: Active
     """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring)."""
     poses = _poses(q0, reference)
     speed = _plan_speed(reference)
-    rate, s, g, pose = _worst(controller, plant, patient, control_rate, poses, speed)
-    stable = rate <= MAX_GROWTH_RATE
+    rate, s, g, pose, rho = _worst(controller, plant, patient, control_rate, poses, speed)
+    stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0
     remedy = ""
-    if not stable:
+    if rate <= MAX_GROWTH_RATE and rho >= 1.0:
+        remedy = "lower the patient's learning rate (his repetition-to-repetition learning would not settle)"
+    elif not stable:
         remedy = "lower the patient's effort or stiffness, or use a mode with guidance"
         for text, cand in _remedies(controller):
             if _worst(cand, plant, patient, control_rate, poses, speed)[0] <= MAX_GROWTH_RATE:
                 remedy = text
                 break
-    return CoupledReport(growth_rate=rate, strength=s, guidance=g, pose=pose, stable=stable, remedy=remedy)
+    return CoupledReport(growth_rate=rate, strength=s, guidance=g, pose=pose, stable=stable, remedy=remedy,
+                         learning_radius=rho)
 
 
 def refuse_coupled_unstable(controller: Impedance, plant: Plant, patient: ActivePatient, **kwargs) -> CoupledReport:
     """:func:`check_coupled_stability`, raising :class:`~core.stability.UnstableConfiguration` when it fails."""
     rep = check_coupled_stability(controller, plant, patient, **kwargs)
+    if not rep and rep.growth_rate <= MAX_GROWTH_RATE:
+        raise UnstableConfiguration(
+            f"{controller.name} with this patient: his repetition-to-repetition learning would not settle (spectral "
+            f"radius {rep.learning_radius:.3g} >= 1 of the trial-to-trial map); remedy: {rep.remedy}")
     if not rep:
         raise UnstableConfiguration(
             f"{controller.name} with this patient would oscillate: the coupled loop grows at {rep.growth_rate:.3g} 1/s "

@@ -33,12 +33,13 @@ import numpy as np
 from numba import njit
 
 from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT, PA_FAT, PA_FMIN, PA_ILIM, PA_KH,
-                                 PA_KI, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
+                                 PA_KI, PA_LRN, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
                                  PA_TREC, PA_TVAR, PA_VAR)
 from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FRIC, H_KRES, H_LEG, H_OPT, H_REP)
 from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, P_VEL_TAU, TRIP_NONE, _axpy, _check_limits, _encoder,
                           _gain_row, _plant, body_constants, gravity_terms, mass_terms, trig, trig_near,
                           velocity_terms)
+from core.motor_learning import feed_forward, learn
 
 TRIP_INTERACTION = 6
 #: Layout of ``ps``: patient torque (activation), fatigue F, variability v, sensor reading,
@@ -100,10 +101,13 @@ def law_array(c, qm, ref_row, g, lam, tau):
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
-def _patient(pat, kp, ps, pbuf, s, ref, h, pn, Ts, g):
-    """The patient's voluntary torque at a control instant (see :mod:`core.active_patient`): updates the
-    delay line, variability, activation and fatigue in ``ps``/``pbuf``; ``pn`` the row of unit normals."""
+def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
+    """The patient's voluntary torque at a control instant ``t`` (see :mod:`core.active_patient`): updates
+    the delay line, variability, activation and fatigue in ``ps``/``pbuf`` and his trial-to-trial memory
+    ``lrn`` (:mod:`core.motor_learning`; repetitions from ``t_first``, of ``period``); ``pn`` the row of
+    unit normals."""
     nd = int(pat[PA_ND])
+    learning = pat[PA_LRN] > 0.5 and pat[PA_PATTERN] < 0.5
     idx = int(ps[PS_BUF])
     # the perceived (delayed) pose and error: the delay line holds (q, e, de) per sample
     if nd > 0:
@@ -123,6 +127,8 @@ def _patient(pat, kp, ps, pbuf, s, ref, h, pn, Ts, g):
     out0 = 0.0
     out1 = 0.0
     out2 = 0.0
+    pe0, pe1, pe2 = 0.0, 0.0, 0.0
+    pd0, pd1, pd2 = 0.0, 0.0, 0.0
     for i in range(3):
         e = ref[h, i] - s[i]
         de = ref[h, 3 + i] - s[3 + i]
@@ -148,6 +154,14 @@ def _patient(pat, kp, ps, pbuf, s, ref, h, pn, Ts, g):
             b = min(max(b, -cap), cap)
             ps[PS_INT + i] = b
             u = ff[i] + pat[PA_KH + i] * ed + pat[PA_BH + i] * ded + b * vd
+            if learning:
+                u += feed_forward(lrn, i, t, t_first, period)
+        if i == 0:
+            pe0, pd0 = ed, ded
+        elif i == 1:
+            pe1, pd1 = ed, ded
+        else:
+            pe2, pd2 = ed, ded
         v = a_v * ps[PS_OU + i] + w_v * pn[3 + i]
         ps[PS_OU + i] = v
         u = min(max(u * (1.0 + pat[PA_VAR] * v), -cap), cap)
@@ -169,6 +183,9 @@ def _patient(pat, kp, ps, pbuf, s, ref, h, pn, Ts, g):
             out2 = act
     if nd > 0:
         ps[PS_BUF] = (idx + 1) % nd
+    if learning:
+        # the error he perceives now happened one reaction delay ago: binned at the phase of then
+        learn(lrn, pat, t - nd * Ts, t_first, period, (pe0, pe1, pe2), (pd0, pd1, pd2), (mp[0], mp[3], mp[5]))
     return out0, out1, out2
 
 
@@ -198,14 +215,14 @@ def _spastic_at(pp, i, v):
 
 
 @njit(cache=True, error_model='numpy', fastmath=FMA)
-def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, ref, dist, noise, pnoise, dt, n_steps,
+def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, ref, dist, noise, pnoise, dt, n_steps,
                   ctrl_every, step0, record_every, include_end, limits, out_x, out_tau, out_aux, out_p, out_ref,
                   status):
     """Fixed-step RK4 of the robot, leg and patient over ``n_steps`` steps (see the module docstring).
 
     As :func:`core.kernels.integrate` with sampled control (``ctrl_every >= 1``), plus: ``pat`` the
     packed patient and sensor (:meth:`core.active_patient.ActivePatient.pack`), ``ps`` and ``pbuf``
-    their state, ``pnoise`` (n_steps + 1, 6) unit normals (sensor noise, patient variability; one
+    their state, ``lrn`` his trial-to-trial memory (:func:`core.motor_learning.memory_size`), ``pnoise`` (n_steps + 1, 6) unit normals (sensor noise, patient variability; one
     row = none), ``step0`` the absolute index of this call's first step (repetition boundaries are
     absolute times), ``out_p`` (n_rec, :data:`R_SIZE`) the interaction records. Returns the records written.
     """
@@ -270,7 +287,8 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, ref, d
             hold = hri_law(c, kr, kl, trm, qm, ref, h, ps[PS_GUIDE], ps[PS_LOAD])
             mem[0], mem[1], mem[2] = hold
             if on:
-                tp = _patient(pat, kp, ps, pbuf, s, ref, h, pnoise[step * p_row], Ts, ps[PS_GUIDE])
+                tp = _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pnoise[step * p_row], Ts, ps[PS_GUIDE],
+                              (step0 + step) * dt, c[H_REP], c[H_REP + 1])
         tb = trig(s[0], s[1], s[2])
         acc = s
         kj = s

@@ -27,6 +27,7 @@ from core.control.assist_as_needed import AssistAsNeeded
 from core.control.impedance import H_REP, Impedance
 from core.control.resistive import Resistive
 from core.control.transparent import Transparent
+from core.motor_learning import new_memory
 from core.params import LegParams
 from core.plant import Plant, leg_segments
 from core.simulate import (NOISE_BLOCK, Limits, SimulationResult, LoopTrip, _ctrl_every, _grids, _trip, encoder_noise,
@@ -126,6 +127,8 @@ class LiveInteraction:
         self.ps[hri_kernels.PS_LOAD] = controller.load_scale
         self.pbuf = np.zeros(9 * max(int(self._pat[PA_ND]), 1))
         self.pbuf[0::9], self.pbuf[1::9], self.pbuf[2::9] = self.x[0], self.x[1], self.x[2]
+        #: the patient's trial-to-trial memory (core.motor_learning), phase samples over the law's period
+        self.lrn = new_memory(controller.repetition[1], self.patient.learning_bin_s)
         self.step = 0
         self.trip: LoopTrip | None = None
         self.drive_cut = False           #: after :meth:`coast`: the drive is off for good
@@ -237,7 +240,7 @@ class LiveInteraction:
         lim = self.limits.pack()
         flags = self.plant.flags()[:3]
         count = hri_kernels.integrate_hri(*flags, self._c, self._pp, self._pat, self.x, self.mem, self.ps, self.pbuf,
-                                          ref, dist, noise, pnoise, self.dt, n, self.ctrl_every, self.step,
+                                          self.lrn, ref, dist, noise, pnoise, self.dt, n, self.ctrl_every, self.step,
                                           self.record_every, include_end, lim, out_x, out_tau, out_aux, out_p, out_ref,
                                           status)
         steps = self.step + np.arange(count) * self.record_every

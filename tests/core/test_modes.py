@@ -86,17 +86,75 @@ def test_fatigue_makes_the_guidance_rise_again_late_in_a_long_session():
     assert tired[-5:].mean() > fresh[-5:].mean() + 15.0, (tired, fresh)   # and not without fatigue
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 13): the simulated patient's feed-forward does not anticipate the "
-                   "load, so under the damper he lags (smaller ROM) instead of pushing harder; measured 154 J against "
-                   "161 J transparent, hip ROM 51 against 59 deg. With the tracking intention on at the gain the "
-                   "coupled check accepts: 163 J against 167 J, ROM 52 against 62 deg; 4x that gain is refused in "
-                   "transparent mode (docs/modes.md)")
+LEARNS = (("learning", True),)
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 13): with the trial-to-trial learner (core.motor_learning, the "
+                   "published rates of Smith et al. 2006) the patient's positive work under the damper is 159.7 J against "
+                   "158.5 J free over these 4 repetitions (hip ROM 52.4 vs 59.2 deg); full compensation of the damper "
+                   "would give 1.26x per repetition (an independent estimate from the free run), the learner reaches "
+                   "1.10x by the 5th and 1.18x by the 36th repetition (docs/modes.md)")
 def test_resistive_mode_raises_the_patients_work_at_the_same_rom():
-    free = interaction_metrics(run("transparent", 80.0, 4))
-    load = interaction_metrics(run("resistive", 80.0, 4))
+    free = interaction_metrics(run("transparent", 80.0, 4, patient=LEARNS))
+    load = interaction_metrics(run("resistive", 80.0, 4, patient=LEARNS))
     assert load["active_rom_deg"][0] == pytest.approx(free["active_rom_deg"][0], rel=0.15)
     assert load["patient_positive_work_j"] > 1.2 * free["patient_positive_work_j"]
     assert load["robot_work_j"] < 0 < load["patient_work_j"]     # the load takes energy out
+
+
+def _error_per_repetition(res, joint: int = 0) -> np.ndarray:
+    """RMS tracking error [deg] of each completed repetition (the record's repetition counter)."""
+    done = int(res.repetition.max())
+    return np.array([np.rad2deg(np.sqrt(np.mean((res.q_ref[res.repetition == k, joint]
+                                                 - res.q[res.repetition == k, joint]) ** 2))) for k in range(done)])
+
+
+def _positive_work_per_repetition(res) -> np.ndarray:
+    done = int(res.repetition.max())
+    p = np.maximum(np.sum(res.tau_patient * res.qd, axis=1), 0.0)
+    return np.array([np.trapezoid(p[res.repetition == k], res.t[res.repetition == k]) for k in range(done)])
+
+
+def test_the_trial_to_trial_learner_makes_him_push_harder_under_the_load_as_the_check_predicts():
+    """One respect differs: his trial-to-trial memory (core.motor_learning) on or off, under the damper."""
+    plain = run("resistive", 80.0, 10)
+    learnt = run("resistive", 80.0, 10, patient=LEARNS)
+    e0, e1 = _error_per_repetition(plain), _error_per_repetition(learnt)
+    w0, w1 = _positive_work_per_repetition(plain), _positive_work_per_repetition(learnt)
+    # without it he lags the same every repetition (measured 11.5 deg RMS, 37.5 J); with it the lag falls
+    # repetition after repetition (9.9 -> 7.4 deg by the 9th) and he does more work (40.5 J)
+    assert np.ptp(e0[1:9]) < 0.2, e0
+    assert np.all(np.diff(e1[1:9]) < 0) and e1[8] < 0.7 * e0[8], (e1, e0)
+    assert w1[8] > 1.05 * w0[8], (w1, w0)
+    # the check sees a convergent repetition-to-repetition map (slow: the slow process retains 0.992)
+    c = mode_controller("resistive", SC.plant, repetition=(LEAD, PERIOD))
+    ok = check_coupled_stability(c, SC.plant, ActivePatient(strength_pct=80.0, learning=True), q0=NEUTRAL,
+                                 reference=hip_cycles(10))
+    assert ok and 0.98 < ok.learning_radius < 1.0, ok
+    # a fast process that over-corrects (B_f 1.9: |A_f - B_f| > 1 with a perfect model) is refused, and the
+    # simulation agrees: the lag grows from repetition to repetition
+    wild = ActivePatient(strength_pct=80.0, learning=True, learning_rate=(1.9, 0.02))
+    with pytest.raises(UnstableConfiguration, match="learning would not settle"):
+        refuse_coupled_unstable(c, SC.plant, wild, q0=NEUTRAL, reference=hip_cycles(10))
+    grown = _error_per_repetition(simulate_interaction(c, hip_cycles(10), hip_cycles(10).duration, wild,
+                                                       plant=SC.plant, q0=NEUTRAL, check=False))
+    assert grown[-1] > 2.0 * grown.min(), grown
+
+
+def test_the_learnt_feed_forward_survives_chunks_and_stays_within_his_strength():
+    from core.motor_learning import learned_profile
+
+    ref = hip_cycles(2)
+    c = mode_controller("resistive", SC.plant, repetition=(LEAD, PERIOD))
+    p = ActivePatient(strength_pct=80.0, variability=0.3, seed=4, learning=True)
+    one = LiveInteraction(c, ref, p, plant=SC.plant, q0=NEUTRAL)
+    whole = one.advance(14.0)
+    live = LiveInteraction(c, ref, p, plant=SC.plant, q0=NEUTRAL)
+    split = concatenate([live.advance(0.1) for _ in range(140)])
+    assert np.array_equal(split.q, whole.q) and np.array_equal(live.lrn, one.lrn)
+    u = learned_profile(one.lrn)
+    assert np.abs(u[0]).max() > 1.0                                   # he has learnt something at the hip
+    assert np.all(np.abs(u) <= 2 * p.capacity[:, None])               # each process clipped at his strength
 
 
 def test_the_tracking_intention_raises_his_effort_under_load_and_the_coupled_check_bounds_it():
