@@ -80,6 +80,18 @@ def test_compare_therapy_modes_with_one_simulated_patient(srv: Server) -> None:
     assert modes["active_assist"]["robot_work_j"] > 0 > modes["resistive"]["robot_work_j"]
     assert modes["resistive"]["participation_pct"] > 90 > modes["active_assist"]["participation_pct"]
     assert len(d["curves"]["assist_as_needed"]["interaction_nm"]) == len(d["curves"]["t"])
+    # every mode's curve goes its whole length: the time axis covers the comparison, a run that tripped is
+    # drawn up to its trip and null after it, the others to the end
+    cur = d["curves"]
+    t = cur["t"]
+    assert t[-1] >= d["metrics"]["duration_s"] - 0.05, (t[-1], d["metrics"]["duration_s"])
+    for name, m in modes.items():
+        hip = [row[0] for row in cur[name]["clinical_deg"]]
+        assert len(hip) == len(t) and len(cur[name]["guidance_pct"]) == len(t), name
+        end = m["trip"]["t"] if m["trip"] else float("inf")
+        assert all(v is not None for ti, v in zip(t, hip) if ti < end - 0.01), name
+        assert all(v is None for ti, v in zip(t, hip) if ti > end + 0.01), name
+    assert any(m["trip"] for m in modes.values()) or all(row[0] is not None for row in cur["resistive"]["clinical_deg"])
     # the controllers' fields are refused in a mode comparison, naming the field
     for extra, field in (({"scenario": "ideal"}, "scenario"), ({"gains": {"cgpd": {"Kp": 1.0}}}, "gains"),
                          ({"modes": ["resistive"]}, "modes"), ({"patient_strength_pct": 0}, "patient_strength_pct")):

@@ -32,6 +32,14 @@ def _jsonable(a: Any) -> Any:
     return out.tolist()
 
 
+def _shared_records(t_axis: np.ndarray, t: np.ndarray) -> int:
+    """How many of a run's records lie on the time axis ``t_axis`` (the leading ones at the same times; a
+    trip's last record, taken at the trip's step between two record steps, is not one of them)."""
+    k = min(t.size, t_axis.size)
+    same = np.isclose(t[:k], t_axis[:k], rtol=0.0, atol=1e-9)
+    return int(k if same.all() else np.argmin(same))
+
+
 def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreate, settings: Any
                    ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Simulate the three controllers; returns ``(metrics, curves)`` (curves decimated to ``max_points``)."""
@@ -145,19 +153,29 @@ def run_mode_comparison(body: ComparisonCreate, patient: Any, spec: Prescription
         metrics.setdefault("duration_s", duration)
         metrics.setdefault("dt_s", plan.dt)
         metrics.setdefault("control_rate_hz", plan.control_rate)
-    n = min(r.t.size for r in results.values())
+    # every run's curve goes its whole length: the common time axis is the longest run's, and a run that
+    # stopped earlier (a trip) is null from its last record on (its values are its own records: the runs share
+    # dt and the record step, so on the common axis they are taken, not resampled)
+    longest = max(results.values(), key=lambda r: r.t.size)
+    n = longest.t.size
     step = max(1, int(np.ceil(n / body.max_points)))
     sel = slice(0, n, step)
-    first = results[modes[0]]
-    curves["t"] = _jsonable(first.t[:n][sel])
-    curves["reference_deg"] = _jsonable(joint_to_clinical_deg(first.q_ref[:n][sel]))
+    curves["t"] = _jsonable(longest.t[sel])
+    curves["reference_deg"] = _jsonable(joint_to_clinical_deg(longest.q_ref[sel]))
     for mode, res in results.items():
-        curves[mode] = {"clinical_deg": _jsonable(joint_to_clinical_deg(res.q[:n][sel])),
-                        "error_deg": _jsonable(np.degrees((res.q_ref - res.q)[:n][sel])),
-                        "tau_nm": _jsonable(res.tau[:n][sel]),
-                        "interaction_nm": _jsonable(res.tau_sensor[:n][sel]),
-                        "patient_nm": _jsonable(res.tau_patient[:n][sel]),
-                        "guidance_pct": _jsonable(100.0 * res.guidance[:n][sel])}
+        k = _shared_records(longest.t, res.t)
+
+        def padded(a: np.ndarray, k: int = k) -> np.ndarray:
+            out = np.full((n,) + a.shape[1:], np.nan)
+            out[:k] = a[:k]
+            return out[sel]
+
+        curves[mode] = {"clinical_deg": _jsonable(joint_to_clinical_deg(padded(res.q))),
+                        "error_deg": _jsonable(np.degrees(padded(res.q_ref - res.q))),
+                        "tau_nm": _jsonable(padded(res.tau)),
+                        "interaction_nm": _jsonable(padded(res.tau_sensor)),
+                        "patient_nm": _jsonable(padded(res.tau_patient)),
+                        "guidance_pct": _jsonable(100.0 * padded(res.guidance))}
     return metrics, curves
 
 
