@@ -51,9 +51,9 @@ import control
 import numpy as np
 
 from core import kernels
-from core.active_patient import ActivePatient
+from core.active_patient import ActivePatient, TorqueSensor
 from core.control.impedance import Impedance
-from core.plant import Plant
+from core.plant import Plant, leg_segments
 from core.stability import MAX_GROWTH_RATE, UnstableConfiguration
 from core.trajectory import Trajectory
 
@@ -72,6 +72,8 @@ class CoupledReport:
     remedy: str = ""
     #: ρ(Φ) of the patient's trial-to-trial learning (:func:`learning_radius`); nan when he does not learn
     learning_radius: float = float("nan")
+    #: the sampled force-feedback loop's spectral radius (:func:`sensor_loop_radius`); nan without force feedback
+    sensor_radius: float = float("nan")
 
     def __bool__(self) -> bool:
         return self.stable
@@ -99,9 +101,10 @@ def _pade(delay: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, *, strength: float, guidance: float,
                    load: float, pose: np.ndarray, control_rate: float, moving: bool = False,
-                   plan_speed: Sequence[float] | float = 0.0) -> np.ndarray:
+                   plan_speed: Sequence[float] | float = 0.0, sensor: TorqueSensor | None = None) -> np.ndarray:
     """The state matrix of the linearised coupled loop (module docstring) at one point of the grid;
-    ``plan_speed`` is v_d [rad/s], where the tracking intention's gain is frozen."""
+    ``plan_speed`` is v_d [rad/s], where the tracking intention's gain is frozen; ``sensor`` the torque
+    sensor the law's force feedback reads (default :class:`~core.active_patient.TorqueSensor`)."""
     pp = plant.pack()
     body = pp[kernels.P_BODY:kernels.P_BODY + 16]
     M = np.empty((3, 3))
@@ -137,7 +140,10 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     zj = [i for i in range(3) if Ki[i] > 0]
     nz = len(zj)
     p0 = 12 + nz
-    n = p0 + 3 * npd
+    kf = np.asarray(controller.force_feedback, dtype=float)
+    ns = 3 if np.any(kf > 0) else 0
+    s0 = p0 + 3 * npd
+    n = s0 + ns
     A = np.zeros((n, n))
     Minv = np.linalg.inv(M)
     iq, iv, ie, ia = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -167,7 +173,42 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
             A[row, px] += Cp[0] / tau_b
             A[px, px] = Ap
             A[px, :] += np.outer(Bp[:, 0], y)
+    if ns:
+        # force feedback: τ_r -= k_f τ_s, with τ_s the sensor's reading of τ_int = M_l δq̈ + G_l' δq - (a - c δq̇)
+        # through its bandwidth, read one control sample late and held (a lag τ_s + 1.5 T_s)
+        sensor = sensor if sensor is not None else TorqueSensor()
+        tau_s = (0.0 if np.isinf(sensor.bandwidth_hz) else 1.0 / (2 * np.pi * sensor.bandwidth_hz)) + 1.5 * Ts
+        isn = slice(s0, s0 + 3)
+        A[iv, isn] = -Minv @ np.diag(kf)
+        T = _leg_mass(plant, pose) @ A[iv, :]
+        T[:, iq] += _gravity_jacobian(leg_segments(plant.body, plant.patient).pack(), pose)
+        T[:, ia] -= np.eye(3)
+        T[:, iv] += np.diag(cc)
+        A[isn, :] = T / tau_s
+        A[isn, isn] -= np.eye(3) / tau_s
     return A
+
+
+def sensor_loop_radius(controller: Impedance, plant: Plant, pose: np.ndarray, control_rate: float,
+                       sensor: TorqueSensor | None = None) -> float:
+    """Spectral radius of the sampled force-feedback loop (module docstring): the drive torque -k_f τ_s[k-1]
+    reaches the cuffs at once through the rigid body (τ_int = M_l M^-1 τ_drive + ...), and the sensor's
+    first-order filter, updated once per control sample with a = T_s / (τ_s + T_s), reads it::
+
+        τ_s[k] = ((1 - a) I - a M_l M^-1 K_f) τ_s[k-1] + (slow terms)
+
+    stable when the radius of that matrix is below 1; nan when the law has no force feedback."""
+    kf = np.asarray(controller.force_feedback, dtype=float)
+    if not np.any(kf > 0):
+        return float("nan")
+    sensor = sensor if sensor is not None else TorqueSensor()
+    Ts = 1.0 / control_rate
+    tau_s = 0.0 if np.isinf(sensor.bandwidth_hz) else 1.0 / (2 * np.pi * sensor.bandwidth_hz)
+    a = Ts / (tau_s + Ts)
+    M = np.empty((3, 3))
+    kernels.mass_matrix(plant.pack()[kernels.P_BODY:kernels.P_BODY + 16], pose, M)
+    F = (1.0 - a) * np.eye(3) - a * _leg_mass(plant, pose) @ np.linalg.inv(M) @ np.diag(kf)
+    return float(np.abs(np.linalg.eigvals(F)).max())
 
 
 def _learning_inputs(A: np.ndarray, tau_b: float) -> tuple[np.ndarray, np.ndarray]:
@@ -205,13 +246,16 @@ def learning_radius(A: np.ndarray, patient: ActivePatient, strength: float, peri
     return worst
 
 
-def _leg_inertia(plant: Plant, pose: np.ndarray) -> np.ndarray:
-    """The diagonal of the patient's leg's own mass matrix at ``pose`` (his internal model of it)."""
-    from core.plant import leg_segments
-
+def _leg_mass(plant: Plant, pose: np.ndarray) -> np.ndarray:
+    """The patient's leg's own mass matrix at ``pose`` (:func:`core.plant.leg_segments`)."""
     M = np.empty((3, 3))
     kernels.mass_matrix(leg_segments(plant.body, plant.patient).pack(), pose, M)
-    return np.diag(M).copy()
+    return M
+
+
+def _leg_inertia(plant: Plant, pose: np.ndarray) -> np.ndarray:
+    """The diagonal of the patient's leg's own mass matrix at ``pose`` (his internal model of it)."""
+    return np.diag(_leg_mass(plant, pose)).copy()
 
 
 def _grid(controller: Impedance, patient: ActivePatient) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -241,7 +285,8 @@ def _plan_speed(reference: Trajectory | None) -> np.ndarray:
     return np.abs(qd).max(axis=0)
 
 
-def _worst(controller, plant, patient, control_rate, poses, speed) -> tuple[float, float, float, np.ndarray, float]:
+def _worst(controller, plant, patient, control_rate, poses, speed,
+           sensor=None) -> tuple[float, float, float, np.ndarray, float]:
     """(worst growth rate, its strength, guidance and pose, the worst ρ of the trial-to-trial map or nan)."""
     strengths, guid, loads = _grid(controller, patient)
     worst = (-np.inf, 0.0, 0.0, poses[0])
@@ -254,7 +299,8 @@ def _worst(controller, plant, patient, control_rate, poses, speed) -> tuple[floa
                 for lam in loads:
                     for moving in ((False, True) if plant.friction is not None else (False,)):
                         A = coupled_matrix(controller, plant, patient, strength=s, guidance=g, load=lam, pose=pose,
-                                           control_rate=control_rate, moving=moving, plan_speed=speed)
+                                           control_rate=control_rate, moving=moving, plan_speed=speed,
+                                           sensor=sensor)
                         rate = float(np.linalg.eigvals(A).real.max())
                         if rate > worst[0]:
                             worst = (rate, float(s), float(g), pose)
@@ -289,28 +335,39 @@ def _copy(controller: Impedance, **attrs) -> Impedance:
 
 
 def check_coupled_stability(controller: Impedance, plant: Plant, patient: ActivePatient, *, control_rate: float = 1000.0,
-                            q0: Sequence[float] | float = 0.0, reference: Trajectory | None = None) -> CoupledReport:
-    """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring)."""
+                            q0: Sequence[float] | float = 0.0, reference: Trajectory | None = None,
+                            sensor: TorqueSensor | None = None) -> CoupledReport:
+    """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring);
+    ``sensor`` the torque sensor a law with force feedback reads."""
     poses = _poses(q0, reference)
     speed = _plan_speed(reference)
-    rate, s, g, pose, rho = _worst(controller, plant, patient, control_rate, poses, speed)
-    stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0
+    rate, s, g, pose, rho = _worst(controller, plant, patient, control_rate, poses, speed, sensor)
+    rs = max((sensor_loop_radius(controller, plant, p, control_rate, sensor) for p in poses), default=float("nan"))
+    stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0 and not rs >= 1.0
     remedy = ""
-    if rate <= MAX_GROWTH_RATE and rho >= 1.0:
+    if rs >= 1.0:
+        kf = np.asarray(controller.force_feedback, dtype=float)
+        remedy = (f"lower the force feedback k_f below {np.round(kf / rs, 2).tolist()} (the sampled sensor loop "
+                  f"rings at {rs:.2f} per sample)")
+    elif rate <= MAX_GROWTH_RATE and rho >= 1.0:
         remedy = "lower the patient's learning rate (his repetition-to-repetition learning would not settle)"
     elif not stable:
         remedy = "lower the patient's effort or stiffness, or use a mode with guidance"
         for text, cand in _remedies(controller):
-            if _worst(cand, plant, patient, control_rate, poses, speed)[0] <= MAX_GROWTH_RATE:
+            if _worst(cand, plant, patient, control_rate, poses, speed, sensor)[0] <= MAX_GROWTH_RATE:
                 remedy = text
                 break
     return CoupledReport(growth_rate=rate, strength=s, guidance=g, pose=pose, stable=stable, remedy=remedy,
-                         learning_radius=rho)
+                         learning_radius=rho, sensor_radius=rs)
 
 
 def refuse_coupled_unstable(controller: Impedance, plant: Plant, patient: ActivePatient, **kwargs) -> CoupledReport:
     """:func:`check_coupled_stability`, raising :class:`~core.stability.UnstableConfiguration` when it fails."""
     rep = check_coupled_stability(controller, plant, patient, **kwargs)
+    if rep.sensor_radius >= 1.0:
+        raise UnstableConfiguration(
+            f"{controller.name}: the force feedback on the torque sensor would oscillate (radius "
+            f"{rep.sensor_radius:.3g} >= 1 of the sampled loop); remedy: {rep.remedy}")
     if not rep and rep.growth_rate <= MAX_GROWTH_RATE:
         raise UnstableConfiguration(
             f"{controller.name} with this patient: his repetition-to-repetition learning would not settle (spectral "

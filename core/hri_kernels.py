@@ -35,7 +35,7 @@ from numba import njit
 from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT, PA_FAT, PA_FMIN, PA_ILIM, PA_KH,
                                  PA_KI, PA_LRN, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
                                  PA_TREC, PA_TVAR, PA_VAR)
-from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FRIC, H_KRES, H_LEG, H_OPT, H_REP)
+from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FF, H_FRIC, H_KRES, H_LEG, H_OPT, H_REP)
 from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, P_VEL_TAU, TRIP_NONE, _axpy, _check_limits, _encoder,
                           _gain_row, _plant, body_constants, gravity_terms, mass_terms, trig, trig_near,
                           velocity_terms)
@@ -285,6 +285,9 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                 ps[PS_ACC + i] += a_a * ((qm[3 + i] - v_old[i]) / Ts - ps[PS_ACC + i])
             trm = trig(y0, y1, y2)
             hold = hri_law(c, kr, kl, trm, qm, ref, h, ps[PS_GUIDE], ps[PS_LOAD])
+            # force feedback on the torque sensor's reading (of the previous control instant)
+            hold = (hold[0] - c[H_FF] * ps[PS_SENS], hold[1] - c[H_FF + 1] * ps[PS_SENS + 1],
+                    hold[2] - c[H_FF + 2] * ps[PS_SENS + 2])
             mem[0], mem[1], mem[2] = hold
             if on:
                 tp = _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pnoise[step * p_row], Ts, ps[PS_GUIDE],

@@ -24,7 +24,7 @@ import numpy as np
 from core import hri_kernels, kernels
 from core.active_patient import PA_ILIM, PA_ND, ActivePatient, TorqueSensor
 from core.control.assist_as_needed import AssistAsNeeded
-from core.control.impedance import H_REP, Impedance
+from core.control.impedance import H_FF, H_REP, Impedance
 from core.control.resistive import Resistive
 from core.control.transparent import Transparent
 from core.motor_learning import new_memory
@@ -197,10 +197,11 @@ class LiveInteraction:
     def take_over(self, K: Sequence[float] = TAKE_OVER_K, B: Sequence[float] = TAKE_OVER_B) -> None:
         """The robot takes the leg (a controlled stop): full guidance, no load, the adaptation held, and
         where the mode's own stiffness or damping is lower (transparent, resistive) the impedance
-        ``K``, ``B`` of active assist, so that the hold pose is held whatever the mode."""
+        ``K``, ``B`` of active assist, so that the hold pose is held whatever the mode; no force feedback."""
         self.set_repetition_start(np.inf)
         self.ps[hri_kernels.PS_GUIDE] = 1.0
         self.ps[hri_kernels.PS_LOAD] = 0.0
+        self._c[H_FF:H_FF + 3] = 0.0       # it holds the leg: no force feedback yielding to the patient
         kp = self._c[kernels.C_KP:kernels.C_KP + 9].reshape(3, 3)
         kd = self._c[kernels.C_KD:kernels.C_KD + 9].reshape(3, 3)
         for i in range(3):
@@ -308,7 +309,8 @@ def simulate_interaction(controller: Impedance, reference: Trajectory, duration:
     patient = patient if patient is not None else ActivePatient()
     if check:
         from core.coupled_stability import refuse_coupled_unstable
-        refuse_coupled_unstable(controller, plant, patient, control_rate=control_rate, q0=q0, reference=reference)
+        refuse_coupled_unstable(controller, plant, patient, control_rate=control_rate, q0=q0, reference=reference,
+                                sensor=sensor)
     live = LiveInteraction(controller, reference, patient, plant=plant, sensor=sensor, dt=dt,
                            control_rate=control_rate, q0=q0, seed=seed, record_every=record_every, limits=limits)
     n = int(round(duration / dt))

@@ -595,7 +595,7 @@ def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_re
     stability: dict[str, Any] = {"checked": False}
     if check and patient.strength > 0:
         rep = check_coupled_stability(ctrl, plant, patient, control_rate=control_rate,
-                                      q0=clinical_deg_to_joint(rest_clin), reference=traj)
+                                      q0=clinical_deg_to_joint(rest_clin), reference=traj, sensor=sensor)
         stability = {"checked": True, "stable": bool(rep), "growth_rate": float(rep.growth_rate),
                      "message": "" if rep else f"remedy: {rep.remedy}", "source": "core.coupled_stability"}
         if not rep:

@@ -5,6 +5,7 @@ The law (one for all four modes; the modes differ in what is switched on and wha
     τ = Ĝ_r(q) + [M̂_r(q) q̈_d] + [F̂(q̇)]                         robot transparency
       + g (Ĝ_l(q) + M̂_l(q) q̈_d + K e + B ė)                      guidance, g in [0, 1]
       - λ (K_res (q - q_0) + B_res q̇)                             resistive load
+      - k_f τ_sens                                                force feedback (0 unless given)
 
 with e = q_d - q, ė = q̇_d - q̇ (the measured state), Ĝ_r, M̂_r the nominal *robot* links
 (``model``; with the reflected rotor inertia when the drive is modelled), Ĝ_l, M̂_l the nominal
@@ -12,7 +13,15 @@ with e = q_d - q, ė = q̇_d - q̇ (the measured state), Ĝ_r, M̂_r the nominal
 F̂_c tanh(q̇/ε) + b̂ q̇. The first line makes the robot transparent (it carries and moves itself);
 the second is Hogan's impedance, a spring K and damper B pulling the limb towards the plan, with the
 leg's weight and inertia carried, all scaled by the guidance g; the third is a load that opposes the
-patient's motion (λ scales it, a damper always takes energy out of the leg).
+patient's motion (λ scales it, a damper always takes energy out of the leg). The last is force
+feedback on the joint torque sensor's reading τ_sens of the interaction torque (the torque the robot
+applies to the leg): with the robot's links M_r q̈ = τ - τ_int - ..., the law τ = ... - k_f τ_int gives
+τ_int = -M_r q̈ / (1 + k_f) + ..., the robot's inertia (and any residual of its model) felt divided by
+1 + k_f, at the cost of k_f times the sensor's noise and bias on the drive (D. A. Lawrence, "Stability and
+transparency in bilateral teleoperation", IEEE Trans Robot Autom 9 (1993) 624-637; the sensor's lag
+limits k_f, J. E. Colgate, N. Hogan, "Robust control of dynamically interacting systems", Int J Control
+48 (1988) 65-88: :mod:`core.coupled_stability` models it). It reads the sensor at the previous control
+instant, so :meth:`Impedance.torque` (no sensor) leaves it out.
 
 With g = 1 and no patient the law is CGPD/IDPD-like tracking on the full nominal model (robot plus
 leg), so a passive leg under 100 % guidance tracks like the passive mode; with g = 0 the patient
@@ -39,8 +48,8 @@ from core.params import FrictionParams, LegParams, as_joint_vector
 IMPEDANCE_KIND = 3
 #: Offsets of the packed law beyond the shared head (K at C_KP, B at C_KD, robot model at C_BODY).
 H_LEG, H_OPT, H_FRIC, H_KRES, H_BRES, H_ANCHOR = 34, 50, 53, 62, 65, 68
-H_AAN, H_EFF, H_REP, H_GUIDE0, H_LOAD0 = 71, 76, 81, 83, 84
-H_SIZE = 85
+H_AAN, H_EFF, H_REP, H_GUIDE0, H_LOAD0, H_FF = 71, 76, 81, 83, 84, 85
+H_SIZE = 88
 
 
 def _diag(value, name: str) -> np.ndarray:
@@ -74,6 +83,8 @@ class Impedance(Controller):
         Nominal friction to compensate (``None`` = none).
     repetition
         (first start [s], period [s]) of the repetitions, for the laws that adapt per repetition.
+    force_feedback
+        k_f >= 0 per joint, the gain on the torque sensor's reading (module docstring; 0 = none).
     """
 
     kind = IMPEDANCE_KIND
@@ -85,8 +96,10 @@ class Impedance(Controller):
     def __init__(self, K: float | Sequence[float] = (400.0, 300.0, 40.0), B: float | Sequence[float] = (20.0, 15.0, 2.0),
                  guidance: float = 1.0, model: LegParams | None = None, guided_model: LegParams | None = None,
                  gravity_compensation: bool = True, inertia_compensation: bool = False,
-                 friction: FrictionParams | None = None, repetition: tuple[float, float] = (0.0, np.inf)) -> None:
+                 friction: FrictionParams | None = None, repetition: tuple[float, float] = (0.0, np.inf),
+                 force_feedback: float | Sequence[float] = 0.0) -> None:
         self.Kp = _diag(K, "K")
+        self.force_feedback = np.diag(_diag(force_feedback, "force_feedback")).copy()
         self.Kd = _diag(B, "B")
         self.guidance = _fraction(guidance, "guidance")
         self.guided_model = guided_model
@@ -138,6 +151,7 @@ class Impedance(Controller):
         c[H_REP:H_REP + 2] = self.repetition
         c[H_GUIDE0] = self.guidance
         c[H_LOAD0] = self.load_scale
+        c[H_FF:H_FF + 3] = self.force_feedback
         return c
 
     def flags(self):

@@ -89,17 +89,45 @@ def test_fatigue_makes_the_guidance_rise_again_late_in_a_long_session():
 LEARNS = (("learning", True),)
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 13): with the trial-to-trial learner (core.motor_learning, the "
-                   "published rates of Smith et al. 2006) the patient's positive work under the damper is 159.7 J against "
-                   "158.5 J free over these 4 repetitions (hip ROM 52.4 vs 59.2 deg); full compensation of the damper "
-                   "would give 1.26x per repetition (an independent estimate from the free run), the learner reaches "
-                   "1.10x by the 5th and 1.18x by the 36th repetition (docs/modes.md)")
+@pytest.mark.xfail(strict=True, reason="open (issue 13) over these 4 repetitions: adapting to the load takes tens "
+                   "of them. With the trial-to-trial learner (core.motor_learning, the published rates of Smith et al. "
+                   "2006) in both modes his positive work under the damper is 159.7 J against 148.8 J free (1.07x; hip "
+                   "ROM 52.4 vs 56.2 deg); per repetition it passes 1.2x from the 21st on (1.22x in the 31st-35th, "
+                   "test_after_adaptation_...), against 1.26x for full compensation (docs/modes.md)")
 def test_resistive_mode_raises_the_patients_work_at_the_same_rom():
     free = interaction_metrics(run("transparent", 80.0, 4, patient=LEARNS))
     load = interaction_metrics(run("resistive", 80.0, 4, patient=LEARNS))
     assert load["active_rom_deg"][0] == pytest.approx(free["active_rom_deg"][0], rel=0.15)
     assert load["patient_positive_work_j"] > 1.2 * free["patient_positive_work_j"]
     assert load["robot_work_j"] < 0 < load["patient_work_j"]     # the load takes energy out
+
+
+def test_after_adaptation_resistive_mode_raises_the_patients_work_at_the_same_rom():
+    """The same claim once he has adapted to the load: repetitions 31-35 of 36, his trial-to-trial memory on
+    in both modes (the same patient; core.motor_learning). The free run is not checked: the frozen-pose check
+    refuses the learner in transparent mode for this plan (radius 1.36 at 50 deg flexion and 48 % strength,
+    where the loop's lightly damped 0.33 Hz mode meets the repetition's second harmonic; docs/modes.md),
+    while the simulation converges (its error falls from repetition to repetition, asserted below)."""
+    ref = hip_cycles(36)
+    patient = ActivePatient(strength_pct=80.0, learning=True)
+    free = simulate_interaction(mode_controller("transparent", SC.plant, repetition=(LEAD, PERIOD)), ref,
+                                ref.duration, patient, plant=SC.plant, q0=NEUTRAL, check=False)
+    load = simulate_interaction(mode_controller("resistive", SC.plant, repetition=(LEAD, PERIOD)), ref,
+                                ref.duration, patient, plant=SC.plant, q0=NEUTRAL)
+    late = slice(30, 35)
+    w_free, w_load = _positive_work_per_repetition(free)[late], _positive_work_per_repetition(load)[late]
+    e_free = _error_per_repetition(free)
+    assert e_free[34] < e_free[5] < e_free[1], e_free             # the free learner settles, it does not grow
+    for k in range(30, 35):
+        rom_free = np.rad2deg(np.ptp(free.q[free.repetition == k, 0]))
+        rom_load = np.rad2deg(np.ptp(load.q[load.repetition == k, 0]))
+        assert rom_load == pytest.approx(rom_free, rel=0.15), (k, rom_load, rom_free)
+    # measured 1.22x (41.3 vs 33.8 J per repetition); full compensation of the damper would give 1.26x (the
+    # free run's own torque plus B_res q-dot along its motion, an estimate independent of the loaded run)
+    assert w_load.mean() > 1.2 * w_free.mean(), (w_load, w_free)
+    sel = (load.repetition >= 30) & (load.repetition < 35)
+    robot = np.trapezoid(np.sum(load.tau_interaction[sel] * load.qd[sel], axis=1), load.t[sel])
+    assert robot < 0.0                                             # the load takes energy out
 
 
 def _error_per_repetition(res, joint: int = 0) -> np.ndarray:
@@ -182,22 +210,57 @@ def test_the_tracking_intention_raises_his_effort_under_load_and_the_coupled_che
                                                                     patient=on).q[:, 0])) + 5.0
 
 
-def test_transparent_mode_reproduces_the_patients_own_motion():
-    """The same patient moving his leg with no robot at all (his segments only, no friction)."""
-    ref = hip_cycles(3)
+def _own_motion(reps: int = 3):
+    """The same patient moving his leg with no robot at all (his segments only, no friction, no law)."""
+    ref = hip_cycles(reps)
     alone = Plant(body=replace(SC.plant.body, masses=np.full(3, 1e-6), inertia=np.zeros(3)), patient=SC.plant.patient)
-    own = simulate_interaction(mode_controller("transparent", alone), ref, ref.duration, ActivePatient(strength_pct=80.0),
-                               plant=alone, q0=NEUTRAL)
+    return simulate_interaction(mode_controller("transparent", alone, force_feedback=0.0), ref, ref.duration,
+                                ActivePatient(strength_pct=80.0), plant=alone, q0=NEUTRAL)
+
+
+def test_transparent_mode_reproduces_the_patients_own_motion():
+    own = _own_motion()
     robot = run("transparent", 80.0, 3)
     dq = np.rad2deg(np.abs(own.q - robot.q)).max(axis=0)
     rom = np.rad2deg(np.ptp(own.q, axis=0))
     assert rom[0] > 40.0
-    # the hip (the joint the patient moves) within 12 % of its range; measured 6.2 deg of 55 (docs/modes.md)
-    assert dq[0] < 0.12 * rom[0], (dq, rom)
+    # the hip (the joint the patient moves) within 5.5 % of its range: measured 2.8 deg of 54.9 with the force
+    # feedback k_f = 1.3 (6.2 deg without it; docs/modes.md)
+    assert dq[0] < 0.055 * rom[0], (dq, rom)
     # what the robot adds on the leg: small beside what the patient gives
     int_rms = np.sqrt(np.mean(robot.tau_interaction ** 2, axis=0))
     pat_rms = np.sqrt(np.mean(robot.tau_patient ** 2, axis=0))
     assert int_rms[0] < 0.3 * pat_rms[0], (int_rms, pat_rms)
+
+
+def test_force_feedback_divides_what_the_robot_leaves_on_the_leg_and_the_check_bounds_it():
+    """One respect differs: the transparent law's force feedback k_f on the torque sensor."""
+    own = _own_motion()
+    ref = hip_cycles(3)
+
+    def hip_residual(kf: float) -> float:
+        c = mode_controller("transparent", SC.plant, force_feedback=kf)
+        res = simulate_interaction(c, ref, ref.duration, ActivePatient(strength_pct=80.0), plant=SC.plant, q0=NEUTRAL)
+        return float(np.rad2deg(np.abs(own.q - res.q)).max(axis=0)[0])
+
+    # the robot's uncancelled torque is felt divided by 1 + k_f: the residual follows 1 / (1 + k_f) while the
+    # sensor's noise and lag are small beside it (measured 6.20, 3.20 deg at k_f 0, 1: 6.20 / 2 = 3.10)
+    r0, r1 = hip_residual(0.0), hip_residual(1.0)
+    assert r1 == pytest.approx(r0 / 2.0, rel=0.1), (r0, r1)
+    # the sampled sensor loop: the check's radius and the simulation agree on where it rings unstable
+    # (measured radius 0.935 at k_f 3.4, which runs; 1.057 at 3.7, which diverges within 0.2 s)
+    p = ActivePatient(strength_pct=80.0)
+    short = hip_cycles(1)
+    for kf, ok in ((3.4, True), (3.7, False)):
+        c = mode_controller("transparent", SC.plant, force_feedback=kf)
+        rep = check_coupled_stability(c, SC.plant, p, q0=NEUTRAL, reference=short)
+        res = simulate_interaction(c, short, 1.0, p, plant=SC.plant, q0=NEUTRAL, check=False)
+        assert bool(rep) == ok and (res.trip is None) == ok, (kf, rep, res.trip)
+    with pytest.raises(UnstableConfiguration, match="force feedback"):
+        refuse_coupled_unstable(mode_controller("transparent", SC.plant, force_feedback=3.7), SC.plant, p, q0=NEUTRAL)
+    # the default keeps half the worst-case critical gain (1 + 2 tau_s / T_s = 2.59 when the leg dominates)
+    rep = check_coupled_stability(mode_controller("transparent", SC.plant), SC.plant, p, q0=NEUTRAL, reference=ref)
+    assert rep and rep.sensor_radius < 0.2, rep
 
 
 def test_pushing_hard_against_the_plan_trips_the_interaction_limit():
