@@ -10,6 +10,7 @@ The intention is to follow the plan. Per joint i, at every control instant (held
     f_i  = (1 - g) [Ĝ_leg(q(t - d)) + M̂_leg q̈_d]_i                      (what the robot leaves him)
     ḃ_i  = s K_I,i e_i(t - d) q̇_d,i(t) - b_i / τ_f,  b_i clipped to ±T_i   (tracking intention)
     u_i  = f_i + s (K_h,i e_i(t - d) + B_h,i ė_i(t - d)) + b_i q̇_d,i(t)    (pattern "follow")
+           [+ u_ff,i(φ(t))]                                                (trial-to-trial memory, opt-in)
     u_i  = f_i - T_i tanh(q̇_d,i(t) / 0.05 rad/s)                         (pattern "against")
     u_i <- clip(u_i (1 + ν v_i(t)), ±T_i),   T_i = s T_max,i F_i         (variability, strength, fatigue)
     τ_b ȧ_i = u_i - a_i                                                    (bandwidth)
@@ -36,6 +37,10 @@ The intention is to follow the plan. Per joint i, at every control instant (held
   drive. Measured (docs/modes.md, "Known limits"): at the gain the coupled check accepts it raises his
   work under the resistive damper only a little (154 → 163 J), not the 1.2x the test asks, so it is
   not on by default.
+* ``u_ff``: his trial-to-trial memory, **off by default** (``learning``): a feed-forward torque over the
+  repetition's phase φ learnt from one repetition to the next (:mod:`core.motor_learning`, after Emken &
+  Reinkensmeyer 2005 and Smith et al. 2006), outside his delayed feedback. Measured (docs/modes.md): once
+  adapted it raises his work under the resistive damper to 1.22x his free work at the same ROM.
 * ``s`` = ``strength_pct`` / 100 scales both the available torque and the voluntary stiffness
   K_h, B_h (a weak patient both can do less and reacts less).
 * ``T_max``: normative maximal isometric joint torques of healthy adults, :data:`NORMATIVE_MAX_TORQUE`.
