@@ -7,7 +7,8 @@ compliant robot oscillates (as a person's own clonus does). This module linearis
 system about rest poses of the plan, independently of the simulation (the tests compare the two)::
 
     M(q0) δq̈ = τ_r + a - G'(q0) δq - D_f δq̇
-    τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂
+    τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂ - K_f τ_s
+    (τ_s + 1.5 T_s) τ̇_s = τ_int - τ_s,  τ_int = M_l δq̈ + G_l' δq - τ_patient
     τ_v v̂'   = δq̇ - v̂                                 (velocity estimate: filter + one sample)
     τ_b ȧ    = -a + w,  τ_patient = a - c δq̇          (activation; muscle viscosity, no delay)
     w        = e^{-s d} [(-s K_h + (1 - g) G_l') δq - s B_h δq̇ + z]   (delay: Padé approximant, order 3)
@@ -16,8 +17,10 @@ system about rest poses of the plan, independently of the simulation (the tests 
 (G' = ∂G/∂q of the plant, Ĝ' of the nominal models; D_f, D̂_f the friction's slope in the plant and
 in the law's compensation, taken both at rest, where the smoothed static friction is steep, and at
 speed, where only the viscous part is left; the drive is taken as an ideal torque source and the
-patient's torque limit is not active, small signals, nor the clip of his tracking intention. The
-intention adds b̂ q̇_d to his drive with b̂' = s K_I e(t - d) q̇_d - b̂ / τ_f; its small-signal part,
+patient's torque limit is not active, small signals, nor the clip of his tracking intention; the
+sensor's reading τ_s, there only with force feedback K_f, is its first-order filter with the one-sample
+read and hold as extra lag, and the sampled loop it closes through the rigid body, which a lag cannot
+represent, is checked apart by :func:`sensor_loop_radius`. The intention adds b̂ q̇_d to his drive with b̂' = s K_I e(t - d) q̇_d - b̂ / τ_f; its small-signal part,
 z = q̇_d δb̂, is frozen at the plan's largest speed v_d per joint (the worst instant: the loop gain
 s K_I q̇_d² is largest there; zero at rest and for a plan that holds a pose) and integrated before the
 delay instead of after it (the same transfer function); G_l' is the leg's own gravity stiffness, which
@@ -36,7 +39,8 @@ checked by :func:`learning_radius` (iterative-learning-control convergence, Bris
 harmonic ω_m = 2π m / T of the repetition (m = 0 .. n/2, n phase samples), with P(jω) the closed
 loop above from his feed-forward torque (entering his activation, not delayed) to the joint angle,
 the map of the two memories [u^f; u^s] is Φ = [[A_f I - B_f Z P, -B_f Z P], [-B_s Z P, A_s I - B_s Z P]]
-(Z = diag(Z_i(jω)) his model of his limb, :func:`core.motor_learning.limb_impedance`); it converges (the repetition-to-repetition error settles) when the spectral radius
+(Z = diag(Z_i(jω)) his model of his limb, :func:`core.motor_learning.limb_impedance`); it converges
+(the repetition-to-repetition error settles) when the spectral radius
 ρ(Φ) < 1 at every harmonic and grid point. Neglected: the phase samples' zero-phase smoothing (box
 mean and linear interpolation, gain <= 1), the central difference his acceleration is taken by (it
 reads sin(ωh)/(ωh) of the true jω) and the clip at his strength.

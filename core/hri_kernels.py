@@ -5,9 +5,11 @@ The same rigid body, drive, friction, spasticity and encoder as :func:`core.kern
 a sampled system), plus at every control instant:
 
 1. the encoder read and the filtered velocity estimate (as :func:`core.kernels.integrate`);
-2. the therapy-mode law :func:`hri_law` (:mod:`core.control.impedance`), held until the next instant;
-3. the patient's voluntary torque (:mod:`core.active_patient`), held likewise, acting on the
-   joints beside the drive (an external torque of the rigid body);
+2. the therapy-mode law :func:`hri_law` (:mod:`core.control.impedance`), minus its force feedback
+   k_f on the torque sensor's reading of the previous instant, held until the next instant;
+3. the patient's voluntary torque (:mod:`core.active_patient`, with his trial-to-trial memory
+   :mod:`core.motor_learning` when it is on), held likewise, acting on the joints beside the drive
+   (an external torque of the rigid body);
 4. the interaction torque, the torque the robot applies to the leg through the cuffs, from the
    leg's own equation of motion (the body splits exactly, :func:`core.plant.leg_segments`)::
 
@@ -22,7 +24,8 @@ a sampled system), plus at every control instant:
    reading (trip code :data:`TRIP_INTERACTION`).
 
 State beyond ``x`` (q, q̇, current) and ``mem`` (the encoder memory of :mod:`core.kernels`) is in
-``ps`` (layout ``PS_*``) and the delay line ``pbuf``, so that a run split into calls equals one call.
+``ps`` (layout ``PS_*``), the delay line ``pbuf`` and the memory ``lrn``, so that a run split into calls
+equals one call.
 """
 
 from __future__ import annotations

@@ -8,34 +8,38 @@ formation during locomotion by transient dynamic amplification", IEEE TNSRE 13 (
 (x_{k+1} = f x_k + g e_k per phase of the movement), here with the two processes of M. A. Smith,
 A. Ghazizadeh, R. Shadmehr, "Interacting adaptive processes with different timescales underlie
 short-term motor learning", PLoS Biol 4 (2006) e179. Per joint i and phase sample j (width
-:data:`core.active_patient.LEARNING_BIN_S`), after repetition k::
+:data:`core.active_patient.LEARNING_BIN_S`, n = T / width samples), after repetition k::
 
-    ē_k,i(j)   = mean of his perceived error e_i(t - d) over the samples of phase j in repetition k
-    u^f_{k+1}  = clip(A_f u^f_k + B_f s K_h,i ē_k,i, ±T_i)       (fast: learns much, forgets fast)
-    u^s_{k+1}  = clip(A_s u^s_k + B_s s K_h,i ē_k,i, ±T_i)       (slow: learns little, retains)
-    u_ff,i(t)  = u^f_k,i(φ(t)) + u^s_k,i(φ(t))                   (linear between phase samples)
+    ē_k,i(j), ė̄_k,i(j) = means of his perceived error e_i(t - d) and its rate over phase sample j
+    D_k,i(j)   = M̂_ii ë̄_k,i(j) + (c_i + s B_h,i) ė̄_k,i(j) + s K_h,i ē_k,i(j)   (ë̄: central difference over j)
+    u^f_{k+1}  = clip(A_f u^f_k + B_f D_k, ±T_i)        (fast: learns much, forgets fast)
+    u^s_{k+1}  = clip(A_s u^s_k + B_s D_k, ±T_i)        (slow: learns little, retains)
+    u_ff,i(t)  = u^f_k,i(φ(t)) + u^s_k,i(φ(t))          (linear between the phase samples' centres)
 
 with φ(t) = ((t - t_first) / T) mod 1 the phase of the repetition (the exercise's timing, which he
-knows: the same t_first and period T as the per-repetition laws of :mod:`core.control.impedance`),
-s K_h,i his voluntary stiffness (the map from error to torque he already has, which makes A and B
-dimensionless as in the force-field models), T_i = s T_max,i his fresh strength (the clip is the
-anti-windup). The error is binned at the phase it *happened* (t - d), so the reaction delay does not
-misalign it; u_ff is added to his drive before the variability, the clip at his (fatigued) strength
-and the activation lag of :mod:`core.active_patient`. The memory is updated only when the delayed
-phase passes a repetition boundary: within a repetition u_ff is a fixed function of time, so it does
-not enter the within-repetition loop that :mod:`core.coupled_stability` linearises (its eigenvalues
+knows: the same t_first and period T as the per-repetition laws of :mod:`core.control.impedance`) and
+T_i = s T_max,i his fresh strength (the clip is the anti-windup). D is the error turned into the torque
+that would have removed it by his model of his own limb and reflexes, Z_i(jω) = -M̂_ii ω² + jω (c_i +
+s B_h,i) + s K_h,i (:func:`limb_impedance`: his leg's inertia about the joint, at the pose of the
+repetition's end; his muscle viscosity; his voluntary damping and stiffness), the inverse-model form of
+iterative learning control that keeps A and B dimensionless as in the force-field models. (The bare
+error gain s K_h was tried first: the check found it divergent in transparent mode, and so did the
+simulation; docs/modes.md.) The error is binned at the phase it *happened* (t - d), so the reaction delay
+does not misalign it; u_ff is added to his drive before the variability, the clip at his (fatigued)
+strength and the activation lag of :mod:`core.active_patient`. The memory is updated only when the
+delayed phase passes a repetition boundary: within a repetition u_ff is a fixed function of time, so it
+does not enter the within-repetition loop that :mod:`core.coupled_stability` linearises (its eigenvalues
 are unchanged); what it adds is the repetition-to-repetition map, whose convergence
-:func:`core.coupled_stability.check_learning_convergence` checks (the lifted map of iterative
-learning control, D. A. Bristow, M. Tharayil, A. G. Alleyne, "A survey of iterative learning
-control", IEEE Control Syst Mag 26 (2006) 96-114: per harmonic of the repetition the map
-[u^f, u^s]_{k+1} = Φ(jω) [u^f, u^s]_k + ..., Φ = [[A_f - B_f s K_h P, -B_f s K_h P],
-[-B_s s K_h P, A_s - B_s s K_h P]], P(jω) the closed loop from his feed-forward torque to the joint angle,
-must have spectral radius < 1).
+:func:`core.coupled_stability.learning_radius` checks (the lifted map of iterative learning control,
+D. A. Bristow, M. Tharayil, A. G. Alleyne, "A survey of iterative learning control", IEEE Control Syst
+Mag 26 (2006) 96-114: per harmonic of the repetition the map of [u^f, u^s] is Φ(jω) = [[A_f - B_f Z P,
+-B_f Z P], [-B_s Z P, A_s - B_s Z P]], P(jω) the closed loop from his feed-forward torque to the joint
+angle, and it must have spectral radius < 1).
 
-State (array ``lrn`` of :func:`memory_size`): u^f (3 n), u^s (3 n), ē of the repetition in progress
-(3 n), seen (n), then the running sum of the error (3), its sample count, the phase sample and the
-repetition in progress (stored + 1; 0 = none). It lives beside the patient's other state, so a run split
-into chunks equals one run.
+State (array ``lrn`` of :func:`memory_size`): u^f (3 n), u^s (3 n), ē and ė̄ of the repetition in
+progress (3 n each), seen (n), then the running sums of the error and its rate (3 + 3), their sample
+count, the phase sample and the repetition in progress (stored + 1; 0 = none). It lives beside the
+patient's other state, so a run split into chunks equals one run.
 """
 
 from __future__ import annotations
