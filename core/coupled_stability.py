@@ -7,7 +7,8 @@ compliant robot oscillates (as a person's own clonus does). This module linearis
 system about rest poses of the plan, independently of the simulation (the tests compare the two)::
 
     M(q0) δq̈ = τ_r + a - G'(q0) δq - D_f δq̇
-    τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂
+    τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂ - K_f τ_s
+    (τ_s + 1.5 T_s) τ̇_s = τ_int - τ_s,  τ_int = M_l δq̈ + G_l' δq - τ_patient
     τ_v v̂'   = δq̇ - v̂                                 (velocity estimate: filter + one sample)
     τ_b ȧ    = -a + w,  τ_patient = a - c δq̇          (activation; muscle viscosity, no delay)
     w        = e^{-s d} [(-s K_h + (1 - g) G_l') δq - s B_h δq̇ + z]   (delay: Padé approximant, order 3)
@@ -16,8 +17,10 @@ system about rest poses of the plan, independently of the simulation (the tests 
 (G' = ∂G/∂q of the plant, Ĝ' of the nominal models; D_f, D̂_f the friction's slope in the plant and
 in the law's compensation, taken both at rest, where the smoothed static friction is steep, and at
 speed, where only the viscous part is left; the drive is taken as an ideal torque source and the
-patient's torque limit is not active, small signals, nor the clip of his tracking intention. The
-intention adds b̂ q̇_d to his drive with b̂' = s K_I e(t - d) q̇_d - b̂ / τ_f; its small-signal part,
+patient's torque limit is not active, small signals, nor the clip of his tracking intention; the
+sensor's reading τ_s, there only with force feedback K_f, is its first-order filter with the one-sample
+read and hold as extra lag, and the sampled loop it closes through the rigid body, which a lag cannot
+represent, is checked apart by :func:`sensor_loop_radius`. The intention adds b̂ q̇_d to his drive with b̂' = s K_I e(t - d) q̇_d - b̂ / τ_f; its small-signal part,
 z = q̇_d δb̂, is frozen at the plan's largest speed v_d per joint (the worst instant: the loop gain
 s K_I q̇_d² is largest there; zero at rest and for a plan that holds a pose) and integrated before the
 delay instead of after it (the same transfer function); G_l' is the leg's own gravity stiffness, which
@@ -28,6 +31,19 @@ assist-as-needed bounds, else its fixed value) and the load scale over its bound
 is refused when some eigenvalue grows faster than :data:`core.stability.MAX_GROWTH_RATE`; the
 refusal names a remedy found by trying the candidates in turn (more robot damping, more guidance,
 less stiffness).
+
+The patient's trial-to-trial memory (:mod:`core.motor_learning`) is updated only between
+repetitions: within one it is a fixed torque over time, an input of the loop above, not part of it,
+so it changes none of its eigenvalues. What it adds is the map from one repetition to the next,
+checked by :func:`learning_radius` (iterative-learning-control convergence, Bristow et al. 2006): per
+harmonic ω_m = 2π m / T of the repetition (m = 0 .. n/2, n phase samples), with P(jω) the closed
+loop above from his feed-forward torque (entering his activation, not delayed) to the joint angle,
+the map of the two memories [u^f; u^s] is Φ = [[A_f I - B_f Z P, -B_f Z P], [-B_s Z P, A_s I - B_s Z P]]
+(Z = diag(Z_i(jω)) his model of his limb, :func:`core.motor_learning.limb_impedance`); it converges
+(the repetition-to-repetition error settles) when the spectral radius
+ρ(Φ) < 1 at every harmonic and grid point. Neglected: the phase samples' zero-phase smoothing (box
+mean and linear interpolation, gain <= 1), the central difference his acceleration is taken by (it
+reads sin(ωh)/(ωh) of the true jω) and the clip at his strength.
 """
 
 from __future__ import annotations
@@ -39,9 +55,9 @@ import control
 import numpy as np
 
 from core import kernels
-from core.active_patient import ActivePatient
+from core.active_patient import ActivePatient, TorqueSensor
 from core.control.impedance import Impedance
-from core.plant import Plant
+from core.plant import Plant, leg_segments
 from core.stability import MAX_GROWTH_RATE, UnstableConfiguration
 from core.trajectory import Trajectory
 
@@ -58,6 +74,10 @@ class CoupledReport:
     pose: np.ndarray
     stable: bool
     remedy: str = ""
+    #: ρ(Φ) of the patient's trial-to-trial learning (:func:`learning_radius`); nan when he does not learn
+    learning_radius: float = float("nan")
+    #: the sampled force-feedback loop's spectral radius (:func:`sensor_loop_radius`); nan without force feedback
+    sensor_radius: float = float("nan")
 
     def __bool__(self) -> bool:
         return self.stable
@@ -85,9 +105,10 @@ def _pade(delay: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, *, strength: float, guidance: float,
                    load: float, pose: np.ndarray, control_rate: float, moving: bool = False,
-                   plan_speed: Sequence[float] | float = 0.0) -> np.ndarray:
+                   plan_speed: Sequence[float] | float = 0.0, sensor: TorqueSensor | None = None) -> np.ndarray:
     """The state matrix of the linearised coupled loop (module docstring) at one point of the grid;
-    ``plan_speed`` is v_d [rad/s], where the tracking intention's gain is frozen."""
+    ``plan_speed`` is v_d [rad/s], where the tracking intention's gain is frozen; ``sensor`` the torque
+    sensor the law's force feedback reads (default :class:`~core.active_patient.TorqueSensor`)."""
     pp = plant.pack()
     body = pp[kernels.P_BODY:kernels.P_BODY + 16]
     M = np.empty((3, 3))
@@ -123,7 +144,10 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     zj = [i for i in range(3) if Ki[i] > 0]
     nz = len(zj)
     p0 = 12 + nz
-    n = p0 + 3 * npd
+    kf = np.asarray(controller.force_feedback, dtype=float)
+    ns = 3 if np.any(kf > 0) else 0
+    s0 = p0 + 3 * npd
+    n = s0 + ns
     A = np.zeros((n, n))
     Minv = np.linalg.inv(M)
     iq, iv, ie, ia = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -153,7 +177,89 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
             A[row, px] += Cp[0] / tau_b
             A[px, px] = Ap
             A[px, :] += np.outer(Bp[:, 0], y)
+    if ns:
+        # force feedback: τ_r -= k_f τ_s, with τ_s the sensor's reading of τ_int = M_l δq̈ + G_l' δq - (a - c δq̇)
+        # through its bandwidth, read one control sample late and held (a lag τ_s + 1.5 T_s)
+        sensor = sensor if sensor is not None else TorqueSensor()
+        tau_s = (0.0 if np.isinf(sensor.bandwidth_hz) else 1.0 / (2 * np.pi * sensor.bandwidth_hz)) + 1.5 * Ts
+        isn = slice(s0, s0 + 3)
+        A[iv, isn] = -Minv @ np.diag(kf)
+        T = _leg_mass(plant, pose) @ A[iv, :]
+        T[:, iq] += _gravity_jacobian(leg_segments(plant.body, plant.patient).pack(), pose)
+        T[:, ia] -= np.eye(3)
+        T[:, iv] += np.diag(cc)
+        A[isn, :] = T / tau_s
+        A[isn, isn] -= np.eye(3) / tau_s
     return A
+
+
+def sensor_loop_radius(controller: Impedance, plant: Plant, pose: np.ndarray, control_rate: float,
+                       sensor: TorqueSensor | None = None) -> float:
+    """Spectral radius of the sampled force-feedback loop (module docstring): the drive torque -k_f τ_s[k-1]
+    reaches the cuffs at once through the rigid body (τ_int = M_l M^-1 τ_drive + ...), and the sensor's
+    first-order filter, updated once per control sample with a = T_s / (τ_s + T_s), reads it::
+
+        τ_s[k] = ((1 - a) I - a M_l M^-1 K_f) τ_s[k-1] + (slow terms)
+
+    stable when the radius of that matrix is below 1; nan when the law has no force feedback."""
+    kf = np.asarray(controller.force_feedback, dtype=float)
+    if not np.any(kf > 0):
+        return float("nan")
+    sensor = sensor if sensor is not None else TorqueSensor()
+    Ts = 1.0 / control_rate
+    tau_s = 0.0 if np.isinf(sensor.bandwidth_hz) else 1.0 / (2 * np.pi * sensor.bandwidth_hz)
+    a = Ts / (tau_s + Ts)
+    M = np.empty((3, 3))
+    kernels.mass_matrix(plant.pack()[kernels.P_BODY:kernels.P_BODY + 16], pose, M)
+    F = (1.0 - a) * np.eye(3) - a * _leg_mass(plant, pose) @ np.linalg.inv(M) @ np.diag(kf)
+    return float(np.abs(np.linalg.eigvals(F)).max())
+
+
+def _learning_inputs(A: np.ndarray, tau_b: float) -> tuple[np.ndarray, np.ndarray]:
+    """(B_u, C) of :func:`learning_radius`: his feed-forward torque enters his activation (rows 9-11 of
+    :func:`coupled_matrix`, through 1 / τ_b, no delay); the output is the joint angle δq."""
+    B = np.zeros((A.shape[0], 3))
+    B[9:12, :] = np.eye(3) / tau_b
+    C = np.zeros((3, A.shape[0]))
+    C[:, 0:3] = np.eye(3)
+    return B, C
+
+
+def learning_radius(A: np.ndarray, patient: ActivePatient, strength: float, period: float,
+                    inertia: np.ndarray) -> tuple[float, float]:
+    """(max ρ(Φ), the frequency [Hz] where it occurs) of the trial-to-trial map at the linearised loop
+    ``A`` (:func:`coupled_matrix`) for a repetition of ``period`` s; ``inertia`` the diagonal of his leg's
+    mass matrix at the pose (module docstring)."""
+    from core.motor_learning import limb_impedance, n_bins
+
+    tau_b = 1.0 / (2 * np.pi * patient.bandwidth_hz)
+    Bu, C = _learning_inputs(A, tau_b)
+    (af, as_), (bf, bs) = patient.learning_retention, patient.learning_rate
+    Kh = strength * np.asarray(patient.stiffness)
+    Bh = strength * np.asarray(patient.damping)
+    eye = np.eye(A.shape[0])
+    worst = (0.0, 0.0)
+    for m in range(n_bins(period, patient.learning_bin_s) // 2 + 1):
+        w = 2 * np.pi * m / period
+        P = C @ np.linalg.solve(1j * w * eye - A, Bu)
+        ZP = np.diag(limb_impedance(inertia, patient.co_contraction, Bh, Kh, w)) @ P
+        Phi = np.block([[af * np.eye(3) - bf * ZP, -bf * ZP], [-bs * ZP, as_ * np.eye(3) - bs * ZP]])
+        rho = float(np.abs(np.linalg.eigvals(Phi)).max())
+        if rho > worst[0]:
+            worst = (rho, w / (2 * np.pi))
+    return worst
+
+
+def _leg_mass(plant: Plant, pose: np.ndarray) -> np.ndarray:
+    """The patient's leg's own mass matrix at ``pose`` (:func:`core.plant.leg_segments`)."""
+    M = np.empty((3, 3))
+    kernels.mass_matrix(leg_segments(plant.body, plant.patient).pack(), pose, M)
+    return M
+
+
+def _leg_inertia(plant: Plant, pose: np.ndarray) -> np.ndarray:
+    """The diagonal of the patient's leg's own mass matrix at ``pose`` (his internal model of it)."""
+    return np.diag(_leg_mass(plant, pose)).copy()
 
 
 def _grid(controller: Impedance, patient: ActivePatient) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -183,20 +289,28 @@ def _plan_speed(reference: Trajectory | None) -> np.ndarray:
     return np.abs(qd).max(axis=0)
 
 
-def _worst(controller, plant, patient, control_rate, poses, speed) -> tuple[float, float, float, np.ndarray]:
+def _worst(controller, plant, patient, control_rate, poses, speed,
+           sensor=None) -> tuple[float, float, float, np.ndarray, float]:
+    """(worst growth rate, its strength, guidance and pose, the worst ρ of the trial-to-trial map or nan)."""
     strengths, guid, loads = _grid(controller, patient)
     worst = (-np.inf, 0.0, 0.0, poses[0])
+    period = controller.repetition[1]
+    learns = patient.learning and patient.strength > 0 and np.isfinite(period)
+    rho = 0.0 if learns else float("nan")
     for pose in poses:
         for s in strengths:
             for g in guid:
                 for lam in loads:
                     for moving in ((False, True) if plant.friction is not None else (False,)):
                         A = coupled_matrix(controller, plant, patient, strength=s, guidance=g, load=lam, pose=pose,
-                                           control_rate=control_rate, moving=moving, plan_speed=speed)
+                                           control_rate=control_rate, moving=moving, plan_speed=speed,
+                                           sensor=sensor)
                         rate = float(np.linalg.eigvals(A).real.max())
                         if rate > worst[0]:
                             worst = (rate, float(s), float(g), pose)
-    return worst
+                        if learns and s > 0:
+                            rho = max(rho, learning_radius(A, patient, float(s), period, _leg_inertia(plant, pose))[0])
+    return (*worst, rho)
 
 
 def _remedies(controller: Impedance) -> list[tuple[str, Impedance]]:
@@ -225,25 +339,43 @@ def _copy(controller: Impedance, **attrs) -> Impedance:
 
 
 def check_coupled_stability(controller: Impedance, plant: Plant, patient: ActivePatient, *, control_rate: float = 1000.0,
-                            q0: Sequence[float] | float = 0.0, reference: Trajectory | None = None) -> CoupledReport:
-    """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring)."""
+                            q0: Sequence[float] | float = 0.0, reference: Trajectory | None = None,
+                            sensor: TorqueSensor | None = None) -> CoupledReport:
+    """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring);
+    ``sensor`` the torque sensor a law with force feedback reads."""
     poses = _poses(q0, reference)
     speed = _plan_speed(reference)
-    rate, s, g, pose = _worst(controller, plant, patient, control_rate, poses, speed)
-    stable = rate <= MAX_GROWTH_RATE
+    rate, s, g, pose, rho = _worst(controller, plant, patient, control_rate, poses, speed, sensor)
+    rs = max((sensor_loop_radius(controller, plant, p, control_rate, sensor) for p in poses), default=float("nan"))
+    stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0 and not rs >= 1.0
     remedy = ""
-    if not stable:
+    if rs >= 1.0:
+        kf = np.asarray(controller.force_feedback, dtype=float)
+        remedy = (f"lower the force feedback k_f below {np.round(kf / rs, 2).tolist()} (the sampled sensor loop "
+                  f"rings at {rs:.2f} per sample)")
+    elif rate <= MAX_GROWTH_RATE and rho >= 1.0:
+        remedy = "lower the patient's learning rate (his repetition-to-repetition learning would not settle)"
+    elif not stable:
         remedy = "lower the patient's effort or stiffness, or use a mode with guidance"
         for text, cand in _remedies(controller):
-            if _worst(cand, plant, patient, control_rate, poses, speed)[0] <= MAX_GROWTH_RATE:
+            if _worst(cand, plant, patient, control_rate, poses, speed, sensor)[0] <= MAX_GROWTH_RATE:
                 remedy = text
                 break
-    return CoupledReport(growth_rate=rate, strength=s, guidance=g, pose=pose, stable=stable, remedy=remedy)
+    return CoupledReport(growth_rate=rate, strength=s, guidance=g, pose=pose, stable=stable, remedy=remedy,
+                         learning_radius=rho, sensor_radius=rs)
 
 
 def refuse_coupled_unstable(controller: Impedance, plant: Plant, patient: ActivePatient, **kwargs) -> CoupledReport:
     """:func:`check_coupled_stability`, raising :class:`~core.stability.UnstableConfiguration` when it fails."""
     rep = check_coupled_stability(controller, plant, patient, **kwargs)
+    if rep.sensor_radius >= 1.0:
+        raise UnstableConfiguration(
+            f"{controller.name}: the force feedback on the torque sensor would oscillate (radius "
+            f"{rep.sensor_radius:.3g} >= 1 of the sampled loop); remedy: {rep.remedy}")
+    if not rep and rep.growth_rate <= MAX_GROWTH_RATE:
+        raise UnstableConfiguration(
+            f"{controller.name} with this patient: his repetition-to-repetition learning would not settle (spectral "
+            f"radius {rep.learning_radius:.3g} >= 1 of the trial-to-trial map); remedy: {rep.remedy}")
     if not rep:
         raise UnstableConfiguration(
             f"{controller.name} with this patient would oscillate: the coupled loop grows at {rep.growth_rate:.3g} 1/s "

@@ -24,9 +24,10 @@ import numpy as np
 from core import hri_kernels, kernels
 from core.active_patient import PA_ILIM, PA_ND, ActivePatient, TorqueSensor
 from core.control.assist_as_needed import AssistAsNeeded
-from core.control.impedance import H_REP, Impedance
+from core.control.impedance import H_FF, H_REP, Impedance
 from core.control.resistive import Resistive
 from core.control.transparent import Transparent
+from core.motor_learning import new_memory
 from core.params import LegParams
 from core.plant import Plant, leg_segments
 from core.simulate import (NOISE_BLOCK, Limits, SimulationResult, LoopTrip, _ctrl_every, _grids, _trip, encoder_noise,
@@ -126,6 +127,8 @@ class LiveInteraction:
         self.ps[hri_kernels.PS_LOAD] = controller.load_scale
         self.pbuf = np.zeros(9 * max(int(self._pat[PA_ND]), 1))
         self.pbuf[0::9], self.pbuf[1::9], self.pbuf[2::9] = self.x[0], self.x[1], self.x[2]
+        #: the patient's trial-to-trial memory (core.motor_learning), phase samples over the law's period
+        self.lrn = new_memory(controller.repetition[1], self.patient.learning_bin_s)
         self.step = 0
         self.trip: LoopTrip | None = None
         self.drive_cut = False           #: after :meth:`coast`: the drive is off for good
@@ -194,10 +197,11 @@ class LiveInteraction:
     def take_over(self, K: Sequence[float] = TAKE_OVER_K, B: Sequence[float] = TAKE_OVER_B) -> None:
         """The robot takes the leg (a controlled stop): full guidance, no load, the adaptation held, and
         where the mode's own stiffness or damping is lower (transparent, resistive) the impedance
-        ``K``, ``B`` of active assist, so that the hold pose is held whatever the mode."""
+        ``K``, ``B`` of active assist, so that the hold pose is held whatever the mode; no force feedback."""
         self.set_repetition_start(np.inf)
         self.ps[hri_kernels.PS_GUIDE] = 1.0
         self.ps[hri_kernels.PS_LOAD] = 0.0
+        self._c[H_FF:H_FF + 3] = 0.0       # it holds the leg: no force feedback yielding to the patient
         kp = self._c[kernels.C_KP:kernels.C_KP + 9].reshape(3, 3)
         kd = self._c[kernels.C_KD:kernels.C_KD + 9].reshape(3, 3)
         for i in range(3):
@@ -237,7 +241,7 @@ class LiveInteraction:
         lim = self.limits.pack()
         flags = self.plant.flags()[:3]
         count = hri_kernels.integrate_hri(*flags, self._c, self._pp, self._pat, self.x, self.mem, self.ps, self.pbuf,
-                                          ref, dist, noise, pnoise, self.dt, n, self.ctrl_every, self.step,
+                                          self.lrn, ref, dist, noise, pnoise, self.dt, n, self.ctrl_every, self.step,
                                           self.record_every, include_end, lim, out_x, out_tau, out_aux, out_p, out_ref,
                                           status)
         steps = self.step + np.arange(count) * self.record_every
@@ -305,7 +309,8 @@ def simulate_interaction(controller: Impedance, reference: Trajectory, duration:
     patient = patient if patient is not None else ActivePatient()
     if check:
         from core.coupled_stability import refuse_coupled_unstable
-        refuse_coupled_unstable(controller, plant, patient, control_rate=control_rate, q0=q0, reference=reference)
+        refuse_coupled_unstable(controller, plant, patient, control_rate=control_rate, q0=q0, reference=reference,
+                                sensor=sensor)
     live = LiveInteraction(controller, reference, patient, plant=plant, sensor=sensor, dt=dt,
                            control_rate=control_rate, q0=q0, seed=seed, record_every=record_every, limits=limits)
     n = int(round(duration / dt))
