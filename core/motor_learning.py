@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from core import active_patient, kernel_cache, kernels, vecmath
 from core.active_patient import PA_BH, PA_CAP, PA_CC, PA_KH, PA_LAF, PA_LAS, PA_LBF, PA_LBS
 from core.kernels import FMA
 
@@ -159,3 +160,6 @@ def learn(lrn, pat, t_d, t_first, period, e, de, m_diag):
     lrn[base + 6] += 1.0
     lrn[base + 7] = j + 1.0
     lrn[base + 8] = k + 1.0
+
+
+kernel_cache.depends_on(globals(), active_patient, kernels, vecmath)
