@@ -13,6 +13,7 @@ shape ``(..., 3)`` ordered hip, knee, ankle.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 _SIGN = np.array([1.0, -1.0, 1.0])
 _OFFSET = np.array([0.0, 0.0, np.pi / 2])
@@ -41,7 +42,7 @@ def joint_to_clinical(q: np.ndarray) -> np.ndarray:
     return (np.asarray(q, dtype=float) - _OFFSET) * _SIGN
 
 
-def clinical_deg_to_joint(clinical_deg: np.ndarray) -> np.ndarray:
+def clinical_deg_to_joint(clinical_deg: npt.ArrayLike) -> np.ndarray:
     """Clinical angles in degrees -> joint coordinates q (rad)."""
     return clinical_to_joint(np.radians(clinical_deg))
 

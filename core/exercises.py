@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.clinical import clinical_deg_to_joint
-from core.trajectory import Gait, RomCycle, Sine, Step, Trajectory
+from core.trajectory import Gait, RomCycle, Sine, Step, Trajectory, Waypoints
 
 #: The paper's experiments (Section 3) and its q_design.
 PAPER_HIP_STEP = np.array([1.0, 0.0, 0.0])
@@ -33,7 +33,7 @@ class Exercise:
     description: str
 
 
-def _rom(low_deg, high_deg, period=6.0, cycles=3, hold=0.5, warmup=1) -> RomCycle:
+def _rom(low_deg, high_deg, period=6.0, cycles=3, hold=0.5, warmup=1) -> Waypoints:
     return RomCycle(clinical_deg_to_joint(low_deg), clinical_deg_to_joint(high_deg), period, cycles=cycles,
                     hold=hold, warmup_cycles=warmup, start=NEUTRAL, lead_in=2.0)
 
@@ -58,6 +58,6 @@ def exercise(name: str) -> Exercise:
         ref = _rom([0, 0, -20], [0, 0, 15])
         return Exercise(name, ref, NEUTRAL, ref.duration, "ankle -20° (plantar) to 15° (dorsi), 6 s cycles")
     if name == "gait":
-        ref = Gait(period=4.0)
-        return Exercise(name, ref, ref(0.0)[0], 12.0, "normative gait pattern (Winter 2009) slowed to 4 s cycles")
+        gait = Gait(period=4.0)
+        return Exercise(name, gait, gait(0.0)[0], 12.0, "normative gait pattern (Winter 2009) slowed to 4 s cycles")
     raise ValueError(f"exercise: expected one of {list(EXERCISES)}, got {name!r}")

@@ -35,6 +35,7 @@ joint's loop brings :func:`core.stability.check_stability`'s spectral radius to
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import control
 import numpy as np
@@ -174,9 +175,10 @@ def _joint_loops(controller: Controller, plant: Plant, Ts: float | None, pose: n
     x0[0:3], x0[3:6] = pose, vel
     u0 = controller.torque(pose, vel, *ref)
     if plant.motor is not None:
-        x0[6:9] = np.clip(u0 / (plant.motor.Kg * plant.motor.Km), -plant.motor.i_max, plant.motor.i_max)
+        x0[6:9] = np.clip(u0 / (plant.motor.Kg * plant.motor.Km), -np.asarray(plant.motor.i_max), plant.motor.i_max)
     if plant.stiction is not None:
         f = plant.friction
+        assert f is not None  # Plant refuses stiction without friction (its __post_init__)
         g = f.Fc + (f.Fs - f.Fc) * np.exp(-(vel / f.stribeck_velocity) ** 2)
         x0[n_x - 3:] = g * np.sign(vel) / plant.stiction.sigma0
     A, B, active = _plant_jacobians(plant, x0, u0)
@@ -250,4 +252,5 @@ def loop_margins(controller: Controller, plant: Plant | None = None, *, dt: floa
                                   max(a.gm_down, b.gm_down), a.stable and b.stable)
                      for a, b in zip(worst, js)]
     mode = "continuous" if Ts is None else f"sampled at {control_rate:g} Hz"
-    return LoopMargins(worst, mode, points, radii)
+    # Every operating point sets worst; only an empty ``poses`` (no points) leaves it None, passed on as before.
+    return LoopMargins(cast("list[JointMargins]", worst), mode, points, radii)

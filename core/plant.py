@@ -105,8 +105,8 @@ class Spasticity:
     tau_sp = -gain * max(|qd| - threshold, 0) * sign(qd)   [N m]
     """
 
-    gain: float | Sequence[float] = (2.0, 2.0, 0.5)
-    threshold: float | Sequence[float] = 0.3
+    gain: float | Sequence[float] | np.ndarray = (2.0, 2.0, 0.5)
+    threshold: float | Sequence[float] | np.ndarray = 0.3
 
     def __post_init__(self) -> None:
         for name in ("gain", "threshold"):

@@ -55,6 +55,7 @@ from core.plant import Patient, Spasticity
 from core.scenarios import scenario
 from core.simulate import simulate_batch
 from core.stability import check_stability_many
+from core.trajectory import Trajectory
 
 #: (height mean [m], height SD [m], BMI median [kg/m²], log-BMI SD) per sex (see the module docstring).
 ANTHROPOMETRY_BY_SEX = {"male": (1.754, 0.076, 29.1, 0.20), "female": (1.617, 0.071, 29.6, 0.24)}
@@ -101,7 +102,8 @@ def sample_patients(n: int, seed: int = 0) -> list[SampledPatient]:
         h_mean, h_sd, bmi_med, bmi_sd = ANTHROPOMETRY_BY_SEX[sex]
         h = float(np.clip(rng.normal(h_mean, h_sd), h_mean - 3 * h_sd, h_mean + 3 * h_sd))
         bmi = float(np.clip(bmi_med * np.exp(rng.normal(0.0, bmi_sd)), 16.0, 50.0))
-        scale = tuple(float(v) for v in np.exp(rng.normal(0.0, SEGMENT_SCALE_SD, 3)))
+        s_thigh, s_shank, s_foot = (float(v) for v in np.exp(rng.normal(0.0, SEGMENT_SCALE_SD, 3)))
+        scale = (s_thigh, s_shank, s_foot)
         g = int(rng.choice(len(MAS_GRADES), p=MAS_SHARES))
         spas = Spasticity(gain=np.asarray(base.gain) * MAS_GAIN_FACTOR[g], threshold=MAS_THRESHOLD[g])
         out.append(SampledPatient(sex, Patient(bmi * h * h, h, scale), MAS_GRADES[g], spas))
@@ -129,11 +131,11 @@ class PopulationPiece:
     rows: list[int]
     controllers: list
     plants: list
-    reference: object
+    reference: Trajectory
     duration: float
     dt: float
     control_rate: float
-    q0: object
+    q0: np.ndarray
     seed: int
     record_every: int
     torque_limit: float
@@ -216,6 +218,7 @@ def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip
     for i, sc in enumerate(scenarios):
         by_parts.setdefault(tuple(f is None for f in sc.plant.flags()), []).append(i)
     sc0 = scenarios[0]
+    assert sc0.control_rate is not None  # the patient scenario samples its control (1 kHz)
     for name in controllers:
         ctrls = [sc.controller(name) for sc in scenarios]
         refused = np.zeros(n, dtype=bool)
@@ -261,14 +264,15 @@ def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip
 def summarise(res: PopulationResult) -> dict:
     """Median and 5-95 % band of each outcome per controller (over the patients it ran on), the shares
     refused and diverged, and the share of patients Table 1's drive cannot carry."""
+    per_controller: dict[str, dict] = {}
     out = {"exercise": res.exercise, "seed": res.seed, "n": len(res.patients),
            "drive_limit_nm": res.drive_limit_nm, "infeasible_share": float(res.infeasible.mean()),
            "sexes": {s: sum(p.sex == s for p in res.patients) for s in ANTHROPOMETRY_BY_SEX},
            "body_mass_kg": _band(np.array([p.patient.body_mass_kg for p in res.patients])),
            "height_m": _band(np.array([p.patient.height_m for p in res.patients])),
-           "mas": {g: sum(p.mas == g for p in res.patients) for g in MAS_GRADES}, "controllers": {}}
+           "mas": {g: sum(p.mas == g for p in res.patients) for g in MAS_GRADES}, "controllers": per_controller}
     for name, o in res.outcomes.items():
-        out["controllers"][name] = {
+        per_controller[name] = {
             "refused_share": float(res.refused[name].mean()), "diverged_share": float(res.diverged[name].mean()),
             **{k: _band(v) for k, v in o.items()}}
     return out

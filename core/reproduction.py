@@ -39,7 +39,7 @@ from core.simulate import SimulationResult, simulate
 #: the ISE's exercise is not stated (here: the step, whose steady state the paper calls it).
 #: (Before issue 16 this project compared the 0.6 / 0.5 s with the step's settling time and the fuzzy
 #: controller's sine number with the PD laws' step numbers.)
-PAPER_TABLE2 = {
+PAPER_TABLE2: dict[tuple[str, str], dict[str, float | None]] = {
     ("transient_time_s", "step"): {"CGPD": None, "IDPD": None, "Fuzzy": None},
     ("transient_time_s", "sine"): {"CGPD": 0.6, "IDPD": 0.5, "Fuzzy": 2.0},
     ("overshoot_pct", "step"): {"CGPD": 15.0, "IDPD": 0.0, "Fuzzy": None},

@@ -26,9 +26,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from core.clinical import CLINICAL_NAMES, HARDWARE_LIMITS_DEG, JOINTS, clinical_limits_to_joint
 
@@ -168,13 +169,14 @@ class SafetyLimits:
         return Limits(q_min=self.q_min.copy(), q_max=self.q_max.copy(), qd_max=self.qd_max.copy(),
                       tau_max=self.tau_max.copy(), e_max=self.e_max.copy())
 
-    def as_dict(self) -> dict[str, list[float | None]]:
-        """JSON-friendly form (``None`` for unchecked)."""
+    def as_dict(self) -> dict[str, list[float | None] | list[list[float]]]:
+        """JSON-friendly form (``None`` for unchecked; ``rom_deg`` as (min, max) pairs)."""
         def clean(a: np.ndarray) -> list[float | None]:
             return [float(x) if np.isfinite(x) else None for x in a]
-        out = {k: clean(getattr(self, k)) for k in ("q_min", "q_max", "qd_max", "tau_max", "e_max")}
+        out: dict[str, list[float | None] | list[list[float]]] = {
+            k: clean(getattr(self, k)) for k in ("q_min", "q_max", "qd_max", "tau_max", "e_max")}
         if self.rom_deg is not None:
-            out["rom_deg"] = [[float(a), float(b)] for a, b in self.rom_deg]  # type: ignore[assignment]
+            out["rom_deg"] = [[float(a), float(b)] for a, b in self.rom_deg]
         return out
 
 
@@ -346,7 +348,7 @@ class Supervisor:
         """Whether the drive may brake under control after ``trip`` (else it is cut at once)."""
         return trip.cause in CONTROLLED_STOP_CAUSES
 
-    def hold_pose(self, q: Sequence[float]) -> np.ndarray:
+    def hold_pose(self, q: npt.ArrayLike) -> np.ndarray:
         """Target of a controlled stop: the current pose clamped into the position limits.
 
         Non-finite entries fall back to the middle of the joint's range.

@@ -273,8 +273,8 @@ def _trip(status, x, tau, ref, t, limits: np.ndarray) -> LoopTrip:
 
 
 def simulate(controller: Controller, reference: Trajectory, duration: float, *, plant: Plant | None = None,
-             dt: float = DEFAULT_DT, control_rate: float | None = None, q0: Sequence[float] | float = 0.0,
-             qd0: Sequence[float] | float = 0.0, seed: int = 0, record_every: int = 1,
+             dt: float = DEFAULT_DT, control_rate: float | None = None, q0: Sequence[float] | np.ndarray | float = 0.0,
+             qd0: Sequence[float] | np.ndarray | float = 0.0, seed: int = 0, record_every: int = 1,
              limits: Limits | None = None, check: bool = True) -> SimulationResult:
     """Simulate ``controller`` tracking ``reference`` on ``plant`` for ``duration`` seconds.
 

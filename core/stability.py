@@ -104,6 +104,7 @@ def _start(controller: Controller, plant: Plant, ce: int, pose: np.ndarray, vel:
     if plant.stiction is not None:
         # The bristles at their steady deflection for this velocity (relaxed at rest): g(v) sgn(v) / sigma0.
         f = plant.friction
+        assert f is not None  # Plant refuses stiction without friction (its __post_init__)
         g = f.Fc + (f.Fs - f.Fc) * np.exp(-(vel / f.stribeck_velocity) ** 2)
         z0[n_x - 3:n_x] = g * np.sign(vel) / plant.stiction.sigma0
     if plant.motor is not None:
@@ -162,7 +163,7 @@ def _operating_points(plant: Plant, poses, reference) -> list[tuple[np.ndarray, 
     else:
         points = [(np.asarray(p, dtype=float), np.zeros(3)) for p in poses]
     if plant.friction is not None:
-        v = 5.0 * plant.friction.smoothing
+        v = 5.0 * np.asarray(plant.friction.smoothing)
         points += [(q, np.where(np.abs(w) < v, v, w)) for q, w in points]
     return points
 

@@ -195,8 +195,8 @@ def MinimumJerk(start: Sequence[float], end: Sequence[float], duration: float, t
     return Waypoints(np.array([t0, t0 + duration]), np.stack([a, b]))
 
 
-def RomCycle(low: Sequence[float], high: Sequence[float], period: float, *, cycles: int,
-             hold: float = 0.0, warmup_cycles: int = 0, start: Sequence[float] | None = None,
+def RomCycle(low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray, period: float, *, cycles: int,
+             hold: float = 0.0, warmup_cycles: int = 0, start: Sequence[float] | np.ndarray | None = None,
              lead_in: float | None = None, hold_high: float | None = None,
              hold_low: float | None = None) -> Waypoints:
     """Range-of-motion cycles between joint poses ``low`` and ``high`` (rad).

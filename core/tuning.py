@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from core.comparison import diverged
+from core.control.fuzzy import FuzzyGains
 from core.exercises import exercise
 from core.scenarios import scenario
 from core.simulate import SimulationResult, simulate_batch
@@ -27,7 +28,7 @@ from core.stability import check_stability
 #: Scale factors tried on each of Λ, K_D and Γ around the hand-chosen starting point.
 FACTORS = (0.5, 1.0, 2.0)
 #: The hand-chosen starting point (the defaults before issue 16).
-START = {"Lambda": 8.0, "K_D": (20.0, 10.0, 2.0), "gamma": (2000.0, 1000.0, 40.0)}
+START: FuzzyGains = {"Lambda": 8.0, "K_D": (20.0, 10.0, 2.0), "gamma": (2000.0, 1000.0, 40.0)}
 #: Where the fuzzy defaults are tuned: the clinical gait pattern moves all three joints, on the
 #: patient scenario (a 75 kg / 1.75 m leg, friction, spasticity, 1 kHz sampled control).
 TUNING_EXERCISE = "gait"
@@ -73,7 +74,7 @@ def _scaled(value, factor: float):
 
 def tune_fuzzy(approximator: str = "joint", *, exercise_name: str = TUNING_EXERCISE,
                scenario_name: str = TUNING_SCENARIO, factors: Sequence[float] = FACTORS,
-               start: dict | None = None, record_every: int = 20) -> Tuning:
+               start: FuzzyGains | None = None, record_every: int = 20) -> Tuning:
     """Grid search of Λ, K_D, Γ scale factors for :class:`~core.control.AdaptiveFuzzy` on one exercise.
 
     The cost is :func:`tracking_cost` after the first third of the run; every candidate is first

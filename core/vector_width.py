@@ -32,10 +32,12 @@ def prefer_full_width() -> str | None:
     from numba.core import config
     from numba.core.registry import cpu_target
 
-    if config.CPU_FEATURES is not None or "_toplevel_target_context" in vars(cpu_target):
+    # numba's config sets its settings (CPU_FEATURES among them) through globals() at import, so its
+    # module has no attribute mypy can see: the ignores below are that typing gap.
+    if config.CPU_FEATURES is not None or "_toplevel_target_context" in vars(cpu_target):  # type: ignore[attr-defined]
         return None
     host = llvm.get_host_cpu_features()
     if not host.get("avx512f"):
         return None
-    config.CPU_FEATURES = f"{host.flatten()},{NO_256_PREFERENCE}"
-    return config.CPU_FEATURES
+    config.CPU_FEATURES = f"{host.flatten()},{NO_256_PREFERENCE}"  # type: ignore[attr-defined]
+    return config.CPU_FEATURES  # type: ignore[attr-defined]

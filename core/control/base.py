@@ -46,6 +46,9 @@ class Controller:
     #: What to change when :func:`core.stability.check_stability` refuses the law sampled
     #: (measured per law: for the PD laws less derivative gain helps, for the fuzzy law less K_D hurts).
     sampled_remedy: str = "lower the gains (Kd in particular)"
+    #: The 3x3 proportional and derivative gains (set by each subclass; :meth:`pack` reads them).
+    Kp: np.ndarray
+    Kd: np.ndarray
 
     def __init__(self, model: LegParams | None = None) -> None:
         self.model = model if model is not None else LegParams()

@@ -55,7 +55,7 @@ paper's hip sine, the exercise Table 2 reports the fuzzy controller on.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Sequence, TypedDict
 
 import numpy as np
 
@@ -78,11 +78,21 @@ CONSEQUENTS = {"joint": 1, "coupled": 4}
 #: Projection bound: the drive's torque limit on hip and knee (Table 1's motor), 5 N m on the ankle.
 DRIVE_TORQUE_LIMIT = float(MotorParams().torque_limit[0])
 THETA_MAX = (DRIVE_TORQUE_LIMIT, DRIVE_TORQUE_LIMIT, 5.0)
+
+
+class FuzzyGains(TypedDict):
+    """Λ, K_D and Γ of :class:`AdaptiveFuzzy` (keyword arguments of its constructor)."""
+
+    Lambda: float
+    K_D: tuple[float, float, float]
+    gamma: tuple[float, float, float]
+
+
 #: The tuned Lambda, K_D and Gamma (core.tuning.tune_fuzzy on the gait exercise, patient scenario).
 #: The grid's best accepted point is its upper corner (2 x the hand-chosen Λ, K_D and Γ) for both
 #: approximators: the tracking error falls with the gains as long as the loop is accepted; one step
 #: further (Λ = 32, Γ x 4) the check refuses it.
-TUNED = {"Lambda": 16.0, "K_D": (40.0, 20.0, 4.0), "gamma": (4000.0, 2000.0, 80.0)}
+TUNED: FuzzyGains = {"Lambda": 16.0, "K_D": (40.0, 20.0, 4.0), "gamma": (4000.0, 2000.0, 80.0)}
 
 
 class AdaptiveFuzzy(Controller):
