@@ -115,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         cycle_ok = ok and lost <= 1.0 and prev_ok
         all_ok &= cycle_ok
         worst_lost = max(worst_lost, lost)
-        print(f"| {cycle} | {len(sids)} | {wait:.1f} s | {'ok' if ok else 'FAILED'} | {stored} | {lost * 1000:.0f} ms | "
-              f"{'yes' if prev_ok else 'NO'} |", flush=True)
+        print(f"| {cycle} | {len(sids)} | {wait:.1f} s | {'ok' if ok else 'FAILED'} | {stored} | "
+              f"{lost * 1000:.0f} ms | {'yes' if prev_ok else 'NO'} |", flush=True)
         previous = sids
     # the last cycle's sessions, after one more restart
     port = free_port()

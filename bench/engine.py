@@ -151,7 +151,8 @@ def batch(quick: bool, size: int, rows: Rows, checks: Checks) -> None:
         rows.append((f"batch {n_b} x {T:g} s: {label}",
                      f"simd {steps / walls['simd'] / 1e6:.1f} M steps/s, scalar {steps / walls['scalar'] / 1e6:.1f}",
                      f"simd {walls['scalar'] / walls['simd']:.2f}x scalar"))
-        checks.append((f"SIMD vs scalar batch, {label}", f"max |dq| = {np.abs(qs['simd'] - qs['scalar']).max():.2e} rad"))
+        checks.append((f"SIMD vs scalar batch, {label}",
+                       f"max |dq| = {np.abs(qs['simd'] - qs['scalar']).max():.2e} rad"))
 
 
 def fuzzy_law(quick: bool, rows: Rows, checks: Checks) -> None:

@@ -296,7 +296,8 @@ def summarise(name: str, r: FaultRun, t_fault: float) -> Outcome:
         stop_t = float(ta[moving[-1] + 1]) if moving.size and moving[-1] + 1 < ta.size else float(ta[0]) \
             if not moving.size else None
     if name == "watchdog timeout" and trip_t is not None:
-        trip_t = t_fault + (r.sup.tripped.value or 0.0)  # wall-clock detection: the loop was stuck, sim time stood still
+        # wall-clock detection: the loop was stuck, sim time stood still
+        trip_t = t_fault + (r.sup.tripped.value or 0.0)
         stop_t = trip_t
     return Outcome(name, safety[0]["cause"] if safety else None,
                    None if trip_t is None else trip_t - t_fault,
@@ -319,8 +320,9 @@ def run_all(settings: Settings | None = None) -> list[Outcome]:
 
 
 def table(outs: list[Outcome]) -> str:
-    rows = ["| fault | recorded cause | reaction | fault → trip | fault → stopped | max beyond ROM | beyond assessed | "
-            "(without brakes) | event recorded | resumes without reset |", "|---|---|---|---:|---:|---:|---:|---:|---|---|"]
+    rows = ["| fault | recorded cause | reaction | fault → trip | fault → stopped | max beyond ROM | "
+            "beyond assessed | (without brakes) | event recorded | resumes without reset |",
+            "|---|---|---|---:|---:|---:|---:|---:|---|---|"]
     for o in outs:
         f = (lambda x: "–" if x is None else f"{x * 1000:.0f} ms")
         rows.append(f"| {o.case} | {o.cause or '–'} | {o.reaction} | {f(o.detect_s)} | {f(o.stop_s)} | "

@@ -96,8 +96,8 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
     lag = np.array(lags)
     return {"viewers": n_viewers, "pace": (sim1 - sim0) / (wall1 - wall0),
             "lag_med_ms": 1e3 * np.median(lag), "lag_p99_ms": 1e3 * np.percentile(lag, 99),
-            "lag_max_ms": 1e3 * lag.max(), "lag_max_at_s": lag_at[int(np.argmax(lag))], "tick_ms": 1e3 * np.mean(tick_times),
-            "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
+            "lag_max_ms": 1e3 * lag.max(), "lag_max_at_s": lag_at[int(np.argmax(lag))],
+            "tick_ms": 1e3 * np.mean(tick_times), "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
             "frame_ms": 1e3 * float(np.mean(ft)), "viewer_fps": (frames1 - frames0) / (wall1 - wall0),
             "plot_hz": float(np.mean([v["plot_updates_per_s"] for v in vs])) if vs else float("nan"),
             "kB_s": float(np.mean([v["kbytes_per_s"] for v in vs])) if vs else float("nan"),
@@ -121,7 +121,8 @@ def main() -> None:
         for n in args.viewers:
             m = measure(app, sid, n, args.seconds)
             print(f"{m['viewers']:>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms {m['lag_p99_ms']:>6.1f}ms "
-                  f"{m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms {m['frame_ms']:>4.1f}ms "
+                  f"{m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms "
+                  f"{m['frame_ms']:>4.1f}ms "
                   f"{m['viewer_fps']:>4.0f} {m['plot_hz']:>7.1f} {m['kB_s']:>6.0f} {m['cpu']:>5.2f}", flush=True)
         if args.control_hogs:
             hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.control_hogs)]
@@ -131,7 +132,8 @@ def main() -> None:
                 for h in hogs:
                     h.kill()
             print(f"{'0+' + str(args.control_hogs) + 'hog':>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms "
-                  f"{m['lag_p99_ms']:>6.1f}ms {m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms "
+                  f"{m['lag_p99_ms']:>6.1f}ms {m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms "
+                  f"{m['tick_p99_ms']:>6.1f}ms "
                   f"{m['frame_ms']:>4.1f}ms {m['viewer_fps']:>4.0f}       -      -  {m['cpu']:>5.2f}   "
                   f"(control: no viewer, {args.control_hogs} CPU-bound processes)", flush=True)
         c.post(f"/api/v1/sessions/{sid}/stop")

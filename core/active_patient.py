@@ -17,12 +17,12 @@ The intention is to follow the plan. Per joint i, at every control instant (held
     τ_patient,i = clip(a_i - c_i q̇_i, ±T_i)                                (muscle viscosity)
 
 * ``f``: the patient carries his own leg where he feels it (his internal model of its weight at the
-  pose perceived after the delay) and moves it along the plan (he knows the exercise), but only the share 1 - g that the robot's guidance g leaves
-  him (he feels the support through the cuffs). This is a modelling choice, a simple form of the
-  "slacking" seen under guidance (Emken et al. 2007, below: the nervous system trades error for
-  effort, so assistance is taken up): the two feed-forward shares add to the leg's need, and a
-  patient too weak for his share falls behind the plan. ``e = q_d - q`` is perceived after the
-  reaction delay ``d`` (a ring buffer of control samples).
+  pose perceived after the delay) and moves it along the plan (he knows the exercise), but only the
+  share 1 - g that the robot's guidance g leaves him (he feels the support through the cuffs). This is
+  a modelling choice, a simple form of the "slacking" seen under guidance (Emken et al. 2007, below:
+  the nervous system trades error for effort, so assistance is taken up): the two feed-forward shares
+  add to the leg's need, and a patient too weak for his share falls behind the plan. ``e = q_d - q``
+  is perceived after the reaction delay ``d`` (a ring buffer of control samples).
 * ``b``: the tracking intention, **off by default** (``effort_gain`` = 0; opt in with
   :data:`NORMATIVE_EFFORT_GAIN`). His internal model of a viscous load [N m s/rad]: an error that
   correlates with the plan's speed (a damper he does not anticipate) makes him add b q̇_d to his drive,

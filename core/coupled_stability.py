@@ -20,17 +20,17 @@ speed, where only the viscous part is left; the drive is taken as an ideal torqu
 patient's torque limit is not active, small signals, nor the clip of his tracking intention; the
 sensor's reading τ_s, there only with force feedback K_f, is its first-order filter with the one-sample
 read and hold as extra lag, and the sampled loop it closes through the rigid body, which a lag cannot
-represent, is checked apart by :func:`sensor_loop_radius`. The intention adds b̂ q̇_d to his drive with b̂' = s K_I e(t - d) q̇_d - b̂ / τ_f; its small-signal part,
-z = q̇_d δb̂, is frozen at the plan's largest speed v_d per joint (the worst instant: the loop gain
-s K_I q̇_d² is largest there; zero at rest and for a plan that holds a pose) and integrated before the
-delay instead of after it (the same transfer function); G_l' is the leg's own gravity stiffness, which
-the patient's internal model cancels after his delay). The patient's strength s runs over
-[strength / 4, strength] (he may try less than he can; a patient trying nothing is a passive leg,
-whose fall in a mode without guidance is not an oscillation), the guidance over the law's range (the
-assist-as-needed bounds, else its fixed value) and the load scale over its bounds. A configuration
-is refused when some eigenvalue grows faster than :data:`core.stability.MAX_GROWTH_RATE`; the
-refusal names a remedy found by trying the candidates in turn (more robot damping, more guidance,
-less stiffness).
+represent, is checked apart by :func:`sensor_loop_radius`. The intention adds b̂ q̇_d to his drive with
+b̂' = s K_I e(t - d) q̇_d - b̂ / τ_f; its small-signal part, z = q̇_d δb̂, is frozen at the plan's
+largest speed v_d per joint (the worst instant: the loop gain s K_I q̇_d² is largest there; zero at rest
+and for a plan that holds a pose) and integrated before the delay instead of after it (the same transfer
+function); G_l' is the leg's own gravity stiffness, which the patient's internal model cancels after his
+delay). The patient's strength s runs over [strength / 4, strength] (he may try less than he can; a
+patient trying nothing is a passive leg, whose fall in a mode without guidance is not an oscillation),
+the guidance over the law's range (the assist-as-needed bounds, else its fixed value) and the load scale
+over its bounds. A configuration is refused when some eigenvalue grows faster than
+:data:`core.stability.MAX_GROWTH_RATE`; the refusal names a remedy found by trying the candidates in
+turn (more robot damping, more guidance, less stiffness).
 
 The patient's trial-to-trial memory (:mod:`core.motor_learning`) is updated only between
 repetitions: within one it is a fixed torque over time, an input of the loop above, not part of it,
@@ -338,7 +338,8 @@ def _copy(controller: Impedance, **attrs) -> Impedance:
     return c
 
 
-def check_coupled_stability(controller: Impedance, plant: Plant, patient: ActivePatient, *, control_rate: float = 1000.0,
+def check_coupled_stability(controller: Impedance, plant: Plant, patient: ActivePatient, *,
+                            control_rate: float = 1000.0,
                             q0: Sequence[float] | float = 0.0, reference: Trajectory | None = None,
                             sensor: TorqueSensor | None = None) -> CoupledReport:
     """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring);

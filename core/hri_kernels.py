@@ -124,7 +124,8 @@ def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
     mp = mass_terms(kp, trq)
     a0, a1, a2 = ref[h, 6], ref[h, 7], ref[h, 8]
     share = 1.0 - g
-    ff = (share * (Gp[0] + mp[0] * a0 + mp[1] * a1 + mp[2] * a2), share * (Gp[1] + mp[1] * a0 + mp[3] * a1 + mp[4] * a2),
+    ff = (share * (Gp[0] + mp[0] * a0 + mp[1] * a1 + mp[2] * a2),
+          share * (Gp[1] + mp[1] * a0 + mp[3] * a1 + mp[4] * a2),
           share * (Gp[2] + mp[2] * a0 + mp[4] * a1 + mp[5] * a2))
     a_b = Ts / (pat[PA_TBW] + Ts)
     a_v = math.exp(-Ts / pat[PA_TVAR])
@@ -227,16 +228,18 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
 
     As :func:`core.kernels.integrate` with sampled control (``ctrl_every >= 1``), plus: ``pat`` the
     packed patient and sensor (:meth:`core.active_patient.ActivePatient.pack`), ``ps`` and ``pbuf``
-    their state, ``lrn`` his trial-to-trial memory (:func:`core.motor_learning.memory_size`), ``pnoise`` (n_steps + 1, 6) unit normals (sensor noise, patient variability; one
-    row = none), ``step0`` the absolute index of this call's first step (repetition boundaries are
-    absolute times), ``out_p`` (n_rec, :data:`R_SIZE`) the interaction records. Returns the records written.
+    their state, ``lrn`` his trial-to-trial memory (:func:`core.motor_learning.memory_size`), ``pnoise``
+    (n_steps + 1, 6) unit normals (sensor noise, patient variability; one row = none), ``step0`` the
+    absolute index of this call's first step (repetition boundaries are absolute times), ``out_p``
+    (n_rec, :data:`R_SIZE`) the interaction records. Returns the records written.
     """
     n_rec = n_steps // record_every + 2
     if out_x.shape[0] < n_rec or out_p.shape[0] < n_rec or out_tau.shape[0] < n_rec or out_ref.shape[0] < n_rec:
         raise ValueError("integrate_hri: record buffers too small")
     if out_aux.shape[0] < n_rec or ref.shape[0] < 2 * n_steps + 1 or ctrl_every < 1:
         raise ValueError("integrate_hri: aux buffer, reference grid or control period invalid")
-    if (dist.shape[0] != 1 and dist.shape[0] < 2 * n_steps + 1) or (noise.shape[0] != 1 and noise.shape[0] < n_steps + 1):
+    if ((dist.shape[0] != 1 and dist.shape[0] < 2 * n_steps + 1)
+            or (noise.shape[0] != 1 and noise.shape[0] < n_steps + 1)):
         raise ValueError("integrate_hri: dist/noise shorter than the run")
     if (pnoise.shape[0] != 1 and pnoise.shape[0] < n_steps + 1) or pbuf.shape[0] < 9 * max(int(pat[PA_ND]), 1):
         raise ValueError("integrate_hri: patient noise or delay line too short")

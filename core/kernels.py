@@ -978,13 +978,14 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
 
 
 @njit(cache=True, parallel=True, error_model='numpy', fastmath=FMA)
-def integrate_batch(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, MEM, ref, dist, noise, dt, n_steps, ctrl_every,
-                    record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status, counts):
+def integrate_batch(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, MEM, ref, dist, noise, dt,
+                    n_steps, ctrl_every, record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status,
+                    counts):
     """:func:`integrate` for each row of C (controllers), PP (plants), X (states), MEM."""
     for b in prange(C.shape[0]):
-        counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, stiction, X[b], MEM[b], ref, dist, noise, dt, n_steps, ctrl_every,
-                              record_every, include_end, limits, out_x[b], out_tau[b], out_aux[b], out_ref[b],
-                              status[b])
+        counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, stiction, X[b], MEM[b], ref, dist,
+                              noise, dt, n_steps, ctrl_every, record_every, include_end, limits, out_x[b], out_tau[b],
+                              out_aux[b], out_ref[b], status[b])
 
 
 @njit(cache=True, error_model='numpy', fastmath=FMA)

@@ -69,7 +69,8 @@ class Metrics:
 
     def as_dict(self) -> dict[str, list[float | None]]:
         """JSON-friendly {metric: [hip, knee, ankle]} (NaN becomes None)."""
-        return {k: [None if not np.isfinite(v) else float(v) for v in np.asarray(arr)] for k, arr in asdict(self).items()}
+        return {k: [None if not np.isfinite(v) else float(v) for v in np.asarray(arr)]
+                for k, arr in asdict(self).items()}
 
 
 def _integral(y: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -150,7 +151,8 @@ def per_repetition(result: SimulationResult, period: float, *, start: float = 0.
         m = (result.t >= start + k * period) & (result.t < start + (k + 1) * period)
         e = result.error[m]
         out.append({"max_error": np.abs(e).max(axis=0).tolist(), "rms_error": np.sqrt((e**2).mean(axis=0)).tolist(),
-                    "rom": np.ptp(result.q[m], axis=0).tolist(), "peak_torque": np.abs(result.tau[m]).max(axis=0).tolist()})
+                    "rom": np.ptp(result.q[m], axis=0).tolist(),
+                    "peak_torque": np.abs(result.tau[m]).max(axis=0).tolist()})
         k += 1
     return out
 

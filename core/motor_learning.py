@@ -91,7 +91,8 @@ def limb_impedance(inertia: np.ndarray, viscosity: np.ndarray, damping: np.ndarr
     """Z_i(jω) = -M̂_ii ω² + jω (c_i + s B_h,i) + s K_h,i per joint (``damping``, ``stiffness`` already
     scaled by s): his model of his own limb and reflexes, through which he turns an error into the torque
     that would have removed it (module docstring)."""
-    return -np.asarray(inertia) * w ** 2 + 1j * w * (np.asarray(viscosity) + np.asarray(damping)) + np.asarray(stiffness)
+    return (-np.asarray(inertia) * w ** 2 + 1j * w * (np.asarray(viscosity) + np.asarray(damping))
+            + np.asarray(stiffness))
 
 
 @njit(**_INLINE)

@@ -156,7 +156,8 @@ class TorquePulse:
         if not np.isfinite(self.magnitude):
             raise ValueError("magnitude: must be finite")
         if not (np.isfinite(self.start) and self.duration > 0):
-            raise ValueError(f"start/duration: need a finite start and positive duration, got {self.start}, {self.duration}")
+            raise ValueError(f"start/duration: need a finite start and positive duration, "
+                             f"got {self.start}, {self.duration}")
 
     def torque(self, t: np.ndarray) -> np.ndarray:
         """External torque on the three joints at times ``t``, shape (n, 3)."""
@@ -200,7 +201,8 @@ class Plant:
 
     def __post_init__(self) -> None:
         if self.stiction is not None and self.friction is None:
-            raise ValueError("stiction: the LuGre model uses the friction's Fs, Fc and b; give friction=FrictionParams() too")
+            raise ValueError("stiction: the LuGre model uses the friction's Fs, Fc and b; "
+                             "give friction=FrictionParams() too")
 
     @classmethod
     def realistic(cls, patient: Patient | None = None, *, spasticity: Spasticity | None = None,

@@ -187,8 +187,10 @@ def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip
     """
     runner = runner if runner is not None else LocalRunner()
     controllers = list(controllers)
-    if not controllers or any(c not in CONTROLLER_NAMES for c in controllers) or len(set(controllers)) != len(controllers):
-        raise ValueError(f"controllers: give one or more of {list(CONTROLLER_NAMES)} without repeats, got {controllers}")
+    if (not controllers or any(c not in CONTROLLER_NAMES for c in controllers)
+            or len(set(controllers)) != len(controllers)):
+        raise ValueError(f"controllers: give one or more of {list(CONTROLLER_NAMES)} without repeats, "
+                         f"got {controllers}")
     if exercise_name not in EXERCISES:
         raise ValueError(f"exercise: expected one of {list(EXERCISES)}, got {exercise_name!r}")
     patients = sample_patients(n, seed)

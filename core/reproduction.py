@@ -84,7 +84,8 @@ def run_reproduction(progress: Callable[[str], None] | None = None, dt: float = 
         rep.rows.append({"spec": key, "exercise": exp, "paper": dict(paper),
                          "ours": {c: _value(m[(c, exp)], key) for c in CONTROLLERS}})
     rep.extra["per_controller"] = {c: {
-        "sine_max_error_after_2s": float(np.abs(rep.results[(c, "sine")].error[rep.results[(c, "sine")].t >= 2.0, 0]).max()),
+        "sine_max_error_after_2s":
+            float(np.abs(rep.results[(c, "sine")].error[rep.results[(c, "sine")].t >= 2.0, 0]).max()),
         "sine_final_error": float(abs(rep.results[(c, "sine")].error[-1, 0])),
         "sine_max_error": float(np.abs(rep.results[(c, "sine")].error[:, 0]).max()),
         "step_rise_time_s": float(m[(c, "step")].rise_time[0]),
@@ -149,7 +150,8 @@ def explain(rep: Reproduction) -> dict[str, str]:
         f"ISE {ours[('ise', 'step')]['IDPD']:.3f} rad² s equals the analytic value 5/(4·12.5) = 0.1 for the "
         f"critically damped error (1 + 12.5 t) e^(-12.5 t); the paper's 10.12 is 100× larger. A sum of squared "
         f"samples at 100 Hz without dt gives {ex['IDPD_sum_e2_at_100Hz_no_dt']:.2f} — one possible reading, but it "
-        f"does not fit the paper's CGPD entry. Transient on the sine {t(ours[('transient_time_s', 'sine')]['IDPD'], 'IDPD')} "
+        f"does not fit the paper's CGPD entry. "
+        f"Transient on the sine {t(ours[('transient_time_s', 'sine')]['IDPD'], 'IDPD')} "
         f"vs 0.5 s (the error is t e^(-12.5 t)); on the step "
         f"{t(ours[('transient_time_s', 'step')]['IDPD'])}.")
     hc = ex["fuzzy_hand_chosen"]

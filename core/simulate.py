@@ -122,7 +122,8 @@ def _ctrl_every(dt: float, control_rate: float | None) -> int:
     ratio = 1.0 / (control_rate * dt)
     n = int(round(ratio))
     if n < 1 or abs(ratio - n) > 1e-6 * ratio:
-        raise ValueError(f"control_rate: the control period 1/{control_rate} s must be a whole number of steps dt = {dt} s")
+        raise ValueError(f"control_rate: the control period 1/{control_rate} s "
+                         f"must be a whole number of steps dt = {dt} s")
     return n
 
 

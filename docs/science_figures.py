@@ -82,7 +82,8 @@ def margins() -> None:
         for name in ("cgpd", "idpd", "fuzzy"):
             m = loop_margins(sc.controller(name), sc.plant, dt=sc.dt, control_rate=sc.control_rate,
                              reference=ex.reference)
-            cells = [f"{j.gm_db:.1f} / {j.pm:.0f}° / {j.ms:.2f}" + ("" if j.stable else " (unstable)") for j in m.joints]
+            cells = [f"{j.gm_db:.1f} / {j.pm:.0f}° / {j.ms:.2f}" + ("" if j.stable else " (unstable)")
+                     for j in m.joints]
             print(f"| {name} | {sc_name} | " + " | ".join(cells) + " |")
 
 

@@ -39,8 +39,10 @@ def utc_naive(d: datetime) -> datetime:
 #: A datetime query parameter or field: ISO 8601, with or without an offset (none: UTC), in range.
 UtcDateTime = Annotated[datetime, AfterValidator(utc_naive)]
 Deg = Annotated[float, Field(allow_inf_nan=False, ge=-360.0, le=360.0)]
-Code = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
-Username = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@\-]+$")]
+Code = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64,
+                                        pattern=r"^[A-Za-z0-9_.\-]+$")]
+Username = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64,
+                                            pattern=r"^[A-Za-z0-9_.@\-]+$")]
 
 ExerciseType = Literal["hip_rom", "knee_rom", "ankle_rom", "combined", "gait"]
 ControllerName = Literal["cgpd", "idpd", "fuzzy"]

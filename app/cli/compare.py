@@ -23,7 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from core.scenarios import SCENARIOS
 
     p = sub.add_parser("compare", help="compare CGPD, IDPD and the adaptive fuzzy controller")
-    p.add_argument("--exercise", default="sine", choices=EXERCISES, help="reference motion (default: the paper's hip sine)")
+    p.add_argument("--exercise", default="sine", choices=EXERCISES,
+                   help="reference motion (default: the paper's hip sine)")
     p.add_argument("--scenario", default="ideal", choices=SCENARIOS, help="plant scenario (default: ideal)")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the exercise's own length)")
     p.add_argument("--matrix", action="store_true", help="robustness matrix: every controller x every scenario")
@@ -63,8 +64,8 @@ def metrics_table(cmp) -> str:
         for j, joint in enumerate(JOINTS):
             os_ = "—" if not np.isfinite(m.overshoot[j]) else f"{m.overshoot[j]:.1f}"
             lines.append(f"| {label} | {joint} | {m.ise[j]:.4g} | {m.iae[j]:.4g} | {np.degrees(m.max_error[j]):.3f} | "
-                         f"{np.degrees(m.rms_error[j]):.3f} | {os_} | {fmt_time(m.settling_time[j])} | {m.peak_torque[j]:.1f} | "
-                         f"{m.rms_torque[j]:.2f} | {m.energy[j]:.2f} |")
+                         f"{np.degrees(m.rms_error[j]):.3f} | {os_} | {fmt_time(m.settling_time[j])} | "
+                         f"{m.peak_torque[j]:.1f} | {m.rms_torque[j]:.2f} | {m.energy[j]:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -123,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
             else "continuous-time control") + "):\n\n" + margins_table(cmp)
         stem = f"{args.exercise}_{args.scenario}"
         (out / f"{stem}.json").write_text(json.dumps(_payload(cmp), indent=2))
-        (out / f"{stem}.md").write_text(f"# {args.exercise} on {args.scenario}\n\n{cmp.scenario.description}\n\n{table}")
+        (out / f"{stem}.md").write_text(f"# {args.exercise} on {args.scenario}\n\n"
+                                        f"{cmp.scenario.description}\n\n{table}")
         results = [e.result for e in cmp.entries.values() if e.result is not None and not e.diverged]
         if results:
             figures.comparison(results, f"{ex.description} — scenario: {args.scenario}", out / f"{stem}.png")

@@ -102,7 +102,8 @@ def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios:
     positive = finite[np.isfinite(finite) & (finite > 0)]
     vmin, vmax = (positive.min(), positive.max()) if positive.size else (1e-3, 1)
     from matplotlib.colors import LogNorm
-    im = ax.imshow(np.where(finite > 0, finite, np.nan), cmap="RdYlGn_r", norm=LogNorm(vmin=vmin, vmax=max(vmax, vmin * 1.01)))
+    im = ax.imshow(np.where(finite > 0, finite, np.nan), cmap="RdYlGn_r",
+                   norm=LogNorm(vmin=vmin, vmax=max(vmax, vmin * 1.01)))
     for i in range(len(controllers)):
         for k in range(len(scenarios)):
             v = values[i, k]
@@ -122,7 +123,8 @@ def sweep_heatmaps(kp: np.ndarray, kd: np.ndarray, ise: np.ndarray, overshoot: n
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     from matplotlib.colors import LogNorm
     extent = [-0.5, kd.size - 0.5, -0.5, kp.size - 0.5]
-    for ax, data, label, log in ((axes[0], ise, "hip ISE [rad² s]", True), (axes[1], overshoot, "hip overshoot [%]", False)):
+    for ax, data, label, log in ((axes[0], ise, "hip ISE [rad² s]", True),
+                                 (axes[1], overshoot, "hip overshoot [%]", False)):
         shown = np.where(unstable | ~np.isfinite(data), np.nan, data)
         pos = shown[np.isfinite(shown) & (shown > 0)]
         norm = LogNorm(vmin=pos.min(), vmax=max(pos.max(), pos.min() * 1.01)) if log and pos.size else None

@@ -64,7 +64,8 @@ def summary_markdown(summary: dict) -> str:
              "|---|" + "---|" * len(ctrl)]
     for key, label in OUTCOME_LABELS.items():
         lines.append(f"| {label} | " + " | ".join(band(c[key]) for c in ctrl.values()) + " |")
-    lines.append("| refused by the stability check | " + " | ".join(f"{c['refused_share']:.1%}" for c in ctrl.values()) + " |")
+    lines.append("| refused by the stability check | "
+                 + " | ".join(f"{c['refused_share']:.1%}" for c in ctrl.values()) + " |")
     lines.append("| diverged in simulation | " + " | ".join(f"{c['diverged_share']:.1%}" for c in ctrl.values()) + " |")
     lines += ["", f"Patients Table 1's drive cannot carry through this exercise (core.feasibility, "
               f"{summary['drive_limit_nm']:.1f} N m at stall): **{summary['infeasible_share']:.1%}**."]

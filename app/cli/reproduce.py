@@ -33,7 +33,8 @@ def table_markdown(rep) -> str:
     """Table 2 with the paper's and our numbers side by side, one row per specification and exercise."""
     from core.reproduction import CONTROLLERS, EXERCISE_LABEL, explain
 
-    lines = ["| Specification | Exercise | CGPD paper | CGPD ours | IDPD paper | IDPD ours | Fuzzy paper | Fuzzy ours |",
+    lines = ["| Specification | Exercise | CGPD paper | CGPD ours | IDPD paper | "
+             "IDPD ours | Fuzzy paper | Fuzzy ours |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rep.rows:
         label, f = SPECS[r["spec"]]
@@ -79,12 +80,17 @@ def run(args: argparse.Namespace) -> int:
     R = rep.results
     figs = []
     for name, fn in (
-        ("fig4_cgpd_hip.png", lambda p: figures.angle_pair(R[("CGPD", "step")], R[("CGPD", "sine")], "Fig. 4 — CGPD, hip", p)),
-        ("fig5_cgpd_error_torque.png", lambda p: figures.error_torque(R[("CGPD", "step")], "Fig. 5 — CGPD, 1 rad hip step", p)),
-        ("fig6_idpd_hip.png", lambda p: figures.angle_pair(R[("IDPD", "step")], R[("IDPD", "sine")], "Fig. 6 — IDPD, hip", p)),
-        ("fig7_idpd_error_torque.png", lambda p: figures.error_torque(R[("IDPD", "step")], "Fig. 7 — IDPD, 1 rad hip step", p)),
+        ("fig4_cgpd_hip.png", lambda p: figures.angle_pair(R[("CGPD", "step")], R[("CGPD", "sine")],
+                                                           "Fig. 4 — CGPD, hip", p)),
+        ("fig5_cgpd_error_torque.png", lambda p: figures.error_torque(R[("CGPD", "step")],
+                                                                      "Fig. 5 — CGPD, 1 rad hip step", p)),
+        ("fig6_idpd_hip.png", lambda p: figures.angle_pair(R[("IDPD", "step")], R[("IDPD", "sine")],
+                                                           "Fig. 6 — IDPD, hip", p)),
+        ("fig7_idpd_error_torque.png", lambda p: figures.error_torque(R[("IDPD", "step")],
+                                                                      "Fig. 7 — IDPD, 1 rad hip step", p)),
         ("fig8_error_comparison.png", lambda p: figures.error_overlay([R[("CGPD", "step")], R[("IDPD", "step")]],
-                                                                       "Fig. 8 — hip error, CGPD vs IDPD (1 rad step)", p, t_max=2.0)),
+                                                                      "Fig. 8 — hip error, CGPD vs IDPD (1 rad step)",
+                                                                      p, t_max=2.0)),
         ("fig9_fuzzy_sine.png", lambda p: figures.angle_pair(R[("Fuzzy", "step")], R[("Fuzzy", "sine")],
                                                              "Fig. 9 — adaptive fuzzy, hip", p)),
     ):
@@ -145,9 +151,11 @@ def _report(table: str, rep, figs: list[str]) -> str:
              "## Choices and the figures they change", ""]
     lines += [f"- **{c}.** {what}" for c, what in CHOICES]
     lines += ["", "## Further numbers", "",
-              f"- Step to q_design = [1.5, 1, 1.2] rad, ISE per joint: CGPD {[round(v, 4) for v in ex['design_ise']['CGPD']]}, "
+              f"- Step to q_design = [1.5, 1, 1.2] rad, ISE per joint: "
+              f"CGPD {[round(v, 4) for v in ex['design_ise']['CGPD']]}, "
               f"IDPD {[round(v, 4) for v in ex['design_ise']['IDPD']]} rad² s; overshoot CGPD "
-              f"{[round(v, 2) for v in ex['design_overshoot']['CGPD']]} %, IDPD {[round(v, 2) for v in ex['design_overshoot']['IDPD']]} %."]
+              f"{[round(v, 2) for v in ex['design_overshoot']['CGPD']]} %, "
+              f"IDPD {[round(v, 2) for v in ex['design_overshoot']['IDPD']]} %."]
     for c, d in ex["per_controller"].items():
         lines.append(f"- {c} on the hip sine: largest hip error after 2 s {d['sine_max_error_after_2s']:.4f} rad, "
                      f"final error {d['sine_final_error']:.4f} rad.")

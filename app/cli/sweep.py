@@ -28,7 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("sweep", help="Kp x Kd gain grid as one batch: ISE and overshoot heat maps")
     p.add_argument("--controller", default="cgpd", choices=("cgpd", "idpd"))
-    p.add_argument("--kp", type=lambda s: _grid(s, "--kp"), default="100:800:8", help="LOW:HIGH:COUNT (default 100:800:8)")
+    p.add_argument("--kp", type=lambda s: _grid(s, "--kp"), default="100:800:8",
+                   help="LOW:HIGH:COUNT (default 100:800:8)")
     p.add_argument("--kd", type=lambda s: _grid(s, "--kd"), default="10:80:8", help="LOW:HIGH:COUNT (default 10:80:8)")
     p.add_argument("--exercise", default="step", choices=EXERCISES)
     p.add_argument("--scenario", default="ideal", choices=SCENARIOS)
@@ -72,9 +73,11 @@ def run(args: argparse.Namespace) -> int:
             run_on.close()
     stem = f"sweep_{args.controller}_{args.exercise}_{args.scenario}"
     figures.sweep_heatmaps(sw.kp, sw.kd, sw.ise[..., 0], sw.overshoot[..., 0], sw.unstable | sw.diverged,
-                           f"{args.controller.upper()} gain sweep — {args.exercise}, {args.scenario}", out / f"{stem}.png")
+                           f"{args.controller.upper()} gain sweep — {args.exercise}, {args.scenario}",
+                           out / f"{stem}.png")
     (out / f"{stem}.json").write_text(json.dumps({
-        "kp": sw.kp.tolist(), "kd": sw.kd.tolist(), "hip_ise": np.where(np.isfinite(sw.ise[..., 0]), sw.ise[..., 0], None).tolist(),
+        "kp": sw.kp.tolist(), "kd": sw.kd.tolist(),
+        "hip_ise": np.where(np.isfinite(sw.ise[..., 0]), sw.ise[..., 0], None).tolist(),
         "hip_overshoot_pct": np.where(np.isfinite(sw.overshoot[..., 0]), sw.overshoot[..., 0], None).tolist(),
         "unstable_by_check": sw.unstable.tolist(), "diverged_in_simulation": sw.diverged.tolist()}, indent=2))
     agree = int(np.sum(sw.unstable == sw.diverged))

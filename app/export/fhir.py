@@ -131,8 +131,10 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
         joint = CLINICAL_JOINT[name]
         entries.append(observation(f"rom-{joint}", "rom-achieved", f"{side} {name.replace('_', ' ')} range achieved",
                                    bodySite=site(joint), valueQuantity=_deg(rom["range_deg"]), component=[
-                                       {"code": {"coding": [local("rom-min")]}, "valueQuantity": _deg(rom["min_deg"])},
-                                       {"code": {"coding": [local("rom-max")]}, "valueQuantity": _deg(rom["max_deg"])}]))
+                                       {"code": {"coding": [local("rom-min")]},
+                                        "valueQuantity": _deg(rom["min_deg"])},
+                                       {"code": {"coding": [local("rom-max")]},
+                                        "valueQuantity": _deg(rom["max_deg"])}]))
     if summ.get("repetitions") is not None:
         entries.append(observation("repetitions", "repetitions", "repetitions completed",
                                    valueInteger=int(summ["repetitions"]), component=[

@@ -116,7 +116,8 @@ def _g9(v: float, out: np.ndarray, pos: int, pow10: np.ndarray, digits: np.ndarr
     return pos + 2
 
 
-@numba.njit(cache=True, nogil=True, _nrt=False, error_model="numpy")  # allocates nothing: no reference counting in the loop
+# allocates nothing: no reference counting in the loop
+@numba.njit(cache=True, nogil=True, _nrt=False, error_model="numpy")
 def _rows(t: np.ndarray, t_chars: np.ndarray, t_offsets: np.ndarray, vals: np.ndarray, prefix: np.ndarray,
           sep: np.ndarray, suffix: np.ndarray, nan_tok: np.ndarray, pinf_tok: np.ndarray, ninf_tok: np.ndarray,
           out: np.ndarray, pow10: np.ndarray, digits: np.ndarray, lead: bool) -> int:

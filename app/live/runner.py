@@ -218,7 +218,8 @@ class SessionRunner:
         # the session's simulated time is the time under control: the leg's motion after a drive cut is recorded
         # too (times after the cut) but does not extend it
         cut = self.control.cut_t
-        sid, seq, first, sim_t = self.sid, self._seq, self._index, float(t[-1]) if cut is None else min(float(t[-1]), cut)
+        sid, seq, first, sim_t = (self.sid, self._seq, self._index,
+                                  float(t[-1]) if cut is None else min(float(t[-1]), cut))
         self._seq += 1
         self._index += t.size
 

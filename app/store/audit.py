@@ -53,7 +53,8 @@ class ReadAudit(threading.Thread):
         """Queue who read what (never blocks, never fails)."""
         if len(self._q) == self._q.maxlen:
             self.dropped += 1
-        self._q.append({"ts": utcnow(), "user_id": getattr(user, "id", None), "username": getattr(user, "username", None),
+        self._q.append({"ts": utcnow(), "user_id": getattr(user, "id", None),
+                        "username": getattr(user, "username", None),
                         "action": action, "entity_type": entity_type, "entity_id": entity_id, "detail": detail})
 
     def pending(self) -> int:

@@ -36,7 +36,8 @@ def register_process(db: DB, name: str, roles: str, host: str, pid: int, stale_s
             raise Conflict(f"station {name!r} is already running (pid {row.pid} on {row.host}, heartbeat "
                            f"{(now - row.heartbeat_at).total_seconds():.1f} s ago); give this one another name "
                            "with --station or REHAB_STATION")
-        row.roles, row.host, row.pid, row.started_at, row.heartbeat_at, row.version = roles, host, pid, now, now, version
+        row.roles, row.host, row.pid, row.started_at, row.heartbeat_at, row.version = \
+            roles, host, pid, now, now, version
     else:
         db.add(ServiceProcess(name=name, roles=roles, host=host, pid=pid, started_at=now, heartbeat_at=now,
                               version=version))

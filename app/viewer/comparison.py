@@ -308,7 +308,8 @@ class ComparisonEngine:
                 raise ValueError(f"{LABELS[name]} gains refused by the stability check: {rep.message}")
 
     def _check_modes(self, ex_key: str, strength_pct: float) -> None:
-        """The coupled robot-patient check of every mode lane (:func:`core.coupled_stability.refuse_coupled_unstable`)."""
+        """The coupled robot-patient check of every mode lane
+        (:func:`core.coupled_stability.refuse_coupled_unstable`)."""
         from core.coupled_stability import refuse_coupled_unstable
 
         sc = make_scenario(MODE_SCENARIO)
@@ -352,7 +353,8 @@ class ComparisonEngine:
             raise ValueError("duration: must be in (0, 5] s")
         with self.lock:
             for sim in self.sims.values():
-                sim.set_plant(sim.plant.with_disturbances(TorquePulse(joint, float(magnitude), self.t, float(duration))))
+                sim.set_plant(sim.plant.with_disturbances(TorquePulse(joint, float(magnitude),
+                                                                      self.t, float(duration))))
             msg = f"t = {self.t:.2f} s: {magnitude:g} N m on the {('hip', 'knee', 'ankle')[joint]} for {duration:g} s"
             self.log.append(msg)
             self.message = "torque pulse " + msg
@@ -416,8 +418,8 @@ class ComparisonEngine:
                     tr = sim.trip
                     self.trips[name] = {"cause": tr.cause, "joint": tr.joint, "t": tr.t, "value": tr.value,
                                         "limit": tr.limit}
-                    self.log.append(f"t = {tr.t:.2f} s: {KINDS[self.compare][1][name]} tripped ({tr.cause.replace('_', ' ')}, "
-                                    f"{('hip', 'knee', 'ankle')[tr.joint]})")
+                    self.log.append(f"t = {tr.t:.2f} s: {KINDS[self.compare][1][name]} tripped "
+                                    f"({tr.cause.replace('_', ' ')}, {('hip', 'knee', 'ankle')[tr.joint]})")
             self.t = target
             self.steps += 1
             if moved:

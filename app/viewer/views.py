@@ -90,7 +90,8 @@ class IdleView(View):
         super().__init__(client, plot_hz)
         add_environment(self.scene, "/env", width=0.9)
         self._scene_roots.append("/env")
-        hint = " Choose **Live comparison** above to run CGPD / IDPD / fuzzy, or three therapy modes, side by side." if has_comparison else ""
+        hint = (" Choose **Live comparison** above to run CGPD / IDPD / fuzzy, or three therapy modes, side by side."
+                if has_comparison else "")
         head = (f"**Waiting for session {md(waiting_for)}** to send its first state (it is not live in this service "
                 f"yet)." if waiting_for else "**No live session.**")
         self._keep(self.gui.add_markdown(head + " A session started from the dashboard appears in the *View* list as "
@@ -180,7 +181,8 @@ def _md_trip(feed: SessionFeed) -> str:
     t = tr.get("t")
     when = f" at t = {t:.2f} s" if isinstance(t, (int, float)) else ""
     return (f"<div style='background:#fee2e2;border:2px solid #dc2626;border-radius:6px;padding:6px 8px;"
-            f"color:#7f1d1d'><b>SAFETY TRIP{when}: {cause}</b><br>{html(tr.get('clinical_message') or tr.get('message') or '')}"
+            f"color:#7f1d1d'><b>SAFETY TRIP{when}: {cause}</b><br>"
+            f"{html(tr.get('clinical_message') or tr.get('message') or '')}"
             "</div>")
 
 
@@ -340,7 +342,8 @@ class ComparisonView(View):
             self.name_labels[name] = self.scene.add_label(f"/cmp/{name}/name", text=self.labels[name],
                                                           position=(-0.25, 0.0, 0.35), font_screen_scale=1.1)
             if self._compare == "modes":       # the camera looks from -y (the patient's right)
-                self.arcs[name] = TorqueArcs(self.scene, f"/cmp/{name}/leg/torque", geo, y_offset=-(geo.radii[0] + 0.05))
+                self.arcs[name] = TorqueArcs(self.scene, f"/cmp/{name}/leg/torque", geo,
+                                             y_offset=-(geo.radii[0] + 0.05))
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -354,7 +357,8 @@ class ComparisonView(View):
         self.md_status = self._keep(g.add_markdown(""))
         ex_opts = tuple(cmpmod.EXERCISES[k].label for k in cmpmod.EXERCISES)
         self._ex_by_label = {cmpmod.EXERCISES[k].label: k for k in cmpmod.EXERCISES}
-        self.dd_ex = self._keep(g.add_dropdown("Exercise", ex_opts, initial_value=cmpmod.EXERCISES[snap["exercise"]].label))
+        self.dd_ex = self._keep(g.add_dropdown("Exercise", ex_opts,
+                                               initial_value=cmpmod.EXERCISES[snap["exercise"]].label))
         self.dd_sc = self._keep(g.add_dropdown("Scenario", tuple(cmpmod.SCENARIOS), initial_value=snap["scenario"]))
         self.btn_pause = self._keep(g.add_button("Pause", color="gray"))
         self.btn_reset = self._keep(g.add_button("Reset", color="gray"))
@@ -391,7 +395,8 @@ class ComparisonView(View):
             self.btn_gains_default = g.add_button("Paper defaults", color="gray")
         self.md_log = self._keep(g.add_markdown(""))
 
-        self.dd_ex.on_update(lambda _: self._guard(lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value])))
+        self.dd_ex.on_update(lambda _: self._guard(
+            lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value])))
         self.dd_sc.on_update(lambda _: self._guard(lambda: self._configure(scenario=self.dd_sc.value)))
         self.btn_pause.on_click(lambda _: self._act(lambda: e.set_paused(not e.paused)))
         self.btn_reset.on_click(lambda _: self._act(e.reset))

@@ -28,7 +28,8 @@ def gain_matrix(value: float | np.ndarray | list, name: str) -> np.ndarray:
     if not np.allclose(arr, arr.T):
         raise ValueError(f"{name}: gain matrix must be symmetric")
     if np.linalg.eigvalsh(arr).min() <= 0:
-        raise ValueError(f"{name}: gain matrix must be positive-definite, got eigenvalues {np.linalg.eigvalsh(arr).round(6).tolist()}")
+        raise ValueError(f"{name}: gain matrix must be positive-definite, "
+                         f"got eigenvalues {np.linalg.eigvalsh(arr).round(6).tolist()}")
     return arr
 
 

@@ -93,7 +93,8 @@ class Impedance(Controller):
     mode = "active_assist"
     sampled_remedy = "raise the damping B or lower the stiffness K"
 
-    def __init__(self, K: float | Sequence[float] = (400.0, 300.0, 40.0), B: float | Sequence[float] = (20.0, 15.0, 2.0),
+    def __init__(self, K: float | Sequence[float] = (400.0, 300.0, 40.0),
+                 B: float | Sequence[float] = (20.0, 15.0, 2.0),
                  guidance: float = 1.0, model: LegParams | None = None, guided_model: LegParams | None = None,
                  gravity_compensation: bool = True, inertia_compensation: bool = False,
                  friction: FrictionParams | None = None, repetition: tuple[float, float] = (0.0, np.inf),

@@ -52,7 +52,8 @@ def test_lifecycle_pause_resume_complete(srv: Server) -> None:
     kinds = [e["message"].split(" by ")[0] for e in events if e["kind"] == "state"]
     assert kinds[:4] == ["session scheduled", "session started", "session paused", "session resumed"]
     # an API client's session on a service that allows it runs unsupervised, and the log says so
-    assert any(e["cause"] == "unsupervised" for e in events) and not c.get(f"/api/v1/sessions/{sid}").json()["supervised"]
+    assert any(e["cause"] == "unsupervised" for e in events) and \
+        not c.get(f"/api/v1/sessions/{sid}").json()["supervised"]
 
 
 def test_samples_paging_decimation_and_exports(srv: Server) -> None:
@@ -165,7 +166,8 @@ def test_lists_filter_by_patient_state_and_date(srv: Server) -> None:
     lst = c.get("/api/v1/sessions", params={"patient_id": p["id"]}).json()
     assert lst["total"] == 2 and [s["id"] for s in lst["items"]] == [b, a]
     assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "state": "stopped"}).json()["total"] == 1
-    assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "limit": 1, "offset": 1}).json()["items"][0]["id"] == a
+    assert c.get("/api/v1/sessions",
+                 params={"patient_id": p["id"], "limit": 1, "offset": 1}).json()["items"][0]["id"] == a
     future = (datetime.now(timezone.utc) + timedelta(hours=1)).isoformat()
     past = (datetime.now(timezone.utc) - timedelta(hours=1)).isoformat()
     assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "date_from": future}).json()["total"] == 0

@@ -195,8 +195,9 @@ def _fill(where: Path) -> Path:
 
 
 def test_a_real_full_disk_never_answers_a_false_success(tiny_disk: Path) -> None:
-    """On a 2 MB tmpfs filled up (400 kB, the issue's, does not hold the migrated store): every create answers 201 only if it was stored (it is read back after
-    a restart), or 503; reads and health answer; an emergency stop's journal uses its reserved space."""
+    """On a 2 MB tmpfs filled up (400 kB, the issue's, does not hold the migrated store): every create answers 201
+    only if it was stored (it is read back after a restart), or 503; reads and health answer; an emergency stop's
+    journal uses its reserved space."""
     data = tiny_disk / "data"
     srv = start_server(data)
     created, refused = [], 0

@@ -22,7 +22,8 @@ MODULES = ["bench", "bench.faults", "bench.service_load", "bench.telemetry_laten
 def test_the_list_covers_every_bench_module():
     found = {f"bench.{p.stem}" for p in (ROOT / "bench").glob("*.py") if p.stem not in ("__init__", "__main__")}
     # bench.engine and bench.modes are sections of `python -m bench` (imported by it), not entry points of their own
-    assert found - {"bench.models", "bench.zero", "bench.engine", "bench.modes"} <= set(MODULES), "a bench module is missing from MODULES"
+    assert found - {"bench.models", "bench.zero", "bench.engine", "bench.modes"} <= set(MODULES), \
+        "a bench module is missing from MODULES"
 
 
 @pytest.mark.parametrize("module", MODULES)

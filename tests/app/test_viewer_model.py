@@ -46,7 +46,8 @@ def test_clinical_labels_follow_the_conventions() -> None:
     assert hip == f"Hip flexion {np.degrees(0.5):.1f}°"
     assert knee == f"Knee flexion {np.degrees(0.8):.1f}°"
     assert ankle == f"Ankle dorsiflexion {np.degrees(0.2):.1f}°"
-    assert clinical_label_texts(np.array([0.0, 0.0, np.pi / 2 - 0.3]))[2] == f"Ankle plantarflexion {np.degrees(0.3):.1f}°"
+    assert clinical_label_texts(np.array([0.0, 0.0, np.pi / 2 - 0.3]))[2] == \
+        f"Ankle plantarflexion {np.degrees(0.3):.1f}°"
     assert "--" in clinical_label_texts(np.array([np.nan, 0.0, 0.0]))[0]
 
 

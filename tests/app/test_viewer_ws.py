@@ -116,7 +116,8 @@ def test_session_scene_names_pose_labels_and_scale(viewer: Viewer, bus: StateBus
         assert p.node(hip + "/thigh/s0")["type"] == "IcosphereMessage"
         # the pose the browser renders: compose the chain of frames it was sent
         wx = [p.node(n)["wxyz"] for n in (hip, knee, ankle)]
-        lengths = [p.node(knee)["position"][0], p.node(ankle)["position"][0], p.node(ankle + "/foot")["props"]["height"]]
+        lengths = [p.node(knee)["position"][0], p.node(ankle)["position"][0],
+                   p.node(ankle + "/foot")["props"]["height"]]
         np.testing.assert_allclose(lengths, LegParams().lengths)
         pts = chain_positions(np.array(lengths), wx)
         want = LegDynamics(LegParams()).joint_positions(q)
@@ -126,7 +127,8 @@ def test_session_scene_names_pose_labels_and_scale(viewer: Viewer, bus: StateBus
         assert p.node(hip + "/thigh")["props"]["radius"] == pytest.approx(geo.radii[0])
         assert p.node(ankle + "/foot")["props"]["radius"] == pytest.approx(geo.radii[2])
         # clinical labels
-        assert p.wait_for(lambda s: "Knee flexion" in str(s.scene["/session/leg/labels/knee"].get("props", {}).get("text")), 5)
+        assert p.wait_for(
+            lambda s: "Knee flexion" in str(s.scene["/session/leg/labels/knee"].get("props", {}).get("text")), 5)
         assert p.node("/session/leg/labels/hip")["props"]["text"] == f"Hip flexion {np.degrees(0.5):.1f}°"
         assert p.node("/session/leg/labels/knee")["props"]["text"] == f"Knee flexion {np.degrees(0.8):.1f}°"
         assert p.node("/session/leg/labels/ankle")["props"]["text"] == f"Ankle dorsiflexion {np.degrees(0.2):.1f}°"
@@ -231,7 +233,8 @@ def test_comparison_view_three_legs_and_its_controls(viewer: Viewer) -> None:
         assert len(colors) == 3
         ys = [p.node(f"/cmp/{n}")["position"][1] for n in ("cgpd", "idpd", "fuzzy")]
         assert ys[0] < ys[1] < ys[2]                                  # side by side
-        assert {p.node(f"/cmp/{n}/name")["props"]["text"] for n in ("cgpd", "idpd", "fuzzy")} == {"CGPD", "IDPD", "Fuzzy"}
+        assert {p.node(f"/cmp/{n}/name")["props"]["text"] for n in ("cgpd", "idpd", "fuzzy")} == \
+            {"CGPD", "IDPD", "Fuzzy"}
         for title in ("Hip angle vs reference", "Hip tracking error", "Hip torque"):
             assert p.wait_for(lambda s: s.gui_by_label(title) is not None, 10)
         # the engine runs while someone watches, and the three legs move in step
@@ -316,7 +319,8 @@ def test_therapy_mode_draws_the_torques_at_the_joints_and_the_patients_effort(vi
                 phi = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))
                 assert phi[-1] - phi[0] == pytest.approx(values[i] / NORMATIVE_MAX_TORQUE[i] * TORQUE_SWEEP, abs=1e-5)
         # the status panel: mode, guidance, participation, the patient's torque and its share of his capacity
-        want = ("Patient's effort", "Assist as needed", "guidance 62 %", "participation 37 %", "| hip | -12.0 | 12 % | 30.0 |")
+        want = ("Patient's effort", "Assist as needed", "guidance 62 %",
+                "participation 37 %", "| hip | -12.0 | 12 % | 30.0 |")
         assert p.wait_for(lambda s: any(all(w in t for w in want) for t in s.texts()), 5), p.texts()
         # a passive session's messages carry no interaction: no arcs, no effort table
         assert p.node(f"{root}/interaction/hip").get("visible") is True
@@ -339,7 +343,8 @@ def test_comparison_view_runs_three_therapy_modes_side_by_side(viewer: Viewer) -
             legs = [f"/cmp/{m}/leg/hip/thigh" for m in MODE_LANES]
             assert p.wait_for(lambda s: all(n in s.scene for n in legs), 20)
             assert e.compare == "modes" and e.scenario_key == "patient"
-            assert {p.node(f"/cmp/{m}/name")["props"]["text"] for m in MODE_LANES} == {MODE_LABELS[m] for m in MODE_LANES}
+            assert {p.node(f"/cmp/{m}/name")["props"]["text"] for m in MODE_LANES} == \
+                {MODE_LABELS[m] for m in MODE_LANES}
             assert {m: tuple(p.node(f"/cmp/{m}/leg/hip/thigh")["props"]["color"]) for m in MODE_LANES} == \
                 {m: rgb(MODE_COLOURS[m]) for m in MODE_LANES}
             ys = [p.node(f"/cmp/{m}")["position"][1] for m in MODE_LANES]
@@ -348,7 +353,8 @@ def test_comparison_view_runs_three_therapy_modes_side_by_side(viewer: Viewer) -
             assert p.wait_for(lambda s: e.t > 0.5, 15)
             assert len({sim.t for sim in e.sims.values()}) == 1
             arc = "/cmp/active_assist/leg/torque/interaction/hip"
-            assert p.wait_for(lambda s: np.asarray(s.scene.get(arc, {}).get("props", {}).get("points", [])).size > 6, 10)
+            assert p.wait_for(lambda s: np.asarray(s.scene.get(arc, {}).get("props", {}).get("points", [])).size > 6,
+                              10)
             assert p.wait_for(lambda s: any("participation" in t and "Resistive" in t and "Assist as needed" in t
                                             for t in s.texts()), 10), p.texts()
             # the patient's strength from the GUI restarts the three with him

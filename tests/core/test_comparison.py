@@ -1,4 +1,5 @@
-"""core.comparison: fair comparisons (same plant, reference, noise), rejected controllers not run, sweeps == single runs."""
+"""core.comparison: fair comparisons (same plant, reference, noise), rejected controllers not run,
+sweeps == single runs."""
 
 from __future__ import annotations
 
@@ -152,7 +153,8 @@ def test_diverged_definition():
 
 def _single(sc, name, p, d, ex, T):
     c = sc.controller(name, {"Kp": p, "Kd": d})
-    return simulate(c, ex.reference, T, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=ex.q0, record_every=4)
+    return simulate(c, ex.reference, T, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate,
+                    q0=ex.q0, record_every=4)
 
 
 @pytest.mark.parametrize("controller, sc_name, kp, kd, cells", [
@@ -194,4 +196,5 @@ def test_sweep_marks_unstable_cells_like_the_check_and_simulation():
 
 def test_sweep_needs_a_pd_controller():
     with pytest.raises(ValueError, match="^controller:"):
-        sweep_gains("fuzzy", np.array([1.0, 2.0]), np.array([1.0, 2.0]), exercise("step"), scenario("ideal"), duration=0.1)
+        sweep_gains("fuzzy", np.array([1.0, 2.0]), np.array([1.0, 2.0]), exercise("step"), scenario("ideal"),
+                    duration=0.1)

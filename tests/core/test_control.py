@@ -271,7 +271,8 @@ def test_fuzzy_without_feedforward_ignores_its_model():
 def test_simulator_applies_the_controller_law_at_recorded_states():
     """Continuous mode: the recorded torque is the law at the recorded state, for all three laws."""
     ref = Sine(amplitude=(0.6, -0.4, 0.3), omega=(1.0, 1.5, 2.0), offset=(0.1, -0.2, 0.3))
-    for c in (CGPD(Kp=random_spd(np.random.default_rng(11), 200, 500), Kd=random_spd(np.random.default_rng(12), 20, 40)),
+    for c in (CGPD(Kp=random_spd(np.random.default_rng(11), 200, 500),
+                   Kd=random_spd(np.random.default_rng(12), 20, 40)),
               IDPD(model=ODD_MODEL), AdaptiveFuzzy()):
         res = simulate(c, ref, 0.5, q0=(0.05, 0.0, -0.1), record_every=97)
         for k in range(0, len(res), 3):
@@ -281,7 +282,8 @@ def test_simulator_applies_the_controller_law_at_recorded_states():
 
 
 def test_simulated_adaptation_follows_dtheta_and_simulate_is_pure():
-    """The integrated theta has the rate the law gives (central differences), and simulate() leaves controller.theta alone."""
+    """The integrated theta has the rate the law gives (central differences), and simulate() leaves
+    controller.theta alone."""
     c = AdaptiveFuzzy()
     res = simulate(c, exercise("sine").reference, 1.0, dt=2.5e-4)
     np.testing.assert_array_equal(c.theta, np.zeros(75))
@@ -425,10 +427,12 @@ def test_cgpd_lyapunov_function_never_increases():
     res = simulate(CGPD(Kp=Kp, Kd=Kd), Step(target), 3.0, q0=(0.2, 0.3, -0.5), qd0=(1.0, -2.0, 3.0), record_every=1)
     dyn = LegDynamics()
     e = res.error
-    V = np.array([0.5 * v @ dyn.mass_matrix(q) @ v for q, v in zip(res.q, res.qd)]) + 0.5 * np.einsum("ti,ij,tj->t", e, Kp, e)
+    V = (np.array([0.5 * v @ dyn.mass_matrix(q) @ v for q, v in zip(res.q, res.qd)])
+         + 0.5 * np.einsum("ti,ij,tj->t", e, Kp, e))
     assert np.all(np.diff(V) <= 1e-9 * V[0])
     dissipated = np.einsum("ti,ij,tj->t", res.qd, Kd, res.qd)
-    np.testing.assert_allclose(V[0] - V, np.concatenate([[0.0], np.cumsum(0.5 * (dissipated[1:] + dissipated[:-1]) * np.diff(res.t))]),
+    np.testing.assert_allclose(V[0] - V, np.concatenate([[0.0], np.cumsum(0.5 * (dissipated[1:] + dissipated[:-1])
+                                                                          * np.diff(res.t))]),
                                rtol=0, atol=1e-3 * V[0])
     assert V[-1] < 1e-6 * V[0]
 

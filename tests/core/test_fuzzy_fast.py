@@ -32,7 +32,8 @@ def test_torque_and_adaptation_equal_the_direct_law(feedforward, approximator):
         c.theta = BEFORE[key + "_theta"][k]
         tau, dth = c.torque_and_adaptation(*np.split(state, 5))
         np.testing.assert_allclose(tau, BEFORE[key + "_tau"][k], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(dth, BEFORE[key + "_dth"][k], rtol=1e-12, atol=1e-12 * np.abs(BEFORE[key + "_dth"][k]).max())
+        np.testing.assert_allclose(dth, BEFORE[key + "_dth"][k], rtol=1e-12,
+                                   atol=1e-12 * np.abs(BEFORE[key + "_dth"][k]).max())
 
 
 @pytest.mark.parametrize("approximator", ["joint", "coupled"])

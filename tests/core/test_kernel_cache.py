@@ -57,7 +57,8 @@ def test_a_changed_inlined_module_recompiles_the_cached_kernel(tmp_path, extend)
 
 def test_the_project_kernels_depend_on_what_they_inline():
     """Every cached kernel of the modules that inline others carries the hash of those sources."""
-    cases = [(kernels, (vecmath,)), (hri_kernels.motor_learning, (hri_kernels.active_patient, kernels, vecmath)), (lanes, (kernels, vecmath)), (brakes, (kernels, vecmath)),
+    cases = [(kernels, (vecmath,)), (hri_kernels.motor_learning, (hri_kernels.active_patient, kernels, vecmath)),
+             (lanes, (kernels, vecmath)), (brakes, (kernels, vecmath)),
              (hri_kernels, (kernels, vecmath, hri_kernels.active_patient, hri_kernels.impedance,
                             hri_kernels.motor_learning))]
     for module, deps in cases:

@@ -255,7 +255,8 @@ def test_torque_and_energy():
     volts = np.column_stack([np.full_like(t, 12.0), 24 * np.sin(t), np.zeros_like(t)])
     amps = np.column_stack([np.full_like(t, 1.5), np.sin(t), np.zeros_like(t)])
     qd3 = np.column_stack([qd, qd, np.zeros_like(t)])
-    r = make_result(t, 1 - np.cos(t), np.zeros_like(t), qd=qd3, tau=tau_cmd, tau_joint=tau_joint, voltage=volts, current=amps)
+    r = make_result(t, 1 - np.cos(t), np.zeros_like(t), qd=qd3, tau=tau_cmd, tau_joint=tau_joint,
+                    voltage=volts, current=amps)
     m = evaluate(r)
     assert m.energy[0] == pytest.approx(8.0, rel=1e-6)
     assert m.energy[1] == pytest.approx(16.0, rel=1e-6)

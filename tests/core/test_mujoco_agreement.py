@@ -34,9 +34,11 @@ def mj_model(p: LegParams, dt: float):
         Iz = max(float(izz[i]), 1e-12)
         opened.append(
             f'<body pos="{pos}"><joint type="hinge" axis="0 0 1" armature="{float(rotor[i])!r}"/>'
-            f'<inertial pos="{float(p.com[i])!r} 0 0" mass="{float(p.masses[i])!r}" diaginertia="1e-12 {Iz!r} {Iz!r}"/>')
+            f'<inertial pos="{float(p.com[i])!r} 0 0" mass="{float(p.masses[i])!r}" '
+            f'diaginertia="1e-12 {Iz!r} {Iz!r}"/>')
     xml = ('<mujoco><compiler angle="radian" inertiafromgeom="false"/>'
-           f'<option timestep="{dt!r}" integrator="RK4" gravity="0 {-float(p.g)!r} 0"><flag contact="disable"/></option>'
+           f'<option timestep="{dt!r}" integrator="RK4" gravity="0 {-float(p.g)!r} 0">'
+           f'<flag contact="disable"/></option>'
            f'<worldbody>{"".join(opened)}{"</body>" * 3}</worldbody></mujoco>')
     model = mujoco.MjModel.from_xml_string(xml)
     return model, mujoco.MjData(model)

@@ -86,7 +86,8 @@ def test_rk4_fourth_order(name):
 
 
 def test_default_step_converged_for_paper_cgpd():
-    """The paper's stiff CGPD (Kd/I3 ~ 5500 1/s) at the default step: error < 1e-6 rad and shrinking >= 16x per halving."""
+    """The paper's stiff CGPD (Kd/I3 ~ 5500 1/s) at the default step: error < 1e-6 rad and shrinking >= 16x
+    per halving."""
     errs = convergence(CGPD(), Step(target=(1.0, 0.0, 0.0)), 1.0, [DEFAULT_DT, DEFAULT_DT / 2, DEFAULT_DT / 4])
     assert errs[0] < 1e-4
     ratios = errs[:-1] / errs[1:]

@@ -135,7 +135,8 @@ def test_verdict_agrees_with_simulation_continuous_grid():
         c = CGPD(Kd=kd)
         stable = check_stability(c, dt=dt, reference=STEP).stable
         res = run(c, dt, None)
-        assert stable == (not diverged(res)), f"Kd={kd}, dt={dt}: check says stable={stable}, simulation diverged={diverged(res)}"
+        assert stable == (not diverged(res)), \
+            f"Kd={kd}, dt={dt}: check says stable={stable}, simulation diverged={diverged(res)}"
         if stable:
             assert np.abs(res.error[-1]).max() < 0.05  # accepted ones settle (Kd = 10 is lightly damped)
         verdicts.append(stable)
@@ -148,7 +149,8 @@ def test_verdict_agrees_with_simulation_sampled_grid():
         c = CGPD(Kd=kd)
         stable = check_stability(c, dt=2.5e-4, control_rate=rate, reference=STEP).stable
         res = run(c, 2.5e-4, rate)
-        assert stable == (not diverged(res)), f"Kd={kd}, {rate} Hz: check says stable={stable}, simulation diverged={diverged(res)}"
+        assert stable == (not diverged(res)), \
+            f"Kd={kd}, {rate} Hz: check says stable={stable}, simulation diverged={diverged(res)}"
         if stable:
             assert np.abs(res.error[-1]).max() < 0.05
         verdicts.append(stable)

@@ -76,7 +76,8 @@ def test_sine_values():
     np.testing.assert_allclose(q[0], [1.0, 0.0, 0.0], atol=1e-15)
 
 
-@pytest.mark.parametrize("omega, phase", [(2.0, 0.3), ((1.0, 2.5, 4.0), (0.0, 1.0, -2.0)), ((1.5, 1.5, 1.5), (0.0, 0.0, 0.1))],
+@pytest.mark.parametrize("omega, phase", [(2.0, 0.3), ((1.0, 2.5, 4.0), (0.0, 1.0, -2.0)),
+                                          ((1.5, 1.5, 1.5), (0.0, 0.0, 0.1))],
                          ids=["shared", "distinct", "shared-omega-distinct-phase"])
 def test_sine_sample_is_the_closed_form(omega, phase):
     """sample() (the simulator's grid; one sin and cos per instant when the joints share the

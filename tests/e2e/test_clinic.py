@@ -334,8 +334,9 @@ def test_clinical_record_and_progress(service: Service, browser: Any, artifacts:
     api = service.api()
     p = patient(api, f"REC-{size[0]}", leg_side="left", knee_flexion_max_deg=80, treated_joint="knee",
                 notes="Total knee arthroplasty, left, day 5")
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 20,
-                                          "knee_flexion_max_deg": 50, "period_s": 3, "repetitions": 2}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom",
+                                          "knee_flexion_min_deg": 20, "knee_flexion_max_deg": 50,
+                                          "period_s": 3, "repetitions": 2}).json()
     done = []
     for stop in (False, True):
         sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
@@ -406,8 +407,9 @@ def test_clinical_record_and_progress(service: Service, browser: Any, artifacts:
 def test_3d_view_layout_and_hiding(service: Service, browser: Any, artifacts: Path, size: tuple[int, int]) -> None:
     api = service.api()
     p = patient(api, f"VIEW-{size[0]}", leg_side="left")
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 10,
-                                          "knee_flexion_max_deg": 60, "period_s": 6, "repetitions": 20}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom",
+                                          "knee_flexion_min_deg": 10, "knee_flexion_max_deg": 60,
+                                          "period_s": 6, "repetitions": 20}).json()
     sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
     api.post(f"/sessions/{sid}/start").raise_for_status()
     ctx, page, errors = page_for(browser, service, size, viewer=True)

@@ -66,7 +66,8 @@ def watch_errors(page: Any) -> list[str]:
 
 def real_errors(errors: list[str]) -> list[str]:
     """Console errors other than the 4xx answers the pages handle (401 before login, 422 rejections, 409)."""
-    ignore = ("status of 401", "status of 422", "status of 409", "no session chosen", "ERR_CONNECTION_REFUSED", "net::ERR")
+    ignore = ("status of 401", "status of 422", "status of 409", "no session chosen",
+              "ERR_CONNECTION_REFUSED", "net::ERR")
     return [e for e in errors if not any(s in e for s in ignore)]
 
 
@@ -191,7 +192,8 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     time.sleep(0.8)
     # the exercise clock the page shows from the telemetry (m:ss.s) is past 1 s
     wait_js(page, "(() => { const m = /^(\\d+):(\\d+(?:\\.\\d+)?)$/.exec("
-                  "document.querySelector('#kpi-elapsed').textContent.trim()); return !!m && 60 * m[1] + +m[2] > 1; })()")
+                  "document.querySelector('#kpi-elapsed').textContent.trim()); "
+                  "return !!m && 60 * m[1] + +m[2] > 1; })()")
     page.evaluate("window.scrollTo(0, 0)")
     shot(page, artifacts, "05-live", full_page=False)
     # the stop button is on screen at the top of the page (fixed bar) and after scrolling down
@@ -415,7 +417,8 @@ def test_space_key_stops_and_tablet_layout(service: Service, browser: Any, artif
 def test_safety_trip_shown_as_it_happens(service: Service, browser: Any, artifacts: Path) -> None:
     """A torque pulse on the simulated knee trips the supervisor: the page shows the cause at once."""
     api = service.api()
-    p = api.post("/patients", json={"code": "E2E-TRIP", "leg_side": "right", "body_mass_kg": 70, "height_m": 1.75}).json()
+    p = api.post("/patients", json={"code": "E2E-TRIP", "leg_side": "right",
+                                    "body_mass_kg": 70, "height_m": 1.75}).json()
     rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
                                           "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 5}).json()
     sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
@@ -461,7 +464,8 @@ def test_population_study_from_the_comparison_page(service: Service, browser: An
     page.select_option("#s-exercise", "ankle-rom")
     page.click("#study-run")
     page.wait_for_selector("#study-results:not([hidden])", timeout=240000)
-    cells = page.eval_on_selector_all("#study-table td[data-outcome=rms_error_deg]", "els => els.map(e => e.textContent)")
+    cells = page.eval_on_selector_all("#study-table td[data-outcome=rms_error_deg]",
+                                      "els => els.map(e => e.textContent)")
     assert len(cells) == 2 and all(re.match(r"^\d+\.\d+ \[\d+\.\d+, \d+\.\d+\]$", c.strip()) for c in cells), cells
     assert "cannot carry" in page.text_content("#study-infeasible")
     assert "done" in page.text_content("#study-status")

@@ -25,7 +25,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_uvicorn(app: Any, port: int | None = None, timeout: float = 30.0, **config: Any) -> tuple[Any, threading.Thread, str]:
+def run_uvicorn(app: Any, port: int | None = None, timeout: float = 30.0,
+                **config: Any) -> tuple[Any, threading.Thread, str]:
     """Serve ``app`` on 127.0.0.1 in a daemon thread; returns (server, thread, base URL) once it is up."""
     import uvicorn
 
