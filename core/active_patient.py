@@ -93,10 +93,10 @@ NORMATIVE_EFFORT_GAIN = (100.0, 30.0, 0.5)
 #: Forgetting time τ_f of the tracking intention [s] (the internal model he drops when the load is gone).
 EFFORT_FORGETTING_S = 5.0
 #: The trial-to-trial motor memory (:mod:`core.motor_learning`): retention A and learning rate B per
-#: repetition of its fast and slow process, dimensionless (the error is turned into torque by his own
-#: voluntary stiffness s K_h). Smith, Ghazizadeh & Shadmehr 2006 (PLoS Biol 4:e179), the values of their
-#: two-state model of force-field adaptation: A_f 0.59, B_f 0.21, A_s 0.992, B_s 0.02 (check the source
-#: before quantitative use; fitted to reaching, not to leg exercise).
+#: repetition of its fast and slow process, dimensionless (the error is turned into torque by his model
+#: of his own limb, :func:`core.motor_learning.limb_impedance`). Smith, Ghazizadeh & Shadmehr 2006 (PLoS
+#: Biol 4:e179), their two-state model's fit to force-field adaptation: A_f 0.59, B_f 0.21, A_s 0.992,
+#: B_s 0.02; fitted to healthy adults' reaching, not to a patient's leg exercise.
 LEARNING_RETENTION = (0.59, 0.992)
 LEARNING_RATE = (0.21, 0.02)
 #: Width of one phase sample of that memory [s]: 0.1 s, a 10 Hz memory whose Nyquist frequency (5 Hz) is
