@@ -242,7 +242,8 @@ def test_comparison_view_three_legs_and_its_controls(viewer: Viewer) -> None:
         uuid, _ = p.gui_by_label("Hip tracking error")
         assert p.wait_for(lambda s: len(s.gui[uuid].get("props", {}).get("data", [[]])[0]) > 10, 5)
         assert len(p.gui[uuid]["props"]["data"]) == 4                # t + one series per controller
-        assert len({sim.t for sim in e.sims.values()}) == 1
+        with e.lock:                      # stepping holds it: read between two advances, not during one
+            assert len({sim.t for sim in e.sims.values()}) == 1
         # the metrics table
         assert p.wait_for(lambda s: any("ISE" in t and "Fuzzy" in t and "RMS" in t for t in s.texts()), 5)
         # a torque pulse on all three at once
@@ -351,7 +352,8 @@ def test_comparison_view_runs_three_therapy_modes_side_by_side(viewer: Viewer) -
             assert ys[0] < ys[1] < ys[2]
             # the modes move in step, with the robot's torque on each leg drawn at its hip
             assert p.wait_for(lambda s: e.t > 0.5, 15)
-            assert len({sim.t for sim in e.sims.values()}) == 1
+            with e.lock:                  # stepping holds it: read between two advances, not during one
+                assert len({sim.t for sim in e.sims.values()}) == 1
             arc = "/cmp/active_assist/leg/torque/interaction/hip"
             assert p.wait_for(lambda s: np.asarray(s.scene.get(arc, {}).get("props", {}).get("points", [])).size > 6,
                               10)
