@@ -20,6 +20,9 @@ from tests.support.server import ServiceProcess as Service
 from tests.support.server import kill_group
 from tests.support.service import drop_database, fresh_database_url
 
+# The stop's 0.2 s of simulated time is about 5x its measured p99 from another process (docs/service.md).
+pytestmark = [pytest.mark.slow, pytest.mark.timing]
+
 
 @pytest.fixture
 def store(tmp_path: Path) -> Iterator[tuple[Path, str | None]]:
