@@ -176,7 +176,10 @@ class Impedance(Controller):
         return self.torque(q, qd, q_ref, qd_ref, qdd_ref), np.zeros(0)
 
     def describe(self) -> str:
-        return f"K={np.diag(self.Kp).tolist()}, B={np.diag(self.Kd).tolist()}, guidance={self.guidance}"
+        ff = self.force_feedback
+        tail = f", force feedback k_f={ff.tolist()}" if np.any(ff) else ""
+        return f"K={np.diag(self.Kp).tolist()}, B={np.diag(self.Kd).tolist()}, guidance={self.guidance}{tail}"
 
     def gains(self) -> dict:
-        return {"K": np.diag(self.Kp).tolist(), "B": np.diag(self.Kd).tolist(), "guidance": self.guidance}
+        return {"K": np.diag(self.Kp).tolist(), "B": np.diag(self.Kd).tolist(), "guidance": self.guidance,
+                "force_feedback": self.force_feedback.tolist()}

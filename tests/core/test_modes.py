@@ -458,3 +458,12 @@ def test_take_over_holds_the_leg_and_coast_ends_the_run():
     assert np.abs(res.x[3:6]).max() < 0.05                 # at rest on the brakes
     with pytest.raises(RuntimeError, match="drive was cut"):
         live.advance(0.1)
+
+
+def test_the_force_feedback_gain_is_reported_with_the_other_gains():
+    """Transparent mode's k_f changes what the leg feels, so it is named wherever the gains are."""
+    from core.control.transparent import FORCE_FEEDBACK
+    c = mode_controller("transparent", SC.plant)
+    assert c.gains()["force_feedback"] == [FORCE_FEEDBACK] * 3
+    assert f"k_f={[FORCE_FEEDBACK] * 3}" in c.describe()
+    assert "k_f" not in mode_controller("active_assist", SC.plant).describe()
