@@ -34,6 +34,8 @@ $(LSTAMP): $(STAMP)
 	touch $@
 
 serve: $(STAMP)
+	@echo "loading the simulation kernels (compiled once after a fresh clone or an upgrade: a few minutes)"
+	$(BIN)/python -c "import app.live.preload"
 	$(BIN)/rehab serve
 
 demo: $(STAMP)
