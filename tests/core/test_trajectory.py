@@ -101,11 +101,14 @@ def test_sine_sample_is_the_closed_form(omega, phase):
 
 
 def test_sine_sample_past_the_vector_range_uses_the_c_library():
-    """Arguments past kernels.VEC_TRIG_RANGE (where vecmath's reduction is no longer exact) take the
-    C library's sin and cos: a day at 2 rad/s still matches the closed form."""
+    """Arguments past kernels.VEC_TRIG_RANGE take the C library's sin and cos; checked at 1e7 rad. Without
+    fused multiply-adds vecmath's reduction is off there by ~7e-10 rad (measured), which this bound catches;
+    with them (this project's kernels on an FMA CPU) the reduction stays exact far beyond, so on such a CPU
+    this checks the large-argument result, not which path gave it."""
     from core.kernels import VEC_TRIG_RANGE
     traj = Sine(amplitude=(0.4, -0.6, 0.2), omega=2.0)
-    t = np.linspace(VEC_TRIG_RANGE / 2.0 - 5.0, VEC_TRIG_RANGE / 2.0 + 5.0, 201)
+    centre = 50.0 * VEC_TRIG_RANGE                  # 2 rad/s x 5e6 s = 1e7 rad
+    t = np.linspace(centre - 5.0, centre + 5.0, 201)
     got = traj.sample(t)
     np.testing.assert_allclose(got[:, 0:3], np.array([0.4, -0.6, 0.2]) * np.sin(2.0 * t)[:, None], rtol=0, atol=1e-15)
     np.testing.assert_allclose(got[:, 3:6], np.array([0.8, -1.2, 0.4]) * np.cos(2.0 * t)[:, None], rtol=0, atol=1e-15)
