@@ -105,9 +105,11 @@ class SessionControl:
     # ------------------------------------------------------------------ what it reports
     @property
     def traj_time(self) -> float:
-        """Exercise time: simulated time minus time spent paused."""
-        paused = self.paused_total + ((self.sim.t - self.pause_start) if self.pause_start is not None else 0.0)
-        return self.sim.t - paused
+        """Exercise time: simulated time minus time spent paused, up to the drive cut (the leg's motion on
+        its brakes after it is simulated time, not exercise)."""
+        now = self.sim.t if self.cut_t is None else min(self.sim.t, self.cut_t)
+        paused = self.paused_total + ((now - self.pause_start) if self.pause_start is not None else 0.0)
+        return now - paused
 
     @property
     def repetitions(self) -> int:

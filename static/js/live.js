@@ -88,7 +88,7 @@ function showSession(s) {
   }
   showEnd(s);
   if (s.live) showProgress(s.live.exercise_t, s.live.repetitions, s.live.cycles);
-  else if (FINAL.has(state) && !lastState) showProgress(s.sim_t, null, rx.derived.cycles);
+  else if (FINAL.has(state)) showProgress(lastState ? lastState.exercise_t : s.sim_t, null, rx.derived.cycles);
 }
 
 /**
