@@ -41,9 +41,12 @@ C_KP = 0
 C_KD = 9
 C_BODY = 18
 C_FUZZY = 34
+#: Gaussian sets on each input of the fuzzy rule base (:mod:`core.control.fuzzy`): the compiled law is
+#: written for five (:func:`memberships`), so its rule loops have a fixed length.
+FUZZY_SETS = 5
 #: Fuzzy block layout, relative to C_FUZZY.
-#: F_WQ / F_WV the Gaussians' widths, F_DQ / F_DV the (equal) spacing of their centres, F_KQ / F_KV
-#: exp(-(spacing / width)^2) (see :func:`memberships`), F_CENTRES the centres (NQ on q, then NV on qd).
+#: F_WQ / F_WV the Gaussians' widths, F_DQ / F_DV spacing / width^2 (the centres are equally spaced), F_KQ / F_KV
+#: exp(-(spacing / width)^2 / 2) (see :func:`memberships`), F_CENTRES the centres (NQ on q, then NV on qd).
 (F_LAMBDA, F_KD, F_W, F_PHI, F_GAMMA, F_SIGMA, F_THMAX, F_FF, F_NQ, F_NV, F_WQ, F_WV, F_COUPLED, F_ASCALE, F_DQ, F_DV,
  F_KQ, F_KV, F_CENTRES) = (0, 3, 6, 9, 12, 15, 18, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32)
 
@@ -447,53 +450,63 @@ def _fuzzy_law(vec, c, kc, tr, qm, e, de, r, th, toff, dth, doff, wf):
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def _adapt(th, toff, dth, doff, k, xi, si, gam, sig, thmax):
     """Consequent ``th[toff + k]`` weighted by ``xi``: its rate Gamma (s xi - sigma theta), zeroed where
-    the projection |theta| <= theta_max would be left, into ``dth[doff + k]``; returns theta."""
+    the projection |theta| <= theta_max would be left, into ``dth[doff + k]``; returns theta.
+    A branch, not a select: a consequent on the box's face is rare, so the test of which way it goes is
+    almost never taken and predicted (the select cost as much as the rest of the rule)."""
     t_ = th[toff + k]
     d = gam * (si * xi - sig * t_)
-    stop = ((t_ >= thmax) & (d > 0.0)) | ((t_ <= -thmax) & (d < 0.0))
-    dth[doff + k] = 0.0 if stop else d
+    if abs(t_) >= thmax:
+        if (d > 0.0) if t_ > 0.0 else (d < 0.0):
+            d = 0.0
+    dth[doff + k] = d
     return t_
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
-def memberships(vec, x, c0, spacing, width, kap, n, out, o):
-    """Gaussian memberships exp(-((x - c_a) / width)^2 / 2) of ``x`` in ``n`` sets with equally spaced
-    centres c_a = c0 + a spacing, divided by the largest (the nearest centre's), into ``out[o:o + n]``;
-    returns their sum. Only the ratios matter (the rule weights are normalised), and they follow a
-    recurrence: with z_a = (x - c_a) / width and d = spacing / width,
-    mu_(a+1) / mu_a = exp(d z_a - d^2/2) and mu_(a-1) / mu_a = exp(-d z_a - d^2/2), each ratio
-    exp(-d^2) times the one before; the two first ratios multiply to exp(-d^2). So one ``exp`` gives
-    all the sets of a variable (the direct form takes one per set). Referred to the nearest centre,
-    every ratio is <= 1: far from all centres the others underflow to 0 and the nearest stays 1,
-    where the direct form underflows to 0 / 0. ``kap`` = exp(-d^2), a constant of the rule base.
-    A non-finite ``x`` gives NaN (as the direct form does)."""
-    d = spacing / width
-    z0 = (x - c0) / width
-    kf = math.floor(z0 / d + 0.5)
-    kf = 0.0 if not kf >= 0.0 else (n - 1.0 if kf > n - 1.0 else kf)
-    k = int(kf)
-    zk = z0 - kf * d
-    up = _exp(vec, d * zk - 0.5 * d * d)
-    down = kap / up
-    out[o + k] = 1.0
-    total = 1.0
-    m = 1.0
-    r = up
-    for a in range(k + 1, n):
-        m *= r
-        r *= kap
-        out[o + a] = m
-        total += m
-    m = 1.0
-    r = down
-    for a in range(k - 1, -1, -1):
-        m *= r
-        r *= kap
-        out[o + a] = m
-        total += m
+def memberships(vec, x, c_mid, slope, k1, out, o):
+    """Gaussian memberships exp(-((x - c_a) / width)^2 / 2) of ``x`` in the :data:`FUZZY_SETS` = 5 sets
+    with equally spaced centres c_a = c_mid + (a - 2) spacing, divided by the middle one's, into
+    ``out[o:o + 5]``; returns their sum. Only the ratios matter (the rule weights are normalised), and
+    with z = (x - c_mid) / width and d = spacing / width they are
+    mu_(2+j) / mu_2 = exp(j d z - j^2 d^2 / 2) = u^j k1^(j^2),  u = exp(d z),  k1 = exp(-d^2 / 2),
+    so one ``exp`` and one division give the five sets (the direct form takes one ``exp`` per set), in
+    straight-line code with no branch. ``slope`` = spacing / width^2 (so d z = (x - c_mid) slope) and
+    ``k1`` are constants of the rule base. Far from every centre the direct form underflows to 0 / 0;
+    here d z is clamped to +-300 (u^2 stays finite), where the outermost set outweighs its neighbour
+    by e^298 and so fires alone to double precision, as it does at any larger distance. A non-finite
+    ``x`` gives NaN (as the direct form does)."""
+    dz = (x - c_mid) * slope
+    dz = 300.0 if dz > 300.0 else (-300.0 if dz < -300.0 else dz)
+    u = _exp(vec, dz)
+    v = 1.0 / u
+    k4 = (k1 * k1) * (k1 * k1)
+    m0 = (v * v) * k4
+    m1 = v * k1
+    m3 = u * k1
+    m4 = (u * u) * k4
+    out[o] = m0
+    out[o + 1] = m1
+    out[o + 2] = 1.0
+    out[o + 3] = m3
+    out[o + 4] = m4
+    total = (m0 + m1) + (1.0 + (m3 + m4))
     if not math.isfinite(x):
         total = math.nan
     return total
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def _tanh_law(vec, x):
+    """tanh x for the fuzzy law's robust term: 1 - 2 / (e^(2|x|) + 1) with the sign of x, one ``exp``
+    (half the C library's tanh here); |x| is clamped to 20, where tanh rounds to 1. Its absolute error
+    is below 2.3e-16 (near 0 its relative error is not small: the term is W tanh(s / phi), a torque,
+    so the absolute error is what counts). The lanes use :func:`core.vecmath.tanh`."""
+    if vec is not None:
+        return vecmath.tanh(x)
+    a = abs(x)
+    a = 20.0 if a > 20.0 else a
+    t = 1.0 - 2.0 / (math.exp(2.0 * a) + 1.0)
+    return -t if x < 0.0 else t
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
@@ -508,12 +521,12 @@ def _fuzzy_joint(vec, c, i, q, qd, si, acc, th, toff, dth, doff, wf):
     from :func:`memberships` (two ``exp`` per joint, where the direct form takes nq + nv = 10 and a
     division per rule; the results agree to rounding, tests/core/test_control.py)."""
     f = C_FUZZY
-    nq = int(c[f + F_NQ])
-    nv = int(c[f + F_NV])
+    nq = FUZZY_SETS
+    nv = FUZZY_SETS
     nr = nq * nv
     cen = f + F_CENTRES
-    tq = memberships(vec, q, c[cen], c[f + F_DQ], c[f + F_WQ], c[f + F_KQ], nq, wf, 0)
-    tv = memberships(vec, qd, c[cen + nq], c[f + F_DV], c[f + F_WV], c[f + F_KV], nv, wf, nq)
+    tq = memberships(vec, q, c[cen + 2], c[f + F_DQ], c[f + F_KQ], wf, 0)
+    tv = memberships(vec, qd, c[cen + nq + 2], c[f + F_DV], c[f + F_KV], wf, nq)
     inv = 1.0 / (tq * tv)
     fhat = 0.0
     gam = c[f + F_GAMMA + i]
@@ -544,7 +557,7 @@ def _fuzzy_joint(vec, c, i, q, qd, si, acc, th, toff, dth, doff, wf):
                 nb = wf[nq + b_]
                 g += nb * _adapt(th, toff, dth, doff, base + a_ * nv + b_, ma * nb, si, gam, sig, thmax)
             fhat += ma * g
-    return fhat + c[f + F_KD + i] * si + c[f + F_W + i] * _tanh(vec, si / c[f + F_PHI + i])
+    return fhat + c[f + F_KD + i] * si + c[f + F_W + i] * _tanh_law(vec, si / c[f + F_PHI + i])
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)

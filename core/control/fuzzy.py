@@ -63,8 +63,8 @@ from core import kernels
 from core.control.base import Controller, gain_matrix
 from core.params import LegParams, MotorParams, as_joint_vector
 
-Q_CENTRES = np.linspace(-np.pi / 2, np.pi / 2, 5)
-V_CENTRES = np.linspace(-2.0, 2.0, 5)
+Q_CENTRES = np.linspace(-np.pi / 2, np.pi / 2, kernels.FUZZY_SETS)
+V_CENTRES = np.linspace(-2.0, 2.0, kernels.FUZZY_SETS)
 N_RULES = Q_CENTRES.size * V_CENTRES.size
 #: The compiled law computes the memberships by a recurrence that needs equally spaced centres
 #: (core.kernels.memberships); the Gaussians' widths equal the spacing.
@@ -145,8 +145,9 @@ class AdaptiveFuzzy(Controller):
         return np.concatenate([
             self.Lambda, self.K_D, self.W, self.phi, self.gamma, self.sigma, self.theta_max,
             [1.0 if self.feedforward else 0.0, Q_CENTRES.size, V_CENTRES.size, Q_WIDTH, V_WIDTH,
-             1.0 if self.approximator == "coupled" else 0.0, self.accel_scale, Q_SPACING, V_SPACING,
-             np.exp(-(Q_SPACING / Q_WIDTH) ** 2), np.exp(-(V_SPACING / V_WIDTH) ** 2)],
+             1.0 if self.approximator == "coupled" else 0.0, self.accel_scale,
+             Q_SPACING / Q_WIDTH ** 2, V_SPACING / V_WIDTH ** 2,
+             np.exp(-(Q_SPACING / Q_WIDTH) ** 2 / 2), np.exp(-(V_SPACING / V_WIDTH) ** 2 / 2)],
             Q_CENTRES, V_CENTRES,
         ])
 
