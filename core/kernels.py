@@ -448,13 +448,14 @@ def _fuzzy_law(vec, c, kc, tr, qm, e, de, r, th, toff, dth, doff, wf):
 
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
-def _adapt(th, toff, dth, doff, k, xi, si, gam, sig, thmax):
-    """Consequent ``th[toff + k]`` weighted by ``xi``: its rate Gamma (s xi - sigma theta), zeroed where
-    the projection |theta| <= theta_max would be left, into ``dth[doff + k]``; returns theta.
-    A branch, not a select: a consequent on the box's face is rare, so the test of which way it goes is
-    almost never taken and predicted (the select cost as much as the rest of the rule)."""
+def _adapt(th, toff, dth, doff, k, w, gsig, thmax):
+    """Consequent ``th[toff + k]``: its rate Gamma (s xi - sigma theta) = w - (Gamma sigma) theta, with
+    w = Gamma s xi, zeroed where the projection |theta| <= theta_max would be left, into
+    ``dth[doff + k]``; returns theta. A branch, not a select: a consequent on the box's face is rare,
+    so the test of which way it goes is almost never taken and predicted (the select cost as much as
+    the rest of the rule)."""
     t_ = th[toff + k]
-    d = gam * (si * xi - sig * t_)
+    d = w - gsig * t_
     if abs(t_) >= thmax:
         if (d > 0.0) if t_ > 0.0 else (d < 0.0):
             d = 0.0
@@ -465,31 +466,30 @@ def _adapt(th, toff, dth, doff, k, xi, si, gam, sig, thmax):
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def memberships(vec, x, c_mid, slope, k1, out, o):
     """Gaussian memberships exp(-((x - c_a) / width)^2 / 2) of ``x`` in the :data:`FUZZY_SETS` = 5 sets
-    with equally spaced centres c_a = c_mid + (a - 2) spacing, divided by the middle one's, into
+    with equally spaced centres c_a = c_mid + (a - 2) spacing, up to a common factor, into
     ``out[o:o + 5]``; returns their sum. Only the ratios matter (the rule weights are normalised), and
     with z = (x - c_mid) / width and d = spacing / width they are
-    mu_(2+j) / mu_2 = exp(j d z - j^2 d^2 / 2) = u^j k1^(j^2),  u = exp(d z),  k1 = exp(-d^2 / 2),
-    so one ``exp`` and one division give the five sets (the direct form takes one ``exp`` per set), in
-    straight-line code with no branch. ``slope`` = spacing / width^2 (so d z = (x - c_mid) slope) and
-    ``k1`` are constants of the rule base. Far from every centre the direct form underflows to 0 / 0;
-    here d z is clamped to +-300 (u^2 stays finite), where the outermost set outweighs its neighbour
-    by e^298 and so fires alone to double precision, as it does at any larger distance. A non-finite
-    ``x`` gives NaN (as the direct form does)."""
+    mu_(2+j) / mu_2 = exp(j d z - j^2 d^2 / 2) = u^j k1^(j^2),  u = exp(d z),  k1 = exp(-d^2 / 2);
+    times u^2, the five sets are k1^4, u k1, u^2, u^3 k1, u^4 k1^4: one ``exp`` and no division (the
+    direct form takes one ``exp`` per set), in straight-line code with no branch. ``slope`` =
+    spacing / width^2 (so d z = (x - c_mid) slope) and ``k1`` are constants of the rule base. Far from
+    every centre the direct form underflows to 0 / 0; here d z is clamped to +-150 (u^4 stays finite),
+    where the outermost set outweighs its neighbour by e^148 and so fires alone to double precision,
+    as it does at any larger distance. A non-finite ``x`` gives NaN (as the direct form does)."""
     dz = (x - c_mid) * slope
-    dz = 300.0 if dz > 300.0 else (-300.0 if dz < -300.0 else dz)
+    dz = 150.0 if dz > 150.0 else (-150.0 if dz < -150.0 else dz)
     u = _exp(vec, dz)
-    v = 1.0 / u
     k4 = (k1 * k1) * (k1 * k1)
-    m0 = (v * v) * k4
-    m1 = v * k1
-    m3 = u * k1
-    m4 = (u * u) * k4
-    out[o] = m0
+    u2 = u * u
+    m1 = u * k1
+    m3 = u2 * m1
+    m4 = (u2 * u2) * k4
+    out[o] = k4
     out[o + 1] = m1
-    out[o + 2] = 1.0
+    out[o + 2] = u2
     out[o + 3] = m3
     out[o + 4] = m4
-    total = (m0 + m1) + (1.0 + (m3 + m4))
+    total = (k4 + m1) + (u2 + (m3 + m4))
     if not math.isfinite(x):
         total = math.nan
     return total
@@ -530,32 +530,36 @@ def _fuzzy_joint(vec, c, i, q, qd, si, acc, th, toff, dth, doff, wf):
     inv = 1.0 / (tq * tv)
     fhat = 0.0
     gam = c[f + F_GAMMA + i]
-    sig = c[f + F_SIGMA + i]
+    gsig = gam * c[f + F_SIGMA + i]
+    gs = gam * si
     thmax = c[f + F_THMAX + i]
     # F^ = sum_ab theta_ab mu_a nu_b inv = sum_a (mu_a inv) sum_b theta_ab nu_b: five short sums instead
-    # of one chain of 25 dependent multiply-adds (the chain's latency was the law's cost).
+    # of one chain of 25 dependent multiply-adds (the chain's latency was the law's cost). The rates'
+    # weight Gamma s xi_ab = (Gamma s mu_a inv) nu_b: one multiply per rule.
     if c[f + F_COUPLED] > 0.5:
         base = 4 * i * nr
         for a_ in range(nq):
             ma = wf[a_] * inv
+            wa = gs * ma
             g0 = g1 = g2 = g3 = 0.0
             for b_ in range(nv):
                 nb = wf[nq + b_]
-                xi = ma * nb
+                w = wa * nb
                 k = base + 4 * (a_ * nv + b_)
-                g0 += nb * _adapt(th, toff, dth, doff, k, xi, si, gam, sig, thmax)
-                g1 += nb * _adapt(th, toff, dth, doff, k + 1, xi * acc[0], si, gam, sig, thmax)
-                g2 += nb * _adapt(th, toff, dth, doff, k + 2, xi * acc[1], si, gam, sig, thmax)
-                g3 += nb * _adapt(th, toff, dth, doff, k + 3, xi * acc[2], si, gam, sig, thmax)
+                g0 += nb * _adapt(th, toff, dth, doff, k, w, gsig, thmax)
+                g1 += nb * _adapt(th, toff, dth, doff, k + 1, w * acc[0], gsig, thmax)
+                g2 += nb * _adapt(th, toff, dth, doff, k + 2, w * acc[1], gsig, thmax)
+                g3 += nb * _adapt(th, toff, dth, doff, k + 3, w * acc[2], gsig, thmax)
             fhat += ma * (g0 + (g1 * acc[0] + g2 * acc[1] + g3 * acc[2]))
     else:
         base = i * nr
         for a_ in range(nq):
             ma = wf[a_] * inv
+            wa = gs * ma
             g = 0.0
             for b_ in range(nv):
                 nb = wf[nq + b_]
-                g += nb * _adapt(th, toff, dth, doff, base + a_ * nv + b_, ma * nb, si, gam, sig, thmax)
+                g += nb * _adapt(th, toff, dth, doff, base + a_ * nv + b_, wa * nb, gsig, thmax)
             fhat += ma * g
     return fhat + c[f + F_KD + i] * si + c[f + F_W + i] * _tanh_law(vec, si / c[f + F_PHI + i])
 
@@ -712,14 +716,14 @@ def plant_derivative(pp, motor, friction, spastic, stiction, x, tau_cmd, tau_ext
 
 @njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
 def _stage(vec, idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, stiction, s, z, tr, r, ext, continuous,
-           hold, ths, kth, koff, wf):
+           hold, ths, toff, kth, koff, wf):
     """Closed-loop derivative at the RK4 stage state ``s`` (bristles ``z``) whose joint angles'
     cosines and sines are ``tr``. In continuous mode the controller is evaluated here on
     the true state (theta at ``ths``, its rate into ``kth[koff:]``); sampled, the
     held torque ``hold`` acts. The reference row is ``r``, the external torque
     ``ext``. Returns (ds, tau, (tau_joint, voltage), dz)."""
     if continuous:
-        tau = _law(vec, idpd, fuzzy, c, kc, tr, (s[0], s[1], s[2], s[3], s[4], s[5]), r, ths, 0, kth, koff, wf)
+        tau = _law(vec, idpd, fuzzy, c, kc, tr, (s[0], s[1], s[2], s[3], s[4], s[5]), r, ths, toff, kth, koff, wf)
     else:
         tau = hold
     ds, aux, dz = _plant(vec, pp, kb, motor, friction, spastic, stiction, s, z, tr, tau, ext)
@@ -750,6 +754,19 @@ def project_theta(c, x, o, n_th):
         for r in range(o + i * nr, o + (i + 1) * nr):
             v = x[r]
             x[r] = lim if v > lim else (-lim if v < -lim else v)
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def advance_theta(c, x, o, n_th, kth, m, sixth):
+    """The RK4 step of the fuzzy consequents ``x[o:o + n_th]`` from their rates at the four stages
+    (``kth[j m:]``), then their projection onto the box (as :func:`project_theta`), in one pass."""
+    f = C_FUZZY
+    nr = n_th // 3
+    for i in range(3):
+        lim = c[f + F_THMAX + i]
+        for r in range(i * nr, (i + 1) * nr):
+            v = x[o + r] + sixth * (kth[r] + 2.0 * kth[m + r] + 2.0 * kth[2 * m + r] + kth[3 * m + r])
+            x[o + r] = lim if v > lim else (-lim if v < -lim else v)
 
 
 #: Trip codes written into ``status[0]`` by :func:`integrate`.
@@ -928,9 +945,11 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
         for j in range(4):
             a_j, w_j, dh = rk4_stage(j, dt)
             hj = h + dh
-            if adapt_stages:
+            # the adaptive parameters at this stage: the step's own (x[9:]) at the first
+            if adapt_stages and j > 0:
                 for r in range(n_th):
-                    ths[r] = x[9 + r] if j == 0 else x[9 + r] + a_j * kth[(j - 1) * m + r]
+                    ths[r] = x[9 + r] + a_j * kth[(j - 1) * m + r]
+            th_j, th_o = (x, 9) if j == 0 else (ths, 0)
             zj = zs
             if stiction is not None and j > 0:
                 zj = _axpy3(a_j, kz, zs)
@@ -944,7 +963,8 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
                 tr = trig_near(tb, a_j * kj[0], a_j * kj[1], a_j * kj[2])
             rj = ref_row(ref, hj)
             kj, tau, aux, kz = _stage(None, idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, stiction, sj, zj,
-                                      tr, rj, ext_row(dist, hj * d_row), continuous, hold, ths, kth, j * m, wf)
+                                      tr, rj, ext_row(dist, hj * d_row), continuous, hold, th_j, th_o, kth, j * m,
+                                      wf)
             if j == 0:
                 if is_ctrl:
                     # qm is the measured state (continuous mode: the true state).
@@ -980,9 +1000,7 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
         if stiction is not None:
             zs = _axpy3(sixth, accz, zs)
         if adapt_stages:
-            for r in range(n_th):
-                x[9 + r] += sixth * (kth[r] + 2.0 * kth[m + r] + 2.0 * kth[2 * m + r] + kth[3 * m + r])
-            project_theta(c, x, 9, n_th)
+            advance_theta(c, x, 9, n_th, kth, m, sixth)
     for r in range(9):
         x[r] = s[r]
     if stiction is not None:

@@ -248,7 +248,7 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
                 kj, tau, aux, kz = K._stage(vec, idpd, fuzzy, lane_row(W, R_C * L + l, n_c, L), _get12(W, R_KC, l),
                                             lane_row(W, R_P * L + l, K.PLANT_SIZE, L), _get12(W, R_KB, l), motor,
                                             friction, spastic, stiction, sj, zj, _trig(sj[0], sj[1], sj[2]), rj, ext,
-                                            continuous, _get3(W, R_HOLD, l), lane_row(W, r_ths * L + l, m, L),
+                                            continuous, _get3(W, R_HOLD, l), lane_row(W, r_ths * L + l, m, L), 0,
                                             lane_row(W, r_kth * L + l, 4 * m, L), j * m,
                                             lane_row(W, r_wf * L + l, 16 + m, L))
                 _put9(W, R_KJ, l, kj)
