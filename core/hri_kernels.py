@@ -41,9 +41,9 @@ from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT
                                  PA_TREC, PA_TVAR, PA_VAR)
 from core.control import impedance
 from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FF, H_FRIC, H_KRES, H_LEG, H_OPT, H_REP)
-from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, P_VEL_TAU, TRIP_NONE, _axpy, _check_limits, _encoder,
-                          _gain_row, _plant, body_constants, gravity_terms, mass_terms, trig, trig_near,
-                          velocity_terms)
+from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, TRIP_NONE, _axpy, _check_limits, _gain_row, _plant,
+                          body_constants, ext_row, grid_strides, gravity_terms, mass_terms, rk4_stage, sample_state,
+                          trig, trig_near, velocity_terms)
 from core.motor_learning import feed_forward, learn
 
 TRIP_INTERACTION = 6
@@ -248,13 +248,10 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
     kl = body_constants(c, H_LEG)
     kp = body_constants(pat, PA_BODY)
     Ts = dt * ctrl_every
-    half = 0.5 * dt
     sixth = dt / 6.0
-    vtau = pp[P_VEL_TAU]
     a_s = Ts / (pat[PA_STAU] + Ts)
     a_a = Ts / (pat[PA_ATAU] + Ts)
-    d_row = 1 if dist.shape[0] > 1 else 0
-    n_row = 1 if noise.shape[0] > 1 else 0
+    d_row, n_row = grid_strides(dist, noise)
     p_row = 1 if pnoise.shape[0] > 1 else 0
     on = pat[PA_ON] > 0.5
     t_first = c[H_REP]
@@ -272,23 +269,15 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
         h = 2 * step
         is_ctrl = step % ctrl_every == 0
         if is_ctrl:
-            k = step * n_row
-            y0 = _encoder(pp, 0, s[0] + noise[k, 0])
-            y1 = _encoder(pp, 1, s[1] + noise[k, 1])
-            y2 = _encoder(pp, 2, s[2] + noise[k, 2])
-            v_old = (mem[6], mem[7], mem[8])
-            if mem[9] < 0.5:
-                mem[3], mem[4], mem[5] = y0, y1, y2
-                mem[6], mem[7], mem[8] = s[3], s[4], s[5]
-                mem[9] = 1.0
-                v_old = (s[3], s[4], s[5])
-            else:
-                alpha = Ts / (vtau + Ts)
-                mem[6] += alpha * ((y0 - mem[3]) / Ts - mem[6])
-                mem[7] += alpha * ((y1 - mem[4]) / Ts - mem[7])
-                mem[8] += alpha * ((y2 - mem[5]) / Ts - mem[8])
-                mem[3], mem[4], mem[5] = y0, y1, y2
-            qm = (y0, y1, y2, mem[6], mem[7], mem[8])
+            first = mem[9] < 0.5
+            v_old = (s[3], s[4], s[5]) if first else (mem[6], mem[7], mem[8])
+            y, v = sample_state(pp, s, ext_row(noise, step * n_row), (mem[3], mem[4], mem[5]),
+                                (mem[6], mem[7], mem[8]), first, Ts)
+            mem[3], mem[4], mem[5] = y
+            mem[6], mem[7], mem[8] = v
+            mem[9] = 1.0
+            y0, y1, y2 = y
+            qm = (y0, y1, y2, v[0], v[1], v[2])
             for i in range(3):
                 ps[PS_ACC + i] += a_a * ((qm[3 + i] - v_old[i]) / Ts - ps[PS_ACC + i])
             trm = trig(y0, y1, y2)
@@ -305,9 +294,8 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
         kj = s
         tripped = False
         for j in range(4):
-            a_j = 0.0 if j == 0 else (dt if j == 3 else half)
-            w_j = 1.0 if (j == 0 or j == 3) else 2.0
-            hj = h + (j + 1) // 2
+            a_j, w_j, dh = rk4_stage(j, dt)
+            hj = h + dh
             if j == 0:
                 sj = s
                 tr = tb
