@@ -9,7 +9,8 @@ const cfg = await config();
 const form = $("#cmp-form");
 const patients = (await get("/patients", { limit: 500 })).items;
 $("#c-patient").innerHTML = patients.map((p) => `<option value="${p.id}">${esc(p.code)}</option>`).join("")
-  || `<option value="">No patients — create one first</option>`;
+  || `<option value="">No patients yet</option>`;
+$("#c-patient-hint").hidden = patients.length > 0;
 if (params().get("patient")) $("#c-patient").value = params().get("patient");
 const TYPES = { hip_rom: [0, 0, 40], knee_rom: [1, 5, 60], ankle_rom: [2, -20, 10], gait: [null] };
 $("#c-type").innerHTML = Object.keys(TYPES).map((k) => `<option value="${k}">${EXERCISE_LABEL[k]}</option>`).join("");
