@@ -66,7 +66,7 @@ from core.params import LegParams, MotorParams, as_joint_vector
 Q_CENTRES = np.linspace(-np.pi / 2, np.pi / 2, kernels.FUZZY_SETS)
 V_CENTRES = np.linspace(-2.0, 2.0, kernels.FUZZY_SETS)
 N_RULES = Q_CENTRES.size * V_CENTRES.size
-#: The compiled law computes the memberships by a recurrence that needs equally spaced centres
+#: The compiled law computes the memberships as powers of one exponential, which needs equally spaced centres
 #: (core.kernels.memberships); the Gaussians' widths equal the spacing.
 Q_SPACING = float(Q_CENTRES[1] - Q_CENTRES[0])
 V_SPACING = float(V_CENTRES[1] - V_CENTRES[0])

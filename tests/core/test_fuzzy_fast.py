@@ -1,4 +1,4 @@
-"""The fast fuzzy law (issue 17: memberships by recurrence, two exp per joint) against the law it replaced.
+"""The fast fuzzy law (issue 17: five memberships from one exp, two per joint) against the law it replaced.
 
 ``data/fuzzy_law_c6186a7.npz`` holds what the direct law of commit c6186a7 (one exp per Gaussian, a
 division per rule) computed: torque and dtheta at 24 random states (half of them at |qd| up to 24 rad/s,
@@ -47,16 +47,18 @@ def test_simulation_equals_the_direct_law(approximator, rate):
     np.testing.assert_allclose(r.theta[-1], BEFORE[key + "_theta_end"], rtol=1e-10, atol=1e-10)
 
 
-def test_far_from_every_centre_the_law_stays_finite():
+@pytest.mark.parametrize("qd", [60.0, 400.0, 1e6], ids=["60", "past-the-clamp", "1e6"])
+def test_far_from_every_centre_the_law_stays_finite(qd):
     """At qd = 60 rad/s every velocity Gaussian of the direct form is exp(-0.5 * 58^2) = 0 in double
-    precision, and its rule weights were 0 / 0. Referred to the nearest centre, the outermost set fires
-    alone: xi = 1 on the rules of the last velocity set, weighted by the q memberships."""
+    precision, and its rule weights were 0 / 0. As ratios to the middle set, the outermost set fires
+    alone: xi = 1 on the rules of the last velocity set, weighted by the q memberships. So it does past
+    the exponent's clamp (+-150, core.kernels.memberships: 400 and 1e6 rad/s)."""
     c = AdaptiveFuzzy()
     c.theta = np.zeros(75)
     c.theta[4:25:5] = 1.0          # consequent 1 on every rule of the last velocity set (b = 4) of the hip
     z = np.zeros(3)
-    tau, dth = c.torque_and_adaptation(np.array([0.2, 0.0, 0.0]), np.array([60.0, 0.0, 0.0]), z, z, z)
+    tau, dth = c.torque_and_adaptation(np.array([0.2, 0.0, 0.0]), np.array([qd, 0.0, 0.0]), z, z, z)
     assert np.all(np.isfinite(tau)) and np.all(np.isfinite(dth))
-    s = (0.0 - 60.0) + c.Lambda[0] * (0.0 - 0.2)       # s = de + Lambda e
+    s = (0.0 - qd) + c.Lambda[0] * (0.0 - 0.2)         # s = de + Lambda e
     expected = 1.0 + c.K_D[0] * s + c.W[0] * np.tanh(s / c.phi[0])     # F^ = sum over a of xi_a4 = 1
     assert tau[0] == pytest.approx(expected, rel=1e-12)
