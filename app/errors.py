@@ -45,4 +45,10 @@ class NotFound(Exception):
 
 
 class Unavailable(Exception):
-    """The service cannot do it now (HTTP 503): a station, a runner or the store did not answer."""
+    """The service cannot do it now (HTTP 503): a station, a runner or the store did not answer, or a
+    station's runners are still being prepared. ``retry_after``: seconds after which to try again
+    (``Retry-After``), when that is known."""
+
+    def __init__(self, message: str, *, retry_after: int | None = None) -> None:
+        super().__init__(message)
+        self.retry_after = retry_after

@@ -109,6 +109,9 @@ class Settings(BaseSettings):
     """How long a request waits for the runner to acknowledge it [s]."""
     fault_injection: bool = False
     """Accept fault-injection commands (the safety tests only)."""
+    preload_delay_s: float = Field(0.0, ge=0.0, le=600.0)
+    """The cold-start tests only: the runners' forkserver waits this long after loading the kernels, as it
+    waits for the compiler on an empty numba cache (read from the environment by ``app.live.preload``)."""
     api_nice: int = Field(5, ge=0, le=19)
     """Scheduling priority an API process lowers itself by (the runners keep 0)."""
     supervision_timeout_s: float = Field(5.0, ge=1.0, le=60.0)

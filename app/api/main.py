@@ -243,7 +243,8 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
 
     @app.exception_handler(Unavailable)
     async def _unavailable(_: Request, exc: Unavailable) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=503)
+        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after is not None else None
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers=headers)
 
     @app.exception_handler(SQLAlchemyError)
     async def _store_failed(request: Request, exc: SQLAlchemyError) -> JSONResponse:

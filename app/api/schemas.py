@@ -349,6 +349,9 @@ class StationOut(Out):
     heartbeat_at: UtcTime
     version: str
     live_sessions: int | None = None
+    #: a station's runner processes: "preparing" (a start is refused until they are ready), "ready" or "failed"
+    runners: str | None = None
+    runners_detail: str | None = None     #: why they could not be prepared
 
 
 class StartRequest(Strict):

@@ -1,7 +1,7 @@
 """What every service process does in the background: register itself, and end what a dead process left live.
 
 :class:`Housekeeper` registers the process in ``service_processes`` (its
-name, roles, pid), renews its heartbeat every ``REHAB_LEASE_RENEW_S``, and
+name, roles, pid; a station's runners' readiness), renews its heartbeat every ``REHAB_LEASE_RENEW_S``, and
 every half second interrupts the live sessions whose lease has expired
 (:func:`app.store.leases.reap_expired`), whichever station owned them: a
 station killed with ``kill -9`` has its sessions interrupted within the lease
@@ -35,7 +35,8 @@ class Housekeeper(threading.Thread):
     """Registers this process, renews its heartbeat and reaps expired leases (see the module docstring)."""
 
     def __init__(self, settings: Any, sessionmaker: Callable[[], Any], name: str, roles: str,
-                 on_reaped: Callable[[list[int]], None] | None = None) -> None:
+                 on_reaped: Callable[[list[int]], None] | None = None,
+                 runners: Callable[[], tuple[str, str | None]] | None = None) -> None:
         super().__init__(name="rehab-housekeeper", daemon=True)
         self.settings = settings
         self.sm = sessionmaker
@@ -43,6 +44,7 @@ class Housekeeper(threading.Thread):
         self.roles = roles
         self.pid = os.getpid()
         self.on_reaped = on_reaped
+        self.runners = runners          # a station's runners' state and why it failed, stored with each heartbeat
         self._halt = threading.Event()
         self.reaped: list[int] = []
 
@@ -52,7 +54,8 @@ class Housekeeper(threading.Thread):
 
         with self.sm() as db:
             leases.register_process(db, self.process_name, self.roles, socket.gethostname(), self.pid,
-                                    stale_s=self.settings.lease_s, version=__version__)
+                                    stale_s=self.settings.lease_s, version=__version__,
+                                    runners=self.runners()[0] if self.runners is not None else None)
 
     def reap(self) -> list[int]:
         """Interrupt the sessions whose lease expired now."""
@@ -80,8 +83,11 @@ class Housekeeper(threading.Thread):
         while not self._halt.wait(min(self.settings.lease_renew_s, REAP_EVERY_S)):
             now = time.monotonic()
             try:
+                values = {}
+                if self.runners is not None:
+                    values["runners"], values["runners_detail"] = self.runners()
                 with self.sm() as db:
-                    leases.heartbeat_process(db, self.process_name, self.pid)
+                    leases.heartbeat_process(db, self.process_name, self.pid, **values)
                 if now >= next_reap:
                     next_reap = now + REAP_EVERY_S
                     self.reap()

@@ -26,10 +26,11 @@ from typing import Any
 
 from sqlalchemy import Engine
 
+from app.errors import Unavailable
 from app.live.bus import StateBus
 from app.live.channel import StoreSubscriber
 from app.live.housekeeping import Housekeeper
-from app.live.station import Station
+from app.live.station import Station, runners_refusal
 
 log = logging.getLogger("rehab.hub")
 
@@ -41,8 +42,11 @@ class LiveHub:
     """Bus, station, subscriber and housekeeper of one service process (see the module docstring)."""
 
     def __init__(self, settings: Any, engine: Engine, sessionmaker: Any, *, name: str, roles: tuple[str, ...],
-                 subscribe: bool = True) -> None:
+                 subscribe: bool = True, home_station: str | None = None) -> None:
         self.settings = settings
+        #: the station of the ``rehab serve`` this process belongs to, when it is not this process's own (an API
+        #: worker of ``--workers N``: its parent's)
+        self.home_station = home_station
         self.engine = engine
         self.sm = sessionmaker
         self.name = name
@@ -53,18 +57,22 @@ class LiveHub:
         self.subscriber: StoreSubscriber | None = StoreSubscriber(
             self.bus, engine, skip=self.station.owns if self.station else (lambda sid: False),
             poll_s=settings.outbox_poll_s) if subscribe else None
-        self.housekeeper = Housekeeper(settings, sessionmaker, name, ",".join(roles))
+        station = self.station
+        self.housekeeper = Housekeeper(settings, sessionmaker, name, ",".join(roles),
+                                       runners=(lambda: (station.runners, station.runners_detail))
+                                       if station is not None else None)
 
     @classmethod
     def for_process(cls, settings: Any, engine: Engine, sessionmaker: Any, *, api: bool, station: bool,
                     worker: bool = False, viewer: bool = False) -> "LiveHub":
         """The hub of this process (not started). An API worker of several gets a name of its own; the bus
         hears other processes' sessions when this process serves the API or a viewer."""
-        name = settings.station_name
+        name = home = settings.station_name
         if worker:
             name = f"{name}/api-{os.getpid()}"
         roles = tuple(r for r, on in (("api", api), ("station", station)) if on)
-        return cls(settings, engine, sessionmaker, name=name, roles=roles, subscribe=api or viewer)
+        return cls(settings, engine, sessionmaker, name=name, roles=roles, subscribe=api or viewer,
+                   home_station=home if worker and settings.role == "all" else None)
 
     def start(self) -> "LiveHub":
         """Register this process (:class:`app.errors.Conflict` if its name is live elsewhere), interrupt
@@ -84,7 +92,7 @@ class LiveHub:
         """Web traffic must never delay a control loop, on a machine it shares with them: once this process's
         runner forkserver runs (the runners are forked from it, at its priority), serve at a lower one."""
         if self.station is not None:
-            self.station.ready.wait(120)
+            self.station.spawned.wait()      # set once the forkserver exists (or could not be started)
         lower_priority(self.settings.api_nice)
 
     def stop(self) -> None:
@@ -112,6 +120,33 @@ class LiveHub:
         if msg is not None and time.time() - float(msg.get("wall", 0.0)) < FRESH_S and msg.get("status"):
             return dict(msg["status"])
         return stored
+
+    def runners_refusal(self, db: Any, station: str) -> Unavailable | None:
+        """Why ``station``'s runners cannot start a session now (``app.live.station.runners_refusal``), from
+        this process's own station or from the station's heartbeat row; ``None`` when they can."""
+        from app.store.models import ServiceProcess, utcnow
+
+        if self.station is not None and station == self.name:
+            return self.station.not_ready()
+        row = db.get(ServiceProcess, station)
+        if row is None:
+            return None
+        return runners_refusal(station, row.runners, (utcnow() - row.started_at).total_seconds(), row.runners_detail)
+
+    def runners(self, db: Any) -> dict[str, Any] | None:
+        """The readiness of this process's station's runners for ``/health`` (``state``, ``for_s``, ``message``;
+        an API worker reports its parent's, from the station's heartbeat row); ``None`` without a station."""
+        from app.store.models import ServiceProcess, utcnow
+
+        if self.station is not None:
+            return self.station.readiness()
+        row = db.get(ServiceProcess, self.home_station) if self.home_station is not None else None
+        if row is None:
+            return None
+        for_s = (utcnow() - row.started_at).total_seconds() if row.runners == "preparing" else None
+        refusal = runners_refusal(row.name, row.runners, for_s, row.runners_detail)
+        return {"state": row.runners, "for_s": None if for_s is None else round(for_s, 1),
+                "message": str(refusal) if refusal else None}
 
     def live_count(self) -> int:
         """Runner processes of this process's station."""

@@ -7,10 +7,14 @@ the way a session builds them, :func:`app.live.plan.build_plan`, so the
 kernels' type signatures are the same), and the brakes' coast after a drive
 cut, and the therapy modes' loop, so a runner is ready in milliseconds
 and these pages are shared between runners.
+
+``REHAB_PRELOAD_DELAY_S`` (the cold-start tests) makes it wait that much longer, as an empty numba cache
+does (minutes of compiling), without the compiler.
 """
 
 from __future__ import annotations
 
+import time
 import types
 from typing import get_args
 
@@ -24,6 +28,12 @@ from app.settings import Settings
 def warm() -> None:
     """One short run per plant and controller: every kernel a session can need, compiled or loaded."""
     settings = Settings(data_dir="/nonexistent-unused", viewer=False)
+    _warm(settings)
+    if settings.preload_delay_s:
+        time.sleep(settings.preload_delay_s)
+
+
+def _warm(settings: Settings) -> None:
     patient = types.SimpleNamespace(body_mass_kg=75.0, height_m=1.75, **default_patient_limits())
     for plant in get_args(PlantName):
         for controller in get_args(ControllerName):

@@ -24,6 +24,15 @@
 * on shutdown asks every runner to stop (SIGTERM: a controlled stop, then
   *interrupted*) and waits for them.
 
+**Its runners must be prepared first.** The forkserver imports ``app.live.preload`` before it forks
+anything: seconds when numba's cache holds the kernels, minutes when it compiles them (a fresh install, an
+upgrade, measured 3.6 min on the 2-core machine). The station knows when that is over because it forks one
+probe process (:func:`preloaded`) through the forkserver: :attr:`Station.runners` is ``preparing`` until the
+probe has run, then ``ready``, or ``failed`` with the reason. It says so on stdout at start and when ready,
+in ``/health`` and ``/stations`` (through its heartbeat row); a start asked of it before it is ready is
+refused with the reason (:func:`runners_refusal`): the leg moves when the therapist asks, never minutes
+later.
+
 One process per session rather than one per station: the sessions of one
 station do not share a GIL or a garbage collector, and a crash (numba code
 can segfault) ends one session, not all of them.
@@ -36,6 +45,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -43,7 +53,7 @@ from typing import Any, Callable
 
 from sqlalchemy import Engine
 
-from app.errors import Conflict
+from app.errors import Conflict, Unavailable
 from app.live import states
 from app.live.bus import StateBus
 from app.store import commands, crud, leases
@@ -60,6 +70,41 @@ HARD_WATCHDOG_MARGIN_S = 1.0
 PRELOAD = ["app.live.preload"]
 #: The relay drains the runners' pipes at most this often [s] (a batch per wake-up, not one per message).
 RELAY_PERIOD_S = 0.01
+#: The states of a station's runners (:attr:`Station.runners`, ``service_processes.runners``).
+PREPARING, READY, FAILED = "preparing", "ready", "failed"
+#: How long a client is told to wait before it asks a preparing station again [s] (``Retry-After``).
+RETRY_PREPARING_S = 10
+
+
+def announce(text: str) -> None:
+    """A line for the person who started the service (stdout, at once)."""
+    print(text, flush=True)
+
+
+def preloaded() -> None:
+    """The probe the station forks through its forkserver once: exit 0 when the forkserver imported every
+    :data:`PRELOAD` module (its kernels are loaded), 1 when it did not (multiprocessing hides an
+    ``ImportError`` of the preload)."""
+    sys.exit(0 if all(m in sys.modules for m in PRELOAD) else 1)
+
+
+def runners_refusal(station: str, state: str | None, for_s: float | None,
+                    detail: str | None = None) -> Unavailable | None:
+    """Why ``station``'s runners cannot start a session now, in a therapist's words (HTTP 503, with
+    ``Retry-After`` while they are being prepared); ``None`` when they can (``ready``, or a state unknown: a
+    station of an older version). One text for the API's refusal of a start, the station's own and
+    ``/health``."""
+    if state == PREPARING:
+        so_far = f"{for_s:.0f} s so far; " if for_s is not None else ""
+        return Unavailable(f"the robot is not ready yet: station {station!r} is still preparing its runner processes "
+                           f"({so_far}it loads the simulation kernels, which are compiled first after a fresh install "
+                           "or an upgrade: a few minutes). Nothing was started and the session is still scheduled: "
+                           "start it again in a minute", retry_after=RETRY_PREPARING_S)
+    if state == FAILED:
+        return Unavailable(f"station {station!r} cannot run sessions: its runner processes could not be prepared "
+                           f"({detail or 'no reason given'}). Nothing was started; restart the station once the "
+                           "cause is fixed")
+    return None
 
 
 def describe_exit(code: int | None) -> str:
@@ -105,7 +150,15 @@ class Station:
         self._ctx = multiprocessing.get_context("forkserver")
         self._threads: list[threading.Thread] = []
         self.launched = 0
+        #: set once the forkserver process exists (runners take its scheduling priority)
+        self.spawned = threading.Event()
+        #: set once the forkserver has loaded the kernels and forked (:attr:`runners` is ``ready``)
         self.ready = threading.Event()
+        #: ``preparing``, ``ready`` or ``failed`` (see the module docstring); why it failed
+        self.runners = PREPARING
+        self.runners_detail: str | None = None
+        self._prepare_t0 = time.monotonic()
+        self.prepare_s: float | None = None
         #: live runners of this station, shared with them (each stretches its tick with it, see RELAY_PERIOD_S)
         self.count = self._ctx.Value("i", 0, lock=False)
 
@@ -121,14 +174,50 @@ class Station:
         return self
 
     def _warm(self) -> None:
-        try:
-            from multiprocessing import forkserver
+        """Start the forkserver and wait, as long as it takes, until it can fork a runner (module docstring)."""
+        from multiprocessing import forkserver
 
-            forkserver.ensure_running()
-        except Exception:  # noqa: BLE001 - the first launch will try again and report
-            log.exception("the runner forkserver did not start")
-        finally:
-            self.ready.set()
+        self._prepare_t0 = time.monotonic()
+        announce(f"station {self.name!r}: preparing the runner processes (loading the simulation kernels; after a "
+                 "fresh install or an upgrade they are compiled first, which takes a few minutes); sessions can "
+                 "start when they are ready")
+        try:
+            try:
+                forkserver.ensure_running()
+            finally:
+                self.spawned.set()
+            probe = self._ctx.Process(target=preloaded, name="rehab-forkserver-probe")
+            probe.start()              # returns once the forkserver has imported the preload and forked
+            probe.join(60)
+            if probe.exitcode != 0:
+                raise RuntimeError(f"its forkserver could not import {', '.join(PRELOAD)} (probe: "
+                                   f"{describe_exit(probe.exitcode)}); run `python -c 'import app.live.preload'` "
+                                   "to see why")
+        except Exception as exc:  # noqa: BLE001 - reported: the station refuses starts and says why
+            self.runners_detail = (str(exc) or type(exc).__name__)[:240]
+            if isinstance(exc, (EOFError, ConnectionError)):
+                self.runners_detail = ("its forkserver ended while it loaded the kernels (its traceback is in this "
+                                       f"service's output): {self.runners_detail}")[:240]
+            self.runners = FAILED
+            log.error("station %s: the runner processes could not be prepared: %s", self.name, self.runners_detail)
+            announce(f"station {self.name!r}: the runner processes could not be prepared ({self.runners_detail}); "
+                     "no session can start: fix the cause and restart")
+            return
+        self.prepare_s = time.monotonic() - self._prepare_t0
+        self.runners = READY
+        self.ready.set()
+        announce(f"station {self.name!r}: runner processes ready after {self.prepare_s:.1f} s; sessions can start")
+
+    def readiness(self) -> dict[str, Any]:
+        """Its runners' state for ``/health``: ``state``, ``for_s`` (how long they have been, or were, prepared)
+        and ``message`` (why a start is refused now, else ``None``)."""
+        for_s = self.prepare_s if self.prepare_s is not None else time.monotonic() - self._prepare_t0
+        refusal = self.not_ready()
+        return {"state": self.runners, "for_s": round(for_s, 1), "message": str(refusal) if refusal else None}
+
+    def not_ready(self) -> Unavailable | None:
+        """Why this station cannot start a session now (:func:`runners_refusal`); ``None`` when it can."""
+        return runners_refusal(self.name, self.runners, time.monotonic() - self._prepare_t0, self.runners_detail)
 
     def stop(self, timeout: float = 15.0) -> None:
         """Stop every runner (controlled stop, then interrupted) and the station's threads."""
@@ -216,7 +305,12 @@ class Station:
                 leases.interrupt(db, sid, f"station {self.name!r} already runs its maximum of "
                                           f"{self.settings.max_live_sessions} live sessions")
                 return
-        self.ready.wait(120)
+            # the API refuses such a start before it writes it; this one came anyway (an older API): end it now,
+            # rather than move the leg minutes after the therapist asked
+            refusal = self.not_ready()
+            if refusal is not None:
+                leases.interrupt(db, sid, str(refusal))
+                return
         telemetry_in, telemetry_out = self._ctx.Pipe(duplex=False)
         control_in, control_out = self._ctx.Pipe(duplex=False)
         beat = self._ctx.Value("d", 0.0, lock=False)

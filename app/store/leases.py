@@ -27,8 +27,10 @@ from app.store.crud import add_event
 from app.store.models import SampleChunk, ServiceProcess, Session, utcnow
 
 
-def register_process(db: DB, name: str, roles: str, host: str, pid: int, stale_s: float, version: str = "") -> None:
-    """Register this process as ``name``; :class:`Conflict` if a live process (fresh heartbeat) holds that name."""
+def register_process(db: DB, name: str, roles: str, host: str, pid: int, stale_s: float, version: str = "",
+                     runners: str | None = None) -> None:
+    """Register this process as ``name``; :class:`Conflict` if a live process (fresh heartbeat) holds that name.
+    ``runners``: a station's runner processes' state (``app.live.station``), ``None`` without a station."""
     now = utcnow()
     row = db.get(ServiceProcess, name)
     if row is not None:
@@ -38,16 +40,18 @@ def register_process(db: DB, name: str, roles: str, host: str, pid: int, stale_s
                            "with --station or REHAB_STATION")
         row.roles, row.host, row.pid, row.started_at, row.heartbeat_at, row.version = \
             roles, host, pid, now, now, version
+        row.runners, row.runners_detail = runners, None
     else:
         db.add(ServiceProcess(name=name, roles=roles, host=host, pid=pid, started_at=now, heartbeat_at=now,
-                              version=version))
+                              version=version, runners=runners))
     db.commit()
 
 
-def heartbeat_process(db: DB, name: str, pid: int) -> bool:
-    """Renew this process's heartbeat; False if its row was taken over or removed."""
+def heartbeat_process(db: DB, name: str, pid: int, **values: Any) -> bool:
+    """Renew this process's heartbeat (and store ``values``: its runners' state); False if its row was taken
+    over or removed."""
     res = db.execute(update(ServiceProcess).where(ServiceProcess.name == name, ServiceProcess.pid == pid)
-                     .values(heartbeat_at=utcnow()))
+                     .values(heartbeat_at=utcnow(), **values))
     db.commit()
     return res.rowcount == 1
 

@@ -232,7 +232,8 @@ class StoredComparison(Base):
 
 
 class ServiceProcess(Base):
-    """A running ``rehab serve`` process: its name (a station's name), roles and heartbeat."""
+    """A running ``rehab serve`` process: its name (a station's name), roles, heartbeat and, for a station,
+    whether its runner processes are ready."""
 
     __tablename__ = "service_processes"
     name: Mapped[str] = mapped_column(String(128), primary_key=True)
@@ -242,6 +243,10 @@ class ServiceProcess(Base):
     started_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, nullable=False)
     heartbeat_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, nullable=False)
     version: Mapped[str] = mapped_column(String(32), nullable=False, default="")
+    #: a station's runner processes: "preparing", "ready" or "failed" (``app.live.station``); None without one
+    runners: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    #: why they could not be prepared
+    runners_detail: Mapped[str | None] = mapped_column(String(256), nullable=True)
 
 
 class SessionCommand(Base):

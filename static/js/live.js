@@ -298,7 +298,9 @@ async function offerStations() {
   try {
     const robots = (await get("/stations")).filter((p) => p.roles.includes("station"));
     $("#station").innerHTML = `<option value="">Choose the robot…</option>` + robots.map((r) =>
-      `<option value="${esc(r.name)}">${esc(r.name)} (${r.live_sessions || 0} live)</option>`).join("");
+      `<option value="${esc(r.name)}">${esc(r.name)} (${r.live_sessions || 0} live${
+        r.runners && r.runners !== "ready" ? `, ${esc(r.runners === "preparing" ? "not ready yet" : r.runners)}` : ""
+      })</option>`).join("");
     $("#station-field").hidden = robots.length < 2;
   } catch { $("#station-field").hidden = true; }
 }

@@ -40,8 +40,9 @@ def deployment(tmp_path: Path) -> Iterator[dict]:
             procs.append(serve_subprocess(data, free_port(), "--role", "station", "--station", name, database_url=url))
         c = admin_client(f"http://127.0.0.1:{port}", password)
         deadline = time.monotonic() + 60
-        while {"s1", "s2"} - {s["name"] for s in c.get("/api/v1/stations").json()}:
-            assert time.monotonic() < deadline, "the stations did not register"
+        # registered, and their runners ready (a start is refused before)
+        while {"s1", "s2"} - {s["name"] for s in c.get("/api/v1/stations").json() if s["runners"] == "ready"}:
+            assert time.monotonic() < deadline, "the stations did not register, or their runners are not ready"
             assert all(p.poll() is None for p in procs), [p.stdout.read() for p in procs if p.poll() is not None]
             time.sleep(0.2)
         yield {"c": c, "api": api, "s1": procs[1], "s2": procs[2], "data": data, "url": url}

@@ -24,8 +24,9 @@ def test_the_live_page_offers_the_running_robots(service: Service, browser: Any)
     robot2 = serve_subprocess(service.data_dir, free_port(), "--role", "station", "--station", "robot-2")
     try:
         deadline = time.monotonic() + 60
-        while "robot-2" not in {s["name"] for s in api.get("/stations").json()}:
-            assert time.monotonic() < deadline and robot2.poll() is None, "the second station did not register"
+        # registered, with its runners ready (a start on it is refused before)
+        while "robot-2" not in {s["name"] for s in api.get("/stations").json() if s["runners"] == "ready"}:
+            assert time.monotonic() < deadline and robot2.poll() is None, "the second station is not ready"
             time.sleep(0.3)
         p = patient(api, "ROBOT-CHOICE")
         rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom",

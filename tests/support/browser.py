@@ -72,7 +72,8 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     ok = False
     while time.monotonic() < deadline and proc.poll() is None:
         try:
-            if httpx.get(base + "/api/v1/health", timeout=2).json().get("status") == "ok":
+            h = httpx.get(base + "/api/v1/health", timeout=2).json()
+            if h.get("status") == "ok" and h.get("runners", {}).get("state") == "ready":
                 ok = True
                 break
         except (httpx.HTTPError, ValueError):

@@ -176,20 +176,30 @@ def stop_gracefully(proc: subprocess.Popen, timeout: float = 30.0) -> None:
         kill_group(proc)
 
 
-def wait_healthy(base: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
-    """Wait until ``GET /api/v1/health`` answers 200; RuntimeError (with its output) if the process dies."""
+def wait_healthy(base: str, proc: subprocess.Popen, timeout: float = 60.0, runners_timeout: float = 300.0) -> None:
+    """Wait up to ``timeout`` until ``GET /api/v1/health`` answers 200, then, in a process with a station, up to
+    ``runners_timeout`` until its runner processes are ready (a start is refused before: their kernels load,
+    seconds; on an empty numba cache they compile, minutes); RuntimeError (with its output) if the process
+    dies."""
     deadline = time.monotonic() + timeout
+    up, last = False, None
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             out = proc.output.text() if hasattr(proc, "output") else (proc.stdout.read() if proc.stdout else "")
             raise RuntimeError(f"server exited: {out}")
         try:
-            if httpx.get(base + "/api/v1/health", timeout=1).status_code == 200:
-                return
+            r = httpx.get(base + "/api/v1/health", timeout=1)
+            if r.status_code == 200:
+                last = r.json().get("runners")
+                if last is None or last["state"] == "ready":
+                    return
+                if not up:
+                    up, deadline = True, time.monotonic() + runners_timeout
         except httpx.HTTPError:
             pass
         time.sleep(0.1)
-    raise RuntimeError(f"server not healthy after {timeout} s")
+    raise RuntimeError(f"runners not ready after {runners_timeout} s: {last}" if up else
+                       f"server not healthy after {timeout} s")
 
 
 class ServiceProcess:

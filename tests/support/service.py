@@ -119,6 +119,9 @@ def start_server(data_dir: Any, login_as: tuple[str, str] | None = None, **overr
     server, th, base = run_uvicorn(app, port=port, ws="websockets-sansio", lifespan="on")
     client = httpx.Client(base_url=base, timeout=60)
     assert client.get("/api/v1/health").status_code == 200
+    station = app.state.live.station
+    if station is not None:          # a start is refused until its runners are ready (their kernels loaded)
+        assert station.ready.wait(300), station.readiness()
     username, password = login_as or ("admin", app.state.initial_admin_password)
     token = login(client, username, password)
     client.headers["Authorization"] = f"Bearer {token}"

@@ -144,7 +144,9 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
     Returns once the session's runner has taken its lease and drives the leg. 409 if the session is not
     scheduled, if an emergency stop of this patient is still latched, if the patient already has a live
     session, if the station runs its maximum of live sessions, or if the session was stopped while it
-    started; 422 if the prescription no longer fits the patient; 503 if the station did not start it.
+    started; 422 if the prescription no longer fits the patient; 503 if the station did not start it, and
+    503 with ``Retry-After`` while the station's runner processes are still being prepared (the kernels
+    load, or compile after a fresh install: minutes; nothing is written, the session stays scheduled).
     """
     s = crud.get_session(db, session_id)
     if s.state != states.SCHEDULED:
@@ -168,6 +170,9 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
     station = choose_station(db, hub, settings, body.station if body else None)
     if leases.live_count(db, station) >= settings.max_live_sessions:
         raise Conflict(f"station {station!r} already runs its maximum of {settings.max_live_sessions} live sessions")
+    refusal = hub.runners_refusal(db, station)
+    if refusal is not None:         # nothing written: the leg moves when the therapist asks, not minutes later
+        raise refusal
     now = utcnow()
     try:
         crud.transition(db, session_id, "start", commit=False, started_at=now, station=station, runner_pid=None,
