@@ -203,7 +203,7 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
         app.state.read_audit = ReadAudit(sm)
         app.state.read_audit.start()
         hub = LiveHub.for_process(settings, engine, sm, api=True, station=settings.role == "all" and not worker,
-                                  worker=worker)
+                                  worker=worker, store_identity=app.state.store_guard.identity)
         hub.start()
         app.state.live = hub
         app.state.viewer = None if worker else hook.start_viewer(settings, hub.bus, hub)

@@ -162,10 +162,14 @@ def _station(settings: Settings) -> int:
     """``--role station``: the runners of the sessions started on this station; no HTTP."""
     from app.live.hub import LiveHub
     from app.store.db import make_engine, make_sessionmaker, migrate
+    from app.store.guard import StoreGuard
 
     engine = make_engine(settings.db_url)
     migrate(engine)
-    hub = LiveHub.for_process(settings, engine, make_sessionmaker(engine), api=False, station=True).start()
+    sm = make_sessionmaker(engine)
+    guard = StoreGuard(engine)          # the SQLite file deleted or replaced: no writes, no new empty file
+    guard.install(sm)
+    hub = LiveHub.for_process(settings, engine, sm, api=False, station=True, store_identity=guard.identity).start()
     print(f"station {hub.name!r} is running on {settings.db_url.split('@')[-1]}; stop it with Ctrl-C",
           flush=True)
     try:
@@ -185,6 +189,7 @@ def _workers(settings: Settings, log_level: str) -> int:
     from app.live.gc_pause import freeze_startup_objects
     from app.logs import uvicorn_log_config
     from app.store.db import make_engine, make_sessionmaker, migrate
+    from app.store.guard import StoreGuard
     from app.viewer import hook
 
     s = settings
@@ -201,8 +206,11 @@ def _workers(settings: Settings, log_level: str) -> int:
     engine = make_engine(s.db_url)
     migrate(engine)
     sm = make_sessionmaker(engine)
+    guard = StoreGuard(engine)          # the SQLite file deleted or replaced: no writes, no new empty file
+    guard.install(sm)
     bootstrap_admin(sm)
-    hub = LiveHub.for_process(s, engine, sm, api=False, station=s.role == "all", viewer=s.viewer).start()
+    hub = LiveHub.for_process(s, engine, sm, api=False, station=s.role == "all", viewer=s.viewer,
+                              store_identity=guard.identity).start()
     viewer = hook.start_viewer(s, hub.bus, hub)
     freeze_startup_objects()
     try:

@@ -42,7 +42,8 @@ class LiveHub:
     """Bus, station, subscriber and housekeeper of one service process (see the module docstring)."""
 
     def __init__(self, settings: Any, engine: Engine, sessionmaker: Any, *, name: str, roles: tuple[str, ...],
-                 subscribe: bool = True, home_station: str | None = None) -> None:
+                 subscribe: bool = True, home_station: str | None = None,
+                 store_identity: tuple[int, int] | None = None) -> None:
         self.settings = settings
         #: the station of the ``rehab serve`` this process belongs to, when it is not this process's own (an API
         #: worker of ``--workers N``: its parent's)
@@ -52,8 +53,8 @@ class LiveHub:
         self.name = name
         self.roles = roles
         self.bus = StateBus()
-        self.station: Station | None = Station(settings, engine, sessionmaker, self.bus, name) \
-            if "station" in roles else None
+        self.station: Station | None = Station(settings, engine, sessionmaker, self.bus, name,
+                                               store_identity=store_identity) if "station" in roles else None
         self.subscriber: StoreSubscriber | None = StoreSubscriber(
             self.bus, engine, skip=self.station.owns if self.station else (lambda sid: False),
             poll_s=settings.outbox_poll_s) if subscribe else None
@@ -64,15 +65,17 @@ class LiveHub:
 
     @classmethod
     def for_process(cls, settings: Any, engine: Engine, sessionmaker: Any, *, api: bool, station: bool,
-                    worker: bool = False, viewer: bool = False) -> "LiveHub":
+                    worker: bool = False, viewer: bool = False,
+                    store_identity: tuple[int, int] | None = None) -> "LiveHub":
         """The hub of this process (not started). An API worker of several gets a name of its own; the bus
-        hears other processes' sessions when this process serves the API or a viewer."""
+        hears other processes' sessions when this process serves the API or a viewer. ``store_identity``: the
+        SQLite file's as this process opened it (``app.store.guard.StoreGuard``), handed to its runners."""
         name = home = settings.station_name
         if worker:
             name = f"{name}/api-{os.getpid()}"
         roles = tuple(r for r, on in (("api", api), ("station", station)) if on)
         return cls(settings, engine, sessionmaker, name=name, roles=roles, subscribe=api or viewer,
-                   home_station=home if worker and settings.role == "all" else None)
+                   home_station=home if worker and settings.role == "all" else None, store_identity=store_identity)
 
     def start(self) -> "LiveHub":
         """Register this process (:class:`app.errors.Conflict` if its name is live elsewhere), interrupt

@@ -23,7 +23,11 @@ another's. In the process:
 * the lease: renewed every ``REHAB_LEASE_RENEW_S`` (with the live status and
   the summary so far) while the loop beats; a lease that cannot be renewed
   (another process took the session, or the store did not answer for a whole
-  lease) ends the session with a controlled stop;
+  lease) ends the session with a controlled stop, and so does, at the next
+  renewal, a SQLite file deleted or replaced under the service
+  (:class:`app.store.guard.StoreGuard`: from then on the runner writes nothing
+  and never creates a new file, rather than report success into a file nobody
+  will read);
 * the monitor: trips the watchdog of a loop that stopped beating (drive cut);
   a controlled stop starts when the station process has gone (its pipes close);
 * the live messages: the loop writes them to the station's pipe itself
@@ -62,6 +66,7 @@ from app.live.summary import SummaryAccumulator, interaction_summary
 from app.live.writer import StoreWriter
 from app.store import commands, crud, leases, pyramid, stats
 from app.store.db import write_turn
+from app.store.guard import StoreGuard
 from app.store.models import Session, utcnow
 from core.clinical import joint_to_clinical_deg
 from core.metrics import InteractionAccumulator
@@ -85,7 +90,7 @@ class SessionRunner:
 
     def __init__(self, sid: int, plan: SessionPlan, settings: Any, *, engine: Any, sessionmaker: Callable[[], Any],
                  station: str, info: SessionInfo, seed: int = 0, heartbeat: Any = None,
-                 link: StationLink | None = None, station_live: Any = None) -> None:
+                 link: StationLink | None = None, station_live: Any = None, guard: StoreGuard | None = None) -> None:
         self.sid = sid
         self.plan = plan
         self.settings = settings
@@ -97,6 +102,7 @@ class SessionRunner:
         self.shared_heartbeat = heartbeat        # a multiprocessing.Value the station reads (its hard watchdog)
         self.link = link                         # the telemetry pipe to the station
         self.station_live = station_live         # how many runners the station has now (shared memory)
+        self.guard = guard                       # the SQLite file is the service's (app.store.guard)
         self.bus = StateBus()                    # for the store publisher
         self.writer = StoreWriter(sessionmaker, name=f"rehab-writer-{sid}", turn=lambda: write_turn(engine))
         self.supervisor = Supervisor(plan.limits, watchdog_s=settings.watchdog_s)
@@ -274,7 +280,7 @@ class SessionRunner:
             # (in a transaction of its own, retried until the row is there)
             def mark() -> None:
                 deadline = time.monotonic() + ACK_WAIT_S
-                while time.monotonic() < deadline:
+                while time.monotonic() < deadline and not (self.guard is not None and self.guard.lost):
                     try:
                         with write_turn(self.engine), self.sm() as db:
                             if commands.take_by_token(db, sid, token, result) or commands.token_taken(db, sid, token):
@@ -552,6 +558,13 @@ class LeaseHolder(threading.Thread):
         while not self._halt.wait(s.lease_renew_s):
             if r.finished.is_set() or not r.control.live:
                 return
+            lost = r.guard.check() if r.guard is not None else None
+            if lost is not None:
+                # its writes are refused from now on: a controlled stop, said on the live stream (the station's
+                # pipe needs no store) and in the log
+                log.critical("session %s: %s; bringing the leg to rest", r.sid, lost)
+                r.request("interrupt", f"the store is lost ({lost})")
+                return
             if self.lost:
                 r.request("interrupt", "this runner no longer holds the session's lease")
                 return
@@ -612,10 +625,12 @@ def load_plan(db: Any, sid: int, settings: Any) -> tuple[SessionPlan, SessionInf
 
 
 def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], station: str, telemetry: Any,
-                control: Any, heartbeat: Any, station_live: Any = None) -> None:
+                control: Any, heartbeat: Any, station_live: Any = None,
+                store_identity: tuple[int, int] | None = None) -> None:
     """Entry point of a runner process (started by :class:`app.live.station.Station`): ``telemetry`` is the
     pipe to the station, ``control`` the pipe from it (commands), ``heartbeat`` shared memory it watches,
-    ``station_live`` the station's number of live runners (shared memory, for the tick)."""
+    ``station_live`` the station's number of live runners (shared memory, for the tick), ``store_identity``
+    the SQLite file's (device, inode) as the station's service opened it (any other file is refused)."""
     from app.settings import Settings
     from app.store.db import make_engine, make_sessionmaker
 
@@ -624,6 +639,8 @@ def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], 
     settings = Settings(**settings_data)
     engine = make_engine(settings.db_url, pool_size=4, immediate=True)
     sm = make_sessionmaker(engine)
+    guard = StoreGuard(engine, identity=store_identity)
+    guard.install(sm)
     try:
         with sm() as db:
             plan, info, _ = load_plan(db, sid, settings)
@@ -634,7 +651,7 @@ def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], 
         os._exit(EXIT_NOT_STARTED)
     runner = SessionRunner(sid, plan, settings, engine=engine, sessionmaker=sm, station=station, info=info,
                            seed=sid, heartbeat=heartbeat, link=StationLink(telemetry) if telemetry else None,
-                           station_live=station_live)
+                           station_live=station_live, guard=guard)
     gc.collect()
     gc.freeze()                      # what exists now lives as long as the process: the GC never scans it again
     with sm() as db:

@@ -136,13 +136,16 @@ class Station:
     """Launches and supervises the runner processes of the sessions this process owns (module docstring)."""
 
     def __init__(self, settings: Any, engine: Engine, sessionmaker: Callable[[], Any], bus: StateBus,
-                 name: str) -> None:
+                 name: str, store_identity: tuple[int, int] | None = None) -> None:
         self.settings = settings
+        #: the SQLite file's identity as this service opened it: each runner refuses any other file
+        self.store_identity = store_identity
         self.engine = engine
         self.sm = sessionmaker
         self.bus = bus
         self.name = name
         self.children: dict[int, Child] = {}
+        self._ended: set[int] = set()             # sessions whose runner process ended here
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -247,6 +250,12 @@ class Station:
         """Whether a runner of this station drives session ``sid`` now."""
         return int(sid) in self.children
 
+    def ended_here(self, sid: int) -> bool:
+        """Whether session ``sid`` had a runner process of this station that has ended (and its drive with it):
+        what an emergency stop the store cannot take is told when the runner is gone (remembered for the
+        process's life, a few bytes per session)."""
+        return int(sid) in self._ended and int(sid) not in self.children
+
     def send(self, sid: int, command: dict[str, Any]) -> bool:
         """Hand ``command`` (``id``, ``kind``, ``args``, ``user_id``, ``wall``) to the session's runner over its
         control pipe, at once and whatever the store's health; False if no runner of this station has it."""
@@ -316,7 +325,8 @@ class Station:
         beat = self._ctx.Value("d", 0.0, lock=False)
         data = self.settings.model_dump()
         p = self._ctx.Process(target=run_session, name=f"rehab-session-{sid}",
-                              args=(sid, cid, data, self.name, telemetry_out, control_in, beat, self.count))
+                              args=(sid, cid, data, self.name, telemetry_out, control_in, beat, self.count,
+                                    self.store_identity))
         try:
             p.start()
         except Exception as exc:  # noqa: BLE001 - say so in the session instead of leaving it to the lease
@@ -383,6 +393,7 @@ class Station:
             if self.children.get(c.sid) is not c:
                 return
             del self.children[c.sid]
+            self._ended.add(c.sid)
             self.count.value = len(self.children)
         c.process.join(1.0)
         how = describe_exit(c.process.exitcode)

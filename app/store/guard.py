@@ -1,11 +1,16 @@
 """The store's health as one API process sees it, and the emergency stops it could not store.
 
-* :class:`StoreGuard` remembers the SQLite file's identity (device and inode) when the process opened it.
-  A file deleted or replaced under a running service keeps answering through the open descriptor, into a
-  file nobody will ever read again; the guard checks the identity before every commit of the API's sessions
-  and refuses it (:class:`StoreLost`, HTTP 503) from the first time it differs, for good: the process must be
-  restarted on the right file. :meth:`StoreGuard.probe` is ``/health``'s check: the identity, then a write
-  and a read of this process's heartbeat row.
+* :class:`StoreGuard` remembers the SQLite file's identity (device and inode) when the service opened it.
+  A file deleted or replaced under a running service keeps answering through the open descriptors, into a
+  file nobody will ever read again, and a new connection would create an empty file in its place (SQLite
+  creates what it cannot find). The guard checks the identity before every commit of a process's sessions
+  and before every new connection of its engine, and refuses them (:class:`StoreLost`, HTTP 503) from the
+  first time it differs, for good: the process must be restarted on the right file; a connection it allows
+  opens the file read-write without ever creating it. Every process on the file installs one: the API
+  processes, a station's, and each runner (with the identity its station's service opened, so a runner
+  started after a replacement does not adopt the new file), whose lease holder ends the session with a
+  controlled stop as soon as the guard trips. :meth:`StoreGuard.probe` is ``/health``'s check: the
+  identity, then a write and a read of this process's heartbeat row.
 * :class:`EstopJournal`: an emergency stop that cannot be stored (full disk, lost file, database down) is
   appended to a file next to the store (``emergency-stops.journal``, one JSON line, fsynced; stderr and the
   log when even that fails), and :meth:`EstopJournal.replay` stores it at the next start: the latch holds
@@ -22,6 +27,7 @@ import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
+from urllib.parse import quote
 
 from sqlalchemy import Engine, event, update
 from sqlalchemy.exc import SQLAlchemyError
@@ -47,11 +53,14 @@ def _identity(path: Path) -> tuple[int, int] | None:
 
 
 class StoreGuard:
-    """See the module docstring. ``engine``: the API process's engine (its URL names the file)."""
+    """See the module docstring. ``engine``: the process's engine (its URL names the file); ``identity``: the
+    file's (device, inode) as the service opened it (default: as it is now)."""
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: Engine, identity: tuple[int, int] | None = None) -> None:
         self.path = sqlite_path(str(engine.url))
-        self.identity = _identity(self.path) if self.path is not None else None
+        if identity is None and self.path is not None:
+            identity = _identity(self.path)
+        self.identity = (int(identity[0]), int(identity[1])) if identity is not None else None
         #: why the store was given up (sticky), or ``None``
         self.lost: str | None = None
 
@@ -66,14 +75,26 @@ class StoreGuard:
                 log.critical("%s", self.lost)
         return self.lost
 
-    def install(self, sessionmaker: Any) -> None:
-        """Refuse every commit of ``sessionmaker``'s sessions once :meth:`check` fails."""
+    def install(self, sessionmaker: Any, engine: Engine | None = None) -> None:
+        """Refuse every commit of ``sessionmaker``'s sessions, and every new connection of ``engine`` (default:
+        the sessionmaker's), once :meth:`check` fails; open the file without ever creating it."""
         def _before_commit(_session: Any) -> None:
             reason = self.check()
             if reason is not None:
                 raise StoreLost(reason)
 
         event.listen(sessionmaker, "before_commit", _before_commit)
+        engine = engine if engine is not None else sessionmaker.kw.get("bind")
+        if self.path is not None and engine is not None:
+            event.listen(engine, "do_connect", self._connect)
+
+    def _connect(self, _dialect: Any, _record: Any, cargs: list[Any], cparams: dict[str, Any]) -> None:
+        reason = self.check()
+        if reason is not None:
+            raise StoreLost(reason)
+        # mode=rw: a file deleted in between fails to open instead of coming back empty
+        cargs[0] = f"file:{quote(str(cargs[0]))}?mode=rw"
+        cparams["uri"] = True
 
     def probe(self, sessionmaker: Callable[[], Any], name: str, pid: int) -> str | None:
         """``/health``'s check: ``None`` when the store is the right one and takes a write that reads back."""

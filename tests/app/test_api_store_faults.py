@@ -64,6 +64,17 @@ def _drive_cut(srv: Server, sid: int, timeout: float = 2.0) -> bool:
     return False
 
 
+def _runner_ended(srv: Server, sid: int, timeout: float = 10.0) -> bool:
+    """The session's runner process has ended (its station saw it go), and its drive with it: what can be
+    checked when the store is lost (the runner cannot record its end there, and must not)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not srv.hub.station.owns(sid):
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def _journal(srv: Server) -> list[dict]:
     path = Path(srv.app.state.settings.data_dir) / JOURNAL_NAME
     return [json.loads(x) for x in path.read_bytes().split(b"\0", 1)[0].decode().splitlines()]
@@ -162,11 +173,49 @@ def test_database_file_deleted_or_replaced_under_the_service(tmp_path: Path, how
         h = srv.client.get("/api/v1/health")
         assert h.status_code == 503 and any(w in h.json()["store"] for w in said)
         r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": f"file {how}"})
-        assert r.status_code == 503 and "the drive was cut" in r.json()["detail"], r.text
-        assert _drive_cut(srv, sid)
+        # the pipe cut the drive, or the runner had already brought the leg to rest on its own (it saw the file go)
+        assert r.status_code == 503 and ("the drive was cut" in r.json()["detail"] or
+                                         "had already ended, and its drive with it" in r.json()["detail"]), r.text
+        assert _runner_ended(srv, sid)
         assert [e["session_id"] for e in _journal(srv)] == [sid]
     finally:
         srv.stop()
+
+
+@pytest.mark.timing
+def test_runners_stop_and_nothing_recreates_a_deleted_file(tmp_path: Path) -> None:
+    """The runner processes and the station's threads open the file themselves: a deleted file must not be
+    re-created empty by any new connection (SQLite creates what it cannot find), and a runner must not go on
+    reporting success into the deleted one (it did: 13 s and more, renewing its lease there). The runner brings
+    the leg to rest with a controlled stop within a lease renewal and says why on the live stream."""
+    data = tmp_path / "data"
+    srv = start_server(data)
+    sub = srv.hub.bus.subscribe(None)
+    try:
+        _, sid = _live_session(srv)
+        db_file = data / "rehab.db"
+        time.sleep(0.5)
+        assert srv.hub.station.owns(sid)
+        db_file.unlink()
+        # every pooled connection of the API process closed: its next request must open the file anew
+        srv.app.state.engine.dispose()
+        r = srv.client.get(f"/api/v1/sessions/{sid}")
+        assert r.status_code == 503 and "was deleted" in r.json()["detail"], r.text
+        deadline = time.monotonic() + 10.0          # a renewal (0.5 s) and the controlled stop's 1 s, generously
+        while srv.hub.station.owns(sid) and time.monotonic() < deadline:
+            assert not db_file.exists(), "a new empty database file was created in place of the deleted one"
+            srv.client.get("/api/v1/health")           # the API process and its threads keep working meanwhile
+            time.sleep(0.05)
+        assert not srv.hub.station.owns(sid), "the runner kept driving the leg after its store was deleted"
+        assert not db_file.exists(), "a new empty database file was created in place of the deleted one"
+        said = [m["message"] for m in sub.events() if m.get("type") == "event" and m.get("session_id") == sid]
+        assert any("the store is lost" in m and "was deleted" in m and "controlled stop" in m for m in said), said
+        last = srv.last_state(sid)
+        assert last is not None and last["state"] != "running", last
+    finally:
+        sub.close()
+        srv.stop()
+    assert not db_file.exists()
 
 
 # ------------------------------------------------------------------------------ a real full disk

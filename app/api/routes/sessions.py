@@ -313,20 +313,26 @@ def emergency_stop(session_id: Id, request: Request, user: UserDep, db: DBDep, h
         return _command(hub, settings, db, session_id, "estop", user, args, wall=wall, session=s, piped=True)
     except SQLAlchemyError as exc:
         db.rollback()
-        raise estop_not_stored(request, session_id, user, reason, end_reason, piped, exc) from exc
+        ended = hub.station is not None and hub.station.ended_here(session_id)
+        raise estop_not_stored(request, session_id, user, reason, end_reason, piped, exc, ended=ended) from exc
 
 
 def estop_not_stored(request: Request, sid: int, user: Any, reason: str, end_reason: str, piped: bool,
-                     exc: Exception) -> Unavailable:
+                     exc: Exception, ended: bool = False) -> Unavailable:
     """An emergency stop the store did not take: journal it (``app.store.guard.EstopJournal``, replayed at the
-    next start) and say what was done and what was not (HTTP 503)."""
+    next start) and say what was done and what was not (HTTP 503). ``ended``: the session's runner was this
+    station's and has ended (its process, and the drive with it)."""
     where = request.app.state.estop_journal.append({
         "session_id": sid, "reason": end_reason, "user_reason": reason, "user_id": user.id,
         "username": user.username})
     log.critical("emergency stop of session %s not stored (%s); drive cut through the pipe: %s", sid, exc, piped)
-    drive = ("the drive was cut: the stop went down this station's control pipe to the session's runner"
-             if piped else "the session's runner is not this process's: the stop reaches it only through the "
-                           "store, which failed - use the robot's hardware stop")
+    if piped:
+        drive = "the drive was cut: the stop went down this station's control pipe to the session's runner"
+    elif ended:
+        drive = "its runner on this station had already ended, and its drive with it"
+    else:
+        drive = ("the session's runner is not this process's: the stop reaches it only through the store, which "
+                 "failed - use the robot's hardware stop")
     return Unavailable(f"EMERGENCY STOP of session {sid}: {drive}. NOT stored: the latch, the session's end, "
                        f"its event and the command ({store_error_text(exc)}). The stop was {where}.")
 
