@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import sys
+import time
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any, AsyncIterator
@@ -42,7 +43,7 @@ from app.live.hub import LiveHub
 from app.api.messages import clinical_message
 from app.api.schemas import error_responses
 from app.api.security import SecurityHeadersMiddleware
-from app.api.throttle import LoginRateLimiter
+from app.api.throttle import LoginRateLimiter, StoreCounts
 from app.store.credentials import random_password
 from app.settings import Settings, get_settings
 
@@ -200,6 +201,9 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
         app.state.initial_admin_password = None if worker else bootstrap_admin(sm)
         app.state.engine = engine
         app.state.sessionmaker = sm
+        app.state.limiter = LoginRateLimiter(settings.login_max_failures, settings.login_window_s,
+                                             settings.login_max_failures_per_address, clock=time.time,
+                                             counts=StoreCounts(sm))
         app.state.read_audit = ReadAudit(sm)
         app.state.read_audit.start()
         hub = LiveHub.for_process(settings, engine, sm, api=True, station=settings.role == "all" and not worker,
@@ -223,8 +227,7 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
                               "controller comparisons. Every route except health and login needs a therapist's "
                               "bearer token (or the dashboard's session cookie).")
     app.state.settings = settings
-    app.state.limiter = LoginRateLimiter(settings.login_max_failures, settings.login_window_s,
-                                         settings.login_max_failures_per_address)
+    app.state.limiter = None          # the lifespan counts failed logins in the store, shared by every API process
     app.state.live = None
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, viewer_ports=lambda: _viewer_ports(app, settings))

@@ -249,6 +249,20 @@ class ServiceProcess(Base):
     runners_detail: Mapped[str | None] = mapped_column(String(256), nullable=True)
 
 
+class LoginThrottle(Base):
+    """The failed logins of one username or client address (``app.api.throttle``), counted by every API
+    process on the store. Times are wall-clock Unix seconds."""
+
+    __tablename__ = "login_throttle"
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)      #: "user:<name>" or "ip:<address>"
+    failures: Mapped[list[float]] = mapped_column(JSON, nullable=False)  #: the failures within the window
+    locked_until: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)
+    lockouts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)   #: lock-outs so far (back-off)
+    last: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)     #: the latest failure
+
+    __table_args__ = (Index("ix_login_throttle_last", "last"),)
+
+
 class SessionCommand(Base):
     """A request for the runner that owns a session (start, pause, resume, stop, estop, disturb, reset, ...).
 

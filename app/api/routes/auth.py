@@ -38,7 +38,8 @@ def login(request: Request, response: Response, form: Annotated[OAuth2PasswordRe
 
     Failed attempts are limited per username (``REHAB_LOGIN_MAX_FAILURES`` per ``REHAB_LOGIN_WINDOW_S``,
     then a lock-out that doubles each time) and per client address (``REHAB_LOGIN_MAX_FAILURES_PER_ADDRESS``
-    failures of any usernames): beyond either, 429 with ``Retry-After`` (``app.api.throttle``).
+    failures of any usernames): beyond either, 429 with ``Retry-After`` (``app.api.throttle``). The
+    failures are counted in the store, by every API process on it together.
     """
     st = request.app.state
     username = form.username.strip()[:64]
