@@ -10,7 +10,9 @@
   processes, a station's, and each runner (with the identity its station's service opened, so a runner
   started after a replacement does not adopt the new file), whose lease holder ends the session with a
   controlled stop as soon as the guard trips. :meth:`StoreGuard.probe` is ``/health``'s check: the
-  identity, then a write and a read of this process's heartbeat row.
+  identity (at every call), then a write and a read of this process's heartbeat row, whose result is
+  reused for :data:`PROBE_REUSE_S`: any number of pollers cause at most one write per interval, and an ok
+  is never reported for a store that failed more than that interval before the request.
 * :class:`EstopJournal`: an emergency stop that cannot be stored (full disk, lost file, database down) is
   appended to a file next to the store (``emergency-stops.journal``, one JSON line, fsynced; stderr and the
   log when even that fails), and :meth:`EstopJournal.replay` stores it at the next start: the latch holds
@@ -24,6 +26,7 @@ import json
 import logging
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -38,6 +41,9 @@ log = logging.getLogger("rehab.store")
 
 #: The journal's file name, in the directory of the SQLite file (or the data directory).
 JOURNAL_NAME = "emergency-stops.journal"
+#: How long a store probe's result (written and read back, or the failure) answers ``/health`` [s], counted
+#: from when the probe began.
+PROBE_REUSE_S = 1.0
 
 
 class StoreLost(SQLAlchemyError):
@@ -63,6 +69,8 @@ class StoreGuard:
         self.identity = (int(identity[0]), int(identity[1])) if identity is not None else None
         #: why the store was given up (sticky), or ``None``
         self.lost: str | None = None
+        self._probe_lock = threading.Lock()
+        self._probed: tuple[float, str | None] | None = None     # (when the last probe began, its result)
 
     def check(self) -> str | None:
         """``None`` while the file is the one opened at start; else (and from then on) the reason."""
@@ -97,12 +105,23 @@ class StoreGuard:
         cparams["uri"] = True
 
     def probe(self, sessionmaker: Callable[[], Any], name: str, pid: int) -> str | None:
-        """``/health``'s check: ``None`` when the store is the right one and takes a write that reads back."""
-        from app.store.models import ServiceProcess, utcnow
-
+        """``/health``'s check: ``None`` when the store is the right one and takes a write that reads back.
+        The file's identity is checked at every call; the write and read are done at most once per
+        :data:`PROBE_REUSE_S` (concurrent callers wait for the one under way and share its result)."""
         reason = self.check()
         if reason is not None:
             return reason
+        with self._probe_lock:
+            now = time.monotonic()
+            if self._probed is not None and now - self._probed[0] < PROBE_REUSE_S:
+                return self._probed[1]
+            result = self._write_and_read(sessionmaker, name, pid)
+            self._probed = (now, result)
+            return result
+
+    def _write_and_read(self, sessionmaker: Callable[[], Any], name: str, pid: int) -> str | None:
+        from app.store.models import ServiceProcess, utcnow
+
         try:
             with sessionmaker() as db:
                 beat = utcnow()
@@ -110,7 +129,8 @@ class StoreGuard:
                            .values(heartbeat_at=beat))
                 db.commit()
                 row = db.get(ServiceProcess, name, populate_existing=True)
-                if row is None or row.pid != pid or row.heartbeat_at != beat:
+                # (a later beat is the housekeeper's, written in between: the store kept ours and then that)
+                if row is None or row.pid != pid or row.heartbeat_at < beat:
                     return f"the store did not keep this process's heartbeat row ({name}): another store?"
         except SQLAlchemyError as exc:
             return f"the store cannot be written: {store_error_text(exc)}"

@@ -12,14 +12,16 @@ import json
 import os
 import sqlite3
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator
 
+import httpx
 import pytest
 from sqlalchemy import event, select
 
-from app.store.guard import JOURNAL_NAME
+from app.store.guard import JOURNAL_NAME, PROBE_REUSE_S
 from app.store.models import Session, SessionEvent
 from tests.support.service import Server, new_patient, new_session, start_server, wait_ended
 
@@ -95,7 +97,7 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
         assert srv.client.get("/api/v1/sessions").status_code == 200
         assert srv.client.get(f"/api/v1/sessions/{sid}/record").status_code == 200
         assert srv.client.get(f"/api/v1/patients/{pid}/progress").status_code == 200
-        time.sleep(0.3)
+        time.sleep(max(0.3, PROBE_REUSE_S))        # (a probe from before the fault answers health that long)
         assert srv.app.state.read_audit.pending() >= 3
         # health says so
         h = srv.client.get("/api/v1/health")
@@ -216,6 +218,72 @@ def test_runners_stop_and_nothing_recreates_a_deleted_file(tmp_path: Path) -> No
         sub.close()
         srv.stop()
     assert not db_file.exists()
+
+
+# ------------------------------------------------------------------------------ /health's probe of the store
+def _count_probe_writes(srv: Server) -> list[int]:
+    """Counts the heartbeat writes of ``/health``'s probe (those of the process's housekeeper thread aside)."""
+    n = [0]
+
+    def count(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+        if statement.lstrip().upper().startswith("UPDATE SERVICE_PROCESSES") and \
+                threading.current_thread().name != "rehab-housekeeper":
+            n[0] += 1
+
+    event.listen(srv.app.state.engine, "before_cursor_execute", count)
+    return n
+
+
+@pytest.mark.timing
+def test_health_writes_the_store_at_most_once_a_second_whatever_the_pollers(tmp_path: Path) -> None:
+    """Ten load balancers polling as fast as they can: the store's probe writes once per PROBE_REUSE_S
+    (measured before: one write per call, 185 a second, and some of the calls answered 503 because the
+    probes' own writes kept the SQLite file busy)."""
+    srv = start_server(tmp_path / "data")
+    try:
+        writes = _count_probe_writes(srv)
+        answers: list[int] = []
+
+        def poll(until: float) -> None:
+            with httpx.Client(base_url=srv.base, timeout=30) as c:
+                while time.monotonic() < until:
+                    answers.append(c.get("/api/v1/health").status_code)
+
+        t0 = time.monotonic()
+        pollers = [threading.Thread(target=poll, args=(t0 + 3.0,)) for _ in range(10)]
+        for th in pollers:
+            th.start()
+        for th in pollers:
+            th.join()
+        elapsed = time.monotonic() - t0
+        assert set(answers) == {200} and len(answers) >= 30, (len(answers), set(answers))
+        assert 1 <= writes[0] <= elapsed / PROBE_REUSE_S + 1, (writes[0], elapsed, len(answers))
+    finally:
+        srv.stop()
+
+
+@pytest.mark.timing
+def test_health_never_says_ok_of_a_store_that_failed_more_than_the_reuse_interval_ago(tmp_path: Path) -> None:
+    """A probe's ok is reused, but never for a request sent PROBE_REUSE_S or more after the store failed
+    (the interval is counted from when the probe began, so this holds however loaded the machine is)."""
+    srv = start_server(tmp_path / "data")
+    try:
+        fault = DiskFull(srv.app.state.engine)
+        assert srv.client.get("/api/v1/health").status_code == 200      # a fresh ok, reused from now on
+        fault.on = True
+        failed_at = time.monotonic()
+        seen = []
+        while time.monotonic() < failed_at + PROBE_REUSE_S + 1.0:
+            sent = time.monotonic()
+            seen.append((sent - failed_at, srv.client.get("/api/v1/health").status_code))
+        late = [code for since, code in seen if since >= PROBE_REUSE_S]
+        assert late and set(late) == {503}, seen
+        assert "full" in srv.client.get("/api/v1/health").json()["store"]
+        fault.on = False
+        time.sleep(PROBE_REUSE_S)
+        assert srv.client.get("/api/v1/health").status_code == 200      # the store takes writes again
+    finally:
+        srv.stop()
 
 
 # ------------------------------------------------------------------------------ a real full disk

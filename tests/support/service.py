@@ -121,7 +121,10 @@ def start_server(data_dir: Any, login_as: tuple[str, str] | None = None, **overr
     assert client.get("/api/v1/health").status_code == 200
     station = app.state.live.station
     if station is not None:          # a start is refused until its runners are ready (their kernels loaded)
-        assert station.ready.wait(300), station.readiness()
+        deadline = time.monotonic() + 300
+        while station.runners == "preparing" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert station.ready.is_set(), station.readiness()
     username, password = login_as or ("admin", app.state.initial_admin_password)
     token = login(client, username, password)
     client.headers["Authorization"] = f"Bearer {token}"
