@@ -242,7 +242,8 @@ class Station:
                 c.process.kill()
                 c.process.join(5)
         for th in self._threads:
-            th.join(timeout=5)
+            # (the preparing thread waits on the forkserver, which may compile for minutes: not for it)
+            th.join(timeout=0 if th.name == "rehab-forkserver-warm" and not self.ready.is_set() else 5)
         for c in kids:
             self._reap(c)
 
