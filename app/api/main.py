@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import sys
+import time
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any, AsyncIterator
@@ -42,7 +43,7 @@ from app.live.hub import LiveHub
 from app.api.messages import clinical_message
 from app.api.schemas import error_responses
 from app.api.security import SecurityHeadersMiddleware
-from app.api.throttle import LoginRateLimiter
+from app.api.throttle import LoginRateLimiter, StoreCounts
 from app.store.credentials import random_password
 from app.settings import Settings, get_settings
 
@@ -200,10 +201,13 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
         app.state.initial_admin_password = None if worker else bootstrap_admin(sm)
         app.state.engine = engine
         app.state.sessionmaker = sm
+        app.state.limiter = LoginRateLimiter(settings.login_max_failures, settings.login_window_s,
+                                             settings.login_max_failures_per_address, clock=time.time,
+                                             counts=StoreCounts(sm))
         app.state.read_audit = ReadAudit(sm)
         app.state.read_audit.start()
         hub = LiveHub.for_process(settings, engine, sm, api=True, station=settings.role == "all" and not worker,
-                                  worker=worker)
+                                  worker=worker, store_identity=app.state.store_guard.identity)
         hub.start()
         app.state.live = hub
         app.state.viewer = None if worker else hook.start_viewer(settings, hub.bus, hub)
@@ -223,8 +227,7 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
                               "controller comparisons. Every route except health and login needs a therapist's "
                               "bearer token (or the dashboard's session cookie).")
     app.state.settings = settings
-    app.state.limiter = LoginRateLimiter(settings.login_max_failures, settings.login_window_s,
-                                         settings.login_max_failures_per_address)
+    app.state.limiter = None          # the lifespan counts failed logins in the store, shared by every API process
     app.state.live = None
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, viewer_ports=lambda: _viewer_ports(app, settings))
@@ -243,7 +246,8 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
 
     @app.exception_handler(Unavailable)
     async def _unavailable(_: Request, exc: Unavailable) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=503)
+        headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after is not None else None
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers=headers)
 
     @app.exception_handler(SQLAlchemyError)
     async def _store_failed(request: Request, exc: SQLAlchemyError) -> JSONResponse:

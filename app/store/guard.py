@@ -1,11 +1,18 @@
 """The store's health as one API process sees it, and the emergency stops it could not store.
 
-* :class:`StoreGuard` remembers the SQLite file's identity (device and inode) when the process opened it.
-  A file deleted or replaced under a running service keeps answering through the open descriptor, into a
-  file nobody will ever read again; the guard checks the identity before every commit of the API's sessions
-  and refuses it (:class:`StoreLost`, HTTP 503) from the first time it differs, for good: the process must be
-  restarted on the right file. :meth:`StoreGuard.probe` is ``/health``'s check: the identity, then a write
-  and a read of this process's heartbeat row.
+* :class:`StoreGuard` remembers the SQLite file's identity (device and inode) when the service opened it.
+  A file deleted or replaced under a running service keeps answering through the open descriptors, into a
+  file nobody will ever read again, and a new connection would create an empty file in its place (SQLite
+  creates what it cannot find). The guard checks the identity before every commit of a process's sessions
+  and before every new connection of its engine, and refuses them (:class:`StoreLost`, HTTP 503) from the
+  first time it differs, for good: the process must be restarted on the right file; a connection it allows
+  opens the file read-write without ever creating it. Every process on the file installs one: the API
+  processes, a station's, and each runner (with the identity its station's service opened, so a runner
+  started after a replacement does not adopt the new file), whose lease holder ends the session with a
+  controlled stop as soon as the guard trips. :meth:`StoreGuard.probe` is ``/health``'s check: the
+  identity (at every call), then a write and a read of this process's heartbeat row, whose result is
+  reused for :data:`PROBE_REUSE_S`: any number of pollers cause at most one write per interval, and an ok
+  is never reported for a store that failed more than that interval before the request.
 * :class:`EstopJournal`: an emergency stop that cannot be stored (full disk, lost file, database down) is
   appended to a file next to the store (``emergency-stops.journal``, one JSON line, fsynced; stderr and the
   log when even that fails), and :meth:`EstopJournal.replay` stores it at the next start: the latch holds
@@ -19,9 +26,11 @@ import json
 import logging
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
+from urllib.parse import quote
 
 from sqlalchemy import Engine, event, update
 from sqlalchemy.exc import SQLAlchemyError
@@ -32,6 +41,9 @@ log = logging.getLogger("rehab.store")
 
 #: The journal's file name, in the directory of the SQLite file (or the data directory).
 JOURNAL_NAME = "emergency-stops.journal"
+#: How long a store probe's result (written and read back, or the failure) answers ``/health`` [s], counted
+#: from when the probe began.
+PROBE_REUSE_S = 1.0
 
 
 class StoreLost(SQLAlchemyError):
@@ -47,13 +59,18 @@ def _identity(path: Path) -> tuple[int, int] | None:
 
 
 class StoreGuard:
-    """See the module docstring. ``engine``: the API process's engine (its URL names the file)."""
+    """See the module docstring. ``engine``: the process's engine (its URL names the file); ``identity``: the
+    file's (device, inode) as the service opened it (default: as it is now)."""
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: Engine, identity: tuple[int, int] | None = None) -> None:
         self.path = sqlite_path(str(engine.url))
-        self.identity = _identity(self.path) if self.path is not None else None
+        if identity is None and self.path is not None:
+            identity = _identity(self.path)
+        self.identity = (int(identity[0]), int(identity[1])) if identity is not None else None
         #: why the store was given up (sticky), or ``None``
         self.lost: str | None = None
+        self._probe_lock = threading.Lock()
+        self._probed: tuple[float, str | None] | None = None     # (when the last probe began, its result)
 
     def check(self) -> str | None:
         """``None`` while the file is the one opened at start; else (and from then on) the reason."""
@@ -66,22 +83,45 @@ class StoreGuard:
                 log.critical("%s", self.lost)
         return self.lost
 
-    def install(self, sessionmaker: Any) -> None:
-        """Refuse every commit of ``sessionmaker``'s sessions once :meth:`check` fails."""
+    def install(self, sessionmaker: Any, engine: Engine | None = None) -> None:
+        """Refuse every commit of ``sessionmaker``'s sessions, and every new connection of ``engine`` (default:
+        the sessionmaker's), once :meth:`check` fails; open the file without ever creating it."""
         def _before_commit(_session: Any) -> None:
             reason = self.check()
             if reason is not None:
                 raise StoreLost(reason)
 
         event.listen(sessionmaker, "before_commit", _before_commit)
+        engine = engine if engine is not None else sessionmaker.kw.get("bind")
+        if self.path is not None and engine is not None:
+            event.listen(engine, "do_connect", self._connect)
+
+    def _connect(self, _dialect: Any, _record: Any, cargs: list[Any], cparams: dict[str, Any]) -> None:
+        reason = self.check()
+        if reason is not None:
+            raise StoreLost(reason)
+        # mode=rw: a file deleted in between fails to open instead of coming back empty
+        cargs[0] = f"file:{quote(str(cargs[0]))}?mode=rw"
+        cparams["uri"] = True
 
     def probe(self, sessionmaker: Callable[[], Any], name: str, pid: int) -> str | None:
-        """``/health``'s check: ``None`` when the store is the right one and takes a write that reads back."""
-        from app.store.models import ServiceProcess, utcnow
-
+        """``/health``'s check: ``None`` when the store is the right one and takes a write that reads back.
+        The file's identity is checked at every call; the write and read are done at most once per
+        :data:`PROBE_REUSE_S` (concurrent callers wait for the one under way and share its result)."""
         reason = self.check()
         if reason is not None:
             return reason
+        with self._probe_lock:
+            now = time.monotonic()
+            if self._probed is not None and now - self._probed[0] < PROBE_REUSE_S:
+                return self._probed[1]
+            result = self._write_and_read(sessionmaker, name, pid)
+            self._probed = (now, result)
+            return result
+
+    def _write_and_read(self, sessionmaker: Callable[[], Any], name: str, pid: int) -> str | None:
+        from app.store.models import ServiceProcess, utcnow
+
         try:
             with sessionmaker() as db:
                 beat = utcnow()
@@ -89,7 +129,8 @@ class StoreGuard:
                            .values(heartbeat_at=beat))
                 db.commit()
                 row = db.get(ServiceProcess, name, populate_existing=True)
-                if row is None or row.pid != pid or row.heartbeat_at != beat:
+                # (a later beat is the housekeeper's, written in between: the store kept ours and then that)
+                if row is None or row.pid != pid or row.heartbeat_at < beat:
                     return f"the store did not keep this process's heartbeat row ({name}): another store?"
         except SQLAlchemyError as exc:
             return f"the store cannot be written: {store_error_text(exc)}"

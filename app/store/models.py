@@ -232,7 +232,8 @@ class StoredComparison(Base):
 
 
 class ServiceProcess(Base):
-    """A running ``rehab serve`` process: its name (a station's name), roles and heartbeat."""
+    """A running ``rehab serve`` process: its name (a station's name), roles, heartbeat and, for a station,
+    whether its runner processes are ready."""
 
     __tablename__ = "service_processes"
     name: Mapped[str] = mapped_column(String(128), primary_key=True)
@@ -242,6 +243,24 @@ class ServiceProcess(Base):
     started_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, nullable=False)
     heartbeat_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, nullable=False)
     version: Mapped[str] = mapped_column(String(32), nullable=False, default="")
+    #: a station's runner processes: "preparing", "ready" or "failed" (``app.live.station``); None without one
+    runners: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    #: why they could not be prepared
+    runners_detail: Mapped[str | None] = mapped_column(String(256), nullable=True)
+
+
+class LoginThrottle(Base):
+    """The failed logins of one username or client address (``app.api.throttle``), counted by every API
+    process on the store. Times are wall-clock Unix seconds."""
+
+    __tablename__ = "login_throttle"
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)      #: "user:<name>" or "ip:<address>"
+    failures: Mapped[list[float]] = mapped_column(JSON, nullable=False)  #: the failures within the window
+    locked_until: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)
+    lockouts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)   #: lock-outs so far (back-off)
+    last: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)     #: the latest failure
+
+    __table_args__ = (Index("ix_login_throttle_last", "last"),)
 
 
 class SessionCommand(Base):

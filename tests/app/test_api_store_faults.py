@@ -12,14 +12,16 @@ import json
 import os
 import sqlite3
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Any, Iterator
 
+import httpx
 import pytest
 from sqlalchemy import event, select
 
-from app.store.guard import JOURNAL_NAME
+from app.store.guard import JOURNAL_NAME, PROBE_REUSE_S
 from app.store.models import Session, SessionEvent
 from tests.support.service import Server, new_patient, new_session, start_server, wait_ended
 
@@ -64,6 +66,17 @@ def _drive_cut(srv: Server, sid: int, timeout: float = 2.0) -> bool:
     return False
 
 
+def _runner_ended(srv: Server, sid: int, timeout: float = 10.0) -> bool:
+    """The session's runner process has ended (its station saw it go), and its drive with it: what can be
+    checked when the store is lost (the runner cannot record its end there, and must not)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not srv.hub.station.owns(sid):
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def _journal(srv: Server) -> list[dict]:
     path = Path(srv.app.state.settings.data_dir) / JOURNAL_NAME
     return [json.loads(x) for x in path.read_bytes().split(b"\0", 1)[0].decode().splitlines()]
@@ -84,7 +97,7 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
         assert srv.client.get("/api/v1/sessions").status_code == 200
         assert srv.client.get(f"/api/v1/sessions/{sid}/record").status_code == 200
         assert srv.client.get(f"/api/v1/patients/{pid}/progress").status_code == 200
-        time.sleep(0.3)
+        time.sleep(max(0.3, PROBE_REUSE_S))        # (a probe from before the fault answers health that long)
         assert srv.app.state.read_audit.pending() >= 3
         # health says so
         h = srv.client.get("/api/v1/health")
@@ -162,9 +175,113 @@ def test_database_file_deleted_or_replaced_under_the_service(tmp_path: Path, how
         h = srv.client.get("/api/v1/health")
         assert h.status_code == 503 and any(w in h.json()["store"] for w in said)
         r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": f"file {how}"})
-        assert r.status_code == 503 and "the drive was cut" in r.json()["detail"], r.text
-        assert _drive_cut(srv, sid)
+        # the pipe cut the drive, or the runner had already brought the leg to rest on its own (it saw the file go)
+        assert r.status_code == 503 and ("the drive was cut" in r.json()["detail"] or
+                                         "had already ended, and its drive with it" in r.json()["detail"]), r.text
+        assert _runner_ended(srv, sid)
         assert [e["session_id"] for e in _journal(srv)] == [sid]
+    finally:
+        srv.stop()
+
+
+@pytest.mark.timing
+def test_runners_stop_and_nothing_recreates_a_deleted_file(tmp_path: Path) -> None:
+    """The runner processes and the station's threads open the file themselves: a deleted file must not be
+    re-created empty by any new connection (SQLite creates what it cannot find), and a runner must not go on
+    reporting success into the deleted one (it did: 13 s and more, renewing its lease there). The runner brings
+    the leg to rest with a controlled stop within a lease renewal and says why on the live stream."""
+    data = tmp_path / "data"
+    srv = start_server(data)
+    sub = srv.hub.bus.subscribe(None)
+    try:
+        _, sid = _live_session(srv)
+        db_file = data / "rehab.db"
+        time.sleep(0.5)
+        assert srv.hub.station.owns(sid)
+        db_file.unlink()
+        # every pooled connection of the API process closed: its next request must open the file anew
+        srv.app.state.engine.dispose()
+        r = srv.client.get(f"/api/v1/sessions/{sid}")
+        assert r.status_code == 503 and "was deleted" in r.json()["detail"], r.text
+        deadline = time.monotonic() + 10.0          # a renewal (0.5 s) and the controlled stop's 1 s, generously
+        while srv.hub.station.owns(sid) and time.monotonic() < deadline:
+            assert not db_file.exists(), "a new empty database file was created in place of the deleted one"
+            srv.client.get("/api/v1/health")           # the API process and its threads keep working meanwhile
+            time.sleep(0.05)
+        assert not srv.hub.station.owns(sid), "the runner kept driving the leg after its store was deleted"
+        assert not db_file.exists(), "a new empty database file was created in place of the deleted one"
+        said = [m["message"] for m in sub.events() if m.get("type") == "event" and m.get("session_id") == sid]
+        assert any("the store is lost" in m and "was deleted" in m and "controlled stop" in m for m in said), said
+        last = srv.last_state(sid)
+        assert last is not None and last["state"] != "running", last
+    finally:
+        sub.close()
+        srv.stop()
+    assert not db_file.exists()
+
+
+# ------------------------------------------------------------------------------ /health's probe of the store
+def _count_probe_writes(srv: Server) -> list[int]:
+    """Counts the heartbeat writes of ``/health``'s probe (those of the process's housekeeper thread aside)."""
+    n = [0]
+
+    def count(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+        if statement.lstrip().upper().startswith("UPDATE SERVICE_PROCESSES") and \
+                threading.current_thread().name != "rehab-housekeeper":
+            n[0] += 1
+
+    event.listen(srv.app.state.engine, "before_cursor_execute", count)
+    return n
+
+
+@pytest.mark.timing
+def test_health_writes_the_store_at_most_once_a_second_whatever_the_pollers(tmp_path: Path) -> None:
+    """Ten load balancers polling as fast as they can: the store's probe writes once per PROBE_REUSE_S
+    (measured before: one write per call, 185 a second, and some of the calls answered 503 because the
+    probes' own writes kept the SQLite file busy)."""
+    srv = start_server(tmp_path / "data")
+    try:
+        writes = _count_probe_writes(srv)
+        answers: list[int] = []
+
+        def poll(until: float) -> None:
+            with httpx.Client(base_url=srv.base, timeout=30) as c:
+                while time.monotonic() < until:
+                    answers.append(c.get("/api/v1/health").status_code)
+
+        t0 = time.monotonic()
+        pollers = [threading.Thread(target=poll, args=(t0 + 3.0,)) for _ in range(10)]
+        for th in pollers:
+            th.start()
+        for th in pollers:
+            th.join()
+        elapsed = time.monotonic() - t0
+        assert set(answers) == {200} and len(answers) >= 30, (len(answers), set(answers))
+        assert 1 <= writes[0] <= elapsed / PROBE_REUSE_S + 1, (writes[0], elapsed, len(answers))
+    finally:
+        srv.stop()
+
+
+@pytest.mark.timing
+def test_health_never_says_ok_of_a_store_that_failed_more_than_the_reuse_interval_ago(tmp_path: Path) -> None:
+    """A probe's ok is reused, but never for a request sent PROBE_REUSE_S or more after the store failed
+    (the interval is counted from when the probe began, so this holds however loaded the machine is)."""
+    srv = start_server(tmp_path / "data")
+    try:
+        fault = DiskFull(srv.app.state.engine)
+        assert srv.client.get("/api/v1/health").status_code == 200      # a fresh ok, reused from now on
+        fault.on = True
+        failed_at = time.monotonic()
+        seen = []
+        while time.monotonic() < failed_at + PROBE_REUSE_S + 1.0:
+            sent = time.monotonic()
+            seen.append((sent - failed_at, srv.client.get("/api/v1/health").status_code))
+        late = [code for since, code in seen if since >= PROBE_REUSE_S]
+        assert late and set(late) == {503}, seen
+        assert "full" in srv.client.get("/api/v1/health").json()["store"]
+        fault.on = False
+        time.sleep(PROBE_REUSE_S)
+        assert srv.client.get("/api/v1/health").status_code == 200      # the store takes writes again
     finally:
         srv.stop()
 

@@ -144,7 +144,9 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
     Returns once the session's runner has taken its lease and drives the leg. 409 if the session is not
     scheduled, if an emergency stop of this patient is still latched, if the patient already has a live
     session, if the station runs its maximum of live sessions, or if the session was stopped while it
-    started; 422 if the prescription no longer fits the patient; 503 if the station did not start it.
+    started; 422 if the prescription no longer fits the patient; 503 if the station did not start it, and
+    503 with ``Retry-After`` while the station's runner processes are still being prepared (the kernels
+    load, or compile after a fresh install: minutes; nothing is written, the session stays scheduled).
     """
     s = crud.get_session(db, session_id)
     if s.state != states.SCHEDULED:
@@ -168,6 +170,9 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
     station = choose_station(db, hub, settings, body.station if body else None)
     if leases.live_count(db, station) >= settings.max_live_sessions:
         raise Conflict(f"station {station!r} already runs its maximum of {settings.max_live_sessions} live sessions")
+    refusal = hub.runners_refusal(db, station)
+    if refusal is not None:         # nothing written: the leg moves when the therapist asks, not minutes later
+        raise refusal
     now = utcnow()
     try:
         crud.transition(db, session_id, "start", commit=False, started_at=now, station=station, runner_pid=None,
@@ -308,20 +313,26 @@ def emergency_stop(session_id: Id, request: Request, user: UserDep, db: DBDep, h
         return _command(hub, settings, db, session_id, "estop", user, args, wall=wall, session=s, piped=True)
     except SQLAlchemyError as exc:
         db.rollback()
-        raise estop_not_stored(request, session_id, user, reason, end_reason, piped, exc) from exc
+        ended = hub.station is not None and hub.station.ended_here(session_id)
+        raise estop_not_stored(request, session_id, user, reason, end_reason, piped, exc, ended=ended) from exc
 
 
 def estop_not_stored(request: Request, sid: int, user: Any, reason: str, end_reason: str, piped: bool,
-                     exc: Exception) -> Unavailable:
+                     exc: Exception, ended: bool = False) -> Unavailable:
     """An emergency stop the store did not take: journal it (``app.store.guard.EstopJournal``, replayed at the
-    next start) and say what was done and what was not (HTTP 503)."""
+    next start) and say what was done and what was not (HTTP 503). ``ended``: the session's runner was this
+    station's and has ended (its process, and the drive with it)."""
     where = request.app.state.estop_journal.append({
         "session_id": sid, "reason": end_reason, "user_reason": reason, "user_id": user.id,
         "username": user.username})
     log.critical("emergency stop of session %s not stored (%s); drive cut through the pipe: %s", sid, exc, piped)
-    drive = ("the drive was cut: the stop went down this station's control pipe to the session's runner"
-             if piped else "the session's runner is not this process's: the stop reaches it only through the "
-                           "store, which failed - use the robot's hardware stop")
+    if piped:
+        drive = "the drive was cut: the stop went down this station's control pipe to the session's runner"
+    elif ended:
+        drive = "its runner on this station had already ended, and its drive with it"
+    else:
+        drive = ("the session's runner is not this process's: the stop reaches it only through the store, which "
+                 "failed - use the robot's hardware stop")
     return Unavailable(f"EMERGENCY STOP of session {sid}: {drive}. NOT stored: the latch, the session's end, "
                        f"its event and the command ({store_error_text(exc)}). The stop was {where}.")
 
