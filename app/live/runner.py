@@ -130,6 +130,7 @@ class SessionRunner:
         self.station_gone = False
         self.supervised = False                           # as the store says (the mailbox's news)
         self._pause_unwritten = False                     # the runner paused the session; the store may lag
+        self.resumed_wall = 0.0                           # time.time() of the last resume a person sent
         self._buf: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
         self._pyramid = pyramid.PyramidIndexer()        # the session's chunks start here: nothing to resume
         self._stats = stats.StatsFolder()
@@ -369,11 +370,13 @@ class SessionRunner:
             kind, reason = self.requests.popleft()
             c.interrupt(reason)
         store_state = None
+        moved = False           # a pause or resume applied in this pass
         while self.inbox:
             cmds, st = self.inbox.popleft()
             store_state = st or store_state
             for cmd in cmds:
                 self._apply(cmd)
+                moved = moved or cmd["kind"] in ("pause", "resume")
         if store_state is None or not c.live:
             return
         self._supervise(store_state)
@@ -386,9 +389,12 @@ class SessionRunner:
             c.stop()
         elif s == states.INTERRUPTED:
             c.interrupt("the session was marked interrupted in the store")
-        elif s == states.PAUSED and c.mode == "running":
+        # A pause or resume that came over the pipe in this pass is newer than a store state read in the same
+        # pass, which may predate its commit: the next poll reconciles (a therapist's resume must not be
+        # undone by the read that raced it).
+        elif s == states.PAUSED and c.mode == "running" and not moved:
             c.pause()
-        elif s == states.RUNNING and c.mode == "paused" and not self._pause_unwritten:
+        elif s == states.RUNNING and c.mode == "paused" and not self._pause_unwritten and not moved:
             c.resume()
         if s == states.PAUSED:
             self._pause_unwritten = False
@@ -399,6 +405,9 @@ class SessionRunner:
         heard = store_state.get("supervision_wall")
         if not self.supervised or heard is None or self.control.mode != "running":
             return
+        # a person's resume is supervision (the API records it in the store too, but the store state at hand
+        # may have been read before that commit, while the resume came over the pipe)
+        heard = max(heard, self.resumed_wall)
         silent = min(time.time() - heard, time.time() - self.started_wall)     # the loop's start is the first heard
         if silent > self.settings.supervision_timeout_s and self.control.supervision_lost(silent):
             sid = self.sid
@@ -433,6 +442,8 @@ class SessionRunner:
             applied = c.pause()
         elif k == "resume":
             applied = c.resume()
+            if applied:
+                self.resumed_wall = max(self.resumed_wall, float(cmd.get("wall") or time.time()))
         elif k == "stop":
             applied = c.stop()
         elif k == "disturb":
