@@ -36,14 +36,14 @@ def warm() -> None:
     """One short run per plant and controller: every kernel a session can need, compiled or loaded; then the
     stability checks' kernels (:func:`warm_checks`)."""
     settings = Settings(data_dir="/nonexistent-unused", viewer=False)
-    _warm(settings)
-    warm_checks(settings)
+    patient = types.SimpleNamespace(body_mass_kg=75.0, height_m=1.75, **default_patient_limits())
+    _warm(settings, patient)
+    warm_checks(settings, patient)
     if settings.preload_delay_s:
         time.sleep(settings.preload_delay_s)
 
 
-def _warm(settings: Settings) -> None:
-    patient = types.SimpleNamespace(body_mass_kg=75.0, height_m=1.75, **default_patient_limits())
+def _warm(settings: Settings, patient: types.SimpleNamespace) -> None:
     for plant in get_args(PlantName):
         for controller in get_args(ControllerName):
             spec = PrescriptionCreate(patient_id=1, exercise_type="ankle_rom", ankle_dorsiflexion_min_deg=0.0,
@@ -68,10 +68,10 @@ def _warm(settings: Settings) -> None:
         sim.advance(0.004)
 
 
-def warm_checks(settings: Settings) -> None:
+def warm_checks(settings: Settings, patient: types.SimpleNamespace) -> None:
     """One prescription per controller and therapy mode with the stability check on (as the API checks a
-    prescription): the checks' kernels compiled or loaded. A refusal is fine: the check ran."""
-    patient = types.SimpleNamespace(body_mass_kg=75.0, height_m=1.75, **default_patient_limits())
+    prescription), for a ``patient`` of default limits: the checks' kernels compiled or loaded. A refusal
+    is fine: the check ran."""
     specs: list[dict] = [dict(controller=c, plant="patient") for c in get_args(ControllerName)]
     specs.append(dict(plant="patient", mode="assist_as_needed", patient_strength_pct=50.0))
     for extra in specs:
