@@ -35,7 +35,7 @@ The intention is to follow the plan. Per joint i, at every control instant (held
   TNSRE 13 (2005) 33-39 (f < 1 is the effort term of Emken et al. 2007, below), here in continuous
   time. It acts on the same delayed error and through the same activation lag as the rest of his
   drive. Measured (docs/modes.md, "Known limits"): at the gain the coupled check accepts it raises his
-  work under the resistive damper only a little (154 → 163 J), not the 1.2x the test asks, so it is
+  work under the resistive damper only a little (154 → 160 J), not the 1.2x the test asks, so it is
   not on by default.
 * ``u_ff``: his trial-to-trial memory, **off by default** (``learning``): a feed-forward torque over the
   repetition's phase φ learnt from one repetition to the next (:mod:`core.motor_learning`, after Emken &
@@ -86,10 +86,11 @@ NORMATIVE_MAX_TORQUE = (120.0, 110.0, 40.0)
 NORMATIVE_STIFFNESS = (50.0, 15.0, 0.5)
 NORMATIVE_DAMPING = (5.0, 1.5, 0.05)
 #: Learning gain K_I of the tracking intention of a full-strength patient [N m s/rad per (rad · rad/s · s)].
-#: Assumed: the largest at the hip that the coupled check (:mod:`core.coupled_stability`, frozen at the
-#: plan's peak speed) accepts in transparent mode for hip 0-50° in 6 s cycles at 80 % strength
-#: (growth -0.05 /s; 400 is refused at +0.37 /s). Not the default (``ActivePatient.effort_gain`` = 0).
-NORMATIVE_EFFORT_GAIN = (100.0, 30.0, 0.5)
+#: Assumed: the largest at the hip, in steps of 10, that the coupled check (:mod:`core.coupled_stability`,
+#: frozen at the plan's peak speed, at the plan's extreme poses) accepts in transparent mode for hip 0-50°
+#: in 6 s cycles at 80 % strength (growth 0.083 /s at 50° flexion and 40 % strength, limit 0.1; 80 is
+#: refused at 0.105 /s), knee and ankle in the same proportion. Not the default (``ActivePatient.effort_gain`` = 0).
+NORMATIVE_EFFORT_GAIN = (70.0, 21.0, 0.35)
 #: Forgetting time τ_f of the tracking intention [s] (the internal model he drops when the load is gone).
 EFFORT_FORGETTING_S = 5.0
 #: The trial-to-trial motor memory (:mod:`core.motor_learning`): retention A and learning rate B per

@@ -4,7 +4,7 @@
 also closes through him: his voluntary stiffness K_h and damping B_h act on the error he perceives
 after his reaction delay d and through his activation bandwidth, and a stiff, late patient on a
 compliant robot oscillates (as a person's own clonus does). This module linearises the coupled
-system about rest poses of the plan, independently of the simulation (the tests compare the two)::
+system about poses of the plan (:func:`_poses`), independently of the simulation (the tests compare the two)::
 
     M(q0) δq̈ = τ_r + a - G'(q0) δq - D_f δq̇
     τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂ - K_f τ_s
@@ -271,12 +271,35 @@ def _grid(controller: Impedance, patient: ActivePatient) -> tuple[np.ndarray, np
     return strengths, guid, loads
 
 
+#: Time step [s] at which the plan is scanned for the poses and the speed the check linearises at
+PLAN_SCAN_S = 0.01
+#: At most this many scan points (a plan longer than 2000 s is scanned more coarsely)
+PLAN_SCAN_MAX = 200_001
+
+
+def _plan_scan(reference: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """``(q_d, q̇_d)`` over the whole plan at :data:`PLAN_SCAN_S`: a fixed resolution, so that a plan of
+    repeated cycles gives the same poses and speeds whatever its number of repetitions."""
+    T = reference.duration if np.isfinite(reference.duration) else 2 * np.pi
+    n = int(min(max(np.ceil(T / PLAN_SCAN_S), 1) + 1, PLAN_SCAN_MAX))
+    q, qd, _ = reference.evaluate(np.linspace(0.0, T, n))
+    return q, qd
+
+
 def _poses(q0, reference: Trajectory | None) -> list[np.ndarray]:
+    """The rest pose and, along the plan, the poses at which each joint reaches its extremes and its
+    peak speed (the first time it does): the range's ends, where the gravity stiffness and the leg's
+    inertia take their extreme values, and the instant the tracking intention's gain is largest.
+    The set does not depend on the plan's length (repeating a cycle adds no pose)."""
     poses = [np.broadcast_to(np.asarray(q0, dtype=float), (3,)).copy()]
     if reference is not None:
-        T = reference.duration if np.isfinite(reference.duration) else 2 * np.pi
-        q, _, _ = reference.evaluate(np.linspace(0.0, T, 5))
-        poses += [q[k] for k in range(q.shape[0])]
+        q, qd = _plan_scan(reference)
+        picks = set()
+        for j in range(3):
+            picks |= {int(np.argmin(q[:, j])), int(np.argmax(q[:, j])), int(np.argmax(np.abs(qd[:, j])))}
+        for k in sorted(picks):
+            if not any(np.allclose(q[k], p, atol=1e-6) for p in poses):
+                poses.append(q[k].copy())
     return poses
 
 
@@ -284,9 +307,7 @@ def _plan_speed(reference: Trajectory | None) -> np.ndarray:
     """The plan's largest |q̇_d| per joint [rad/s] (zero without a plan)."""
     if reference is None:
         return np.zeros(3)
-    T = reference.duration if np.isfinite(reference.duration) else 2 * np.pi
-    _, qd, _ = reference.evaluate(np.linspace(0.0, T, 2001))
-    return np.abs(qd).max(axis=0)
+    return np.abs(_plan_scan(reference)[1]).max(axis=0)
 
 
 def _worst(controller, plant, patient, control_rate, poses, speed,

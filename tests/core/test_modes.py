@@ -190,7 +190,7 @@ def test_the_tracking_intention_raises_his_effort_under_load_and_the_coupled_che
     on = (("effort_gain", NORMATIVE_EFFORT_GAIN),)
     off = interaction_metrics(run("resistive", 80.0, 4))
     load = interaction_metrics(run("resistive", 80.0, 4, patient=on))
-    # he pushes harder against the damper and keeps more of the range (measured 163 vs 154 J, 51.8 vs 50.9 deg)
+    # he pushes harder against the damper and keeps more of the range (measured 160 vs 154 J, 51.5 vs 50.9 deg)
     assert load["patient_positive_work_j"] > 1.03 * off["patient_positive_work_j"], (load, off)
     assert load["active_rom_deg"][0] > off["active_rom_deg"][0]
     # the check sees the intention: frozen at the plan's peak speed, 4x the gain oscillates with no robot load
@@ -467,3 +467,16 @@ def test_the_force_feedback_gain_is_reported_with_the_other_gains():
     assert c.gains()["force_feedback"] == [FORCE_FEEDBACK] * 3
     assert f"k_f={[FORCE_FEEDBACK] * 3}" in c.describe()
     assert "k_f" not in mode_controller("active_assist", SC.plant).describe()
+
+
+def test_the_coupled_check_sees_the_same_poses_whatever_the_number_of_repetitions():
+    """Repeating a cycle adds no pose: the check linearises at each joint's extremes along the plan, so its
+    verdict on the tracking intention is the same for 1, 3, 4 and 10 repetitions (it used five instants spread
+    over the plan, which all fell at rest at 4 repetitions: that plan accepted this gain, growth -0.11 /s)."""
+    c = mode_controller("transparent", SC.plant)
+    too_keen = ActivePatient(strength_pct=80.0, effort_gain=(100.0, 30.0, 0.5))
+    reports = [check_coupled_stability(c, SC.plant, too_keen, q0=NEUTRAL, reference=hip_cycles(n))
+               for n in (1, 3, 4, 10)]
+    assert all(not r for r in reports), reports
+    assert len({round(r.growth_rate, 9) for r in reports}) == 1, reports
+    assert all(np.rad2deg(r.pose[0]) == pytest.approx(50.0, abs=0.1) for r in reports), reports
