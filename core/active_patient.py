@@ -88,9 +88,9 @@ NORMATIVE_DAMPING = (5.0, 1.5, 0.05)
 #: Learning gain K_I of the tracking intention of a full-strength patient [N m s/rad per (rad · rad/s · s)].
 #: Assumed: the largest at the hip, in steps of 10, that the coupled check (:mod:`core.coupled_stability`,
 #: frozen at the plan's peak speed, at the plan's extreme poses) accepts in transparent mode for hip 0-50°
-#: in 6 s cycles at 80 % strength (growth 0.083 /s at 50° flexion and 40 % strength, limit 0.1; 80 is
-#: refused at 0.105 /s), knee and ankle in the same proportion. Not the default (``ActivePatient.effort_gain`` = 0).
-NORMATIVE_EFFORT_GAIN = (70.0, 21.0, 0.35)
+#: in 6 s cycles at 80 % strength (growth 0.091 /s at 50° flexion and 20 % strength, limit 0.1; 90 is
+#: refused at 0.113 /s), knee and ankle in the same proportion. Not the default (``ActivePatient.effort_gain`` = 0).
+NORMATIVE_EFFORT_GAIN = (80.0, 24.0, 0.4)
 #: Forgetting time τ_f of the tracking intention [s] (the internal model he drops when the load is gone).
 EFFORT_FORGETTING_S = 5.0
 #: The trial-to-trial motor memory (:mod:`core.motor_learning`): retention A and learning rate B per

@@ -7,7 +7,8 @@ compliant robot oscillates (as a person's own clonus does). This module linearis
 system about poses of the plan (:func:`_poses`), independently of the simulation (the tests compare the two)::
 
     M(q0) δq̈ = τ_r + a - G'(q0) δq - D_f δq̇
-    τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂ - K_f τ_s
+    τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂ - K_f τ_s - K_i z_f
+    ż_f      = τ_s - z_f / τ_l                         (the force feedback's leaky integral)
     (τ_s + 1.5 T_s) τ̇_s = τ_int - τ_s,  τ_int = M_l δq̈ + G_l' δq - τ_patient
     τ_v v̂'   = δq̇ - v̂                                 (velocity estimate: filter + one sample)
     τ_b ȧ    = -a + w,  τ_patient = a - c δq̇          (activation; muscle viscosity, no delay)
@@ -145,9 +146,11 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     nz = len(zj)
     p0 = 12 + nz
     kf = np.asarray(controller.force_feedback, dtype=float)
-    ns = 3 if np.any(kf > 0) else 0
+    ki = np.asarray(controller.force_integral, dtype=float)
+    ns = 3 if np.any(kf > 0) or np.any(ki > 0) else 0
+    nfi = 3 if np.any(ki > 0) else 0
     s0 = p0 + 3 * npd
-    n = s0 + ns
+    n = s0 + ns + nfi
     A = np.zeros((n, n))
     Minv = np.linalg.inv(M)
     iq, iv, ie, ia = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -184,6 +187,12 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
         tau_s = (0.0 if np.isinf(sensor.bandwidth_hz) else 1.0 / (2 * np.pi * sensor.bandwidth_hz)) + 1.5 * Ts
         isn = slice(s0, s0 + 3)
         A[iv, isn] = -Minv @ np.diag(kf)
+        if nfi:
+            # its leaky integral z' = τ_s - z / τ_l acting through -k_i z (the clip is not active: small signals)
+            iz = slice(s0 + 3, s0 + 6)
+            A[iv, iz] = -Minv @ np.diag(ki)
+            A[iz, isn] = np.eye(3)
+            A[iz, iz] = -np.eye(3) / controller.force_leak_s
         T = _leg_mass(plant, pose) @ A[iv, :]
         T[:, iq] += _gravity_jacobian(leg_segments(plant.body, plant.patient).pack(), pose)
         T[:, ia] -= np.eye(3)
@@ -195,15 +204,21 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
 
 def sensor_loop_radius(controller: Impedance, plant: Plant, pose: np.ndarray, control_rate: float,
                        sensor: TorqueSensor | None = None) -> float:
-    """Spectral radius of the sampled force-feedback loop (module docstring): the drive torque -k_f τ_s[k-1]
-    reaches the cuffs at once through the rigid body (τ_int = M_l M^-1 τ_drive + ...), and the sensor's
-    first-order filter, updated once per control sample with a = T_s / (τ_s + T_s), reads it::
+    """Spectral radius of the sampled force-feedback loop (module docstring): the drive torque
+    -k_f τ_s[k-1] - k_i z[k-1] reaches the cuffs at once through the rigid body (τ_int = M_l M^-1 τ_drive
+    + ...), the sensor's first-order filter, updated once per control sample with a = T_s / (τ_s + T_s),
+    reads it, and the integral steps on the reading (ρ_l = 1 - T_s / τ_l)::
 
-        τ_s[k] = ((1 - a) I - a M_l M^-1 K_f) τ_s[k-1] + (slow terms)
+        τ_s[k] = ((1 - a) I - a L K_f) τ_s[k-1] - a L K_i z[k-1] + (slow terms),   L = M_l M^-1
+        z[k]   = T_s τ_s[k-1] + ρ_l z[k-1]
 
-    stable when the radius of that matrix is below 1; nan when the law has no force feedback."""
+    stable when the radius of that map is below 1; nan when the law has no force feedback. Without the
+    integral the map is the first line alone. With it, one eigenvalue per joint is the integral's slow
+    decay, just below 1 (0.99 at k_i = 20 /s: a rate of -10 /s), so the radius then says whether the
+    map is stable, not how fast the sensor's ringing dies out."""
     kf = np.asarray(controller.force_feedback, dtype=float)
-    if not np.any(kf > 0):
+    ki = np.asarray(controller.force_integral, dtype=float)
+    if not (np.any(kf > 0) or np.any(ki > 0)):
         return float("nan")
     sensor = sensor if sensor is not None else TorqueSensor()
     Ts = 1.0 / control_rate
@@ -211,7 +226,10 @@ def sensor_loop_radius(controller: Impedance, plant: Plant, pose: np.ndarray, co
     a = Ts / (tau_s + Ts)
     M = np.empty((3, 3))
     kernels.mass_matrix(plant.pack()[kernels.P_BODY:kernels.P_BODY + 16], pose, M)
-    F = (1.0 - a) * np.eye(3) - a * _leg_mass(plant, pose) @ np.linalg.inv(M) @ np.diag(kf)
+    L = _leg_mass(plant, pose) @ np.linalg.inv(M)
+    F = (1.0 - a) * np.eye(3) - a * L @ np.diag(kf)
+    if np.any(ki > 0):
+        F = np.block([[F, -a * L @ np.diag(ki)], [Ts * np.eye(3), (1.0 - Ts / controller.force_leak_s) * np.eye(3)]])
     return float(np.abs(np.linalg.eigvals(F)).max())
 
 
@@ -371,7 +389,12 @@ def check_coupled_stability(controller: Impedance, plant: Plant, patient: Active
     rs = max((sensor_loop_radius(controller, plant, p, control_rate, sensor) for p in poses), default=float("nan"))
     stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0 and not rs >= 1.0
     remedy = ""
-    if rs >= 1.0:
+    if rs >= 1.0 and np.any(controller.force_integral > 0) and max(
+            sensor_loop_radius(_copy(controller, force_integral=np.zeros(3)), plant, p, control_rate, sensor)
+            for p in poses) < 1.0:
+        remedy = (f"lower the force feedback's integral gain k_i (now {controller.force_integral.tolist()} /s; the "
+                  f"sampled sensor loop rings at {rs:.2f} per sample)")
+    elif rs >= 1.0:
         kf = np.asarray(controller.force_feedback, dtype=float)
         remedy = (f"lower the force feedback k_f below {np.round(kf / rs, 2).tolist()} (the sampled sensor loop "
                   f"rings at {rs:.2f} per sample)")

@@ -6,7 +6,8 @@ a sampled system), plus at every control instant:
 
 1. the encoder read and the filtered velocity estimate (as :func:`core.kernels.integrate`);
 2. the therapy-mode law :func:`hri_law` (:mod:`core.control.impedance`), minus its force feedback
-   k_f on the torque sensor's reading of the previous instant, held until the next instant;
+   k_f on the torque sensor's reading of the previous instant and k_i on that reading's leaky integral
+   (clipped, the anti-windup), held until the next instant;
 3. the patient's voluntary torque (:mod:`core.active_patient`, with his trial-to-trial memory
    :mod:`core.motor_learning` when it is on), held likewise, acting on the joints beside the drive
    (an external torque of the rigid body);
@@ -40,7 +41,8 @@ from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT
                                  PA_KI, PA_LRN, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
                                  PA_TREC, PA_TVAR, PA_VAR)
 from core.control import impedance
-from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FF, H_FRIC, H_KRES, H_LEG, H_OPT, H_REP)
+from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FCAP, H_FF, H_FI, H_FL, H_FRIC, H_KRES, H_LEG,
+                                    H_OPT, H_REP)
 from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, TRIP_NONE, _axpy, _check_limits, _gain_row, _plant,
                           body_constants, ext_row, grid_strides, gravity_terms, mass_terms, rk4_stage, sample_state,
                           trig, trig_near, velocity_terms)
@@ -49,10 +51,12 @@ from core.motor_learning import feed_forward, learn
 TRIP_INTERACTION = 6
 #: Layout of ``ps``: patient torque (activation), fatigue F, variability v, sensor reading,
 #: model-based estimate, acceleration estimate, guidance g, load scale λ, repetitions done,
-#: per-repetition sums of e² and of the reading², samples, delay-line index, tracking intention b̂.
+#: per-repetition sums of e² and of the reading², samples, delay-line index, tracking intention b̂,
+#: the force feedback's integral z of the reading.
 PS_ACT, PS_FAT, PS_OU, PS_SENS, PS_EST, PS_ACC = 0, 3, 6, 9, 12, 15
 PS_GUIDE, PS_LOAD, PS_REP, PS_ESUM, PS_TSUM, PS_N, PS_BUF, PS_INT = 18, 19, 20, 21, 24, 27, 28, 29
-PS_SIZE = 32
+PS_FINT = 32
+PS_SIZE = 35
 #: Columns of the interaction record ``out_p``.
 R_PATIENT, R_INT, R_SENS, R_EST, R_FAT, R_GUIDE, R_LOAD, R_REP = 0, 3, 6, 9, 12, 15, 16, 17
 R_SIZE = 18
@@ -282,9 +286,16 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                 ps[PS_ACC + i] += a_a * ((qm[3 + i] - v_old[i]) / Ts - ps[PS_ACC + i])
             trm = trig(y0, y1, y2)
             hold = hri_law(c, kr, kl, trm, qm, ref, h, ps[PS_GUIDE], ps[PS_LOAD])
-            # force feedback on the torque sensor's reading (of the previous control instant)
-            hold = (hold[0] - c[H_FF] * ps[PS_SENS], hold[1] - c[H_FF + 1] * ps[PS_SENS + 1],
-                    hold[2] - c[H_FF + 2] * ps[PS_SENS + 2])
+            # force feedback on the torque sensor's reading (of the previous control instant), proportional
+            # and on its leaky integral, whose torque is clipped (the anti-windup); then the integral steps
+            hold = (hold[0] - c[H_FF] * ps[PS_SENS] - c[H_FI] * ps[PS_FINT],
+                    hold[1] - c[H_FF + 1] * ps[PS_SENS + 1] - c[H_FI + 1] * ps[PS_FINT + 1],
+                    hold[2] - c[H_FF + 2] * ps[PS_SENS + 2] - c[H_FI + 2] * ps[PS_FINT + 2])
+            for i in range(3):
+                if c[H_FI + i] > 0.0:
+                    zi = (1.0 - Ts / c[H_FL]) * ps[PS_FINT + i] + Ts * ps[PS_SENS + i]
+                    cap = c[H_FCAP + i] / c[H_FI + i]
+                    ps[PS_FINT + i] = min(max(zi, -cap), cap)
             mem[0], mem[1], mem[2] = hold
             if on:
                 tp = _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pnoise[step * p_row], Ts, ps[PS_GUIDE],

@@ -24,7 +24,7 @@ import numpy as np
 from core import hri_kernels, kernels
 from core.active_patient import PA_ILIM, PA_ND, ActivePatient, TorqueSensor
 from core.control.assist_as_needed import AssistAsNeeded
-from core.control.impedance import H_FF, H_REP, Impedance
+from core.control.impedance import H_FF, H_FI, H_REP, Impedance
 from core.control.resistive import Resistive
 from core.control.transparent import Transparent
 from core.motor_learning import new_memory
@@ -202,6 +202,7 @@ class LiveInteraction:
         self.ps[hri_kernels.PS_GUIDE] = 1.0
         self.ps[hri_kernels.PS_LOAD] = 0.0
         self._c[H_FF:H_FF + 3] = 0.0       # it holds the leg: no force feedback yielding to the patient
+        self._c[H_FI:H_FI + 3] = 0.0
         kp = self._c[kernels.C_KP:kernels.C_KP + 9].reshape(3, 3)
         kd = self._c[kernels.C_KD:kernels.C_KD + 9].reshape(3, 3)
         for i in range(3):

@@ -5,7 +5,7 @@ The law (one for all four modes; the modes differ in what is switched on and wha
     τ = Ĝ_r(q) + [M̂_r(q) q̈_d] + [F̂(q̇)]                         robot transparency
       + g (Ĝ_l(q) + M̂_l(q) q̈_d + K e + B ė)                      guidance, g in [0, 1]
       - λ (K_res (q - q_0) + B_res q̇)                             resistive load
-      - k_f τ_sens                                                force feedback (0 unless given)
+      - k_f τ_sens - k_i z,  z' = τ_sens - z / τ_l               force feedback (0 unless given)
 
 with e = q_d - q, ė = q̇_d - q̇ (the measured state), Ĝ_r, M̂_r the nominal *robot* links
 (``model``; with the reflected rotor inertia when the drive is modelled), Ĝ_l, M̂_l the nominal
@@ -21,7 +21,16 @@ applies to the leg): with the robot's links M_r q̈ = τ - τ_int - ..., the law
 transparency in bilateral teleoperation", IEEE Trans Robot Autom 9 (1993) 624-637; the sensor's lag
 limits k_f, J. E. Colgate, N. Hogan, "Robust control of dynamically interacting systems", Int J Control
 48 (1988) 65-88: :mod:`core.coupled_stability` models it). It reads the sensor at the previous control
-instant, so :meth:`Impedance.torque` (no sensor) leaves it out.
+instant, so :meth:`Impedance.torque` (no sensor) leaves it out. Its integral part k_i z (z the sensor's
+reading integrated with a leak τ_l, sampled as z[k] = (1 - T_s/τ_l) z[k-1] + T_s τ_sens[k-1], its torque
+clipped at ``force_integral_limit``, the anti-windup) makes the gain 1 + k_f + k_i / (jω + 1/τ_l) large at
+the slow frequencies of an exercise, where the proportional part is bounded by the sensor's lag: the
+zero-force PI control of exoskeletons' transparent modes (e.g. J. F. Veneman et al., "Design and
+evaluation of the LOPES exoskeleton robot for interactive gait rehabilitation", IEEE TNSRE 15 (2007)
+379-386; the integral force control of R. Volpe, P. Khosla, "A theoretical and experimental investigation
+of explicit force control strategies for manipulators", IEEE TAC 38 (1993) 1634-1650). The leak bounds its
+gain at rest (k_f + k_i τ_l), so a sensor bias b is felt as b (k_f + k_i τ_l) / (1 + k_f + k_i τ_l), not
+integrated without end.
 
 With g = 1 and no patient the law is CGPD/IDPD-like tracking on the full nominal model (robot plus
 leg), so a passive leg under 100 % guidance tracks like the passive mode; with g = 0 the patient
@@ -49,7 +58,8 @@ IMPEDANCE_KIND = 3
 #: Offsets of the packed law beyond the shared head (K at C_KP, B at C_KD, robot model at C_BODY).
 H_LEG, H_OPT, H_FRIC, H_KRES, H_BRES, H_ANCHOR = 34, 50, 53, 62, 65, 68
 H_AAN, H_EFF, H_REP, H_GUIDE0, H_LOAD0, H_FF = 71, 76, 81, 83, 84, 85
-H_SIZE = 88
+H_FI, H_FL, H_FCAP = 88, 91, 92
+H_SIZE = 95
 
 
 def _diag(value, name: str) -> np.ndarray:
@@ -85,6 +95,9 @@ class Impedance(Controller):
         (first start [s], period [s]) of the repetitions, for the laws that adapt per repetition.
     force_feedback
         k_f >= 0 per joint, the gain on the torque sensor's reading (module docstring; 0 = none).
+    force_integral, force_leak_s, force_integral_limit
+        k_i >= 0 [1/s] per joint, the integral gain on the reading (0 = none), the leak τ_l [s] of its
+        integral and the bound [N m] per joint of its torque (module docstring).
     """
 
     kind = IMPEDANCE_KIND
@@ -98,9 +111,15 @@ class Impedance(Controller):
                  guidance: float = 1.0, model: LegParams | None = None, guided_model: LegParams | None = None,
                  gravity_compensation: bool = True, inertia_compensation: bool = False,
                  friction: FrictionParams | None = None, repetition: tuple[float, float] = (0.0, np.inf),
-                 force_feedback: float | Sequence[float] = 0.0) -> None:
+                 force_feedback: float | Sequence[float] = 0.0, force_integral: float | Sequence[float] = 0.0,
+                 force_leak_s: float = 1.0, force_integral_limit: float | Sequence[float] = (10.0, 8.0, 2.0)) -> None:
         self.Kp = _diag(K, "K")
         self.force_feedback = np.diag(_diag(force_feedback, "force_feedback")).copy()
+        self.force_integral = np.diag(_diag(force_integral, "force_integral")).copy()
+        self.force_integral_limit = np.diag(_diag(force_integral_limit, "force_integral_limit")).copy()
+        if not (np.isfinite(force_leak_s) and force_leak_s > 0):
+            raise ValueError(f"force_leak_s: must be a positive time [s], got {force_leak_s}")
+        self.force_leak_s = float(force_leak_s)
         self.Kd = _diag(B, "B")
         self.guidance = _fraction(guidance, "guidance")
         self.guided_model = guided_model
@@ -153,6 +172,9 @@ class Impedance(Controller):
         c[H_GUIDE0] = self.guidance
         c[H_LOAD0] = self.load_scale
         c[H_FF:H_FF + 3] = self.force_feedback
+        c[H_FI:H_FI + 3] = self.force_integral
+        c[H_FL] = self.force_leak_s
+        c[H_FCAP:H_FCAP + 3] = self.force_integral_limit
         return c
 
     def flags(self):
@@ -176,10 +198,11 @@ class Impedance(Controller):
         return self.torque(q, qd, q_ref, qd_ref, qdd_ref), np.zeros(0)
 
     def describe(self) -> str:
-        ff = self.force_feedback
+        ff, fi = self.force_feedback, self.force_integral
         tail = f", force feedback k_f={ff.tolist()}" if np.any(ff) else ""
+        tail += f", k_i={fi.tolist()} /s (leak {self.force_leak_s:g} s)" if np.any(fi) else ""
         return f"K={np.diag(self.Kp).tolist()}, B={np.diag(self.Kd).tolist()}, guidance={self.guidance}{tail}"
 
     def gains(self) -> dict:
         return {"K": np.diag(self.Kp).tolist(), "B": np.diag(self.Kd).tolist(), "guidance": self.guidance,
-                "force_feedback": self.force_feedback.tolist()}
+                "force_feedback": self.force_feedback.tolist(), "force_integral": self.force_integral.tolist()}

@@ -28,6 +28,7 @@ if (!sid) {
 }
 
 $("#session-view").hidden = false;
+$("#state-wrap").hidden = false;
 $("#btn-log").href = `/static/log.html?session=${sid}`;
 let session = await get(`/sessions/${sid}`);
 const rx = await get(`/prescriptions/${session.prescription_id}`);

@@ -472,3 +472,28 @@ def test_population_study_from_the_comparison_page(service: Service, browser: An
     shot(page, artifacts, "10-population-study")
     assert not real_errors(errors), errors
     ctx.close()
+
+
+def test_live_page_without_a_session_offers_the_picker_and_no_state(service: Service, browser: Any,
+                                                                     artifacts: Path) -> None:
+    """Opened from the menu, the live page lists sessions to choose from; the session's state label (top right)
+    belongs to a chosen session and is not shown bare."""
+    ctx = new_context(browser, viewer=False)
+    page = ctx.new_page()
+    errors = watch_errors(page)
+    login(page, service)
+    page.goto(f"{service.base}/static/live.html")
+    page.wait_for_selector("#picker:not([hidden]) #picker-table tbody tr")
+    assert page.is_hidden("#state-wrap") and page.is_hidden("#session-view")
+    page.screenshot(path=str(artifacts / "live_picker.png"))
+    # a chosen session shows its state
+    api = service.api()
+    p = api.post("/patients", json={"code": "E2E-PICK", "leg_side": "left", "body_mass_kg": 70,
+                                    "height_m": 1.75}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
+                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 2}).json()
+    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    page.goto(f"{service.base}/static/live.html?session={sid}")
+    page.wait_for_selector("#state-wrap:not([hidden]) #state-badge:has-text('cheduled')")
+    assert not [e for e in errors if "no session chosen" not in e], errors
+    ctx.close()
