@@ -8,8 +8,10 @@ The Bundle (``type: collection``) holds
   the joints moved as SNOMED CT body sites, status from the session state);
 * **Observations** (category ``therapy``, part of the Procedure): the range of
   motion achieved per joint, the repetitions, the RMS tracking error per
-  joint, and - when the summary has it (therapy modes, issue 13) - the
-  patient's participation;
+  joint, and for a therapy mode (issue 13) the patient's participation (per
+  repetition as components), the robot's guidance per repetition, the active
+  range of motion per joint, the patient's and the robot's work and the
+  interaction torque per joint;
 * a **DetectedIssue** per safety event (trips and emergency stops).
 
 Codes: SNOMED CT and the HL7 terminology where a code exists; there is no
@@ -27,6 +29,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 from app.export.record import SessionRecord
+from app.vocabulary import MODE_LABELS
 
 SNOMED = "http://snomed.info/sct"
 UCUM = "http://unitsofmeasure.org"
@@ -55,6 +58,13 @@ LOCAL_CODES = {
     "rms-tracking-error": "Root-mean-square tracking error of the robot",
     "max-tracking-error": "Largest tracking error of the robot",
     "participation": "Patient participation",
+    "guidance": "Robot guidance level",
+    "active-rom": "Active range of motion achieved by the patient",
+    "work": "Mechanical work during the session",
+    "patient-work": "Work done by the patient",
+    "robot-work": "Work done by the robot",
+    "interaction-torque-rms": "Root-mean-square interaction torque between robot and limb",
+    "interaction-torque-peak": "Largest interaction torque between robot and limb",
     "safety-trip": "Robot safety trip",
 }
 _STATUS = {"scheduled": "preparation", "running": "in-progress", "paused": "on-hold", "completed": "completed",
@@ -68,7 +78,12 @@ def local(code: str) -> dict[str, Any]:
 
 
 def _deg(v: float) -> dict[str, Any]:
-    return {"value": round(float(v), 3), "unit": "deg", "system": UCUM, "code": "deg"}
+    return _quantity(v, "deg")
+
+
+def _quantity(v: float, unit: str) -> dict[str, Any]:
+    """A UCUM quantity (``unit`` the UCUM code: deg, %, J, N.m)."""
+    return {"value": round(float(v), 3), "unit": unit, "system": UCUM, "code": unit}
 
 
 def _urn(*parts: Any) -> str:
@@ -101,6 +116,7 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
     moved = [joint for name, joint in CLINICAL_JOINT.items() if spec.get(f"{name}_min_deg") is not None]
     joints = moved or (list(JOINT_SITES) if spec.get("exercise_type") == "gait" else [])
     meta = record.metadata()
+    mode = str(summ.get("mode") or spec.get("mode") or "passive")
 
     def site(joint: str) -> dict[str, Any]:
         return {"coding": [JOINT_SITES[joint]], "text": f"{side} {joint} joint"}
@@ -119,7 +135,8 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
             "status": _STATUS.get(s["state"], "unknown"),
             **({"statusReason": {"text": s["end_reason"]}} if s.get("end_reason") else {}),
             "code": {"coding": [EXERCISE_THERAPY],
-                     "text": f"Robot-assisted passive exercise: {spec.get('exercise_type')}"},
+                     "text": f"Robot-assisted exercise ({MODE_LABELS.get(mode, mode).lower()}): "
+                             f"{spec.get('exercise_type')}"},
             "subject": subject, "performedPeriod": period,
             **({"bodySite": [site(j) for j in joints]} if joints else {}),
             "note": [{"text": f"controller {meta['controller']}, plant {meta['plant']}, "
@@ -149,6 +166,7 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
                                        {"code": {"coding": [local("max-tracking-error")]},
                                         "valueQuantity": _deg(peak)}]} if peak is not None else {})))
     entries += _participation(summ.get("participation"), observation)
+    entries += _therapy(summ, observation, site)
     for k, e in enumerate(record.safety_events()):
         entries.append({"fullUrl": _urn(sid, "issue", k), "resource": {
             "resourceType": "DetectedIssue", "status": "final",
@@ -160,11 +178,56 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
             "timestamp": datetime.now().astimezone().isoformat(), "entry": entries}
 
 
-def _participation(value: Any, observation: Any) -> list[dict[str, Any]]:
-    """Participation Observations, when the summary has them (the therapy modes of issue 13 will add them).
+def _therapy(summ: dict[str, Any], observation: Any, site: Any) -> list[dict[str, Any]]:
+    """A therapy mode's Observations, from the summary's keys of ``app.live.summary.interaction_summary``
+    (none for a passive session): participation (the patient's share of the positive work, with one
+    component per repetition), the guidance per repetition (the value is the last repetition's), the active
+    range of motion per joint, the patient's and the robot's work, and per joint the interaction torque's
+    RMS with its peak as a component."""
+    if summ.get("participation_pct") is None and summ.get("patient_work_j") is None:
+        return []
+    out: list[dict[str, Any]] = []
+    reps = summ.get("per_repetition") or []
 
-    A number is one Observation; a mapping ``name -> number`` gives one component each. Values are
-    percentages (UCUM ``%``) unless the mapping has a ``unit`` (a UCUM code).
+    def per_rep(key: str, code: str) -> list[dict[str, Any]]:
+        return [{"code": {"coding": [local(code)], "text": f"repetition {r['repetition'] + 1}"},
+                 "valueQuantity": _quantity(r[key], "%")} for r in reps if r.get(key) is not None]
+
+    if summ.get("participation_pct") is not None:
+        out.append(observation("participation-share", "participation",
+                               "patient participation (share of the positive work)",
+                               valueQuantity=_quantity(summ["participation_pct"], "%"),
+                               **({"component": c} if (c := per_rep("participation_pct", "participation")) else {})))
+    guided = [r for r in reps if r.get("guidance_pct") is not None]
+    if guided:
+        out.append(observation("guidance", "guidance", "robot guidance at the last repetition",
+                               valueQuantity=_quantity(guided[-1]["guidance_pct"], "%"),
+                               component=per_rep("guidance_pct", "guidance")))
+    for joint, v in (summ.get("active_rom_deg") or {}).items():
+        if v is not None:
+            out.append(observation(f"active-rom-{joint}", "active-rom", f"{joint} active range of motion",
+                                   bodySite=site(joint), valueQuantity=_deg(v)))
+    work = [{"code": {"coding": [local(code)]}, "valueQuantity": _quantity(summ[key], "J")}
+            for key, code in (("patient_work_j", "patient-work"), ("robot_work_j", "robot-work"))
+            if summ.get(key) is not None]
+    if work:
+        out.append(observation("work", "work", "work of the patient and of the robot", component=work))
+    for joint, v in (summ.get("interaction_torque_rms_nm") or {}).items():
+        if v is None:
+            continue
+        peak = (summ.get("interaction_torque_peak_nm") or {}).get(joint)
+        out.append(observation(f"interaction-torque-{joint}", "interaction-torque-rms",
+                               f"{joint} interaction torque (RMS)", bodySite=site(joint),
+                               valueQuantity=_quantity(v, "N.m"), **({"component": [
+                                   {"code": {"coding": [local("interaction-torque-peak")]},
+                                    "valueQuantity": _quantity(peak, "N.m")}]} if peak is not None else {})))
+    return out
+
+
+def _participation(value: Any, observation: Any) -> list[dict[str, Any]]:
+    """Participation given as a generic ``participation`` entry of the summary (a number, or a mapping
+    ``name -> number`` giving one component each; a therapy mode's own ``participation_pct`` is
+    :func:`_therapy`'s). Values are percentages (UCUM ``%``) unless the mapping has a ``unit`` (a UCUM code).
     """
     if value is None:
         return []

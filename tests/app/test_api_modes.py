@@ -88,6 +88,39 @@ def test_assist_as_needed_session_guidance_live_and_summary(srv: Server) -> None
     assert entry["detail"] == {"guidance_pct": 70.0}
     # an ended session's guidance cannot change
     assert c.post(f"/api/v1/sessions/{sid}/guidance", json={"guidance_pct": 50.0}).status_code == 409
+    _fhir_has_the_therapy_measures(c, sid, summ)
+
+
+def _fhir_has_the_therapy_measures(c, sid: int, summ: dict) -> None:
+    """The session's FHIR Bundle (validated by fhir.resources) carries the summary's therapy measures."""
+    from fhir.resources.R4B.bundle import Bundle
+
+    b = Bundle.model_validate_json(c.get(f"/api/v1/sessions/{sid}/export.fhir.json").content)
+    res = [e.resource for e in b.entry]
+    proc = next(r for r in res if r.__resource_type__ == "Procedure")
+    assert "assist as needed" in proc.code.text and "passive" not in proc.code.text, proc.code.text
+    obs: dict = {}
+    for r in res:
+        if r.__resource_type__ == "Observation":
+            obs.setdefault(r.code.coding[0].code, []).append(r)
+    part = obs["participation"][0]
+    assert float(part.valueQuantity.value) == pytest.approx(summ["participation_pct"], abs=1e-3)
+    assert part.valueQuantity.code == "%" and len(part.component) == sum(
+        r["participation_pct"] is not None for r in summ["per_repetition"])
+    guid = obs["guidance"][0]
+    assert [float(x.valueQuantity.value) for x in guid.component] == pytest.approx(
+        [r["guidance_pct"] for r in summ["per_repetition"]], abs=1e-3)
+    rom = {o.bodySite.coding[0].code: float(o.valueQuantity.value) for o in obs["active-rom"]}
+    assert rom["24136001"] == pytest.approx(summ["active_rom_deg"]["hip"], abs=1e-3)       # SNOMED CT hip joint
+    work = {x.code.coding[0].code: (float(x.valueQuantity.value), x.valueQuantity.code)
+            for x in obs["work"][0].component}
+    assert work["patient-work"] == (pytest.approx(summ["patient_work_j"], abs=1e-3), "J")
+    assert work["robot-work"] == (pytest.approx(summ["robot_work_j"], abs=1e-3), "J")
+    hip_int = next(o for o in obs["interaction-torque-rms"] if o.bodySite.coding[0].code == "24136001")
+    assert float(hip_int.valueQuantity.value) == pytest.approx(summ["interaction_torque_rms_nm"]["hip"], abs=1e-3)
+    assert hip_int.valueQuantity.code == "N.m"
+    assert float(hip_int.component[0].valueQuantity.value) == pytest.approx(
+        summ["interaction_torque_peak_nm"]["hip"], abs=1e-3)
 
 
 def test_guidance_is_refused_in_a_mode_without_it(srv: Server) -> None:
