@@ -45,10 +45,10 @@ C_FUZZY = 34
 #: written for five (:func:`memberships`), so its rule loops have a fixed length.
 FUZZY_SETS = 5
 #: Fuzzy block layout, relative to C_FUZZY.
-#: F_WQ / F_WV the Gaussians' widths, F_DQ / F_DV spacing / width^2 (the centres are equally spaced), F_KQ / F_KV
-#: exp(-(spacing / width)^2 / 2) (see :func:`memberships`), F_CENTRES the centres (NQ on q, then NV on qd).
-(F_LAMBDA, F_KD, F_W, F_PHI, F_GAMMA, F_SIGMA, F_THMAX, F_FF, F_NQ, F_NV, F_WQ, F_WV, F_COUPLED, F_ASCALE, F_DQ, F_DV,
- F_KQ, F_KV, F_CENTRES) = (0, 3, 6, 9, 12, 15, 18, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32)
+#: F_DQ / F_DV spacing / width^2 of the Gaussians (the centres are equally spaced), F_KQ / F_KV
+#: exp(-(spacing / width)^2 / 2) (see :func:`memberships`), F_CENTRES the centres (FUZZY_SETS on q, then on qd).
+(F_LAMBDA, F_KD, F_W, F_PHI, F_GAMMA, F_SIGMA, F_THMAX, F_FF, F_COUPLED, F_ASCALE, F_DQ, F_DV,
+ F_KQ, F_KV, F_CENTRES) = (0, 3, 6, 9, 12, 15, 18, 21, 22, 23, 24, 25, 26, 27, 28)
 
 #: Offsets in the packed plant vector (see :mod:`core.plant`).
 P_BODY = 0

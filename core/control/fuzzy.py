@@ -144,7 +144,7 @@ class AdaptiveFuzzy(Controller):
     def _pack_extra(self) -> np.ndarray:
         return np.concatenate([
             self.Lambda, self.K_D, self.W, self.phi, self.gamma, self.sigma, self.theta_max,
-            [1.0 if self.feedforward else 0.0, Q_CENTRES.size, V_CENTRES.size, Q_WIDTH, V_WIDTH,
+            [1.0 if self.feedforward else 0.0,
              1.0 if self.approximator == "coupled" else 0.0, self.accel_scale,
              Q_SPACING / Q_WIDTH ** 2, V_SPACING / V_WIDTH ** 2,
              np.exp(-(Q_SPACING / Q_WIDTH) ** 2 / 2), np.exp(-(V_SPACING / V_WIDTH) ** 2 / 2)],

@@ -80,6 +80,29 @@ def cell_numbers(page: Any) -> list[str]:
     return page.eval_on_selector_all("#live-table td.num", "els => els.map(e => e.textContent.trim())")
 
 
+def hip_session(service: Service, code: str, repetitions: int = 5, start: bool = True) -> tuple[int, int]:
+    """(session id, prescription id) of a hip ROM session (0-30 deg, 8 s cycles) of a new patient ``code``,
+    started unless ``start`` is False."""
+    api = service.api()
+    p = api.post("/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 70, "height_m": 1.75}).json()
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
+                                          "hip_flexion_max_deg": 30, "period_s": 8,
+                                          "repetitions": repetitions}).json()
+    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    if start:
+        api.post(f"/sessions/{sid}/start").raise_for_status()
+    return sid, rx["id"]
+
+
+def signed_in(browser: Any, service: Service) -> tuple[Any, Any, list[str]]:
+    """(context, page, the page's script errors) of a therapist signed in, without the 3D view."""
+    ctx = new_context(browser, viewer=False)
+    page = ctx.new_page()
+    errors = watch_errors(page)
+    login(page, service)
+    return ctx, page, errors
+
+
 def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None:
     ctx = new_context(browser)
     page = ctx.new_page()
@@ -307,16 +330,8 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
 def test_keyboard_estop_with_dropped_connection(service: Service, browser: Any, artifacts: Path) -> None:
     """The telemetry socket is cut: the page says so; Escape still stops the session over HTTP."""
     api = service.api()
-    p = api.post("/patients", json={"code": "E2E-KEY", "leg_side": "right", "body_mass_kg": 65, "height_m": 1.7}).json()
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 5}).json()
-    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
-    api.post(f"/sessions/{sid}/start").raise_for_status()
-
-    ctx = new_context(browser, viewer=False)
-    page = ctx.new_page()
-    errors = watch_errors(page)
-    login(page, service)
+    sid, rx_id = hip_session(service, "E2E-KEY")
+    ctx, page, errors = signed_in(browser, service)
     sockets: list[Any] = []
     allow = {"on": True}
 
@@ -350,7 +365,7 @@ def test_keyboard_estop_with_dropped_connection(service: Service, browser: Any, 
     page.wait_for_selector("#estop-banner:not([hidden])")
     assert api.get(f"/sessions/{sid}").json()["state"] == "aborted"
     # while it is latched, no new session of this patient starts; the page links to the latched one
-    sid2 = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    sid2 = api.post("/sessions", json={"prescription_id": rx_id}).json()["id"]
     page.goto(f"{service.base}/static/live.html?session={sid2}")
     page.click("#btn-start")
     page.wait_for_selector("#action-error:not([hidden]):has-text('latched')")
@@ -417,16 +432,8 @@ def test_space_key_stops_and_tablet_layout(service: Service, browser: Any, artif
 def test_safety_trip_shown_as_it_happens(service: Service, browser: Any, artifacts: Path) -> None:
     """A torque pulse on the simulated knee trips the supervisor: the page shows the cause at once."""
     api = service.api()
-    p = api.post("/patients", json={"code": "E2E-TRIP", "leg_side": "right",
-                                    "body_mass_kg": 70, "height_m": 1.75}).json()
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 5}).json()
-    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
-    api.post(f"/sessions/{sid}/start").raise_for_status()
-    ctx = new_context(browser, viewer=False)
-    page = ctx.new_page()
-    errors = watch_errors(page)
-    login(page, service)
+    sid, _ = hip_session(service, "E2E-TRIP")
+    ctx, page, errors = signed_in(browser, service)
     page.goto(f"{service.base}/static/live.html?session={sid}")
     page.wait_for_selector("#conn-banner:has-text('telemetry connected')")
     page.click("#disturb-box summary")
@@ -478,21 +485,13 @@ def test_live_page_without_a_session_offers_the_picker_and_no_state(service: Ser
                                                                      artifacts: Path) -> None:
     """Opened from the menu, the live page lists sessions to choose from; the session's state label (top right)
     belongs to a chosen session and is not shown bare."""
-    ctx = new_context(browser, viewer=False)
-    page = ctx.new_page()
-    errors = watch_errors(page)
-    login(page, service)
+    ctx, page, errors = signed_in(browser, service)
     page.goto(f"{service.base}/static/live.html")
     page.wait_for_selector("#picker:not([hidden]) #picker-table tbody tr")
     assert page.is_hidden("#state-wrap") and page.is_hidden("#session-view")
     page.screenshot(path=str(artifacts / "live_picker.png"))
     # a chosen session shows its state
-    api = service.api()
-    p = api.post("/patients", json={"code": "E2E-PICK", "leg_side": "left", "body_mass_kg": 70,
-                                    "height_m": 1.75}).json()
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 2}).json()
-    sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
+    sid, _ = hip_session(service, "E2E-PICK", repetitions=2, start=False)
     page.goto(f"{service.base}/static/live.html?session={sid}")
     page.wait_for_selector("#state-wrap:not([hidden]) #state-badge:has-text('cheduled')")
     assert not [e for e in errors if "no session chosen" not in e], errors
