@@ -4,7 +4,7 @@
 also closes through him: his voluntary stiffness K_h and damping B_h act on the error he perceives
 after his reaction delay d and through his activation bandwidth, and a stiff, late patient on a
 compliant robot oscillates (as a person's own clonus does). This module linearises the coupled
-system about poses of the plan (:func:`_poses`), independently of the simulation (the tests compare the two)::
+system about poses of the plan (:func:`_plan_points`), independently of the simulation (the tests compare the two)::
 
     M(q0) δq̈ = τ_r + a - G'(q0) δq - D_f δq̇
     τ_r      = [c_g Ĝ_r' + g (Ĝ_l' - K) - λ K_res] δq + [-g B - λ B_res + D̂_f] v̂ - K_f τ_s - K_i z_f
@@ -304,28 +304,24 @@ def _plan_scan(reference: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     return q, qd
 
 
-def _poses(q0, reference: Trajectory | None) -> list[np.ndarray]:
-    """The rest pose and, along the plan, the poses at which each joint reaches its extremes and its
-    peak speed (the first time it does): the range's ends, where the gravity stiffness and the leg's
-    inertia take their extreme values, and the instant the tracking intention's gain is largest.
-    The set does not depend on the plan's length (repeating a cycle adds no pose)."""
+def _plan_points(q0, reference: Trajectory | None) -> tuple[list[np.ndarray], np.ndarray]:
+    """(the poses the check linearises at, the plan's largest |q̇_d| per joint [rad/s]) from one scan of
+    the plan (:func:`_plan_scan`; zero speed without a plan). The poses: the rest pose and, along the
+    plan, those at which each joint reaches its extremes and its peak speed (the first time it does): the
+    range's ends, where the gravity stiffness and the leg's inertia take their extreme values, and the
+    instant the tracking intention's gain is largest. Neither depends on the plan's length (repeating a
+    cycle adds no pose)."""
     poses = [np.broadcast_to(np.asarray(q0, dtype=float), (3,)).copy()]
-    if reference is not None:
-        q, qd = _plan_scan(reference)
-        picks = set()
-        for j in range(3):
-            picks |= {int(np.argmin(q[:, j])), int(np.argmax(q[:, j])), int(np.argmax(np.abs(qd[:, j])))}
-        for k in sorted(picks):
-            if not any(np.allclose(q[k], p, atol=1e-6) for p in poses):
-                poses.append(q[k].copy())
-    return poses
-
-
-def _plan_speed(reference: Trajectory | None) -> np.ndarray:
-    """The plan's largest |q̇_d| per joint [rad/s] (zero without a plan)."""
     if reference is None:
-        return np.zeros(3)
-    return np.abs(_plan_scan(reference)[1]).max(axis=0)
+        return poses, np.zeros(3)
+    q, qd = _plan_scan(reference)
+    picks = set()
+    for j in range(3):
+        picks |= {int(np.argmin(q[:, j])), int(np.argmax(q[:, j])), int(np.argmax(np.abs(qd[:, j])))}
+    for k in sorted(picks):
+        if not any(np.allclose(q[k], p, atol=1e-6) for p in poses):
+            poses.append(q[k].copy())
+    return poses, np.abs(qd).max(axis=0)
 
 
 def _worst(controller, plant, patient, control_rate, poses, speed,
@@ -383,8 +379,7 @@ def check_coupled_stability(controller: Impedance, plant: Plant, patient: Active
                             sensor: TorqueSensor | None = None) -> CoupledReport:
     """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring);
     ``sensor`` the torque sensor a law with force feedback reads."""
-    poses = _poses(q0, reference)
-    speed = _plan_speed(reference)
+    poses, speed = _plan_points(q0, reference)
     rate, s, g, pose, rho = _worst(controller, plant, patient, control_rate, poses, speed, sensor)
     rs = max((sensor_loop_radius(controller, plant, p, control_rate, sensor) for p in poses), default=float("nan"))
     stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0 and not rs >= 1.0

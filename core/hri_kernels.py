@@ -255,6 +255,7 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
     sixth = dt / 6.0
     a_s = Ts / (pat[PA_STAU] + Ts)
     a_a = Ts / (pat[PA_ATAU] + Ts)
+    rho_f = 1.0 - Ts / c[H_FL]                  # the force feedback integral's leak per control sample
     d_row, n_row = grid_strides(dist, noise)
     p_row = 1 if pnoise.shape[0] > 1 else 0
     on = pat[PA_ON] > 0.5
@@ -293,7 +294,7 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                     hold[2] - c[H_FF + 2] * ps[PS_SENS + 2] - c[H_FI + 2] * ps[PS_FINT + 2])
             for i in range(3):
                 if c[H_FI + i] > 0.0:
-                    zi = (1.0 - Ts / c[H_FL]) * ps[PS_FINT + i] + Ts * ps[PS_SENS + i]
+                    zi = rho_f * ps[PS_FINT + i] + Ts * ps[PS_SENS + i]
                     cap = c[H_FCAP + i] / c[H_FI + i]
                     ps[PS_FINT + i] = min(max(zi, -cap), cap)
             mem[0], mem[1], mem[2] = hold

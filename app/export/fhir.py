@@ -237,10 +237,6 @@ def _participation(value: Any, observation: Any) -> list[dict[str, Any]]:
     items = {k: v for k, v in value.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     if not items:
         return []
-
-    def q(v: float) -> dict[str, Any]:
-        return {"value": round(float(v), 4), "unit": unit, "system": UCUM, "code": unit}
-
     return [observation("participation", "participation", "patient participation", component=[
-        {"code": {"coding": [local("participation")], "text": name}, "valueQuantity": q(v)}
+        {"code": {"coding": [local("participation")], "text": name}, "valueQuantity": _quantity(v, unit)}
         for name, v in items.items()])]
