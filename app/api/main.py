@@ -8,10 +8,12 @@ its station, which runs each live session in a runner process of its own)
 and the viewer; on shutdown it stops this station's live sessions (a
 controlled stop; they end interrupted) and the viewer.
 
-With several API workers (``rehab serve --workers N``), the ``rehab serve``
-process itself migrates, prints the password and runs the station and the
-viewer; each worker is built by :func:`create_worker_app` and only serves
-the API.
+The lifespan also stores the emergency stops journaled while the store could
+not take them (:func:`open_store`). With several API workers (``rehab serve
+--workers N``), the ``rehab serve`` process itself migrates, stores those
+journaled stops, prints the password and runs the station and the viewer,
+all before it starts the workers; each worker is built by
+:func:`create_worker_app` and only serves the API (and journals).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any, AsyncIterator
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
+from sqlalchemy import Engine
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -63,6 +66,30 @@ def bootstrap_admin(sessionmaker: Any, out: Any = None) -> str | None:
     print(f"Created the first administrator: username 'admin', password '{password}' "
           "(shown only this once; add accounts with `rehab user add`)", file=stream, flush=True)
     return password
+
+
+def open_store(settings: Settings, *, first: bool) -> tuple[Engine, Any, StoreGuard, EstopJournal]:
+    """The store as a service process opens it at start: its engine, its sessionmaker (guarded against a SQLite
+    file deleted or replaced, :class:`StoreGuard`) and its emergency-stop journal, whose space is reserved.
+
+    ``first``: the process that opens the store before anything of this service serves (the all-in-one
+    ``rehab serve``, an ``--role api`` process, or the parent of ``--workers N``, before it starts the
+    workers): it migrates the schema and stores the emergency stops journaled while the store could not
+    take them (:meth:`EstopJournal.replay`: the latch holds, the event is recorded), so that no deployment
+    starts serving with a journaled stop unlatched. The workers (``first=False``) only journal.
+    """
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    engine = make_engine(settings.db_url)
+    if first:
+        migrate(engine)
+    sm = make_sessionmaker(engine)
+    guard = StoreGuard(engine)          # the SQLite file deleted or replaced: no writes, no new empty file
+    guard.install(sm)
+    journal = EstopJournal(engine, settings.data_dir)
+    if first:
+        journal.replay(sm)              # stops the store could not take last time: latch them now
+    journal.reserve()
+    return engine, sm, guard, journal
 
 
 class BodyTooLarge(Exception):
@@ -181,23 +208,14 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
     """Build the application (nothing starts until the lifespan runs).
 
     ``worker``: one of several API worker processes; the ``rehab serve`` process that started them has
-    migrated the store, printed the password and runs the station and the viewer.
+    migrated the store, stored the journaled emergency stops, printed the password and runs the station and
+    the viewer.
     """
     settings = settings or get_settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        settings.data_dir.mkdir(parents=True, exist_ok=True)
-        engine = make_engine(settings.db_url)
-        if not worker:
-            migrate(engine)
-        sm = make_sessionmaker(engine)
-        app.state.store_guard = StoreGuard(engine)
-        app.state.store_guard.install(sm)
-        app.state.estop_journal = EstopJournal(engine, settings.data_dir)
-        if not worker:
-            app.state.estop_journal.replay(sm)     # stops the store could not take last time: latch them now
-        app.state.estop_journal.reserve()
+        engine, sm, app.state.store_guard, app.state.estop_journal = open_store(settings, first=not worker)
         app.state.initial_admin_password = None if worker else bootstrap_admin(sm)
         app.state.engine = engine
         app.state.sessionmaker = sm

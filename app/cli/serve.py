@@ -8,8 +8,9 @@ one SQLite file on one machine; see docs/deployment.md):
 * ``api``: API + dashboard + viewer only; sessions run on stations elsewhere;
 * ``station``: a station only (runner processes for the sessions started on it), no HTTP.
 
-``--workers N`` runs the API in N uvicorn worker processes; this process then migrates the store, prints
-the first password and runs the station (role ``all``) and the viewer.
+``--workers N`` runs the API in N uvicorn worker processes; this process then migrates the store, stores the
+emergency stops journaled while the store could not take them, prints the first password and runs the
+station (role ``all``) and the viewer.
 """
 
 from __future__ import annotations
@@ -181,15 +182,14 @@ def _station(settings: Settings) -> int:
 
 
 def _workers(settings: Settings, log_level: str) -> int:
-    """API in N uvicorn workers; this process migrates, prints the password, runs the station and the viewer."""
+    """API in N uvicorn workers; this process migrates, replays the emergency-stop journal, prints the password,
+    runs the station and the viewer."""
     import uvicorn
 
-    from app.api.main import bootstrap_admin
+    from app.api.main import bootstrap_admin, open_store
     from app.live.hub import LiveHub
     from app.live.gc_pause import freeze_startup_objects
     from app.logs import uvicorn_log_config
-    from app.store.db import make_engine, make_sessionmaker, migrate
-    from app.store.guard import StoreGuard
     from app.viewer import hook
 
     s = settings
@@ -202,12 +202,9 @@ def _workers(settings: Settings, log_level: str) -> int:
     if s.database_url:
         os.environ["DATABASE_URL"] = s.database_url
     os.environ["REHAB_STATION"] = s.station_name
-    s.data_dir.mkdir(parents=True, exist_ok=True)
-    engine = make_engine(s.db_url)
-    migrate(engine)
-    sm = make_sessionmaker(engine)
-    guard = StoreGuard(engine)          # the SQLite file deleted or replaced: no writes, no new empty file
-    guard.install(sm)
+    # migrated, and the emergency stops journaled while the store could not take them stored, before any worker
+    # serves (the workers only journal)
+    engine, sm, guard, _journal = open_store(s, first=True)
     bootstrap_admin(sm)
     hub = LiveHub.for_process(s, engine, sm, api=False, station=s.role == "all", viewer=s.viewer,
                               store_identity=guard.identity).start()

@@ -23,6 +23,7 @@ from sqlalchemy import event, select
 
 from app.store.guard import JOURNAL_NAME, PROBE_REUSE_S
 from app.store.models import Session, SessionEvent
+from tests.support.server import admin_client, free_port, serve_subprocess, stop_gracefully, wait_healthy
 from tests.support.service import Server, new_patient, new_session, start_server, wait_ended
 
 # the faults of a SQLite file (its disk, its identity, its journal beside it); PostgreSQL's are its server's
@@ -78,7 +79,12 @@ def _runner_ended(srv: Server, sid: int, timeout: float = 10.0) -> bool:
 
 
 def _journal(srv: Server) -> list[dict]:
-    path = Path(srv.app.state.settings.data_dir) / JOURNAL_NAME
+    return _journal_at(Path(srv.app.state.settings.data_dir))
+
+
+def _journal_at(data: Path) -> list[dict]:
+    """The stops journaled in the data directory ``data`` (none once they were stored)."""
+    path = data / JOURNAL_NAME
     return [json.loads(x) for x in path.read_bytes().split(b"\0", 1)[0].decode().splitlines()]
 
 
@@ -137,6 +143,46 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
         assert r.status_code == 409 and "latched" in r.text
     finally:
         srv.stop()
+
+
+@pytest.mark.slow
+def test_a_journaled_estop_is_stored_by_a_workers_deployment_at_its_start(tmp_path: Path) -> None:
+    """``rehab serve --workers 2`` stores the emergency stops journaled while the store could not take them, at
+    its start, before its workers serve: the latch holds and the event is recorded (its parent process replays
+    the journal; the workers, which journal, never did, and nothing replayed it in that deployment)."""
+    data = tmp_path / "data"
+    srv = start_server(data)
+    try:
+        pid, sid = _live_session(srv)
+        fault = DiskFull(srv.app.state.engine)
+        fault.on = True
+        r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": "journal for the workers"})
+        assert r.status_code == 503 and "journaled in" in r.json()["detail"], r.text
+        assert _drive_cut(srv, sid)
+        fault.on = False
+        wait_ended(srv, sid)
+        password = srv.password
+    finally:
+        srv.stop()
+    assert [e["session_id"] for e in _journal_at(data)] == [sid]
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    proc = serve_subprocess(data, port, "--workers", "2")
+    try:
+        wait_healthy(base, proc)
+        c = admin_client(base, password)
+        s = c.get(f"/api/v1/sessions/{sid}").json()
+        assert s["estop_latched"] and s["state"] in ("aborted", "interrupted"), s
+        evs = c.get(f"/api/v1/sessions/{sid}/events").json()["items"]
+        assert any(e["cause"] == "emergency_stop" and (e["data"] or {}).get("journal") and
+                   "journal for the workers" in e["message"] for e in evs), [e["message"] for e in evs]
+        assert not _journal_at(data)                 # stored once; the journal is a fresh reserve
+        sid2 = new_session(c, patient_id=pid)["id"]
+        r = c.post(f"/api/v1/sessions/{sid2}/start")
+        assert r.status_code == 409 and "latched" in r.text, r.text
+        c.close()
+    finally:
+        stop_gracefully(proc)
 
 
 def test_estop_journaled_to_stderr_when_even_the_journal_fails(tmp_path: Path, capfd: Any) -> None:
