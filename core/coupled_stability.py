@@ -15,6 +15,9 @@ system about poses of the plan (:func:`_plan_points`), independently of the simu
     w        = e^{-s d} [(-s K_h + (1 - g) G_l') δq - s B_h δq̇ + z]   (delay: Padé approximant, order 3)
     ż        = -s K_I v_d² δq - z / τ_f               (tracking intention, :mod:`core.active_patient`)
 
+(g a diagonal matrix: the law's guidance, and 1 at the joints it holds, where λ, K_f and K_i are 0:
+``Impedance.held``)
+
 (G' = ∂G/∂q of the plant, Ĝ' of the nominal models; D_f, D̂_f the friction's slope in the plant and
 in the law's compensation, taken both at rest, where the smoothed static friction is steep, and at
 speed, where only the viscous part is left; the drive is taken as an ideal torque source and the
@@ -120,8 +123,9 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     Gl = _gravity_jacobian(c[34:50], pose) if controller.guided_model is not None else np.zeros((3, 3))
     Gleg = _gravity_jacobian(controller.guided_model.pack(), pose) if controller.guided_model is not None else Gl
     K, B = controller.Kp, controller.Kd
-    kres, bres, _ = controller._resistance()
-    Kq = (Gr if controller.gravity_compensation else 0.0) + guidance * (Gl - K) - load * np.diag(kres)
+    kres, bres, _ = controller.load_terms()
+    gj = np.diag(controller.joint_guidance(guidance))        # 1 at the joints the law holds
+    Kq = (Gr if controller.gravity_compensation else 0.0) + gj @ (Gl - K) - load * np.diag(kres)
     Df = np.zeros(3)
     Dhat = np.zeros(3)
     if plant.friction is not None:
@@ -130,7 +134,7 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
         if controller.friction is not None:
             fh = controller.friction
             Dhat = fh.b + (0.0 if moving else fh.Fc / fh.smoothing)
-    Kv = -guidance * B - load * np.diag(bres) + np.diag(Dhat)
+    Kv = -gj @ B - load * np.diag(bres) + np.diag(Dhat)
     Ts = 1.0 / control_rate
     tau_v = (plant.encoder.velocity_filter if plant.encoder is not None else 0.0) + Ts
     tau_b = 1.0 / (2 * np.pi * patient.bandwidth_hz)
@@ -164,7 +168,7 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     for k, i in enumerate(zj):
         A[12 + k, i] = -Ki[i]
         A[12 + k, 12 + k] = -1.0 / patient.effort_forgetting_s
-    Yq = -np.diag(Kh) + (1.0 - guidance) * Gleg * (strength > 0)
+    Yq = -np.diag(Kh) + (np.eye(3) - gj) @ Gleg * (strength > 0)
     for i in range(3):
         # y_i = [Yq δq]_i - Bh_i δq̇_i + z_i; w_i = Cp x_i + Dp y_i; τ_b ȧ_i = -a_i + w_i
         y = np.zeros(n)

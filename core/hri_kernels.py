@@ -20,7 +20,8 @@ a sampled system), plus at every control instant:
    first-order bandwidth) and the model-based estimate computes it from the drive torque and the
    nominal robot model: τ̂_int = τ_drive - F̂(q̇̂) - Ĝ_r(q̂) - M̂_r(q̂) q̈̂ (q̈̂ a filtered difference
    of the velocity estimate; the drive torque is Kg Km i, or the command for an ideal source);
-5. the per-repetition laws (assist-as-needed guidance, resistive load scale) at repetition ends;
+5. the per-repetition laws (assist-as-needed guidance, resistive load scale) at repetition ends, on
+   the error and the load of the joints the exercise moves (the law's held joints are at full guidance);
 6. the limits of :func:`core.kernels.integrate` and the interaction-torque limit on the sensor
    reading (trip code :data:`TRIP_INTERACTION`).
 
@@ -41,8 +42,8 @@ from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT
                                  PA_KI, PA_LRN, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
                                  PA_TREC, PA_TVAR, PA_VAR)
 from core.control import impedance
-from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FCAP, H_FF, H_FI, H_FL, H_FRIC, H_KRES, H_LEG,
-                                    H_OPT, H_REP)
+from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FCAP, H_FF, H_FI, H_FL, H_FRIC, H_HELD, H_KRES,
+                                    H_LEG, H_OPT, H_REP)
 from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, TRIP_NONE, _axpy, _check_limits, _gain_row, _plant,
                           body_constants, ext_row, grid_strides, gravity_terms, mass_terms, rk4_stage, sample_state,
                           trig, trig_near, velocity_terms)
@@ -95,7 +96,14 @@ def hri_law(c, kr, kl, tr, qm, ref, h, g, lam):
     l0 = c[H_KRES] * (qm[0] - c[H_ANCHOR]) + c[H_BRES] * qm[3]
     l1 = c[H_KRES + 1] * (qm[1] - c[H_ANCHOR + 1]) + c[H_BRES + 1] * qm[4]
     l2 = c[H_KRES + 2] * (qm[2] - c[H_ANCHOR + 2]) + c[H_BRES + 2] * qm[5]
-    return r0 + g * u0 - lam * l0, r1 + g * u1 - lam * l1, r2 + g * u2 - lam * l2
+    g0, g1, g2 = joint_guidance(c, g)
+    return r0 + g0 * u0 - lam * l0, r1 + g1 * u1 - lam * l1, r2 + g2 * u2 - lam * l2
+
+
+@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+def joint_guidance(c, g):
+    """The guidance of each joint: ``g``, and 1 at the joints the law holds (``Impedance.held``)."""
+    return (1.0 if c[H_HELD] > 0.5 else g, 1.0 if c[H_HELD + 1] > 0.5 else g, 1.0 if c[H_HELD + 2] > 0.5 else g)
 
 
 @njit(cache=True, error_model='numpy', fastmath=FMA)
@@ -114,7 +122,7 @@ def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
     """The patient's voluntary torque at a control instant ``t`` (see :mod:`core.active_patient`): updates
     the delay line, variability, activation and fatigue in ``ps``/``pbuf`` and his trial-to-trial memory
     ``lrn`` (:mod:`core.motor_learning`; repetitions from ``t_first``, of ``period``); ``pn`` the row of
-    unit normals."""
+    unit normals; ``g`` the guidance of each joint (:func:`joint_guidance`)."""
     nd = int(pat[PA_ND])
     learning = pat[PA_LRN] > 0.5 and pat[PA_PATTERN] < 0.5
     idx = int(ps[PS_BUF])
@@ -127,10 +135,9 @@ def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
     Gp = gravity_terms(kp, trq)
     mp = mass_terms(kp, trq)
     a0, a1, a2 = ref[h, 6], ref[h, 7], ref[h, 8]
-    share = 1.0 - g
-    ff = (share * (Gp[0] + mp[0] * a0 + mp[1] * a1 + mp[2] * a2),
-          share * (Gp[1] + mp[1] * a0 + mp[3] * a1 + mp[4] * a2),
-          share * (Gp[2] + mp[2] * a0 + mp[4] * a1 + mp[5] * a2))
+    ff = ((1.0 - g[0]) * (Gp[0] + mp[0] * a0 + mp[1] * a1 + mp[2] * a2),
+          (1.0 - g[1]) * (Gp[1] + mp[1] * a0 + mp[3] * a1 + mp[4] * a2),
+          (1.0 - g[2]) * (Gp[2] + mp[2] * a0 + mp[4] * a1 + mp[5] * a2))
     a_b = Ts / (pat[PA_TBW] + Ts)
     a_v = math.exp(-Ts / pat[PA_TVAR])
     w_v = math.sqrt(1.0 - a_v * a_v)
@@ -299,8 +306,8 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                     ps[PS_FINT + i] = min(max(zi, -cap), cap)
             mem[0], mem[1], mem[2] = hold
             if on:
-                tp = _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pnoise[step * p_row], Ts, ps[PS_GUIDE],
-                              (step0 + step) * dt, c[H_REP], c[H_REP + 1])
+                tp = _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pnoise[step * p_row], Ts,
+                              joint_guidance(c, ps[PS_GUIDE]), (step0 + step) * dt, c[H_REP], c[H_REP + 1])
         tb = trig(s[0], s[1], s[2])
         acc = s
         kj = s
@@ -343,8 +350,9 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                     t_abs = (step0 + step) * dt
                     if t_abs >= t_first and not tripped:
                         for i in range(3):
-                            ps[PS_ESUM + i] += (ref[h, i] - qm[i]) ** 2
-                            ps[PS_TSUM + i] += ps[PS_SENS + i] ** 2
+                            if c[H_HELD + i] < 0.5:     # the repetition's error and load: the exercised joints
+                                ps[PS_ESUM + i] += (ref[h, i] - qm[i]) ** 2
+                                ps[PS_TSUM + i] += ps[PS_SENS + i] ** 2
                         ps[PS_N] += 1.0
                         if t_abs >= t_first + (ps[PS_REP] + 1.0) * period - 0.5 * Ts:
                             nn = max(ps[PS_N], 1.0)

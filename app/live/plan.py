@@ -487,7 +487,8 @@ def build_plan(spec: PrescriptionCreate, patient: Any, settings: Settings, *,
     stability: dict[str, Any] = {"checked": False}
     mode_parts: dict[str, Any] = {}
     if therapy:
-        mode_parts = _mode_parts(spec, plant, traj, lead + warmup_s, period, control_rate, rest_clin,
+        held = [False] * 3 if kind == "gait" else [i not in given for i in range(3)]
+        mode_parts = _mode_parts(spec, plant, traj, lead + warmup_s, period, control_rate, rest_clin, held,
                                  settings, check_stability)
         stability = mode_parts.pop("stability")
     elif check_stability:
@@ -498,14 +499,25 @@ def build_plan(spec: PrescriptionCreate, patient: Any, settings: Settings, *,
                              f"The stability check rejects the {name} controller with these gains {rate}: "
                              f"{stability.get('message', '')}", source="core.stability")
 
+    span = visited.copy()
+    if spec.mode in PATIENT_MOVES:
+        # where the patient moves the leg himself the plan is his cue, not the robot's path: he may go past
+        # it, as far as his assessed limits (the ROM trip is then at those, within the assessment tolerance)
+        free = ~np.array(held)
+        span[free] = np.stack([np.minimum(visited[free, 0], prom[free, 0]),
+                               np.maximum(visited[free, 1], prom[free, 1])], axis=1)
     try:
-        rom = combine_rom(visited, prom, HARDWARE_LIMITS_DEG, settings.rom_margin_deg,
+        rom = combine_rom(span, prom, HARDWARE_LIMITS_DEG, settings.rom_margin_deg,
                           settings.patient_tolerance_deg)
     except SafetyError as exc:  # pragma: no cover - ranges were validated above
         raise FieldError("exercise_type", str(exc)) from None
+    e_max = np.full(3, np.radians(settings.max_tracking_error_deg))
+    if spec.mode in PATIENT_MOVES:
+        # the robot does not move these joints along the plan, the patient does, as far as he can: his
+        # distance from the plan is the measure, not a fault (the ROM, speed and interaction limits guard)
+        e_max[~np.array(held)] = np.inf
     limits = SafetyLimits.from_clinical(
-        rom, qd_max=np.radians(allowed * VELOCITY_TRIP_FACTOR), tau_max=settings.max_torque_nm,
-        e_max=np.radians(settings.max_tracking_error_deg))
+        rom, qd_max=np.radians(allowed * VELOCITY_TRIP_FACTOR), tau_max=settings.max_torque_nm, e_max=e_max)
     holds = ((pace.hold_high, pace.hold_low) if kind != "gait" else (0.0, 0.0))
     derived = {
         "spec_version": spec.spec_version,
@@ -558,9 +570,13 @@ def _check_mode_fields(spec: PrescriptionCreate) -> None:
 
 
 def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_rep: float, period: float,
-                control_rate: float, rest_clin: np.ndarray, settings: Settings, check: bool) -> dict[str, Any]:
+                control_rate: float, rest_clin: np.ndarray, held: list[bool], settings: Settings,
+                check: bool) -> dict[str, Any]:
     """The therapy mode's law factory, simulated patient and sensor for :class:`SessionPlan`, its coupled
     stability (``check``: refused naming the field and the remedy) and what the prescription shows of it.
+
+    ``held``: the joints the exercise does not move, which the law holds at the plan in every mode
+    (``core.control.impedance.Impedance``'s ``held``).
 
     The interaction-torque limit of joint i is max_t |G_leg,i(q_d(t))| + ``REHAB_INTERACTION_MARGIN_NM``:
     the robot may carry the leg's own weight (G_leg of ``core.plant.leg_segments``) along the plan, and
@@ -582,7 +598,7 @@ def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_re
     extra = {"target_nm": float(spec.resistance_nm)} if mode == "resistive" and spec.resistance_nm else {}
 
     def factory() -> Any:
-        return mode_controller(mode, plant, guidance=guidance, repetition=(first_rep, period), **extra)
+        return mode_controller(mode, plant, guidance=guidance, repetition=(first_rep, period), held=held, **extra)
 
     n = int(min(20_000, max(500, traj.duration * 50)))
     qq = traj.evaluate(np.linspace(0.0, traj.duration, n))[0]
@@ -608,7 +624,7 @@ def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_re
                "resistance_nm": spec.resistance_nm if mode == "resistive" else None,
                "patient_strength_pct": float(spec.patient_strength_pct), "patient_fatigue": bool(spec.patient_fatigue),
                "interaction_limit_nm": {j: round(float(v), 2) for j, v in zip(JOINTS, limit)},
-               "law": ctrl.describe()}
+               "held_joints": [j for j, h in zip(JOINTS, held) if h], "law": ctrl.describe()}
     return {"make_mode": factory, "active_patient": patient, "sensor": sensor, "stability": stability,
             "derived": derived}
 

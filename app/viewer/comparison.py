@@ -84,6 +84,12 @@ class DemoExercise:
     q0: tuple[float, float, float]
     #: one repetition [s] (assist as needed adapts its guidance once per repetition; inf: never)
     period: float = float("inf")
+    #: the joints it moves (hip, knee, ankle); a therapy mode holds the others (``Impedance.held``)
+    moves: tuple[bool, bool, bool] = (True, True, True)
+
+    @property
+    def held(self) -> tuple[bool, ...]:
+        return tuple(not m for m in self.moves)
 
 
 def _rom() -> DemoExercise:
@@ -101,7 +107,7 @@ def _gait() -> DemoExercise:
 def _paper(key: str, label: str, period: float = float("inf")) -> DemoExercise:
     """The paper's experiment ``key`` exactly as ``rehab reproduce`` runs it (:mod:`core.exercises`)."""
     ex = core_exercise(key)
-    return DemoExercise(key, label, ex.reference, tuple(float(v) for v in ex.q0), period)
+    return DemoExercise(key, label, ex.reference, tuple(float(v) for v in ex.q0), period, moves=(True, False, False))
 
 
 #: The paper's two references come from core; the ROM and gait ones run endlessly for the demo.
@@ -219,7 +225,7 @@ class ComparisonEngine:
 
     def _mode_sim(self, sc: Any, mode: str, ex: DemoExercise, strength_pct: float) -> LiveInteraction:
         """One lane of the mode comparison: the mode's law for the plant, the seeded patient, the exercise."""
-        ctrl = mode_controller(mode, sc.plant, repetition=(0.0, ex.period))
+        ctrl = mode_controller(mode, sc.plant, repetition=(0.0, ex.period), held=ex.held)
         return LiveInteraction(ctrl, ex.trajectory, ActivePatient(strength_pct=strength_pct, seed=1), plant=sc.plant,
                                dt=sc.dt, control_rate=sc.control_rate or 1000.0, q0=ex.q0, seed=1, limits=DEMO_LIMITS)
 
@@ -315,7 +321,7 @@ class ComparisonEngine:
         sc = make_scenario(MODE_SCENARIO)
         ex = EXERCISES[ex_key]
         for mode in MODE_LANES:
-            ctrl = mode_controller(mode, sc.plant, repetition=(0.0, ex.period))
+            ctrl = mode_controller(mode, sc.plant, repetition=(0.0, ex.period), held=ex.held)
             try:
                 refuse_coupled_unstable(ctrl, sc.plant, ActivePatient(strength_pct=strength_pct, seed=1),
                                         control_rate=sc.control_rate or 1000.0, q0=ex.q0, reference=ex.trajectory)

@@ -51,6 +51,7 @@ from typing import Sequence
 import numpy as np
 
 from core import kernels
+from core.clinical import JOINTS
 from core.control.base import Controller
 from core.params import FrictionParams, LegParams, as_joint_vector
 
@@ -58,8 +59,8 @@ IMPEDANCE_KIND = 3
 #: Offsets of the packed law beyond the shared head (K at C_KP, B at C_KD, robot model at C_BODY).
 H_LEG, H_OPT, H_FRIC, H_KRES, H_BRES, H_ANCHOR = 34, 50, 53, 62, 65, 68
 H_AAN, H_EFF, H_REP, H_GUIDE0, H_LOAD0, H_FF = 71, 76, 81, 83, 84, 85
-H_FI, H_FL, H_FCAP = 88, 91, 92
-H_SIZE = 95
+H_FI, H_FL, H_FCAP, H_HELD = 88, 91, 92, 95
+H_SIZE = 98
 
 
 def _diag(value, name: str) -> np.ndarray:
@@ -98,6 +99,13 @@ class Impedance(Controller):
     force_integral, force_leak_s, force_integral_limit
         k_i >= 0 [1/s] per joint, the integral gain on the reading (0 = none), the leak τ_l [s] of its
         integral and the bound [N m] per joint of its torque (module docstring).
+    held
+        The joints the exercise does not move (True per joint; none by default): the robot holds them at
+        the plan with full guidance, whatever the mode's guidance, load or force feedback do at the
+        others. A hip exercise in transparent mode leaves the hip to the patient and keeps his knee and
+        ankle where the plan has them (a knee and an ankle left free under a moving thigh swing to their
+        limits: the patient's own ankle stiffness, 0.4 N m/rad at 80 % strength, cannot hold the foot
+        against the thigh's acceleration).
     """
 
     kind = IMPEDANCE_KIND
@@ -112,10 +120,15 @@ class Impedance(Controller):
                  gravity_compensation: bool = True, inertia_compensation: bool = False,
                  friction: FrictionParams | None = None, repetition: tuple[float, float] = (0.0, np.inf),
                  force_feedback: float | Sequence[float] = 0.0, force_integral: float | Sequence[float] = 0.0,
-                 force_leak_s: float = 1.0, force_integral_limit: float | Sequence[float] = (10.0, 8.0, 2.0)) -> None:
+                 force_leak_s: float = 1.0, force_integral_limit: float | Sequence[float] = (10.0, 8.0, 2.0),
+                 held: Sequence[bool] | None = None) -> None:
         self.Kp = _diag(K, "K")
-        self.force_feedback = np.diag(_diag(force_feedback, "force_feedback")).copy()
-        self.force_integral = np.diag(_diag(force_integral, "force_integral")).copy()
+        self.held = np.zeros(3, dtype=bool) if held is None else np.asarray(held, dtype=bool).reshape(3).copy()
+        if self.held.all():
+            raise ValueError("held: at least one joint must be left to the exercise, got all three held")
+        free = ~self.held
+        self.force_feedback = np.diag(_diag(force_feedback, "force_feedback")) * free
+        self.force_integral = np.diag(_diag(force_integral, "force_integral")) * free
         self.force_integral_limit = np.diag(_diag(force_integral_limit, "force_integral_limit")).copy()
         if not (np.isfinite(force_leak_s) and force_leak_s > 0):
             raise ValueError(f"force_leak_s: must be a positive time [s], got {force_leak_s}")
@@ -146,6 +159,16 @@ class Impedance(Controller):
         """[on, target, exponent, λ_min, λ_max] of the load law (off here)."""
         return np.array([0.0, 0.0, 0.5, 1.0, 1.0])
 
+    def load_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K_res, B_res, q_0) of the load as the law applies it: none at the held joints."""
+        kres, bres, q0 = self._resistance()
+        free = ~self.held
+        return np.asarray(kres, dtype=float) * free, np.asarray(bres, dtype=float) * free, np.asarray(q0, dtype=float)
+
+    def joint_guidance(self, guidance: float) -> np.ndarray:
+        """The guidance each joint gets when the law's guidance is ``guidance``: 1 at the held joints."""
+        return np.where(self.held, 1.0, float(guidance))
+
     # --- packing ----------------------------------------------------------
     def pack(self) -> np.ndarray:
         """Flat vector read by :func:`core.hri_kernels.hri_law` (layout ``H_*``)."""
@@ -164,7 +187,7 @@ class Impedance(Controller):
             c[H_FRIC:H_FRIC + 9] = np.concatenate([f.Fc, f.b, f.smoothing])
         else:
             c[H_FRIC + 6:H_FRIC + 9] = 1.0
-        kres, bres, q0 = self._resistance()
+        kres, bres, q0 = self.load_terms()
         c[H_KRES:H_KRES + 3], c[H_BRES:H_BRES + 3], c[H_ANCHOR:H_ANCHOR + 3] = kres, bres, q0
         c[H_AAN:H_AAN + 5] = self._adaptation()
         c[H_EFF:H_EFF + 5] = self._effort()
@@ -175,6 +198,7 @@ class Impedance(Controller):
         c[H_FI:H_FI + 3] = self.force_integral
         c[H_FL] = self.force_leak_s
         c[H_FCAP:H_FCAP + 3] = self.force_integral_limit
+        c[H_HELD:H_HELD + 3] = self.held
         return c
 
     def flags(self):
@@ -201,8 +225,10 @@ class Impedance(Controller):
         ff, fi = self.force_feedback, self.force_integral
         tail = f", force feedback k_f={ff.tolist()}" if np.any(ff) else ""
         tail += f", k_i={fi.tolist()} /s (leak {self.force_leak_s:g} s)" if np.any(fi) else ""
+        tail += f", held {[j for j, h in zip(JOINTS, self.held) if h]}" if self.held.any() else ""
         return f"K={np.diag(self.Kp).tolist()}, B={np.diag(self.Kd).tolist()}, guidance={self.guidance}{tail}"
 
     def gains(self) -> dict:
         return {"K": np.diag(self.Kp).tolist(), "B": np.diag(self.Kd).tolist(), "guidance": self.guidance,
-                "force_feedback": self.force_feedback.tolist(), "force_integral": self.force_integral.tolist()}
+                "force_feedback": self.force_feedback.tolist(), "force_integral": self.force_integral.tolist(),
+                "held": self.held.tolist()}

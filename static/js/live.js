@@ -5,7 +5,7 @@
 // the telemetry socket, so it still works while the live stream is down. If the
 // request itself fails, the page says so loudly and the button stays armed.
 import { frame, get, post, config, embedViewer, $, esc, fmt, fmtTime, fmtDate, fmtDuration, params, badge, eventText,
-  parseNum, checkNumbers, ApiError, clearErrors, showErrors, CONTROLLER_LABEL, EXERCISE_LABEL, PLANT_LABEL, STATE_LABEL, rangeText, VOCAB } from "./api.js";
+  parseNum, checkNumbers, ApiError, clearErrors, showErrors, CONTROLLER_LABEL, EXERCISE_LABEL, JOINTS, PLANT_LABEL, STATE_LABEL, rangeText, VOCAB } from "./api.js";
 import { RollingPlot, COLORS } from "./plots.js";
 import { setPageStop } from "./stopbar.js";
 
@@ -42,12 +42,26 @@ $("#plan").textContent = `${EXERCISE_LABEL[rx.exercise_type] || rx.exercise_type
   + `${fmt(dv.period_s, 1)} s${warm}, ${fmtDuration(dv.duration_s)} planned. Speed limit ${fmt(dv.speed_limit_deg_s, 0)} °/s.`;
 const sf = dv.safety || {};
 const deg = (r) => (r * 180) / Math.PI;
-$("#engineering-text").innerHTML = `Controller ${esc(CONTROLLER_LABEL[rx.controller] || rx.controller)}${rx.spec.gains ? " (custom gains)" : ""};
-  simulated plant: ${esc(PLANT_LABEL[rx.spec.plant] || rx.spec.plant)}.`
-  + (sf.rom_deg ? `<br>The safety supervisor trips beyond: range ${["hip", "knee", "ankle"].map((j, i) =>
-    `${j} ${fmt(sf.rom_deg[i][0], 0)}…${fmt(sf.rom_deg[i][1], 0)}°`).join(", ")} (the prescribed range with a margin);
+const mode = rx.spec.mode && rx.spec.mode !== "passive" ? rx.spec.mode : null;
+const held = (dv.therapy && dv.therapy.held_joints) || [];
+// the joints with a tracking-error limit (none where the patient moves the leg himself: resistive, transparent)
+const tracked = JOINTS.filter((j, i) => sf.e_max && sf.e_max[i] !== null);
+const trackingText = !sf.e_max ? "" : tracked.length === 3
+  ? `a tracking error of ${fmt(deg(Math.max(...sf.e_max)), 0)}°.`
+  : tracked.length ? `a tracking error of ${fmt(deg(Math.max(...sf.e_max.filter((v) => v !== null))), 0)}° at the ${tracked.join(" and ")}
+    (the robot holds ${tracked.length === 1 ? "it" : "them"}; the patient moves the others, and his distance from the plan is measured, not a fault).`
+  : "no tracking-error limit (the patient moves the leg himself; his distance from the plan is measured, not a fault).";
+$("#engineering-text").innerHTML = (mode
+  ? `Therapy mode ${esc(VOCAB.mode_labels[mode])}: ${esc((dv.therapy && dv.therapy.law) || "")}${held.length
+    ? `; the robot holds the ${esc(held.join(" and "))} at the plan` : ""}`
+  : `Controller ${esc(CONTROLLER_LABEL[rx.controller] || rx.controller)}${rx.spec.gains ? " (custom gains)" : ""}`)
+  + `; simulated plant: ${esc(PLANT_LABEL[rx.spec.plant] || rx.spec.plant)}.`
+  + (sf.rom_deg ? `<br>The safety supervisor trips beyond: range ${JOINTS.map((j, i) =>
+    `${j} ${fmt(sf.rom_deg[i][0], 0)}…${fmt(sf.rom_deg[i][1], 0)}°`).join(", ")} (${["resistive", "transparent"].includes(mode)
+    ? "the patient's assessed range where he moves the leg, the prescribed range with a margin elsewhere"
+    : "the prescribed range with a margin"});
     a joint speed of ${fmt(deg(Math.max(...sf.qd_max)), 0)} °/s (1.25 × the speed limit); a torque of ${fmt(Math.max(...sf.tau_max), 0)} N·m;
-    a tracking error of ${fmt(deg(Math.max(...sf.e_max)), 0)}°.` : "");
+    ${trackingText}` : "");
 embedViewer($("#viewer"), cfg, "live", `3D view of session ${sid}`, `?session=${sid}`);
 
 const rolling = new RollingPlot($("#rolling"), {
@@ -155,7 +169,7 @@ function showState(m) {
 }
 
 // ---------------------------------------------------------------- therapy mode (issue 13)
-const therapy = rx.spec.mode && rx.spec.mode !== "passive" ? rx.spec.mode : null;
+const therapy = mode;
 if (therapy) {
   $("#therapy").hidden = false;
   $("#therapy-mode").textContent = VOCAB.mode_labels[therapy];

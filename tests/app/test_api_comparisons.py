@@ -71,11 +71,12 @@ def test_compare_therapy_modes_with_one_simulated_patient(srv: Server) -> None:
     for name, m in modes.items():
         for key in ("rms_error_deg", "interaction_torque_rms_nm", "active_rom_deg"):
             assert set(m[key]) == {"hip", "knee", "ankle"}, (name, key)
-    # the guided modes take the leg through the range; a mode that trips is reported, not hidden (resistive: the
-    # simulated patient lags behind the plan under the load, docs/modes.md "Known limits")
+    # the guided modes take the leg through the range; under the load the patient lags behind the plan, which is
+    # measured, not a fault (it tripped the tracking-error limit at 1.7 s until the modes in which the patient
+    # moves had none at the joints he moves, docs/modes.md)
     for name in ("active_assist", "assist_as_needed"):
         assert modes[name]["trip"] is None and modes[name]["active_rom_deg"]["hip"] > 38.0, name
-    assert modes["resistive"]["trip"] is None or modes["resistive"]["trip"]["cause"] == "tracking_error"
+    assert modes["resistive"]["trip"] is None and modes["resistive"]["active_rom_deg"]["hip"] > 10.0
     # the robot helps in active assist and resists in resistive mode: who does the work changes
     assert modes["active_assist"]["robot_work_j"] > 0 > modes["resistive"]["robot_work_j"]
     assert modes["resistive"]["participation_pct"] > 90 > modes["active_assist"]["participation_pct"]

@@ -157,3 +157,27 @@ def test_a_push_on_the_leg_trips_the_interaction_limit_with_a_controlled_stop(sr
     assert "pushed against each other at the knee" in trip["data"]["clinical_message"]
     assert any(e["message"].startswith("controlled stop finished") for e in events), \
         [(e["kind"], e["message"]) for e in events[5:]]
+
+
+@pytest.mark.parametrize("mode, strength", [("transparent", 80.0), ("resistive", 60.0)])
+def test_a_mode_in_which_the_patient_moves_runs_a_hip_session_to_its_end(srv: Server, mode: str,
+                                                                         strength: float) -> None:
+    """Transparent and resistive hip sessions run to their end: the knee and the ankle are held at the plan (left
+    free under the moving thigh, the first transparent hip session from the dashboard tripped on the ankle at
+    0.6 s), the hip is the patient's, as far as his assessed limits (not the plan's range plus a margin), and
+    his distance from the plan is measured, not a fault (a weak patient under the load tripped the tracking-error
+    limit at 1.7 s)."""
+    c = srv.client
+    s = new_session(c, mode=mode, patient_strength_pct=strength)
+    rx = c.get(f"/api/v1/prescriptions/{s['prescription_id']}").json()["derived"]
+    assert rx["therapy"]["held_joints"] == ["knee", "ankle"]
+    safety = rx["safety"]
+    assert safety["e_max"][0] is None and safety["e_max"][1] is not None and safety["e_max"][2] is not None
+    assert safety["rom_deg"][0][1] > 40.0 + 5.0           # the hip's own assessed limit, not the plan's 40 + 5
+    assert c.post(f"/api/v1/sessions/{s['id']}/start").status_code == 200
+    done = wait_state(c, s["id"], ("completed", "stopped", "aborted", "interrupted"), timeout=60)
+    assert done["state"] == "completed", done["end_reason"]
+    wait_ended(srv, s["id"])
+    summ = c.get(f"/api/v1/sessions/{s['id']}/summary").json()
+    assert summ["active_rom_deg"]["hip"] > 25.0
+    assert summ["active_rom_deg"]["knee"] < 3.0 and summ["active_rom_deg"]["ankle"] < 3.0

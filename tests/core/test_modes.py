@@ -560,3 +560,33 @@ def test_a_biased_sensor_is_felt_as_the_static_balance_predicts_and_the_integral
     gain = kf + ki * tl
     assert felt[1] == pytest.approx(-gain * b / (1 + gain), rel=0.02), felt      # measured -19.90 N m
     assert felt[0] == pytest.approx(-(cap + kf * b) / (1 + kf), rel=0.02), felt  # measured -15.65 N m
+
+
+def test_the_joints_an_exercise_does_not_move_are_held_in_every_mode():
+    """A hip exercise leaves the hip to the mode and the patient and holds the knee and the ankle at the plan. Left
+    free under the moving thigh in transparent mode, the ankle (the patient's own ankle stiffness is 0.4 N m/rad at
+    80 % strength) leaves the ±5° about its pose that the service's limits allow: the dashboard's first transparent
+    hip session tripped on the ankle at 0.6 s."""
+    ref = hip_cycles(2)
+    patient = ActivePatient(strength_pct=80.0)
+
+    def joints_deg(res) -> tuple[np.ndarray, float]:
+        dev = np.rad2deg(np.abs(res.q - res.q_ref)).max(axis=0)
+        return dev, float(np.rad2deg(np.ptp(res.q[:, 0])))
+
+    free = simulate_interaction(mode_controller("transparent", SC.plant), ref, ref.duration, patient, plant=SC.plant,
+                                q0=NEUTRAL)
+    dev, _ = joints_deg(free)
+    assert dev[2] > 5.0, dev
+    for mode in ("transparent", "resistive", "assist_as_needed"):
+        law = mode_controller(mode, SC.plant, repetition=(LEAD, PERIOD), held=(False, True, True))
+        assert check_coupled_stability(law, SC.plant, patient, control_rate=1000.0, q0=NEUTRAL, reference=ref)
+        res = simulate_interaction(law, ref, ref.duration, patient, plant=SC.plant, q0=NEUTRAL)
+        dev, hip_rom = joints_deg(res)
+        # measured in transparent mode 1.20 / 0.30 deg (knee, ankle: the thigh's motion is the patient's, not
+        # the plan's, so the knee's feed-forward misses some of its coupling), the hip over 56 deg
+        assert np.all(dev[1:] < 2.0) and hip_rom > 40.0, (mode, dev, hip_rom)
+        # the held joints get neither the load nor the force feedback: only the hip yields to the patient
+        assert np.all(law.force_feedback[1:] == 0) and np.all(law.load_terms()[1][1:] == 0)
+    with pytest.raises(ValueError, match="held"):
+        mode_controller("transparent", SC.plant, held=(True, True, True))
