@@ -18,9 +18,10 @@
 * **supervises** them: a runner process that ends while its session is live
   (killed, crashed) is seen at once, through its process sentinel, and its
   session is marked *interrupted* with its samples kept; a runner whose loop
-  stops beating for twice the watchdog time (a hang the runner's own
-  watchdog could not handle) is killed, and its session *aborted*: the
-  station's watchdog cut the drive;
+  stops beating for twice the watchdog time plus 1 s, or less, before its
+  lease could lapse (:func:`hard_watchdog_s`: 2 s with the defaults; a hang
+  the runner's own watchdog could not handle) is killed, and its session
+  *aborted*: the station's watchdog cut the drive;
 * on shutdown asks every runner to stop (SIGTERM: a controlled stop, then
   *interrupted*) and waits for them.
 
@@ -64,8 +65,30 @@ log = logging.getLogger("rehab.station")
 
 #: The station kills a runner whose loop did not beat for twice the watchdog time plus this margin [s]
 #: (the runner's own watchdog trips at once, records the trip and cuts the drive; this catches a process
-#: that cannot even do that).
+#: that cannot even do that), or sooner: see :func:`hard_watchdog_s`.
 HARD_WATCHDOG_MARGIN_S = 1.0
+#: ... and at least this long before the hung runner's lease can lapse [s] (the station's supervision pass,
+#: 0.1 s, and its kill and its write of the end fit in it; the reapers look every 0.5 s).
+HARD_WATCHDOG_LEASE_MARGIN_S = 0.5
+
+
+def hard_watchdog_s(settings: Any) -> float:
+    """After how long without a beat of its loop the station kills a runner process [s].
+
+    ``2 x REHAB_WATCHDOG_S + HARD_WATCHDOG_MARGIN_S``, but never later than
+    ``REHAB_LEASE_S - REHAB_LEASE_RENEW_S - HARD_WATCHDOG_LEASE_MARGIN_S``: a hung runner renews nothing, and
+    its last renewal may be one renewal interval older than its last beat, so its lease lapses as early as
+    ``lease - renew`` after it. The station, which is alive and knows why, must end the session (aborted,
+    with the watchdog's reason) and kill the process before any reaper may call the lease lapsed, mark the
+    session interrupted for a dead station and let the store say that no drive can be on while the hung
+    process still lives (measured with the defaults, 3 s against a lease lapsing 2.5-3 s after the last
+    beat: one hung runner in three was interrupted by a reaper first). Never sooner than the watchdog
+    time itself (the runner's own watchdog goes first); with a lease that short the lease may still lapse
+    first. With the defaults (watchdog 1 s, lease 3 s, renewal 0.5 s): 2.0 s.
+    """
+    wd = float(settings.watchdog_s)
+    before_lease = float(settings.lease_s) - float(settings.lease_renew_s) - HARD_WATCHDOG_LEASE_MARGIN_S
+    return max(wd, min(2.0 * wd + HARD_WATCHDOG_MARGIN_S, before_lease))
 #: Modules the forkserver imports (and kernels it compiles) before it forks any runner.
 PRELOAD = ["app.live.preload"]
 #: The relay drains the runners' pipes at most this often [s] (a batch per wake-up, not one per message).
@@ -378,7 +401,7 @@ class Station:
             c.conn = None
 
     def _hard_watchdog(self, kids: list[Child]) -> None:
-        limit = 2.0 * self.settings.watchdog_s + HARD_WATCHDOG_MARGIN_S
+        limit = hard_watchdog_s(self.settings)
         now = time.monotonic()
         for c in kids:
             beat = c.heartbeat.value

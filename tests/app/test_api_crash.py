@@ -9,6 +9,10 @@
   every sample up to the end of that stop.
 * **One runner process** (a crash in the compiled loop): its station sees it at once and marks the session
   interrupted, naming the signal; the other sessions go on.
+* **One runner process hangs whole** (``SIGSTOP``: none of its threads runs, its own watchdog included):
+  its station's hard watchdog kills it after :func:`app.live.station.hard_watchdog_s` without a beat and
+  ends the session aborted with the watchdog's reason, before the hung runner's lease could lapse (so no
+  reaper calls it interrupted for a dead station meanwhile); the other sessions go on.
 """
 
 from __future__ import annotations
@@ -21,7 +25,10 @@ from pathlib import Path
 
 import httpx
 import pytest
+from sqlalchemy import select
 
+from app.live.station import hard_watchdog_s
+from app.store.models import Session, SessionEvent, utcnow
 from app.store.samples import decode
 from tests.support.server import (admin_client, first_admin_password, free_port, kill_group, serve_subprocess,
                                   stop_gracefully, wait_healthy)
@@ -183,6 +190,50 @@ def test_a_crashed_runner_process_is_seen_at_once(srv: Server) -> None:
     s = c.get(f"/api/v1/sessions/{crashed}").json()
     assert "SIGKILL" in s["end_reason"] and s["sim_t"] > 0.2
     assert c.get(f"/api/v1/sessions/{crashed}/samples", params={"limit": 10}).json()["n"] == 10
+    assert c.get(f"/api/v1/sessions/{other}").json()["state"] == "running"     # the other session goes on
+    c.post(f"/api/v1/sessions/{other}/stop")
+    wait_ended(srv, other)
+
+
+@pytest.mark.timing
+def test_a_hung_runner_process_is_killed_by_its_stations_watchdog(srv: Server) -> None:
+    """Two runners frozen at once, at whatever point of their lease renewals (every 0.5 s) they were: each is
+    killed and its session aborted by the station, with the watchdog's reason, after ``hard_watchdog_s``
+    (2 s with the defaults) and before the earliest moment its lease could lapse (``lease - renewal`` after
+    its last renewal, 2.5 s). Measured before the limit was bounded by the lease: the station killed at 3 s,
+    and one hung runner in three had been marked interrupted by the lease reaper first ("station ... stopped
+    renewing the lease"), while its process still lived."""
+    c, settings = srv.client, srv.app.state.settings
+    limit = hard_watchdog_s(settings)
+    lease_may_lapse = settings.lease_s - settings.lease_renew_s
+    assert settings.watchdog_s <= limit < lease_may_lapse, (limit, lease_may_lapse)
+    hung = [new_session(c, period_s=4.0, repetitions=50)["id"] for _ in range(2)]
+    other = new_session(c, period_s=4.0, repetitions=50)["id"]
+    for sid in (*hung, other):
+        assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
+    time.sleep(1.0)
+    pids = [c.get(f"/api/v1/sessions/{sid}").json()["live"]["pid"] for sid in hung]
+    frozen_at = utcnow()
+    for pid in pids:
+        os.kill(pid, signal.SIGSTOP)
+    t0 = time.monotonic()
+    while any(srv.hub.station.owns(sid) for sid in hung):
+        assert time.monotonic() - t0 < limit + 10.0, "the station did not kill its hung runners"
+        time.sleep(0.02)
+    for sid in hung:
+        s = c.get(f"/api/v1/sessions/{sid}").json()
+        assert s["state"] == "aborted", s
+        assert s["end_reason"].startswith(f"watchdog: the control loop of session {sid} did not beat for") and \
+            s["end_reason"].endswith("the station cut the drive"), s["end_reason"]
+        with srv.store() as db:
+            ended = (db.get(Session, sid).ended_at - frozen_at).total_seconds()
+            causes = db.scalars(select(SessionEvent.cause).where(SessionEvent.session_id == sid,
+                                                                 SessionEvent.kind == "safety")).all()
+        assert causes == ["watchdog"], causes
+        # not before the limit (the loop's last beat was at most a tick before the freeze), and before the
+        # hung runner's lease could lapse
+        assert limit - 0.1 <= ended < lease_may_lapse, (ended, limit, lease_may_lapse)
+        assert not srv.hub.station.owns(sid)
     assert c.get(f"/api/v1/sessions/{other}").json()["state"] == "running"     # the other session goes on
     c.post(f"/api/v1/sessions/{other}/stop")
     wait_ended(srv, other)
