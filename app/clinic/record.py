@@ -6,8 +6,9 @@ exercise, the prescribed range against the range **achieved within the
 exercise** per joint, repetitions, and the pauses and stops with their
 reasons. The achieved range starts where the exercise starts: after the
 lead-in that brings the leg from rest to the start of the range (its samples
-would widen the range with the start pose), pauses accounted for. It is
-folded from the stored samples once and kept with the final summary
+would widen the range with the start pose), pauses accounted for. It comes
+from the extremes the sample pyramid keeps (:func:`rom_from`: one chunk
+decoded, not the session) and is kept with the final summary
 (``rom_exercise``). :func:`progress` is the same for every session of a
 patient that ran, oldest first, with the patient's assessed limits.
 """
@@ -24,7 +25,7 @@ from app.export import timeline
 from app.live import states
 from app.live.plan import patient_rom_deg
 from app.live.summary import beyond_limits
-from app.store import crud
+from app.store import crud, pyramid
 from app.vocabulary import CLINICAL_LABELS, EXERCISE_LABELS
 from core.clinical import CLINICAL_NAMES, joint_to_clinical_deg
 
@@ -38,7 +39,27 @@ def exercise_start(derived: dict[str, Any], events: list[Any], end_t: float) -> 
 
 
 def rom_from(db: Any, sid: int, t_from: float) -> dict[str, dict[str, float] | None]:
-    """Clinical range of motion per joint over the stored samples from ``t_from`` on (finite samples only)."""
+    """Clinical range of motion per joint over the stored samples from ``t_from`` on (finite samples only).
+
+    From the pyramid's exact minimum and maximum of ``q`` (:func:`app.store.pyramid.bounds_since`: one chunk
+    decoded, not the session): a clinical angle is an affine map of its joint angle, rounded monotonically
+    (``core.clinical``), so the extremes of the clinical angles are the images of the joint angle's extremes,
+    swapped where the map flips the sign (the knee). The same answer as :func:`rom_from_samples`, which it
+    falls back on when the pyramid cannot give it.
+    """
+    crud.ensure_indexed(db, sid)
+    bounds = pyramid.bounds_since(db, sid, t_from)
+    if bounds is None:
+        return rom_from_samples(db, sid, t_from)
+    q_lo, q_hi = bounds[0][:3], bounds[1][:3]
+    a, b = joint_to_clinical_deg(np.where(np.isfinite(q_lo), q_lo, 0.0)), joint_to_clinical_deg(
+        np.where(np.isfinite(q_hi), q_hi, 0.0))
+    some = np.isfinite(q_lo)
+    return _rom(np.where(some, np.minimum(a, b), np.inf), np.where(some, np.maximum(a, b), -np.inf))
+
+
+def rom_from_samples(db: Any, sid: int, t_from: float) -> dict[str, dict[str, float] | None]:
+    """:func:`rom_from` folded from every stored sample from ``t_from`` on (decodes each of those chunks)."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for _, t, arrs in crud.iter_chunks(db, sid, t_from=t_from):
         keep = t >= t_from
@@ -48,6 +69,12 @@ def rom_from(db: Any, sid: int, t_from: float) -> dict[str, dict[str, float] | N
         fin = np.isfinite(clin)
         lo = np.minimum(lo, np.where(fin, clin, np.inf).min(axis=0))
         hi = np.maximum(hi, np.where(fin, clin, -np.inf).max(axis=0))
+    return _rom(lo, hi)
+
+
+def _rom(lo: np.ndarray, hi: np.ndarray) -> dict[str, dict[str, float] | None]:
+    """Per clinical joint: min, max and range in degrees (rounded to 3 decimals), ``None`` without a finite
+    sample (``lo`` infinite)."""
     return {n: ({"min_deg": round(float(lo[i]), 3), "max_deg": round(float(hi[i]), 3),
                  "range_deg": round(float(hi[i] - lo[i]), 3)} if np.isfinite(lo[i]) else None)
             for i, n in enumerate(CLINICAL_NAMES)}

@@ -250,6 +250,76 @@ def read(db: DB, sid: int, max_points: int, first: int = 0, t_from: float | None
     return env.take(keep).rebin(max_points)
 
 
+def bounds_since(db: DB, sid: int, t_from: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Exact (18,) minimum and maximum of the finite stored values of every channel over the samples at or after
+    ``t_from`` (``inf`` / ``-inf`` where there is none), from the pyramid: the samples ``crud.iter_chunks(db, sid,
+    t_from=t_from)`` yields with ``t >= t_from``, without decoding more than the chunk that holds ``t_from``.
+
+    That chunk (the one :func:`start_seq` seeks) is decoded and cut at ``t_from``; every later chunk is wholly
+    after it (sample times increase with the index, which the time seek assumes too) and is taken from the
+    fewest pyramid rows that tile it exactly (:func:`_tiles`; a bucket's min / max are the float32 values
+    themselves, so nothing is rounded). ``None`` when the rows cannot show that: the session is not indexed,
+    or a row starts before ``t_from`` (the caller then reads the samples).
+    """
+    from app.store.crud import iter_chunks
+
+    st = db.get(SessionStats, sid)
+    if st is None:
+        return None
+    lo, hi = np.full(NCH, np.inf), np.full(NCH, -np.inf)
+    s0 = start_seq(db, sid, 0, t_from)
+    for row, t, arrs in iter_chunks(db, sid, t_from=t_from, batch=1):
+        keep = t >= t_from
+        if row.seq == s0 and keep.any():
+            env = Envelope.of_samples(row.seq, row.first_index, t[keep], {f: a[keep] for f, a in arrs.items()})
+            lo, hi = np.minimum(lo, env.lo.min(axis=0)), np.maximum(hi, env.hi.max(axis=0))
+        break  # the later chunks are the pyramid's
+    rest = concat(_tiles(db, sid, s0 + 1, st.last_seq + 1))
+    if len(rest):
+        if rest.t0.min() < t_from:
+            return None
+        lo, hi = np.minimum(lo, rest.lo.min(axis=0)), np.maximum(hi, rest.hi.max(axis=0))
+    return lo, hi
+
+
+def _tiles(db: DB, sid: int, a: int, b: int) -> list[Envelope]:
+    """The buckets of the pyramid rows that hold, each once, every stored chunk of seq ``[a, b)``.
+
+    The range is cut into aligned groups, each as large as fits (the level-k row of group g holds chunks
+    ``[g * FANOUT**k, (g + 1) * FANOUT**k)``). A group whose row is missing (not complete yet, or a chunk of it
+    was lost) or holds a chunk outside its group (a lost last chunk carries its group's chunks into the next
+    row) is replaced by its ``FANOUT`` subgroups; a missing level-0 row is a chunk that was never stored.
+    """
+    todo: list[tuple[int, int]] = []
+    while a < b:
+        level = 0
+        while a % FANOUT ** (level + 1) == 0 and a + FANOUT ** (level + 1) <= b:
+            level += 1
+        todo.append((level, a // FANOUT ** level))
+        a += FANOUT ** level
+    out: list[Envelope] = []
+    while todo:
+        wanted: dict[int, list[int]] = {}
+        for level, g in todo:
+            wanted.setdefault(level, []).append(g)
+        todo = []
+        for level, groups in wanted.items():
+            found: dict[int, bytes] = {}
+            for k in range(0, len(groups), 500):  # bound the statement's parameters
+                rows = db.execute(select(SampleEnvelope.seq, SampleEnvelope.data).where(
+                    SampleEnvelope.session_id == sid, SampleEnvelope.level == level,
+                    SampleEnvelope.seq.in_(groups[k:k + 500])))
+                found.update({seq: data for seq, data in rows})
+            span = FANOUT ** level
+            for g in groups:
+                env = Envelope.decode(found[g]) if g in found else None
+                if env is not None and len(env) and g * span <= env.seq.min() and env.seq.max() < (g + 1) * span:
+                    out.append(env)
+                elif level > 0:
+                    todo += [(level - 1, g * FANOUT + k) for k in range(FANOUT)]
+    return out
+
+
 def start_seq(db: DB, sid: int, first: int = 0, t_from: float | None = None) -> int:
     """The seq of the chunk holding sample ``first`` or time ``t_from``, whichever is later (0 if unknown)."""
     seqs = [_seq_at(db, sid, SampleEnvelope.first_index, first) if first else None,
