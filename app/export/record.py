@@ -8,15 +8,20 @@ one batch of chunks in memory, whatever the session's length.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Callable, Iterator
 
 import numpy as np
+from sqlalchemy.exc import SQLAlchemyError
 
 from app.export import timeline
 from app.live import states
 from app.store import crud, samples, stats
+from app.store.guard import store_error_text
+
+log = logging.getLogger("rehab.export")
 
 #: Exports and the formats' metadata say which software wrote them.
 SOFTWARE = "rehab-robot"
@@ -139,7 +144,9 @@ def summary(db: Any, sid: int) -> dict[str, Any]:
     """The session's summary: the stored one if it is final (or the session is still live), else folded from the
     stored statistics (one row, never a pass over the samples) and, once the session has ended, stored as final.
 
-    Includes ``t_first`` and ``t_last`` of the samples.
+    Includes ``t_first`` and ``t_last`` of the samples. Storing it is a cache, not the answer: a store that
+    refuses that write (full disk, lost file) still gets the summary computed and returned (a read is answered),
+    and it is stored at a later read once the store takes writes again.
     """
     s = crud.get_session(db, sid)
     if s.summary is not None and (s.summary.get("final") or s.state not in states.FINAL):
@@ -156,7 +163,12 @@ def summary(db: Any, sid: int) -> dict[str, Any]:
     data = {**acc.result(reps, evd), "t_first": acc.t_first, "t_last": acc.t_last}
     if s.state in states.FINAL:
         data["final"] = True
-        crud.set_session_fields(db, sid, summary=data)
+        try:
+            crud.set_session_fields(db, sid, summary=data)
+        except SQLAlchemyError as exc:
+            db.rollback()
+            log.warning("session %s: its final summary was computed but not stored (%s); it is computed again "
+                        "at the next read", sid, store_error_text(exc))
     return data
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sqlite3
 import subprocess
 import threading
@@ -143,6 +144,40 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
         assert r.status_code == 409 and "latched" in r.text
     finally:
         srv.stop()
+
+
+def test_the_summary_of_an_ended_session_is_answered_while_the_store_refuses_writes(srv: Server) -> None:
+    """An ended session without a final summary (its runner was killed: the last lease renewal's is stored) gets
+    its summary computed at the first read, which stores it as final. A store that refuses that write must not
+    turn the read into a 503: the summary is answered, and stored at a read once the store takes writes again."""
+    _, sid = _live_session(srv)
+    time.sleep(1.0)
+    os.kill(srv.client.get(f"/api/v1/sessions/{sid}").json()["live"]["pid"], signal.SIGKILL)
+    deadline = time.monotonic() + 10
+    while srv.client.get(f"/api/v1/sessions/{sid}").json()["state"] != "interrupted":
+        assert time.monotonic() < deadline, "the station did not end the killed runner's session"
+        time.sleep(0.05)
+    with srv.store() as db:
+        stored = db.get(Session, sid).summary
+    assert stored is None or not stored.get("final"), stored
+    fault = DiskFull(srv.app.state.engine)
+    fault.on = True
+    try:
+        assert srv.client.post("/api/v1/patients", json={"code": "S-FULL", "leg_side": "left", "body_mass_kg": 70,
+                                                          "height_m": 1.7}).status_code == 503   # writes refused
+        r = srv.client.get(f"/api/v1/sessions/{sid}/summary")
+        assert r.status_code == 200, r.text
+        answered = r.json()
+        assert answered["final"] and answered["state"] == "interrupted" and answered["samples"] > 500, answered
+        assert srv.client.get(f"/api/v1/sessions/{sid}/export.csv").status_code == 200    # the record's too
+        with srv.store() as db:
+            assert not (db.get(Session, sid).summary or {}).get("final")       # not stored: the store refused it
+    finally:
+        fault.on = False
+    r = srv.client.get(f"/api/v1/sessions/{sid}/summary")
+    assert r.status_code == 200 and r.json() == answered
+    with srv.store() as db:
+        assert db.get(Session, sid).summary["final"]                           # stored now
 
 
 @pytest.mark.slow
