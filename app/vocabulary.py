@@ -85,6 +85,14 @@ def controller_colour(name: str) -> str:
     return CONTROLLER_COLOURS.get(key, REFERENCE_COLOUR)
 
 
+#: What stopped or paused a session (the events' ``cause``: ``core.safety``'s trip causes and the supervision
+#: pause), as a therapist names it.
+CAUSE_LABELS = {"position": "range limit", "velocity": "speed limit", "torque": "torque limit",
+                "tracking_error": "away from the plan", "interaction_torque": "patient and robot pushed",
+                "non_finite": "sensor fault", "watchdog": "control timing", "emergency_stop": "emergency stop",
+                "supervision_lost": "nobody supervising"}
+
+
 def motion_label(joint: int | str, towards_max: bool) -> str:
     """``"knee flexion"``, ``"ankle plantarflexion"``: the joint and the motion towards one end of its range."""
     j = JOINTS[joint] if isinstance(joint, int) else joint
@@ -100,4 +108,4 @@ def as_config() -> dict[str, Any]:
             "exercise_labels": EXERCISE_LABELS, "exercise_joint": EXERCISE_JOINT, "plant_labels": PLANT_LABELS,
             "state_labels": STATE_LABELS, "modes": list(MODES), "mode_labels": MODE_LABELS,
             "mode_explanations": MODE_EXPLANATIONS, "mode_colours": MODE_COLOURS,
-            "torque_colours": TORQUE_COLOURS, "torque_labels": TORQUE_LABELS}
+            "torque_colours": TORQUE_COLOURS, "torque_labels": TORQUE_LABELS, "cause_labels": CAUSE_LABELS}

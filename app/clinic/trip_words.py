@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from app.vocabulary import JOINT_LABELS, motion_label
+from app.live.plan import VELOCITY_TRIP_FACTOR
+from app.vocabulary import JOINT_LABELS, MOTIONS, motion_label
 from core.clinical import JOINTS, joint_to_clinical_deg
 from core.safety import (EMERGENCY_STOP, INTERACTION_TORQUE, NON_FINITE, POSITION, TORQUE, TRACKING_ERROR, VELOCITY,
                          WATCHDOG, Trip)
@@ -29,6 +30,13 @@ def _clinical_deg(joint: int, q: float) -> float:
     return float(joint_to_clinical_deg(v)[joint])
 
 
+def _motion(joint: int, change: float) -> str:
+    """The motion (``"flexion"``, ``"plantarflexion"``) in which a joint-coordinate change (an angle, a speed, a
+    torque) of sign ``change`` turns the joint."""
+    towards_max = _clinical_deg(joint, change) > _clinical_deg(joint, 0.0)
+    return MOTIONS[JOINTS[joint]][1 if towards_max else 0]
+
+
 def clinical_message(trip: Trip, *, drive_cut: bool) -> str:
     """The trip as the therapist reads it (``drive_cut``: the drive was cut rather than a controlled stop)."""
     after = BRAKED if drive_cut else HELD
@@ -39,20 +47,23 @@ def clinical_message(trip: Trip, *, drive_cut: bool) -> str:
     if trip.cause == POSITION and j is not None and value is not None and limit is not None:
         v, lim = _clinical_deg(j, value), _clinical_deg(j, limit)
         motion = motion_label(j, v > lim).capitalize()
-        return (f"{motion} reached {v:.0f}°, beyond the limit of {lim:.0f}° for this session{when}. {after} "
+        d = 1 if abs(v - lim) < 1.0 else 0          # (a trip just past the limit must not read "-2° beyond -2°")
+        return (f"{motion} reached {v:.{d}f}°, beyond the limit of {lim:.{d}f}° for this session{when}. {after} "
                 "Check the patient and the assessed range before starting again.")
     if trip.cause == VELOCITY and j is not None and value is not None and limit is not None:
-        return (f"The {joint} moved at {abs(math.degrees(value)):.0f} °/s, faster than the safety limit of "
-                f"{math.degrees(limit):.0f} °/s{when}: a sudden movement of the leg or the robot. {after} "
-                "Check the patient before starting again.")
+        # the stop acts at 1.25 x the session's speed limit: the therapist knows the speed limit, one number
+        return (f"The {joint} moved in {_motion(j, value)} at {abs(math.degrees(value)):.0f} °/s, well above this "
+                f"session's speed limit of {math.degrees(limit) / VELOCITY_TRIP_FACTOR:.0f} °/s{when}: a sudden "
+                f"movement of the leg or the robot. {after} Check the patient before starting again.")
     if trip.cause == TORQUE and j is not None and value is not None and limit is not None:
-        return (f"The robot had to push the {joint} with {abs(value):.0f} N·m, more than its limit of "
-                f"{limit:.0f} N·m{when}: the patient may be resisting or in spasm. {after} Check the patient "
-                "before starting again.")
+        return (f"The robot had to push the {joint} towards {_motion(j, value)} with {abs(value):.0f} N·m, more than "
+                f"its limit of {limit:.0f} N·m{when}: the patient may be resisting or in spasm. {after} Check the "
+                "patient before starting again.")
     if trip.cause == TRACKING_ERROR and j is not None and value is not None and limit is not None:
-        return (f"The {joint} was {abs(math.degrees(value)):.0f}° away from the planned motion (limit "
-                f"{math.degrees(limit):.0f}°){when}: the patient may be resisting or in spasm. {after} "
-                "Check the patient before starting again.")
+        # value = planned - actual: the leg was that far from the plan in the motion of actual - planned
+        return (f"The {joint} was {abs(math.degrees(value)):.0f}° further in {_motion(j, -value)} than the planned "
+                f"motion (limit {math.degrees(limit):.0f}°){when}: the patient may be resisting or in spasm. "
+                f"{after} Check the patient before starting again.")
     if trip.cause == INTERACTION_TORQUE and j is not None and value is not None and limit is not None:
         return (f"The patient and the robot pushed against each other at the {joint} with {abs(value):.0f} N·m, "
                 f"more than the limit of {limit:.0f} N·m{when}: the patient may be pushing against the motion or "

@@ -48,10 +48,13 @@ import numpy as np
 
 from app.live.plan import GUIDED_MODES, SETTLE_S, Hold, SessionPlan, TimeShift
 from app.clinic.trip_words import clinical_message
-from app.vocabulary import CLINICAL_LABELS
-from core.clinical import CLINICAL_NAMES, joint_to_clinical_deg
+from app.vocabulary import CLINICAL_LABELS, JOINT_LABELS
+from core.clinical import CLINICAL_NAMES, JOINTS, joint_to_clinical_deg
 from core.plant import TorquePulse
 from core.safety import EMERGENCY_STOP, SafetyLimits, Supervisor, Trip
+
+#: The event that ends a controlled stop (the robot holds the leg, at rest).
+AT_REST = "The leg is at rest and held."
 
 #: Longest simulated stretch integrated in one call [s] (keeps ticks short after a hiccup).
 MAX_ADVANCE_S = 0.1
@@ -187,7 +190,7 @@ class SessionControl:
                         data={"state": "completed"})
             self.mode = "done"
         elif self.mode == "stopping" and self.stop_until is not None and self.sim.t >= self.stop_until:
-            self._event("info", "controlled stop finished: the leg is at rest and held")
+            self._event("info", AT_REST)
             if self.final_action == "interrupt":
                 self._event("state", f"session interrupted: {self.final_reason}; the leg was brought to rest",
                             data={"state": "interrupted"})
@@ -224,14 +227,18 @@ class SessionControl:
         cut = cut or self.mode == "stopping"
         self._safety_event(trip, cut=cut)
         if first and self.final_action is None:
+            # the session's end reason is what the therapist reads in the history, the log and the banner: the
+            # clinical sentence (the event's message keeps the engineering one, in radians)
             self.final_action = "abort"
-            self.final_reason = trip.message
+            self.final_reason = clinical_message(trip, drive_cut=cut)
         if cut:
             self._halt()
-            self._event("info", "drive cut: " + ("emergency stop" if trip.cause == EMERGENCY_STOP else
-                                                 "no controlled stop possible after this trip"))
+            self._event("info", "The drive was switched off by the emergency stop." if trip.cause == EMERGENCY_STOP
+                        else "The drive was switched off: after this stop the robot could not safely bring the leg "
+                        "to rest itself. The joint brakes hold the leg.")
             return
-        self._event("info", "controlled stop: holding the leg at its current pose within the ROM limits")
+        self._event("info", "The robot is bringing the leg to rest and holds it where it is, within this session's "
+                    "range.")
         self._controlled_stop()
 
     # ------------------------------------------------------------------ requests
@@ -296,7 +303,8 @@ class SessionControl:
             return False
         trip = self.supervisor.emergency_stop(self.sim.t, reason or "operator")
         self._safety_event(trip, cut=True, user_id=user_id)
-        self._event("info", "drive cut: emergency stop latched; a reset is required")
+        self._event("info", "Emergency stop: the drive is switched off and the joint brakes hold the leg. The stop "
+                    "stays latched until it is reset.")
         self._halt()
         return True
 
@@ -304,9 +312,9 @@ class SessionControl:
         """The loop stopped beating: the watchdog, outside the loop, cuts the drive and aborts the session."""
         self.supervisor.trip(trip)
         self._safety_event(trip, cut=True)
-        self._event("info", "drive cut by the watchdog", t=trip.t)
+        self._event("info", "The drive was switched off because the robot's control stopped keeping time.", t=trip.t)
         if self.final_action is None:
-            self.final_action, self.final_reason = "abort", trip.message
+            self.final_action, self.final_reason = "abort", clinical_message(trip, drive_cut=True)
         self._halt()
 
     def supervision_lost(self, silent_s: float) -> bool:
@@ -345,6 +353,7 @@ class SessionControl:
             return False
         pulse = TorquePulse(joint=int(joint), magnitude=float(magnitude), start=self.sim.t, duration=float(duration))
         self.sim.set_plant(self.sim.plant.with_disturbances(pulse))
-        self._event("info", f"disturbance: {pulse.magnitude:g} N m on joint {pulse.joint} for {pulse.duration:g} s",
+        self._event("info", f"Test push on the {JOINT_LABELS[JOINTS[pulse.joint]].lower()}: {pulse.magnitude:g} N·m for "
+                    f"{pulse.duration:g} s",
                     data={"joint": pulse.joint, "magnitude_nm": pulse.magnitude, "duration_s": pulse.duration})
         return True

@@ -54,6 +54,7 @@ from typing import Any, Callable
 import numpy as np
 from sqlalchemy import update
 
+from app.clinic.trip_words import clinical_message
 from app.errors import Conflict
 from app.live import states
 from app.live.bus import StateBus
@@ -487,7 +488,7 @@ class SessionRunner:
         """The loop is stuck: cut the drive, record the trip and abort the session from outside the loop."""
         self.control.watchdog_cut(trip)
         self.kill.set()
-        sid, msg = self.sid, trip.message
+        sid, msg = self.sid, clinical_message(trip, drive_cut=True)
 
         def op(db: Any) -> None:
             transition_unless_ended(db, sid, "abort", ended_at=utcnow(), end_reason=msg[:256])

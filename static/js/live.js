@@ -226,7 +226,7 @@ async function loadEvents() {
     const page = await get(`/sessions/${sid}/events`, { limit: 1000 });
     $("#events").innerHTML = page.items.slice().reverse().map((e) => `<li class="${esc(e.kind)}">
       <span class="t">${e.t == null ? "" : `t = ${fmt(e.t, 2)} s`}</span>${e.kind === "safety" ? "<strong>SAFETY</strong> " : ""}${esc(eventText(e))}
-      ${e.cause ? `<span class="small muted">(${esc(e.cause)})</span>` : ""}</li>`).join("") || `<li class="muted">No events yet.</li>`;
+      ${e.cause ? `<span class="small muted">(${esc(VOCAB.cause_labels[e.cause] || e.cause)})</span>` : ""}</li>`).join("") || `<li class="muted">No events yet.</li>`;
   } catch { /* shown by the connection banner */ }
 }
 function refreshSoon() { clearTimeout(evTimer); evTimer = setTimeout(async () => { await loadEvents(); await refreshSession(); }, 250); }

@@ -3,7 +3,7 @@
 // repetitions, pauses and stops with their reasons), the therapist's comments (PUT /sessions/{id}/note) and a
 // sign-off line; uPlot plots of the stored samples; exports; the engineering metrics in an appendix.
 import { frame, get, put, $, esc, fmt, fmtSig, fmtDate, fmtDuration, params, badge, eventText, rangeText, ApiError,
-  API, JOINTS, CLINICAL, CLINICAL_LABEL, CONTROLLER_LABEL, EXERCISE_LABEL, PLANT_LABEL, showErrors, clearErrors } from "./api.js";
+  API, JOINTS, VOCAB, CLINICAL, CLINICAL_LABEL, CONTROLLER_LABEL, EXERCISE_LABEL, PLANT_LABEL, showErrors, clearErrors } from "./api.js";
 import { timePlot, columns, COLORS } from "./plots.js";
 // (the plots draw the mean of each point's run of samples: the service answers max_points from its
 // min / max / mean pyramid, so a long session loads in the time of a short one)
@@ -155,7 +155,7 @@ $("#summary").innerHTML = `
   <tr><th>Safety events</th><td class="num">${sum.safety_events ?? 0}</td><th>Samples</th><td class="num">${sum.samples ?? "–"}</td></tr></tfoot>`;
 $("#events tbody").innerHTML = evs.items.map((e) => `<tr class="${e.kind === "safety" ? "selected" : ""}">
   <td class="num">${e.t == null ? "" : fmt(e.t, 2)}</td><td>${fmtDate(e.ts)}</td><td>${e.kind === "safety" ? "<strong>safety</strong>" : esc(e.kind)}</td>
-  <td>${esc(e.cause || "")}</td><td>${esc(eventText(e))}</td></tr>`).join("") || `<tr><td colspan="5" class="muted">No events.</td></tr>`;
+  <td>${esc((e.cause && VOCAB.cause_labels[e.cause]) || e.cause || "")}</td><td>${esc(eventText(e))}</td></tr>`).join("") || `<tr><td colspan="5" class="muted">No events.</td></tr>`;
 
 // ---------------------------------------------------------------- plots
 const data = await get(`/sessions/${sid}/samples`, { max_points: 3000 });

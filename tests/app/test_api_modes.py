@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from app.live.reactions import AT_REST
 from tests.support.service import Server, hip_rom, new_patient, new_session, wait_ended, wait_state
 
 
@@ -155,7 +156,7 @@ def test_a_push_on_the_leg_trips_the_interaction_limit_with_a_controlled_stop(sr
     assert trip["data"]["joint"] == "knee" and abs(trip["data"]["value"]) > knee_limit
     assert trip["data"]["drive_cut"] is False                 # a controlled stop, not a cut
     assert "pushed against each other at the knee" in trip["data"]["clinical_message"]
-    assert any(e["message"].startswith("controlled stop finished") for e in events), \
+    assert any(e["message"] == AT_REST for e in events), \
         [(e["kind"], e["message"]) for e in events[5:]]
 
 

@@ -39,7 +39,10 @@ def _assert_trip(srv: Server, sid: int, cause: str, joint: str | None = None) ->
     assert ev["cause"] == cause, evs
     if joint is not None:
         assert ev["data"]["joint"] == joint
-    assert s["end_reason"] and cause.replace("_", " ") in s["end_reason"]
+    if cause == "emergency_stop":      # the API writes who stopped it, and why
+        assert s["end_reason"] and "emergency stop" in s["end_reason"]
+    else:                              # the therapist reads the trip's clinical sentence, not the radians
+        assert s["end_reason"] == ev["data"]["clinical_message"][:256], (s["end_reason"], ev["data"])
     summ = srv.client.get(f"/api/v1/sessions/{sid}/summary").json()
     assert summ["safety_events"] >= 1 and summ["safety"][0]["cause"] == cause
     return ev
@@ -89,7 +92,8 @@ def test_non_finite(srv: Server) -> None:
     srv.inject_fault(sid, "nan")
     ev = _assert_trip(srv, sid, "non_finite")
     msgs = [e["message"] for e in srv.client.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
-    assert any("drive cut" in m for m in msgs)  # no controlled stop after a non-finite state
+    # no controlled stop after a non-finite state: the drive is cut, and the therapist is told so
+    assert ev["data"]["drive_cut"] is True and any(m.startswith("The drive was switched off") for m in msgs)
     # non-finite samples never break the JSON or CSV views
     assert srv.client.get(f"/api/v1/sessions/{sid}/samples", params={"max_points": 100}).status_code == 200
     assert srv.client.get(f"/api/v1/sessions/{sid}/export.csv").status_code == 200

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from datetime import datetime, timedelta, timezone
 
+from app.live.reactions import AT_REST
 from tests.support.service import Server, new_patient, new_session, wait_ended, wait_state
 
 
@@ -109,7 +110,7 @@ def test_stop_is_a_controlled_stop(srv: Server) -> None:
     last = [row[0] for row in samples["clinical_deg"][-50:]]
     assert max(last) - min(last) < 0.5  # held still
     msgs = [e["message"] for e in c.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
-    assert any("controlled stop finished" in m for m in msgs)
+    assert AT_REST in msgs
 
 
 def test_emergency_stop_latches_until_reset(srv: Server) -> None:
@@ -211,7 +212,7 @@ def test_disturbance_and_session_audit(srv: Server) -> None:
     c.post(f"/api/v1/sessions/{sid}/stop")
     wait_ended(srv, sid)
     msgs = [e["message"] for e in c.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
-    assert any(m.startswith("disturbance: 8 N m on joint 1") for m in msgs)
+    assert any(m.startswith("Test push on the knee: 8 N·m for 0.3 s") for m in msgs)
     c.get(f"/api/v1/sessions/{sid}/export.csv")
     log = c.get("/api/v1/audit", params={"entity_type": "session", "entity_id": sid, "limit": 100}).json()["items"]
     actions = {e["action"] for e in log}
