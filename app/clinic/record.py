@@ -51,11 +51,15 @@ def rom_from(db: Any, sid: int, t_from: float) -> dict[str, dict[str, float] | N
     bounds = pyramid.bounds_since(db, sid, t_from)
     if bounds is None:
         return rom_from_samples(db, sid, t_from)
-    q_lo, q_hi = bounds[0][:3], bounds[1][:3]
-    a, b = joint_to_clinical_deg(np.where(np.isfinite(q_lo), q_lo, 0.0)), joint_to_clinical_deg(
-        np.where(np.isfinite(q_hi), q_hi, 0.0))
-    some = np.isfinite(q_lo)
-    return _rom(np.where(some, np.minimum(a, b), np.inf), np.where(some, np.maximum(a, b), -np.inf))
+    return _rom(*clinical_extremes(bounds[0][:3], bounds[1][:3]))
+
+
+def clinical_extremes(q_lo: np.ndarray, q_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum and maximum clinical angles [deg] of a run of samples from its joint angles' minimum and maximum
+    (..., 3) [rad]: exact, as the map is monotone per joint; the knee's sign flip swaps its bounds. A run
+    without a finite angle (``inf`` / ``-inf`` bounds, or NaN) stays without one (``-inf`` / ``inf``, or NaN)."""
+    a, b = joint_to_clinical_deg(q_lo), joint_to_clinical_deg(q_hi)
+    return np.fmin(a, b), np.fmax(a, b)
 
 
 def rom_from_samples(db: Any, sid: int, t_from: float) -> dict[str, dict[str, float] | None]:

@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from app.api.deps import AuditDep, DBDep, UserDep
 from app.api.schemas import EventOut, Page
+from app.clinic.record import clinical_extremes
 from app.errors import FieldError
 from app.export import c3d, fhir, parquet, record, text
 from app.store import crud, pyramid, samples
@@ -111,9 +112,8 @@ def _envelope_response(head: dict[str, Any], env: pyramid.Envelope, extremes: li
     with np.errstate(invalid="ignore"):
         mean, (lo, hi) = env.mean(), env.bounds()
         clin = {"mean": (joint_to_clinical_deg(mean[:, 0:3]), joint_to_clinical_deg(mean[:, 6:9]))}
-        for name, pick in (("min", np.fmin), ("max", np.fmax)):  # clinical knee flexion is -theta2: bounds swap
-            clin[name] = tuple(pick(joint_to_clinical_deg(lo[:, q]), joint_to_clinical_deg(hi[:, q]))
-                               for q in (slice(0, 3), slice(6, 9)))
+        ext = [clinical_extremes(lo[:, q], hi[:, q]) for q in (slice(0, 3), slice(6, 9))]
+        clin["min"], clin["max"] = (ext[0][0], ext[1][0]), (ext[0][1], ext[1][1])
 
     def fields(m: np.ndarray, which: str, keep: list[str]) -> list[bytes]:
         cols = {f: m[:, 3 * k:3 * k + 3] for k, f in enumerate(samples.FIELDS)}
