@@ -3,7 +3,9 @@
 :class:`FieldError` is a validation failure of one request field against a
 limit; it renders as HTTP 422 in FastAPI's own shape
 (``{"detail": [{"loc": ["body", field], "msg": ..., "type": ..., "ctx": {...}}]}``)
-so clients handle schema and domain errors alike.
+so clients handle schema and domain errors alike. :class:`FieldErrors` collects
+the errors of one validation step, so the 422 names every field that step finds
+at once.
 """
 
 from __future__ import annotations
@@ -34,6 +36,33 @@ class FieldError(Exception):
             err["ctx"] = ctx
         self.errors.append(err)
         return self
+
+
+class FieldErrors:
+    """The :class:`FieldError` of a validation step, collected field by field and raised at its end.
+
+    ``add`` as :meth:`FieldError.add`; :meth:`raise_any` raises the collected error, if any (its message is
+    the first field's, as a :class:`FieldError` made of the first one)."""
+
+    __slots__ = ("error",)
+
+    def __init__(self) -> None:
+        self.error: FieldError | None = None
+
+    def __bool__(self) -> bool:
+        return self.error is not None
+
+    def add(self, field: str, msg: str, *, limit: Any = None, source: str | None = None) -> None:
+        """Collect one field's error."""
+        if self.error is None:
+            self.error = FieldError(field, msg, limit=limit, source=source)
+        else:
+            self.error.add(field, msg, limit=limit, source=source)
+
+    def raise_any(self) -> None:
+        """Raise the collected :class:`FieldError`, if any field failed."""
+        if self.error is not None:
+            raise self.error
 
 
 class Conflict(Exception):

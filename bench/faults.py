@@ -65,7 +65,7 @@ from core.control import CGPD
 from core.plant import TorquePulse
 from core.safety import Supervisor
 from core.simulate import LiveSimulation
-from core.trajectory import MinimumJerk, Trajectory
+from core.trajectory import MinimumJerk, TimeShift
 
 TICK_S = 0.02
 T_FAULT = 3.0
@@ -246,7 +246,7 @@ def run_case(name: str, settings: Settings, brakes: bool = True) -> Outcome:
                 elif name == "overspeed reference":
                     target = r.sim.q.copy()
                     target[0] = ex.limits.q_max[0] + np.radians(30.0)
-                    r.sim.set_reference(_Shifted(MinimumJerk(r.sim.q, target, 0.3), r.sim.t))
+                    r.sim.set_reference(TimeShift(MinimumJerk(r.sim.q, target, 0.3), r.sim.t))
                 elif name == "watchdog timeout":
                     r.stall_until = r.wall + 1.5
                 elif name == "emergency stop":
@@ -259,16 +259,6 @@ def run_case(name: str, settings: Settings, brakes: bool = True) -> Outcome:
             r.q.append(rec.arrays["q"])
             r.qd.append(rec.arrays["qd"])
     return summarise(name, r, t_fault)
-
-
-class _Shifted(Trajectory):
-    """``ref`` started at absolute time ``t0`` (held before and after)."""
-
-    def __init__(self, ref: Trajectory, t0: float) -> None:
-        self.ref, self.t0 = ref, t0
-
-    def evaluate(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.ref.evaluate(np.atleast_1d(np.asarray(t, dtype=float)) - self.t0)
 
 
 def summarise(name: str, r: FaultRun, t_fault: float) -> Outcome:

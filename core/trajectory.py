@@ -303,3 +303,42 @@ class Gait(Trajectory):
         ddclin = np.stack([s(tm, 2) for s in self._splines], axis=1)
         sign = np.array([1.0, -1.0, 1.0])  # knee flexion = -theta2
         return clinical_to_joint(clin), dclin * sign, ddclin * sign
+
+
+class TimeShift(Trajectory):
+    """``reference`` delayed by ``offset`` seconds: q_d(t) = reference(t - offset) (a resumed pause, a move
+    started at a later time)."""
+
+    def __init__(self, reference: Trajectory, offset: float) -> None:
+        self.reference = reference
+        self.offset = float(offset)
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        return self.reference.evaluate(_times(t) - self.offset)
+
+
+class Hold(Trajectory):
+    """Hold ``pose`` (rad) with zero velocity and acceleration (pause, controlled stop)."""
+
+    def __init__(self, pose: Sequence[float] | Array) -> None:
+        self.pose = np.asarray(pose, dtype=float).reshape(3)
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        n = _times(t).size
+        q = np.broadcast_to(self.pose, (n, 3)).copy()
+        return q, np.zeros((n, 3)), np.zeros((n, 3))
+
+
+class LeadInThen(Trajectory):
+    """``lead`` (a finite move) then ``main`` delayed by ``lead.duration``; ``total`` is the duration."""
+
+    def __init__(self, lead: Trajectory, main: Trajectory, total: float) -> None:
+        self.lead, self.main, self.switch = lead, main, float(lead.duration)
+        self.duration = float(total)
+
+    def evaluate(self, t: Array | float) -> tuple[Array, Array, Array]:
+        t = _times(t)
+        a = self.lead.evaluate(t)
+        b = self.main.evaluate(t - self.switch)
+        m = (t >= self.switch)[:, None]
+        return tuple(np.where(m, y, x) for x, y in zip(a, b))  # type: ignore[return-value]
