@@ -7,6 +7,8 @@
 * Pause, resume and stop, sent to the API, reach the runner in its station process.
 * ``kill -9`` of station 1 with its runners: its sessions are interrupted within the lease plus 1 s (by
   the surviving processes' reapers), station 2's session goes on, and the samples are intact.
+* ``kill -9`` of the API process: the stations' sessions run on without it (longer than a lease: nobody
+  reaps them, their runners renew), and an API process started again shows them live and reaches them.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from typing import Iterator
 
 import pytest
 
+from app.settings import Settings
+from app.store.db import make_engine, make_sessionmaker
+from app.store.models import Session, utcnow
 from app.store.samples import decode
 from tests.support.server import admin_client, first_admin_password, free_port, kill_group, serve_subprocess, \
     stop_gracefully, wait_healthy
@@ -45,7 +50,7 @@ def deployment(tmp_path: Path) -> Iterator[dict]:
             assert time.monotonic() < deadline, "the stations did not register, or their runners are not ready"
             assert all(p.poll() is None for p in procs), [p.stdout.read() for p in procs if p.poll() is not None]
             time.sleep(0.2)
-        yield {"c": c, "api": api, "s1": procs[1], "s2": procs[2], "data": data, "url": url}
+        yield {"c": c, "api": api, "s1": procs[1], "s2": procs[2], "data": data, "url": url, "password": password}
         c.close()
     finally:
         for p in procs:
@@ -62,6 +67,7 @@ def _session(c, code: str, station: str | None) -> tuple[int, object]:
     return sid, c.post(f"/api/v1/sessions/{sid}/start", json={"station": station} if station else None)
 
 
+@pytest.mark.timing
 def test_one_api_two_stations(deployment: dict) -> None:
     c = deployment["c"]
     stations = {s["name"]: s for s in c.get("/api/v1/stations").json()}
@@ -125,3 +131,48 @@ def test_one_api_two_stations(deployment: dict) -> None:
         finally:
             con.close()
     c.post(f"/api/v1/sessions/{b1}/stop")
+
+
+def test_the_api_process_dies_and_the_stations_sessions_run_on(deployment: dict) -> None:
+    c = deployment["c"]
+    sid, r = _session(c, "API-DIES", "s1")
+    assert r.status_code == 200 and r.json()["station"] == "s1", r.text
+    time.sleep(1.0)
+    kill_group(deployment["api"])                    # the API process, alone: the stations are processes of their own
+    # the store, as any process sees it (the runner renews its lease there with its live status)
+    engine = make_engine(Settings(data_dir=deployment["data"], database_url=deployment["url"]).db_url)
+    sm = make_sessionmaker(engine)
+
+    def stored() -> tuple[str, float, object]:
+        with sm() as db:
+            s = db.get(Session, sid)
+            return s.state, float((s.live or {}).get("sim_t") or 0.0), s.lease_expires_at
+
+    try:
+        state0, t0, _ = stored()
+        wall0 = time.monotonic()
+        time.sleep(LEASE_S + 1.0)                     # longer than a lease, and than a reaper's pass after it
+        state1, t1, lease1 = stored()
+        ran = time.monotonic() - wall0
+        assert state0 == state1 == "running", (state0, state1)
+        assert t1 - t0 > 0.5 * ran, (t0, t1, ran)     # the simulated clock follows the wall clock: it ran on
+        assert lease1 is not None and lease1 > utcnow(), lease1       # and its runner renews its lease
+        # the API restarted (on another port: a new process name): the session is shown live and reached
+        port = free_port()
+        base = f"http://127.0.0.1:{port}"
+        api2 = serve_subprocess(deployment["data"], port, "--role", "api", database_url=deployment["url"])
+        try:
+            wait_healthy(base, api2)
+            c2 = admin_client(base, deployment["password"])
+            s = c2.get(f"/api/v1/sessions/{sid}").json()
+            assert s["state"] == "running" and s["station"] == "s1", s
+            assert s["live"] and s["live"]["mode"] == "running" and s["live"]["sim_t"] >= t1, s["live"]
+            time.sleep(0.5)
+            assert c2.get(f"/api/v1/sessions/{sid}").json()["live"]["sim_t"] > s["live"]["sim_t"]
+            r = c2.post(f"/api/v1/sessions/{sid}/stop").json()
+            assert r["state"] == "stopped" and r["command"]["applied"], r
+            c2.close()
+        finally:
+            stop_gracefully(api2)
+    finally:
+        engine.dispose()
