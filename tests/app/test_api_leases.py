@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from sqlalchemy import update
 
-from app.live.reactions import SETTLE_S
+from app.live.reactions import AT_REST, SETTLE_S
 from app.store.models import Session
 from tests.support.service import Server, new_session
 
@@ -48,7 +48,7 @@ def test_a_runner_that_loses_its_lease_stops_the_leg_with_a_controlled_stop(srv:
     assert not s["estop_latched"]
     msgs = [e["message"] for e in c.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
     assert f"{LOST}: controlled stop" in msgs, msgs
-    assert any(m.startswith("controlled stop finished") for m in msgs), msgs    # not a drive cut
+    assert AT_REST in msgs, msgs                                   # the controlled stop finished: not a drive cut
     summ = c.get(f"/api/v1/sessions/{sid}/summary").json()
     assert summ["drive_cut_t"] is None and summ["safety_events"] == 0, summ
     # the hip, taken mid-motion (up to 0.5 rad/s), is at rest and held at the end: its last 0.2 s barely move
