@@ -15,14 +15,16 @@ from __future__ import annotations
 
 from typing import Any
 
+from app.live import states as _states
 from core.clinical import CLINICAL_NAMES, JOINTS
+from core.control import CONTROLLERS as _CORE_CONTROLLERS
 from core.interaction import MODES as _CORE_MODES
 
 __all__ = ["JOINTS", "CLINICAL_NAMES", "JOINT_LABELS", "CLINICAL_LABELS", "MOTIONS", "JOINT_COLOURS",
            "CONTROLLERS", "CONTROLLER_LABELS", "CONTROLLER_SHORT", "CONTROLLER_COLOURS", "REFERENCE_COLOUR",
            "EXERCISE_LABELS", "EXERCISE_JOINT", "PLANT_LABELS", "STATE_LABELS", "controller_colour", "rgb",
            "motion_label", "as_config", "MODES", "MODE_LABELS", "MODE_EXPLANATIONS", "MODE_COLOURS", "TORQUE_COLOURS",
-           "TORQUE_LABELS"]
+           "TORQUE_LABELS", "LIVE_STATES", "FINAL_STATES"]
 
 JOINT_LABELS = {"hip": "Hip", "knee": "Knee", "ankle": "Ankle"}
 CLINICAL_LABELS = {"hip_flexion": "Hip flexion", "knee_flexion": "Knee flexion",
@@ -32,7 +34,8 @@ MOTIONS = {"hip": ("extension", "flexion"), "knee": ("extension", "flexion"),
            "ankle": ("plantarflexion", "dorsiflexion")}
 JOINT_COLOURS = {"hip": "#1f77b4", "knee": "#d62728", "ankle": "#2ca02c"}
 
-CONTROLLERS = ("cgpd", "idpd", "fuzzy")
+#: The controllers (core.control.CONTROLLERS), in the order the product shows them.
+CONTROLLERS = tuple(_CORE_CONTROLLERS)
 CONTROLLER_LABELS = {"cgpd": "CGPD", "idpd": "IDPD", "fuzzy": "Adaptive fuzzy"}
 #: Short names for tight places (3D labels, figure legends, CLI tables).
 CONTROLLER_SHORT = {"cgpd": "CGPD", "idpd": "IDPD", "fuzzy": "Fuzzy"}
@@ -67,6 +70,8 @@ PLANT_LABELS = {"patient": "Patient's leg: spasticity, friction, encoder, 1 kHz"
                 "realistic": "Realistic robot (motors, friction, encoders, 1 kHz)",
                 "mismatch": "Model mismatch (leg 30 % heavier than the model)",
                 "disturbance": "Ideal robot with torque pulses"}
+#: The session states (app.live.states) in which a session runs (its runner is live) and those it ends in.
+LIVE_STATES, FINAL_STATES = _states.LIVE, _states.FINAL
 STATE_LABELS = {"scheduled": "scheduled", "running": "running", "paused": "paused", "completed": "completed",
                 "stopped": "ended by the therapist", "aborted": "stopped for safety", "interrupted": "interrupted"}
 
@@ -106,6 +111,7 @@ def as_config() -> dict[str, Any]:
             "joint_colours": JOINT_COLOURS, "controllers": list(CONTROLLERS), "controller_labels": CONTROLLER_LABELS,
             "controller_colours": CONTROLLER_COLOURS, "reference_colour": REFERENCE_COLOUR,
             "exercise_labels": EXERCISE_LABELS, "exercise_joint": EXERCISE_JOINT, "plant_labels": PLANT_LABELS,
-            "state_labels": STATE_LABELS, "modes": list(MODES), "mode_labels": MODE_LABELS,
+            "state_labels": STATE_LABELS, "live_states": list(LIVE_STATES), "final_states": list(FINAL_STATES),
+            "modes": list(MODES), "mode_labels": MODE_LABELS,
             "mode_explanations": MODE_EXPLANATIONS, "mode_colours": MODE_COLOURS,
             "torque_colours": TORQUE_COLOURS, "torque_labels": TORQUE_LABELS, "cause_labels": CAUSE_LABELS}

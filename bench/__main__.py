@@ -42,6 +42,7 @@ import time
 
 import numpy as np
 
+from bench.engine import best_of
 from bench.models import NumpyLeg, mujoco_model, run_mujoco_cgpd
 
 COLD_SNIPPET = """
@@ -55,16 +56,6 @@ simulate(CGPD(), Sine(), 0.01)
 t2 = time.perf_counter()
 print(t1 - t0, t2 - t1)
 """
-
-
-def best_of(fn, repeat: int) -> float:
-    """Smallest wall-clock time of ``repeat`` calls of ``fn`` [s]."""
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def machine() -> str:

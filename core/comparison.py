@@ -13,6 +13,7 @@ import numpy as np
 
 from typing import TYPE_CHECKING
 
+from core.control import CONTROLLERS
 from core.exercises import Exercise
 from core.metrics import Metrics, evaluate
 from core.scenarios import Scenario
@@ -23,7 +24,8 @@ if TYPE_CHECKING:
     from core.cluster import DaskRunner, LocalRunner, Progress
     from core.margins import LoopMargins
 
-CONTROLLER_NAMES = ("cgpd", "idpd", "fuzzy")
+#: The controllers a comparison runs, in the order it reports them (core.control.CONTROLLERS).
+CONTROLLER_NAMES = tuple(CONTROLLERS)
 #: A run whose tracking error ever exceeds this [rad] has left any physical
 #: meaning (a full turn): it is counted as diverged even before it overflows.
 DIVERGENCE_ERROR = 2 * np.pi

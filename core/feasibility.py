@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import kernels
+from core.clinical import JOINTS
 from core.plant import Plant
 from core.trajectory import Trajectory
 
@@ -82,7 +83,7 @@ def check_feasibility(plant: Plant, reference: Trajectory, duration: float, *, m
     worst = util.argmax(axis=0)
     peak_util = util.max(axis=0)
     feasible = bool(np.all(peak_util <= 1.0))
-    names = ("hip", "knee", "ankle")
+    names = JOINTS
     if feasible:
         msg = "feasible: " + ", ".join(f"{n} needs {np.abs(req[:, j]).max():.1f} N m" for j, n in enumerate(names))
     else:

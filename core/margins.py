@@ -41,13 +41,13 @@ import control
 import numpy as np
 
 from core import kernels
+from core.clinical import JOINTS
 from core.control import Controller
 from core.plant import Plant
 from core.simulate import DEFAULT_DT, _ctrl_every
 from core.stability import MAX_GROWTH_RATE, _linearisable, _operating_points
 from core.trajectory import Trajectory
 
-JOINTS = ("hip", "knee", "ankle")
 #: Frequency grid: points, and the top of it in continuous time [rad/s] (well past every loop's crossover).
 N_FREQ = 1500
 W_MAX = 1e5

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from core import kernels
-from core.clinical import clinical_to_joint
+from core.clinical import JOINTS, clinical_to_joint
 from core.params import as_joint_vector
 
 Array = np.ndarray
@@ -287,7 +287,7 @@ class Gait(Trajectory):
     def _splines(self) -> list[CubicSpline]:
         """The three periodic splines (built once per object; evaluate() runs every runner tick)."""
         out = []
-        for name in ("hip", "knee", "ankle"):
+        for name in JOINTS:
             pct, deg = GAIT_KEYPOINTS[name]
             x = np.append(np.asarray(pct, float), 100.0) / 100.0 * self.period
             y = np.append(np.asarray(deg, float), deg[0])

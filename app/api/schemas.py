@@ -13,6 +13,9 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PlainSerializer, StringConstraints
 from pydantic_core import PydanticCustomError
 
+from app.live.states import ALL as SESSION_STATES
+from core.clinical import JOINTS
+from core.control import CONTROLLERS
 from core.interaction import MODES
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -45,13 +48,14 @@ Username = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1,
                                             pattern=r"^[A-Za-z0-9_.@\-]+$")]
 
 ExerciseType = Literal["hip_rom", "knee_rom", "ankle_rom", "combined", "gait"]
-ControllerName = Literal["cgpd", "idpd", "fuzzy"]
+#: The vocabularies' keys from their one home (their labels in app.vocabulary)
+ControllerName = Literal[tuple(CONTROLLERS)]  # type: ignore[valid-type]
 PlantName = Literal["ideal", "realistic", "patient", "mismatch", "disturbance"]
-JointName = Literal["hip", "knee", "ankle"]
+JointName = Literal[JOINTS]  # type: ignore[valid-type]
 #: The therapy modes (keys from core.interaction.MODES; labels and explanations in app.vocabulary).
 TherapyMode = Literal[MODES]  # type: ignore[valid-type]
 Percent = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)]
-SessionState = Literal["scheduled", "running", "paused", "completed", "stopped", "aborted", "interrupted"]
+SessionState = Literal[SESSION_STATES]  # type: ignore[valid-type]
 
 ROM_FIELDS = ("hip_flexion_min_deg", "hip_flexion_max_deg", "knee_flexion_min_deg", "knee_flexion_max_deg",
               "ankle_dorsiflexion_min_deg", "ankle_dorsiflexion_max_deg")
@@ -417,7 +421,7 @@ class GuidanceRequest(Strict):
 class DisturbanceRequest(Strict):
     """A torque pulse applied to a live session's plant (clinical testing / demo)."""
 
-    joint: Literal["hip", "knee", "ankle"]
+    joint: JointName
     magnitude_nm: Annotated[float, Field(allow_inf_nan=False, ge=-500.0, le=500.0)]
     duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=10.0)] = 0.2
 

@@ -7,8 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-JOINTS = ("hip", "knee", "ankle")
-
 
 def fmt_time(v: float) -> str:
     """A settling or rise time [s] for a table: NaN (core.metrics' "not settled within the window")
@@ -54,6 +52,8 @@ def metrics_table(cmp) -> str:
     lines = ["| controller | joint | ISE [rad² s] | IAE [rad s] | max error [deg] | RMS error [deg] | overshoot [%] | "
              "settling [s] | peak torque [N m] | RMS torque [N m] | energy [J] |", "|" + "---|" * 11]
     import numpy as np
+
+    from core.clinical import JOINTS
     for name, e in cmp.entries.items():
         label = e.result.controller if e.result is not None else name.upper()
         if e.metrics is None:
@@ -74,6 +74,9 @@ def margins_table(cmp) -> str:
     the worst over the operating points), with the sampling delay when the scenario samples."""
     import numpy as np
 
+    from app.vocabulary import CONTROLLER_SHORT
+    from core.clinical import JOINTS
+
     def db(v: float) -> str:
         return "∞" if v == np.inf else f"{v:.1f}"
 
@@ -83,7 +86,7 @@ def margins_table(cmp) -> str:
         if e.margins is None:
             continue
         for joint, j in zip(JOINTS, e.margins.joints):
-            lines.append(f"| {name.upper() if name != 'fuzzy' else 'Fuzzy'} | {joint} | {db(j.gm_db)} | {j.pm:.1f} | "
+            lines.append(f"| {CONTROLLER_SHORT[name]} | {joint} | {db(j.gm_db)} | {j.pm:.1f} | "
                          f"{j.ms:.2f} | {'stable' if j.stable else 'unstable'} |")
     return "\n".join(lines) + "\n"
 
@@ -104,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from app.cli import figures
+    from app.vocabulary import CONTROLLER_SHORT, CONTROLLERS
     from core.comparison import compare
     from core.exercises import exercise
     from core.scenarios import SCENARIOS, scenario
@@ -133,10 +137,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out}/{stem}.json, {stem}.md, {stem}.png")
         return 0
     import numpy as np
-    names = ("cgpd", "idpd", "fuzzy")
-    rms = np.full((3, len(SCENARIOS)), np.nan)
-    peak = np.full((3, len(SCENARIOS)), np.nan)
-    status = np.full((3, len(SCENARIOS)), "", dtype=object)
+    names = CONTROLLERS
+    rms = np.full((len(names), len(SCENARIOS)), np.nan)
+    peak = np.full((len(names), len(SCENARIOS)), np.nan)
+    status = np.full((len(names), len(SCENARIOS)), "", dtype=object)
     payload = {}
     for k, sc in enumerate(tqdm(SCENARIOS, desc="matrix", unit="scenario")):
         cmp = compare(ex, scenario(sc), duration=args.duration)
@@ -148,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
             if m is not None:
                 rms[i, k] = float(np.degrees(np.sqrt(np.mean(m.rms_error ** 2))))
                 peak[i, k] = float(m.peak_torque.max())
-    labels = ["CGPD", "IDPD", "Fuzzy"]
+    labels = [CONTROLLER_SHORT[n] for n in names]
     figures.robustness_matrix(rms, labels, SCENARIOS, f"RMS tracking error over all joints [deg] — {args.exercise}",
                               out / f"matrix_{args.exercise}.png", fmt="{:.3f}", unit="deg", notes=status)
     lines = ["| controller | " + " | ".join(SCENARIOS) + " |", "|---|" + "---|" * len(SCENARIOS)]

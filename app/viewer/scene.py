@@ -25,6 +25,7 @@ from app.viewer.geometry import (Z_TO_X, Z_TO_Y, LegGeometry, clinical_label_tex
                                  torque_arc)
 from app.vocabulary import TORQUE_COLOURS, rgb
 from core.active_patient import NORMATIVE_MAX_TORQUE
+from core.clinical import JOINTS
 from core.dynamics import LegDynamics
 from core.params import LegParams
 
@@ -33,7 +34,6 @@ JOINT_GREY = (70, 76, 86)
 GHOST = (200, 200, 210)
 TRUNK = (190, 196, 206)
 SEGMENTS = ("thigh", "shank", "foot")
-JOINT_NAMES = ("hip", "knee", "ankle")
 
 
 class LegNode:
@@ -66,7 +66,7 @@ class LegNode:
             # the hip frame: world-fixed axes at the hip joint (x along the leg at q = 0, z up)
             scene.add_frame(f"{root}/hip_frame", show_axes=True, axes_length=0.18, axes_radius=0.006)
         parent = root
-        for i, (seg, jname) in enumerate(zip(SEGMENTS, JOINT_NAMES)):
+        for i, (seg, jname) in enumerate(zip(SEGMENTS, JOINTS)):
             name = f"{parent}/{jname}"
             pos = (0.0, 0.0, 0.0) if i == 0 else (geometry.lengths[i - 1], 0.0, 0.0)
             self.frames.append(scene.add_frame(name, show_axes=False, position=pos))
@@ -85,7 +85,7 @@ class LegNode:
                                    opacity=opacity, cast_shadow=cast, receive_shadow=cast)
             parent = name
         if labels:
-            for j in JOINT_NAMES:
+            for j in JOINTS:
                 self.labels.append(scene.add_label(f"{root}/labels/{j}", text=f"{label_prefix}{j}",
                                                    position=(0.0, 0.0, 0.0), font_screen_scale=0.8))
 
@@ -154,7 +154,7 @@ class TorqueArcs:
         self.heads: dict[tuple[str, str], Any] = {}
         for kind in self.KINDS:
             colour = rgb(TORQUE_COLOURS[kind])
-            for j in JOINT_NAMES:
+            for j in JOINTS:
                 name = f"{root}/{kind}/{j}"
                 self.lines[kind, j] = scene.add_line_segments(name, points=np.zeros((1, 2, 3)), colors=colour,
                                                               thickness=0.012, visible=False)
@@ -171,7 +171,7 @@ class TorqueArcs:
         link_dir = np.cumsum(qa) if pose_ok else None          # absolute angle of each joint's distal link
         for kind in self.KINDS:
             values = torques.get(kind)
-            for i, j in enumerate(JOINT_NAMES):
+            for i, j in enumerate(JOINTS):
                 arc = None
                 if pose_ok and isinstance(values, (list, tuple)) and len(values) == 3:
                     arc = torque_arc(pts[i], values[i] if values[i] is not None else np.nan, self.full_scale[i],

@@ -22,7 +22,7 @@ import numpy as np
 
 from app.viewer.geometry import LegGeometry
 from app.viewer.plots import RollingHistory
-from app.vocabulary import STATE_LABELS
+from app.vocabulary import FINAL_STATES, STATE_LABELS
 from core.params import LegParams
 
 #: history columns: q (3) | q_ref (3) | tau (3) | error (3)
@@ -33,7 +33,6 @@ STALE_S = 2.0
 #: What the runner's mode means to the person watching (the session's own state words where they exist).
 MODE_WORDS = {"running": "running", "paused": "paused", "stopping": "stopping (controlled stop)",
               "halted": "drive cut", "done": "finishing"}
-FINAL_STATES = ("completed", "stopped", "aborted", "interrupted")
 
 
 def _arr(v: Any) -> np.ndarray:

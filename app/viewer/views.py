@@ -32,6 +32,7 @@ from app.viewer.session import SessionFeed
 from app.viewer.text import html, md
 from app.vocabulary import (CLINICAL_LABELS, rgb, CONTROLLER_LABELS, EXERCISE_LABELS, JOINTS, MODE_LABELS, PLANT_LABELS,
                             TORQUE_COLOURS, TORQUE_LABELS)
+from core.clinical import joint_to_clinical_deg
 from core.params import LegParams
 
 LEG_COLOR = (222, 184, 150)
@@ -274,19 +275,11 @@ class SessionView(View):
             t, v = f.window()
             deg = np.degrees(v)
             ang = np.empty((v.shape[0], 6))
-            ang[:, 0::2] = np.degrees(_clinical(v[:, 0:3]))
-            ang[:, 1::2] = np.degrees(_clinical(v[:, 3:6]))
+            ang[:, 0::2] = joint_to_clinical_deg(v[:, 0:3])
+            ang[:, 1::2] = joint_to_clinical_deg(v[:, 3:6])
             self.p_angle.set(t, ang)
             self.p_tau.set(t, v[:, 6:9])
             self.p_err.set(t, deg[:, 9:12])
-
-
-def _clinical(q: np.ndarray) -> np.ndarray:
-    """Clinical angles in rad (hip flexion, knee flexion, ankle dorsiflexion) from joint angles."""
-    out = q.copy()
-    out[:, 1] = -q[:, 1]
-    out[:, 2] = q[:, 2] - np.pi / 2
-    return out
 
 
 CMP_SPACING = 0.75
