@@ -41,6 +41,9 @@ The intention is to follow the plan. Per joint i, at every control instant (held
   repetition's phase φ learnt from one repetition to the next (:mod:`core.motor_learning`, after Emken &
   Reinkensmeyer 2005 and Smith et al. 2006), outside his delayed feedback. Measured (docs/modes.md): once
   adapted it raises his work under the resistive damper to 1.22x his free work at the same ROM.
+* start: his activation a starts at his share of his leg's weight at the start pose, (1 - g) Ĝ_leg(q0)
+  (he sits in the robot at rest holding his leg, the steady state of the law above;
+  :class:`core.interaction.LiveInteraction`).
 * ``s`` = ``strength_pct`` / 100 scales both the available torque and the voluntary stiffness
   K_h, B_h (a weak patient both can do less and reacts less).
 * ``T_max``: normative maximal isometric joint torques of healthy adults, :data:`NORMATIVE_MAX_TORQUE`.

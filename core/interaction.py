@@ -22,11 +22,12 @@ from typing import Sequence
 import numpy as np
 
 from core import hri_kernels, kernels
-from core.active_patient import PA_ILIM, PA_ND, ActivePatient, TorqueSensor
+from core.active_patient import PA_CAP, PA_ILIM, PA_ND, ActivePatient, TorqueSensor
 from core.control.assist_as_needed import AssistAsNeeded
 from core.control.impedance import H_FF, H_FI, H_REP, Impedance
 from core.control.resistive import Resistive
 from core.control.transparent import Transparent
+from core.dynamics import LegDynamics
 from core.motor_learning import new_memory
 from core.params import LegParams
 from core.plant import Plant, leg_segments
@@ -125,6 +126,14 @@ class LiveInteraction:
         self.ps[hri_kernels.PS_FAT:hri_kernels.PS_FAT + 3] = 1.0
         self.ps[hri_kernels.PS_GUIDE] = controller.guidance
         self.ps[hri_kernels.PS_LOAD] = controller.load_scale
+        if leg is not None and self.patient.strength > 0:
+            # he sits in the robot at rest already carrying his share of his leg's weight (his law's steady
+            # state at q0): started from no torque, his leg fell under its weight until his activation rose
+            # (5 deg at the hip in transparent mode, and a held knee pushed past his assessed 0 deg)
+            share = 1.0 - controller.joint_guidance(controller.guidance)
+            cap = self._pat[PA_CAP:PA_CAP + 3]
+            hold = share * LegDynamics(leg).gravity_vector(self.x[0:3])
+            self.ps[hri_kernels.PS_ACT:hri_kernels.PS_ACT + 3] = np.clip(hold, -cap, cap)
         self.pbuf = np.zeros(9 * max(int(self._pat[PA_ND]), 1))
         self.pbuf[0::9], self.pbuf[1::9], self.pbuf[2::9] = self.x[0], self.x[1], self.x[2]
         #: the patient's trial-to-trial memory (core.motor_learning), phase samples over the law's period
