@@ -148,8 +148,8 @@ def torque_arc(center_xy: np.ndarray, tau: float, full_scale: float, radius: flo
         Δφ = clip(τ / τ_fs, -1, 1) · TORQUE_SWEEP
 
     counter-clockwise in the model for τ > 0, the direction a positive joint torque turns the distal
-    link (the model's joint angles are counter-clockwise, DESIGN.md), so its head points where the
-    torque pushes the limb. The length is proportional to |τ| up to the full scale ``full_scale``
+    link (the model's joint angles are counter-clockwise: docs/design.md, "Conventions"), so its head
+    points where the torque pushes the limb. The length is proportional to |τ| up to the full scale ``full_scale``
     [N m]; ``None`` below ``TORQUE_MIN_SHARE`` of it or for a non-finite torque. Returns ``(n, 3)``
     world points (:func:`model_to_world`, no origin: the caller's frame places them).
     """

@@ -2,11 +2,23 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import pytest
 
 from tests.support.service import Server, start_server
+
+
+HERE = Path(__file__).parent
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark the store and API tests (``tests/app/test_api_*.py``) ``postgres``: CI (``.ci/run``) runs them again
+    on a PostgreSQL server, ``tests/app/with_postgres.sh .venv/bin/python -m pytest -m postgres tests/app``."""
+    for item in items:
+        if item.path.parent == HERE and item.path.name.startswith("test_api_"):
+            item.add_marker(pytest.mark.postgres)
 
 
 @pytest.fixture(scope="module")

@@ -77,6 +77,7 @@ def _wait_state(c: httpx.Client, sid: int, state: str, timeout: float) -> dict:
         time.sleep(0.1)
 
 
+@pytest.mark.timing
 def test_kill_9_of_everything_during_a_live_session(tmp_path: Path) -> None:
     data = tmp_path / "data"
     port = free_port()
@@ -130,6 +131,7 @@ def test_kill_9_of_everything_during_a_live_session(tmp_path: Path) -> None:
     _chunks(data / "rehab.db", sid)
 
 
+@pytest.mark.timing
 def test_kill_9_of_the_service_process_its_runner_stops_the_leg(tmp_path: Path) -> None:
     data = tmp_path / "data"
     port = free_port()
@@ -174,6 +176,7 @@ def test_kill_9_of_the_service_process_its_runner_stops_the_leg(tmp_path: Path) 
     assert rows[-1][4] == pytest.approx(sim_t, abs=0.002)  # every sample, to within one 1 kHz record, up to the end
 
 
+@pytest.mark.timing
 def test_a_crashed_runner_process_is_seen_at_once(srv: Server) -> None:
     c = srv.client
     crashed = new_session(c, period_s=4.0, repetitions=5)["id"]

@@ -100,6 +100,7 @@ def test_non_finite(srv: Server) -> None:
     assert ev["t"] > 0.2
 
 
+@pytest.mark.timing
 def test_watchdog(make_server) -> None:
     s = make_server(watchdog_s=0.3)
     sid = _start(s)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run a command with TEST_DATABASE_URL pointing at a throwaway PostgreSQL cluster
 # (Debian's `postgresql` package; `apt-get install -y postgresql`), e.g.
-#   tests/app/with_postgres.sh .venv/bin/python -m pytest -q tests/app/test_api_*.py
+#   tests/app/with_postgres.sh .venv/bin/python -m pytest -q -m postgres tests/app
 # The cluster lives in a temporary directory and is removed afterwards.
 set -euo pipefail
 PGBIN=$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -1)
