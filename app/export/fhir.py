@@ -127,6 +127,8 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
             "code": {"coding": [local(code)], "text": text}, "subject": subject,
             "partOf": [{"reference": procedure_url}], "effectivePeriod": period, **value}}
 
+    # a therapy mode's law moves the leg with the patient, not the passive motion's controller
+    who_moves = f"controller {meta['controller']}" if mode == "passive" else f"{MODE_LABELS.get(mode, mode).lower()} mode"
     entries: list[dict[str, Any]] = [
         {"fullUrl": patient_url, "resource": {"resourceType": "Patient", "identifier": [
             {"system": PATIENT_CODE, "value": record.patient["code"]}]}},
@@ -139,7 +141,7 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
                              f"{spec.get('exercise_type')}"},
             "subject": subject, "performedPeriod": period,
             **({"bodySite": [site(j) for j in joints]} if joints else {}),
-            "note": [{"text": f"controller {meta['controller']}, plant {meta['plant']}, "
+            "note": [{"text": f"{who_moves}, plant {meta['plant']}, "
                               f"{meta['software']} {meta['software_version']}"}]}},
     ]
     for name, rom in (summ.get("rom_achieved") or {}).items():

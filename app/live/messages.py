@@ -40,7 +40,8 @@ class SessionInfo(TypedDict, total=False):
 
     patient: PatientInfo
     plant: str
-    controller: str
+    controller: str                  #: the passive motion's controller (not used in a therapy mode)
+    mode: str                        #: the therapy mode (``passive``: the controller moves the leg)
     exercise_type: str
     station: str
     lengths_m: list[float]           #: the robot's link lengths (the drawn leg)

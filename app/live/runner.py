@@ -631,7 +631,8 @@ def load_plan(db: Any, sid: int, settings: Any) -> tuple[SessionPlan, SessionInf
     plan = build_plan(spec, patient, settings, check_stability=False)
     info: SessionInfo = {"patient": {"code": patient.code, "leg_side": patient.leg_side,
                                      "body_mass_kg": patient.body_mass_kg, "height_m": patient.height_m},
-                         "plant": spec.plant, "controller": spec.controller, "exercise_type": spec.exercise_type,
+                         "plant": spec.plant, "controller": spec.controller, "mode": spec.mode,
+                         "exercise_type": spec.exercise_type,
                          "station": s.station or "", "lengths_m": [float(x) for x in plan.plant.body.lengths]}
     return plan, info, s
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from app.viewer.geometry import LegGeometry
 from app.viewer.plots import RollingHistory
-from app.vocabulary import FINAL_STATES, STATE_LABELS
+from app.vocabulary import CONTROLLER_LABELS, FINAL_STATES, MODE_LABELS, STATE_LABELS
 from core.params import LegParams
 
 #: history columns: q (3) | q_ref (3) | tau (3) | error (3)
@@ -155,8 +155,10 @@ class SessionFeed:
         bits = [f"Session {self.sid}"]
         if p.get("code"):
             bits.append(str(p["code"]))
-        if self.info.get("controller"):
-            bits.append(str(self.info["controller"]).upper())
+        if self.info.get("mode") not in (None, "passive"):
+            bits.append(MODE_LABELS.get(self.info["mode"], str(self.info["mode"])))
+        elif self.info.get("controller"):
+            bits.append(CONTROLLER_LABELS.get(self.info["controller"], str(self.info["controller"])))
         if self.ended:
             bits.append("ended")
         return " · ".join(bits)

@@ -120,7 +120,10 @@ def _md_status(feed: SessionFeed) -> str:
     ctl = feed.info.get("controller")
     if ex or ctl:
         plant = feed.info.get("plant")
-        bits.append(md(f"{EXERCISE_LABELS.get(ex, ex or '?')} · controller {CONTROLLER_LABELS.get(ctl, ctl or '?')} · "
+        mode = feed.info.get("mode")
+        who_moves = (f"{MODE_LABELS.get(mode, mode).lower()} mode" if mode not in (None, "passive")
+                     else f"controller {CONTROLLER_LABELS.get(ctl, ctl or '?')}")
+        bits.append(md(f"{EXERCISE_LABELS.get(ex, ex or '?')} · {who_moves} · "
                        f"{PLANT_LABELS.get(plant, plant or '?').split(':')[0].lower()}") + "  ")
     t = m.get("exercise_t", m.get("t", 0.0)) or 0.0
     reps = m.get("repetitions", 0)

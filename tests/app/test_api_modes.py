@@ -100,6 +100,7 @@ def _fhir_has_the_therapy_measures(c, sid: int, summ: dict) -> None:
     res = [e.resource for e in b.entry]
     proc = next(r for r in res if r.__resource_type__ == "Procedure")
     assert "assist as needed" in proc.code.text and "passive" not in proc.code.text, proc.code.text
+    assert "assist as needed mode" in proc.note[0].text and "controller" not in proc.note[0].text, proc.note[0].text
     obs: dict = {}
     for r in res:
         if r.__resource_type__ == "Observation":

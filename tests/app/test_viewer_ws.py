@@ -90,8 +90,8 @@ def viewer(bus: StateBus) -> Iterator[Viewer]:
     v.stop()
 
 
-def created(bus: StateBus, sid: int, q: Any) -> None:
-    bus.publish({"type": "session", "action": "created", "session_id": sid, **INFO})
+def created(bus: StateBus, sid: int, q: Any, **info: Any) -> None:
+    bus.publish({"type": "session", "action": "created", "session_id": sid, **INFO, **info})
     bus.publish(state(sid, 0.0, q))
 
 
@@ -291,7 +291,7 @@ def test_therapy_mode_draws_the_torques_at_the_joints_and_the_patients_effort(vi
     from core.active_patient import NORMATIVE_MAX_TORQUE
 
     q = np.array([0.5, -0.8, np.pi / 2 + 0.2])
-    created(bus, 17, q)
+    created(bus, 17, q, mode="assist_as_needed")
     inter, pat = [30.0, -22.0, 0.01], [-12.0, 8.5, 1.5]
     bus.publish(state(17, 0.1, q, **therapy(inter, pat)))
     with ViserProbe(viewer.url, url_params={"session": "17"}) as p:
@@ -323,6 +323,8 @@ def test_therapy_mode_draws_the_torques_at_the_joints_and_the_patients_effort(vi
         want = ("Patient's effort", "Assist as needed", "guidance 62 %",
                 "participation 37 %", "| hip | -12.0 | 12 % | 30.0 |")
         assert p.wait_for(lambda s: any(all(w in t for w in want) for t in s.texts()), 5), p.texts()
+        # the mode moves the leg, not the passive motion's controller: the panel names the mode
+        assert any("assist as needed mode" in t for t in p.texts()) and not any("controller" in t for t in p.texts())
         # a passive session's messages carry no interaction: no arcs, no effort table
         assert p.node(f"{root}/interaction/hip").get("visible") is True
         bus.publish(state(17, 0.2, q))
