@@ -128,7 +128,8 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
             "partOf": [{"reference": procedure_url}], "effectivePeriod": period, **value}}
 
     # a therapy mode's law moves the leg with the patient, not the passive motion's controller
-    who_moves = f"controller {meta['controller']}" if mode == "passive" else f"{MODE_LABELS.get(mode, mode).lower()} mode"
+    who_moves = (f"controller {meta['controller']}" if mode == "passive"
+                 else f"{MODE_LABELS.get(mode, mode).lower()} mode")
     entries: list[dict[str, Any]] = [
         {"fullUrl": patient_url, "resource": {"resourceType": "Patient", "identifier": [
             {"system": PATIENT_CODE, "value": record.patient["code"]}]}},
