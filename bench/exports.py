@@ -14,18 +14,33 @@ release before issue 14, extracted with ``git archive``):
    no viewer) and time over HTTP, streaming and discarding the body:
    ``samples?max_points=3000`` and ``summary`` (best and median of 5; the
    summary's stored copy is deleted before each call, so each computes it),
-   then every export format the tree has (CSV, JSON; this tree also Parquet,
+   ``record`` (the printable report's clinical record, whose range within the
+   exercise is computed on first use) and **the log page on first open**: the
+   requests ``static/js/log.js`` (and the header's ``frame``) makes, in its
+   order - ``auth/me``, ``dashboard/config``, the session, then at once its
+   prescription, patient, ``summary``, ``events`` and ``record``, then
+   ``samples?max_points=3000`` - from the first byte asked to the last byte
+   read (best and median of 5, the stored summary and record deleted before
+   each, so each computes them as on a session's first open), then every
+   export format the tree has (CSV, JSON; this tree also Parquet,
    C3D decimated to fit 65 535 frames and a 65 s full-rate C3D window, FHIR):
    seconds for the whole export, rows per second and the growth of the
    server's resident memory (``/proc/PID/status`` VmRSS sampled every 10 ms,
-   peak during the request minus before it).
+   peak during the request minus before it);
+3. in one process of that tree, without HTTP (trees with ``app/export/text.py``):
+   the whole CSV export as the route streams it (``text.csv_stream``), and
+   the same pass cut into its stages, each timed on its own: reading the
+   chunks (``record.batches``: query, decode, join), the value matrix
+   (``table.values``) and the formatter (``text.format_rows``), in rows/s.
 
-Prints one markdown table per tree and the ratios. ``--quick`` = 300 s.
+Prints one markdown table per tree and the ratios. ``--quick`` = 300 s;
+``--formats csv,json`` measures only those exports.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sqlite3
 import statistics
@@ -35,6 +50,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 
@@ -52,6 +69,39 @@ store_session(sm, 5.0, code="WARM-UP")
 t = time.perf_counter()
 sid = store_session(sm, float(sys.argv[2]), state="interrupted", code="LONG")
 print(sid, time.perf_counter() - t)
+"""
+
+
+STAGES = """
+import json, sys, time
+from app.export import record, table, text
+from app.store.db import make_engine, make_sessionmaker
+sm = make_sessionmaker(make_engine(f"sqlite:///{sys.argv[1]}/rehab.db"))
+sid = int(sys.argv[2])
+with sm() as db:
+    rec = record.load(db, sid, sm)
+for _ in text.csv_stream(rec):  # compiled kernels loaded, the store's pages in the cache
+    break
+t = time.perf_counter()
+size = sum(len(b) for b in text.csv_stream(rec))
+stream_s = time.perf_counter() - t
+spent = {"read": 0.0, "values": 0.0, "format": 0.0}
+rows, it = 0, rec.batches(text.BATCH)
+while True:
+    t0 = time.perf_counter()
+    block = next(it, None)
+    t1 = time.perf_counter()
+    if block is None:
+        break
+    vals = table.values(block)
+    t2 = time.perf_counter()
+    text.format_rows(block.t, vals)
+    spent["read"] += t1 - t0
+    spent["values"] += t2 - t1
+    spent["format"] += time.perf_counter() - t2
+    rows += block.t.size
+print(json.dumps({"rows": rows, "bytes": size, "csv_stream": rows / stream_s,
+                  **{k: rows / v for k, v in spent.items()}}))
 """
 
 
@@ -131,12 +181,55 @@ class RSS:
         return (max(self.samples[half:]) - max(self.samples[:half])) / 1e6
 
 
+def stages(code: Path, data: Path, sid: int) -> dict[str, float] | None:
+    """Rows/s of the CSV export in one process of ``code``'s tree and of its stages (None: no such formatter)."""
+    if not (code / "app" / "export" / "text.py").exists():
+        return None
+    env = {**os.environ, "PYTHONPATH": str(code)}
+    out = subprocess.run([sys.executable, "-c", STAGES, str(data), str(sid)], cwd=code, env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def log_page(client: httpx.Client, sid: int) -> float:
+    """Seconds to load the log page's data as ``static/js/log.js`` asks for it (the parallel ones at once)."""
+
+    def get(path: str, **params: object) -> dict:
+        r = client.get(path, params=params)
+        if r.status_code != 200:
+            raise RuntimeError(f"{path}: HTTP {r.status_code} {r.text[:300]}")
+        return r.json()
+
+    t = time.perf_counter()
+    get("/auth/me")
+    get("/dashboard/config")
+    s = get(f"/sessions/{sid}")
+    with ThreadPoolExecutor(5) as pool:
+        list(pool.map(lambda a: get(*a[:1], **a[1]), [
+            (f"/prescriptions/{s['prescription_id']}", {}), (f"/patients/{s['patient_id']}", {}),
+            (f"/sessions/{sid}/summary", {}), (f"/sessions/{sid}/events", {"limit": 1000}),
+            (f"/sessions/{sid}/record", {})]))
+    get(f"/sessions/{sid}/samples", max_points=3000)
+    return time.perf_counter() - t
+
+
+def forget_summary(data: Path, sid: int) -> None:
+    """Delete the session's stored summary (and with it the record's stored range): the next read computes it."""
+    db = sqlite3.connect(data / "rehab.db", timeout=30)
+    db.execute("update sessions set summary = NULL where id = ?", (sid,))
+    db.commit()
+    db.close()
+
+
 def serve(code: Path, data: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(code), "REHAB_LOGIN_MAX_FAILURES": "1000"}
     env.pop("DATABASE_URL", None)
+    # an API without a station where the tree has roles: nothing here runs a session, and a tree's runners
+    # compile the simulation kernels first on a fresh cache (minutes)
+    role = ["--role", "api"] if "--role" in (code / "app" / "cli" / "serve.py").read_text() else []
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", str(data),
-                             "--no-viewer", "--log-level", "warning"], cwd=code, env=env,
+                             "--no-viewer", "--log-level", "warning", *role], cwd=code, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
     wait_healthy(base, proc)
@@ -157,7 +250,7 @@ def timed(client: httpx.Client, path: str, pid: int, **params: object) -> tuple[
     return wall, size, (rss.growth_mb, rss.late_growth_mb)
 
 
-def run_tree(label: str, code: Path, seconds: float, new: bool) -> dict[str, object]:
+def run_tree(label: str, code: Path, seconds: float, new: bool, only: set[str] | None = None) -> dict[str, object]:
     data = Path(tempfile.mkdtemp(prefix="rehab-exports-"))
     sid, build_s = build(code, data, seconds)
     sz = sizes(data, sid)
@@ -170,17 +263,25 @@ def run_tree(label: str, code: Path, seconds: float, new: bool) -> dict[str, obj
         c.headers["Authorization"] = "Bearer " + c.post("/auth/token", data={"username": USER, "password": PASSWORD}
                                                         ).json()["access_token"]
         lat = {}
+        has_record = c.get(f"/sessions/{sid - 1}/record").status_code == 200
         for name, path, params in (("samples?max_points=3000", f"/sessions/{sid}/samples", {"max_points": 3000}),
-                                   ("summary", f"/sessions/{sid}/summary", {})):
+                                   ("summary", f"/sessions/{sid}/summary", {}),
+                                   ("record", f"/sessions/{sid}/record", {})):
+            if name == "record" and not has_record:
+                continue
             c.get(f"/sessions/{sid - 1}/summary")  # warm the route
             times = []
             for _ in range(5):
-                db = sqlite3.connect(data / "rehab.db", timeout=30)
-                db.execute("update sessions set summary = NULL where id = ?", (sid,))
-                db.commit()
-                db.close()
+                forget_summary(data, sid)
                 times.append(timed(c, path, proc.pid, **params)[0])
             lat[name] = (min(times), statistics.median(times))
+        if has_record:
+            log_page(c, sid - 1)  # warm the routes
+            times = []
+            for _ in range(5):
+                forget_summary(data, sid)
+                times.append(log_page(c, sid))
+            lat["log page, first open (10 requests)"] = (min(times), statistics.median(times))
         res["latency"] = lat
         formats = [("CSV", "export.csv", {}, n), ("JSON", "export.json", {}, n)]
         if new:
@@ -191,6 +292,8 @@ def run_tree(label: str, code: Path, seconds: float, new: bool) -> dict[str, obj
                         ("FHIR Bundle", "export.fhir.json", {}, 0)]
         rows = []
         for name, ext, params, count in formats:
+            if only is not None and ext.removeprefix("export.") not in only:
+                continue
             timed(c, f"/sessions/{sid - 1}/{ext}", proc.pid, **params)  # warm-up on the short session
             wall, size, grow = timed(c, f"/sessions/{sid}/{ext}", proc.pid, **params)
             rows.append((name, count, wall, size, grow))
@@ -198,6 +301,8 @@ def run_tree(label: str, code: Path, seconds: float, new: bool) -> dict[str, obj
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+    if only is None or "csv" in only:
+        res["stages"] = stages(code, data, sid)
     return res
 
 
@@ -212,6 +317,11 @@ def report(r: dict[str, object]) -> None:
     for name, count, wall, size, (grow, late) in r["exports"]:
         rate = f"{count / wall:,.0f}" if count else "–"
         print(f"| {name} | {count:,} | {wall:.2f} | {rate} | {size / 1e6:.1f} | {grow:.0f} MB ({late:+.0f} MB) |")
+    st = r.get("stages")
+    if st:
+        print(f"\nCSV in one process, no HTTP ({st['rows']:,} rows, {st['bytes'] / st['rows']:.0f} B/row): "
+              f"csv_stream {st['csv_stream']:,.0f} rows/s; its stages alone: read {st['read']:,.0f}, "
+              f"values {st['values']:,.0f}, format_rows {st['format']:,.0f} rows/s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -219,17 +329,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=3600.0, help="length of the synthetic session at 1 kHz")
     ap.add_argument("--quick", action="store_true", help="a 300 s session")
     ap.add_argument("--baseline", default="aee8543", help="git revision to measure beside this tree ('' = none)")
+    ap.add_argument("--formats", default="", help="comma-separated exports to measure (csv, json, parquet, c3d, "
+                                                  "fhir.json); default all")
     args = ap.parse_args(argv)
     seconds = 300.0 if args.quick else args.seconds
-    results = [run_tree("this tree", ROOT, seconds, new=True)]
+    only = set(args.formats.split(",")) if args.formats else None
+    results = [run_tree("this tree", ROOT, seconds, new=True, only=only)]
     report(results[0])
     if args.baseline:
-        results.append(run_tree(f"baseline {args.baseline}", tree(args.baseline), seconds, new=False))
+        base = tree(args.baseline)
+        results.append(run_tree(f"baseline {args.baseline}", base, seconds,
+                                new=(base / "app" / "export" / "parquet.py").exists(), only=only))
         report(results[1])
         now, old = results
         print("\n### ratios (baseline / this tree)\n")
         for name in now["latency"]:
-            print(f"- {name}: {old['latency'][name][0] / now['latency'][name][0]:.0f}x faster")
+            if name in old["latency"]:
+                print(f"- {name}: {old['latency'][name][0] / now['latency'][name][0]:.1f}x faster")
         for (name, _, wall, _, _), (_, _, wall_old, _, _) in zip(now["exports"], old["exports"]):
             print(f"- {name} export: {wall_old / wall:.1f}x faster")
         print(f"- bytes per sample (database file): {old['file']:.1f} -> {now['file']:.1f}")

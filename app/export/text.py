@@ -1,9 +1,12 @@
-"""CSV and JSON rows of a session, formatted by a compiled kernel (about 1 M rows/s instead of 43 k).
+"""CSV and JSON rows of a session, formatted by a compiled kernel while a thread reads the next batches.
 
-Numbers are written so that they read back to the stored value bit for bit:
-``t`` (float64) as its shortest round-trip decimal (pyarrow's formatter), the
-float32 channels and clinical angles with 9 significant digits (``%.9g``:
-always enough for a float32). Non-finite values are kept, not blanked:
+``python -m bench.exports`` measures it, end to end over HTTP and in one
+process by stage (docs/export.md, "Measured"). Numbers are written so that
+they read back to the stored value bit for bit: ``t`` (float64) as its
+shortest round-trip decimal (pyarrow's formatter), the float32 channels and
+clinical angles as C's ``printf("%.9g")`` writes them (9 significant digits,
+always enough for a float32; ties to even, see :func:`_scaled`).
+Non-finite values are kept, not blanked:
 
 * CSV: ``nan``, ``inf``, ``-inf`` (read as floats by pandas, numpy, Python ``float``);
 * JSON: the strings ``"NaN"``, ``"Infinity"``, ``"-Infinity"`` in the row arrays
@@ -14,13 +17,17 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, Iterator
+import queue
+import threading
+from typing import Any, Iterator, TypeVar
 
 import numba
 import numpy as np
 
 from app.export import table
 from app.export.record import SessionRecord
+
+T = TypeVar("T")
 
 _POW10 = np.array([float(f"1e{k}") for k in range(-60, 61)])
 _PAIRS = np.frombuffer("".join(f"{k:02d}" for k in range(100)).encode(), dtype=np.uint8).copy()
@@ -33,15 +40,61 @@ def _put(out: np.ndarray, pos: int, src: np.ndarray) -> int:
     return pos + src.size
 
 
+_SPLIT = 134217729.0  # 2**27 + 1: Veltkamp's split of a float64 into two halves of 26 bits
+
+
+@numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
+def _split(a: float) -> tuple[float, float]:
+    c = _SPLIT * a
+    hi = c - (c - a)
+    return hi, a - hi
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _beyond(v: float, p: int, y: float, pow10: np.ndarray) -> float:
+    """A number with the sign of ``v * 10**p - y`` (0 when equal), for ``y`` the float64 nearest to it and
+    ``|p| <= 22`` (``10**|p|`` is exact in float64); Dekker's exact products, so no rounding decides it."""
+    if p >= 0:
+        hi, lo = _split(pow10[60 + p])  # v (a float32: 24 bits) times 26 or 27 bits: both products exact
+        return (v * hi - y) + v * lo    # v * hi - y exact (Sterbenz): the sign survives the last rounding
+    d = pow10[60 - p]                   # y = v / d rounded: the sign of v - y * d, with y * d = h + t exactly
+    h = y * d
+    yh, yl = _split(y)
+    dh, dl = _split(d)
+    t = ((yh * dh - h) + yh * dl + yl * dh) + yl * dl
+    return (v - h) - t
+
+
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _scaled(v: float, p: int, pow10: np.ndarray) -> int:
-    """round(v * 10**p) (two float64 roundings: far inside the half-digit a float32 round trip allows)."""
-    return int(v * pow10[60 + p] + 0.5)
+    """``v * 10**p`` rounded to an integer as C's printf rounds it: to nearest, ties to even.
+
+    For ``|p| <= 22`` the scaling is one correctly rounded float64 operation (``10**|p|`` is exact), which moves
+    a value across no half-integer; only a result exactly on a half is looked at again (:func:`_beyond`): an
+    exact tie goes to the even neighbour. Beyond (values below 1e-14 or above 1e31) ``10**p`` is rounded
+    itself; no float32 there lies on a tie of nine digits, and the two roundings err by less than 1e-6 of a
+    unit, so a last digit may differ from C's only for a value within that of a tie.
+    """
+    if 0 <= p <= 22:
+        y = v * pow10[60 + p]
+    elif -22 <= p < 0:
+        y = v / pow10[60 - p]
+    else:
+        y = v * pow10[60 + p]
+    k = int(y + 0.5)  # exact: y < 2**31, a half is a bit y has
+    if k - y != 0.5:
+        return k
+    r = _beyond(v, p, y, pow10) if -22 <= p <= 22 else 0.0
+    if r > 0:
+        return k
+    if r < 0:
+        return k - 1
+    return k - (k & 1)
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _g9(v: float, out: np.ndarray, pos: int, pow10: np.ndarray, digits: np.ndarray) -> int:
-    """Write finite ``v`` like C's ``%.9g``; returns the new position."""
+    """Write finite ``v`` (a float32's value) as C's ``printf("%.9g")`` does; returns the new position."""
     if v == 0.0:
         if math.copysign(1.0, v) < 0:
             out[pos] = 45
@@ -194,11 +247,67 @@ def csv_header() -> str:
     return ",".join(table.COLUMNS) + "\n"
 
 
+def _tables(record: SessionRecord, decimate: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(t, table.values)`` of each batch of the session's samples, read :data:`AHEAD` batches ahead of the
+    formatter by a thread of their own (:func:`prefetch`)."""
+    return prefetch(((b.t, table.values(b)) for b in record.batches(BATCH, decimate)), AHEAD)
+
+
+#: Batches read ahead of the formatter: the reading (queries, zstd, numpy) holds the GIL for part of its time,
+#: the compiled formatter for none, so on two cores the two overlap.
+AHEAD = 2
+
+
+def prefetch(items: Iterator[T], depth: int) -> Iterator[T]:
+    """``items``, produced by a daemon thread at most ``depth`` ahead of the consumer (so memory stays flat).
+
+    An exception of ``items`` is raised by the consumer at the point it happened; a consumer that stops early
+    (a client that went away) stops the thread, which closes ``items`` (and so its database session).
+    """
+    box: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def offer(kind: str, value: Any) -> bool:
+        while not stop.is_set():
+            try:
+                box.put((kind, value), timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not offer("item", item):
+                    return
+            offer("end", None)
+        except BaseException as exc:  # handed to the consumer, raised there
+            offer("error", exc)
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:
+                close()
+
+    worker = threading.Thread(target=produce, name="export-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            kind, value = box.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise value
+            yield value
+    finally:
+        stop.set()
+
+
 def csv_stream(record: SessionRecord, decimate: int = 1) -> Iterator[bytes]:
     """The whole session as CSV: a header line, then one line per kept sample."""
     yield csv_header().encode()
-    for block in record.batches(BATCH, decimate):
-        yield format_rows(block.t, table.values(block))
+    for t, vals in _tables(record, decimate):
+        yield format_rows(t, vals)
 
 
 def json_stream(record: SessionRecord, decimate: int = 1) -> Iterator[bytes]:
@@ -217,8 +326,8 @@ def json_stream(record: SessionRecord, decimate: int = 1) -> Iterator[bytes]:
     def rows() -> Iterator[bytes]:
         yield opening
         first = True
-        for block in record.batches(BATCH, decimate):
-            body = format_rows(block.t, table.values(block), JSON_STYLE)
+        for t, vals in _tables(record, decimate):
+            body = format_rows(t, vals, JSON_STYLE)
             if first and body:
                 body, first = body[1:], False
             yield body
