@@ -91,3 +91,29 @@ def test_the_digits_are_c_printf_9g_ties_to_even() -> None:
     vals = random_float32(200_000, seed=15)
     vals = np.concatenate([special_float32(), vals[(np.abs(vals) >= 1e-14) & (np.abs(vals) < 1e31)]])
     assert [(g, float(v)) for g, v in zip(formatted(vals), vals) if g != c_g9(float(v))] == []
+
+
+def test_the_read_ahead_thread_hands_over_errors_and_stops_with_its_consumer() -> None:
+    import threading
+
+    closed = threading.Event()
+
+    def items():
+        try:
+            yield from range(1000)
+        finally:
+            closed.set()
+
+    it = text.prefetch(items(), 2)
+    assert [next(it) for _ in range(3)] == [0, 1, 2]
+    it.close()  # a client that went away
+    assert closed.wait(5)
+
+    def failing():
+        yield 1
+        raise OSError("disk I/O error")
+
+    it = text.prefetch(failing(), 2)
+    assert next(it) == 1
+    with pytest.raises(OSError, match="disk I/O"):
+        next(it)
