@@ -162,6 +162,7 @@ export const CLINICAL = [];
 export const CLINICAL_LABEL = {};
 export const JOINT_LABEL = {};
 export const MOTIONS = {};
+export const CONTROLLERS = [];
 export const CONTROLLER_LABEL = {};
 export const EXERCISE_LABEL = {};
 export const EXERCISE_JOINT = {};
@@ -177,6 +178,7 @@ function learn(v) {
   Object.assign(CLINICAL_LABEL, v.clinical_labels);
   Object.assign(JOINT_LABEL, v.joint_labels);
   Object.assign(MOTIONS, v.motions);
+  CONTROLLERS.splice(0, CONTROLLERS.length, ...v.controllers);
   Object.assign(CONTROLLER_LABEL, v.controller_labels);
   Object.assign(EXERCISE_LABEL, v.exercise_labels);
   Object.assign(EXERCISE_JOINT, v.exercise_joint);

@@ -1,7 +1,7 @@
 // Comparison: POST /comparisons runs CGPD, IDPD and fuzzy on the same exercise and scenario (the metrics
 // table mirrors the paper's Table 2), or (compare = modes) therapy modes with one simulated patient.
 import { frame, get, post, config, embedViewer, $, esc, fmt, fmtSig, params, clearErrors, showErrors, parseNum,
-  checkNumbers, CLINICAL, CLINICAL_LABEL, CONTROLLER_LABEL, EXERCISE_LABEL, VOCAB } from "./api.js";
+  checkNumbers, CLINICAL, CLINICAL_LABEL, CONTROLLERS, CONTROLLER_LABEL, EXERCISE_LABEL, JOINTS, VOCAB } from "./api.js";
 import { timePlot, COLORS } from "./plots.js";
 
 await frame("compare");
@@ -66,7 +66,7 @@ $("#c-rx").addEventListener("change", syncRx);
 await loadRx();
 embedViewer($("#demo"), cfg, "demo", "Live comparison demo: CGPD, IDPD and fuzzy", "?view=comparison");
 
-const CTRL = ["cgpd", "idpd", "fuzzy"];
+const CTRL = CONTROLLERS;
 // core.metrics reports settling and rise time as NaN (JSON null) when the response has not settled
 // within the window: say so rather than print a dash that reads like "not applicable".
 const NOT_SETTLED = new Set(["settling_time", "rise_time"]);
@@ -96,7 +96,7 @@ const MODE_ROWS = [
   ["rms_torque_nm", "RMS drive torque", "N·m", true],
 ];
 function renderModes(j) {
-  const jn = ["hip", "knee", "ankle"][j];
+  const jn = JOINTS[j];
   const m = result.metrics.modes;
   const lanes = Object.keys(m);
   const body = MODE_ROWS.map(([k, label, unit, perJoint]) => `<tr><th>${label} <span class="unit">[${unit}]</span></th>${lanes.map((c) => {
@@ -124,7 +124,7 @@ function renderModes(j) {
 function renderTable() {
   const j = Number(form.ownerDocument.querySelector("input[name=joint]:checked").value);
   if (result.metrics.compare === "modes") { renderModes(j); return; }
-  const jn = ["hip", "knee", "ankle"][j];
+  const jn = JOINTS[j];
   const m = result.metrics.controllers;
   const body = ROWS.map(([k, label, unit, scale, sig]) => {
     const vals = CTRL.map((c) => { const v = m[c] && m[c][k] ? m[c][k][jn] : null; return v == null ? null : v * scale; });

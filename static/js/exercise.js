@@ -7,7 +7,7 @@
 // (?protocol=ID: GET /protocols/ID/next) fills the form; the form can be saved as a protocol.
 import { frame, get, post, config, $, $$, esc, fmt, fmtDuration, parseNum, checkNumbers, params, clearErrors,
   showErrors, ApiError, CLINICAL, CLINICAL_LABEL, CONTROLLER_LABEL, EXERCISE_LABEL, EXERCISE_JOINT, PLANT_LABEL,
-  MOTIONS, COLORS, VOCAB } from "./api.js";
+  JOINTS, MOTIONS, COLORS, VOCAB } from "./api.js";
 import { timePlot } from "./plots.js";
 
 await frame("exercise");
@@ -283,7 +283,7 @@ async function preview() {
       ${d.therapy ? `<tr><th>Therapy mode</th><td colspan="3" id="d-mode">${esc(VOCAB.mode_labels[d.mode])}${d.therapy.guidance_pct != null
         ? `, guidance ${fmt(d.therapy.guidance_pct, 0)} %` : ""}; simulated patient ${fmt(d.therapy.patient_strength_pct, 0)} % effort${
         d.therapy.patient_fatigue ? ", tiring" : ""}; the robot stops if the patient and it push against each other with more than ${
-        ["hip", "knee", "ankle"].map((j) => fmt(d.therapy.interaction_limit_nm[j], 0)).join(" / ")} N·m (hip / knee / ankle)</td></tr>` : ""}
+        JOINTS.map((j) => fmt(d.therapy.interaction_limit_nm[j], 0)).join(" / ")} N·m (hip / knee / ankle)</td></tr>` : ""}
       <tr><th>Peak speed hip / knee / ankle</th><td class="num" colspan="3" id="d-speed">${perJoint(d.peak_speed_deg_s)} °/s
         (speed limit ${fmt(d.speed_limit_deg_s, 0)} °/s)</td></tr>`;
     $("#engineering-derived").innerHTML = `
@@ -413,4 +413,4 @@ showPace();
 showLength();
 if (patient()) preview();
 else $("#preview-status").textContent = "Create a patient first (Patients page).";
-window.__exerciseReady = true;
+document.querySelector("main").dataset.ready = "true"; // the page is filled in (the browser tests wait for it)

@@ -12,8 +12,8 @@ import { setPageStop } from "./stopbar.js";
 await frame("live");
 const cfg = await config();
 const sid = Number(params().get("session"));
-const LIVE = new Set(["running", "paused"]);
-const FINAL = new Set(["completed", "stopped", "aborted", "interrupted"]);
+const LIVE = new Set(VOCAB.live_states);
+const FINAL = new Set(VOCAB.final_states);
 
 // ---------------------------------------------------------------- no session chosen: a picker
 if (!sid) {

@@ -184,4 +184,4 @@ if (!data.n) {
   timePlot($("#plot-torque"), { x: data.t, yLabel: "torque [N·m]", height: 220,
     series: JOINTS.map((j, i) => ({ label: j, data: tq[i], color: COLORS[j] })) });
 }
-window.__logReady = true;
+document.querySelector("main").dataset.ready = "true"; // the page is filled in (the browser tests wait for it)

@@ -208,4 +208,4 @@ $("#new-patient").addEventListener("click", () => { current = null; fill(null); 
 
 const pid = Number(params().get("patient"));
 if (pid) await edit(pid); else { fill(null); await loadList(); }
-window.__patientsReady = true;
+document.querySelector("main").dataset.ready = "true"; // the page is filled in (the browser tests wait for it)

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 
 from tests.e2e.test_dashboard import COUNT_COLOURED, real_errors, watch_errors
-from tests.support.browser import ROOT, Service, login, new_context, wait_js
+from tests.support.browser import ROOT, Service, login, new_context, wait_ready
 
 pytestmark = pytest.mark.e2e
 SIZES = [pytest.param((1280, 800), id="1280x800"), pytest.param((1024, 768), id="1024x768")]
@@ -83,7 +83,7 @@ def test_clinical_words(service: Service, browser: Any, artifacts: Path, size: t
     code = f"WORDS-{size[0]}"
     # the patient's form: a decimal comma, the height in centimetres ("1,76" is metres: did you mean cm?)
     page.goto(service.base + "/static/patients.html")
-    wait_js(page, "window.__patientsReady === true")
+    wait_ready(page)
     page.fill("#code", "Jane Doe")
     page.fill("#body_mass_kg", "72,5")
     page.fill("#height_cm", "1,76")
@@ -139,7 +139,7 @@ def test_clinical_words(service: Service, browser: Any, artifacts: Path, size: t
     wait_final(api, sid)
     # the log page: one date format with the time zone, to the second
     page.goto(f"{service.base}/static/log.html?session={sid}")
-    wait_js(page, "window.__logReady === true")
+    wait_ready(page)
     assert DATE_TZ.fullmatch(page.inner_text("#when").split(" – ")[0]), page.inner_text("#when")
     assert all(DATE_TZ.fullmatch(t) for t in page.eval_on_selector_all("#events tbody td:nth-child(2)",
                                                                         "els => els.map(e => e.textContent)"))
@@ -169,7 +169,7 @@ def test_trip_messages_prefer_the_clinical_message(service: Service, browser: An
     for size in ((1280, 800), (1024, 768)):
         ctx, page, errors = page_for(browser, service, size)
         page.goto(f"{service.base}/static/log.html?session={sid}")
-        wait_js(page, "window.__logReady === true")
+        wait_ready(page)
         stops = page.inner_text("#stops")
         assert clinical in stops and "2.06 beyond" not in stops and "tracking error 15.2° above 15°" in stops
         assert clinical in page.inner_text("#events")
@@ -254,7 +254,7 @@ def test_protocols_progression_repeat_and_cancel(service: Service, browser: Any,
     maxima = []
     for _ in range(3):
         page.goto(f"{service.base}/static/patients.html?patient={p['id']}")
-        wait_js(page, "window.__patientsReady === true")
+        wait_ready(page)
         page.click("#protocols a:has-text('Next session')")
         page.wait_for_selector("#protocol-banner:not([hidden])")
         page.wait_for_selector("#preview-status:has-text('accepts')")
@@ -274,7 +274,7 @@ def test_protocols_progression_repeat_and_cancel(service: Service, browser: Any,
     shot(page, artifacts, "protocol-next-session", size, docs=1024)
     # repeat last session: a new session of the last prescription (65 deg)
     page.goto(f"{service.base}/static/patients.html?patient={p['id']}")
-    wait_js(page, "window.__patientsReady === true")
+    wait_ready(page)
     page.click("#repeat-last")
     page.wait_for_url("**/live.html?session=*")
     page.wait_for_selector("#btn-cancel:not([hidden])")
@@ -285,7 +285,7 @@ def test_protocols_progression_repeat_and_cancel(service: Service, browser: Any,
     rx = api.get("/prescriptions", params={"patient_id": p["id"]}).json()["items"][0]
     sid2 = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
     page.goto(f"{service.base}/static/patients.html?patient={p['id']}")
-    wait_js(page, "window.__patientsReady === true")
+    wait_ready(page)
     page.wait_for_selector(f"#scheduled li[data-session='{sid2}']")
     shot(page, artifacts, "patient-treatment", size, docs=1280)
     page.click(f"#scheduled button:has-text('Cancel session {sid2}')")
@@ -347,7 +347,7 @@ def test_clinical_record_and_progress(service: Service, browser: Any, artifacts:
         done.append(wait_final(api, sid)["id"])
     ctx, page, errors = page_for(browser, service, size)
     page.goto(f"{service.base}/static/log.html?session={done[0]}")
-    wait_js(page, "window.__logReady === true")
+    wait_ready(page)
     facts = page.inner_text("#facts")
     assert p["code"] in facts and "left leg" in facts and "Total knee arthroplasty" in facts
     assert page.input_value("#therapist") == "therapist1"
@@ -361,7 +361,7 @@ def test_clinical_record_and_progress(service: Service, browser: Any, artifacts:
     page.click("#save-note")
     page.wait_for_selector("#note-status:has-text('Saved')")
     page.reload()
-    wait_js(page, "window.__logReady === true")
+    wait_ready(page)
     assert page.input_value("#therapist") == "A. Physio, PT"
     assert page.input_value("#comments") == "Tolerated well; no pain at 50°."
     shot(page, artifacts, "record-log", size, docs=1280)
@@ -381,12 +381,12 @@ def test_clinical_record_and_progress(service: Service, browser: Any, artifacts:
     page.emulate_media(media="screen")
     # the stopped one: the pause and the stop with their reasons
     page.goto(f"{service.base}/static/log.html?session={done[1]}")
-    wait_js(page, "window.__logReady === true")
+    wait_ready(page)
     stops = page.inner_text("#stops")
     assert "Paused" in stops and "patient tired" in stops and "therapist1" in stops
     # the patient's page: range of motion across sessions against the assessed limits, and its print view
     page.goto(f"{service.base}/static/patients.html?patient={p['id']}")
-    wait_js(page, "window.__patientsReady === true")
+    wait_ready(page)
     page.wait_for_selector("#prog-knee_flexion canvas")
     assert page.locator("#progress-table tbody tr").count() == 2
     drawn = page.evaluate(COUNT_COLOURED, ["#prog-knee_flexion canvas", [[214, 39, 40], [179, 20, 27]]])

@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from tests.support.browser import Service, login, new_context, wait_js
+from tests.support.browser import Service, login, new_context, wait_js, wait_ready
 
 pytestmark = pytest.mark.e2e
 
@@ -240,7 +240,7 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     # ---- the log: summary, events, plots drawn, CSV export with every sample
     page.click("#btn-log")
     page.wait_for_url(f"**/log.html?session={sid}")
-    wait_js(page, "window.__logReady === true")
+    wait_ready(page)
     page.wait_for_selector("#summary:has-text('ROM achieved')")
     page.wait_for_selector("#events tbody tr:has-text('emergency_stop')")
     for sel in ("#plot-angles canvas", "#plot-error canvas", "#plot-torque canvas"):

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from tests.e2e.test_dashboard import real_errors, shot, watch_errors
-from tests.support.browser import Service, login, new_context, wait_js
+from tests.support.browser import Service, login, new_context, wait_ready
 from tests.support.records import store_session
 
 pytestmark = pytest.mark.e2e
@@ -56,7 +56,7 @@ def test_log_page_offers_every_format(service: Service, browser: Any, artifacts:
     errors = watch_errors(page)
     login(page, service)
     page.goto(f"{service.base}/static/log.html?session={sid}")
-    wait_js(page, "window.__logReady === true")
+    wait_ready(page)
     assert page.text_content("#n-total") == "70000"
     assert 750 <= int(page.text_content("#n-points")) <= 3000
     shot(page, artifacts, "10-log-exports")
@@ -83,7 +83,7 @@ def test_printable_report_has_rom_and_participation(service: Service, browser: A
     login(page, service)
     for key, participation in (("active", "active share 37.5 %"), ("long", "not measured")):
         page.goto(f"{service.base}/static/log.html?session={stored[key]}")
-        wait_js(page, "window.__logReady === true")
+        wait_ready(page)
         assert participation in page.text_content("#participation")
         hip = page.text_content("#rom-table tbody tr:first-child")
         assert "0 … 40" in hip and "%" in hip  # prescribed range and the share of it achieved

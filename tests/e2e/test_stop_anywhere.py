@@ -142,6 +142,7 @@ def test_space_on_a_focused_button_presses_the_button(service: Service, browser:
         api.post(f"/sessions/{sid}/reset")
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize("how", ["closed", "offline"])
 def test_a_session_nobody_supervises_pauses_and_stays_paused(service: Service, browser: Any, how: str) -> None:
     api = service.api()

@@ -131,6 +131,15 @@ def login(page: object, service: Service) -> None:
 
 
 
+#: A dashboard page sets ``data-ready`` on its ``<main>`` once it has filled itself in.
+READY = "document.querySelector('main[data-ready=\"true\"]') !== null"
+
+
+def wait_ready(page: object, timeout: float = 30000.0) -> None:
+    """Wait until the dashboard page has filled itself in (``<main data-ready="true">``)."""
+    wait_js(page, READY, timeout)
+
+
 def wait_js(page: object, expression: str, timeout: float = 30000.0) -> None:
     """``page.wait_for_function(expression)`` for pages under the dashboard's Content-Security-Policy:
     Playwright's own polls the predicate with ``eval`` inside the page, which ``script-src 'self'`` forbids;
