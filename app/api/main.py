@@ -247,6 +247,9 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
     app.state.settings = settings
     app.state.limiter = None          # the lifespan counts failed logins in the store, shared by every API process
     app.state.live = None
+    # the rest of what the lifespan sets (the routes get them through app.api.deps): none before it has run
+    app.state.store_guard = app.state.estop_journal = app.state.sessionmaker = app.state.read_audit = None
+    app.state.viewer = None
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, viewer_ports=lambda: _viewer_ports(app, settings))
 

@@ -12,6 +12,8 @@ from app.api.deps import (
     AdminDep,
     AuditDep,
     DBDep,
+    LimiterDep,
+    SettingsDep,
     UserDep,
     oauth2_scheme,
     token_from,
@@ -32,6 +34,7 @@ router = APIRouter(tags=["auth"])
 
 @router.post("/auth/token", response_model=TokenOut, responses=error_responses(429))
 def login(request: Request, response: Response, form: Annotated[OAuth2PasswordRequestForm, Depends()], db: DBDep,
+          limiter: LimiterDep, settings: SettingsDep,
           cookie: Annotated[bool, Query(description="also set the HttpOnly session cookie (dashboard)")] = False
           ) -> TokenOut:
     """Exchange username and password (form fields) for a bearer token.
@@ -41,26 +44,25 @@ def login(request: Request, response: Response, form: Annotated[OAuth2PasswordRe
     failures of any usernames): beyond either, 429 with ``Retry-After`` (``app.api.throttle``). The
     failures are counted in the store, by every API process on it together.
     """
-    st = request.app.state
     username = form.username.strip()[:64]
     host = request.client.host if request.client else "?"
-    wait = st.limiter.retry_after(username, host)
+    wait = limiter.retry_after(username, host)
     if wait > 0:
         raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, "too many failed logins; try again later",
                             headers={"Retry-After": str(int(wait) + 1)})
     user = crud.user_by_name(db, username)
     if not verify_password(user.password_hash if user else None, form.password[:256]) or not user or not user.is_active:
-        st.limiter.failure(username, host)
+        limiter.failure(username, host)
         crud.audit(db, None, "login_failed", "user", user.id if user else None, {"username": username})
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password",
                             headers={"WWW-Authenticate": "Bearer"})
-    st.limiter.success(username)
-    ttl = st.settings.token_ttl_s
+    limiter.success(username)
+    ttl = settings.token_ttl_s
     token = crud.issue_token(db, user, ttl)
     crud.audit(db, user, "login", "user", user.id)
     if cookie:
         response.set_cookie(COOKIE_NAME, token, max_age=ttl, httponly=True, samesite="strict",
-                            secure=st.settings.cookie_secure, path="/")
+                            secure=settings.cookie_secure, path="/")
     return TokenOut(access_token=token, expires_in=ttl)
 
 

@@ -6,19 +6,19 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, Path, Query
 
-from app.api.deps import DBDep, UserDep
+from app.api.deps import DBDep, SettingsDep, UserDep
 from app.api.schemas import ComparisonCreate, ComparisonOut, Page, PrescriptionCreate
 from app.errors import FieldError
 from app.live.plan import build_plan, make_scenario
 from app.live.summary import SummaryAccumulator, interaction_summary
 from app.store import crud
+from app.vocabulary import CONTROLLERS
 from core.clinical import JOINTS, joint_to_clinical_deg
 
 router = APIRouter(tags=["comparisons"])
 Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
-CONTROLLERS = ("cgpd", "idpd", "fuzzy")
 #: A mode comparison's modes when the request names none (the three where the patient's effort matters).
 DEFAULT_MODES = ("active_assist", "assist_as_needed", "resistive")
 METRIC_NAMES = ("ise", "iae", "itae", "overshoot", "settling_time", "rise_time", "steady_state_error",
@@ -180,7 +180,7 @@ def run_mode_comparison(body: ComparisonCreate, patient: Any, spec: Prescription
 
 
 @router.post("/comparisons", response_model=ComparisonOut, status_code=201)
-def create_comparison(body: ComparisonCreate, request: Request, user: UserDep, db: DBDep) -> ComparisonOut:
+def create_comparison(body: ComparisonCreate, user: UserDep, db: DBDep, settings: SettingsDep) -> ComparisonOut:
     """Run the three controllers on a stored or inline prescription under a scenario (or, ``compare = modes``,
     the therapy modes with one simulated patient); store and return the metrics (per controller or mode, and
     joint) and the curves."""
@@ -193,9 +193,9 @@ def create_comparison(body: ComparisonCreate, request: Request, user: UserDep, d
         spec = body.prescription  # type: ignore[assignment]
     patient = crud.get_patient(db, spec.patient_id)
     if body.compare == "modes":
-        metrics, curves = run_mode_comparison(body, patient, spec, request.app.state.settings)
+        metrics, curves = run_mode_comparison(body, patient, spec, settings)
     else:
-        metrics, curves = run_comparison(body, patient, spec, request.app.state.settings)
+        metrics, curves = run_comparison(body, patient, spec, settings)
     c = crud.create_comparison(db, user, body.prescription_id, metrics["scenario"], body.model_dump(mode="json"),
                                metrics, curves)
     return ComparisonOut.model_validate(c)

@@ -23,11 +23,12 @@ import inspect
 from typing import Any, get_args
 
 import numpy as np
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 
 from app import vocabulary
-from app.api.deps import UserDep
+from app.api.deps import SettingsDep, UserDep, ViewerDep
 from app.api.schemas import ComparisonCreate, ControllerName, ExerciseType, PlantName
+from app.settings import Settings
 
 router = APIRouter(tags=["dashboard"])
 
@@ -62,11 +63,8 @@ def _limits(arr: Any) -> dict[str, dict[str, float]]:
     return {n: {"min_deg": float(a[i, 0]), "max_deg": float(a[i, 1])} for i, n in enumerate(CLINICAL_NAMES)}
 
 
-def viewer_info(request: Request) -> dict[str, Any]:
-    """Viewer port and paths; ``running`` is whether the service started it."""
-    st = request.app.state
-    settings = st.settings
-    handle = getattr(st, "viewer", None)
+def viewer_info(settings: Settings, handle: Any) -> dict[str, Any]:
+    """Viewer port and paths; ``running`` is whether the service started it (``handle``, ``None`` if not)."""
     port = getattr(handle, "port", None) or settings.viewer_port
     info: dict[str, Any] = {"enabled": bool(settings.viewer), "running": handle is not None, "port": int(port),
                             "live_path": "/", "demo_path": "/"}
@@ -81,15 +79,14 @@ def viewer_info(request: Request) -> dict[str, Any]:
 
 
 @router.get("/dashboard/config")
-def dashboard_config(request: Request, user: UserDep) -> dict:
+def dashboard_config(user: UserDep, s: SettingsDep, viewer: ViewerDep) -> dict:
     """Viewer location, clinical and hardware limits, speed limit, controller defaults, accepted choices."""
     from core.clinical import CLINICAL_NORMS_DEG, HARDWARE_LIMITS_DEG
 
-    s = request.app.state.settings
     scen = ComparisonCreate.model_fields["scenario"].annotation
     return {
         "user": {"username": user.username, "is_admin": user.is_admin},
-        "viewer": viewer_info(request),
+        "viewer": viewer_info(s, viewer),
         "clinical_norms": _limits(CLINICAL_NORMS_DEG),
         "hardware_limits": _limits(HARDWARE_LIMITS_DEG),
         "speed_limit_deg_s": s.max_speed_deg_s,

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
+from app.api.deps import AuditDep, LiveIfStartedDep, SessionmakerDep, StoreGuardDep
 from app.live.station import FAILED
 
 router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=None)
-def health(request: Request) -> dict | JSONResponse:
+def health(hub: LiveIfStartedDep, guard: StoreGuardDep, sessionmaker: SessionmakerDep,
+           audit: AuditDep) -> dict | JSONResponse:
     """200 once the service is ready (store migrated, this process registered) and its store works: the
     SQLite file is the one opened at start, and this process's heartbeat row is written and read back. 503
     with the reason otherwise (``store``); ``audit`` says when read audit entries wait for the store.
@@ -22,19 +24,16 @@ def health(request: Request) -> dict | JSONResponse:
     compiled) the answer is 200: the API works and an emergency stop acts, but a start is refused with 503
     until they are ready. Runners that could not be prepared make it 503 (``status``: ``runners failed``):
     restart the service."""
-    st = request.app.state
-    hub = getattr(st, "live", None)
     if hub is None:
         return {"status": "starting", "live_sessions": 0}
     body = {"status": "ok", "live_sessions": hub.live_count(), "process": hub.name, "roles": list(hub.roles),
             "station": hub.local_station}
-    problem = st.store_guard.probe(st.sessionmaker, hub.housekeeper.process_name, hub.housekeeper.pid)
+    problem = guard.probe(sessionmaker, hub.housekeeper.process_name, hub.housekeeper.pid)
     if hub.station is not None or (hub.home_station is not None and problem is None):
-        with st.sessionmaker() as db:
+        with sessionmaker() as db:
             runners = hub.runners(db)
         if runners is not None:
             body["runners"] = runners
-    audit = st.read_audit
     if audit.failing_since is not None:
         body["audit"] = f"{audit.pending()} read audit entries wait for the store ({audit.last_error})"
     if problem is not None:

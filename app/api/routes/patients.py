@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, Path, Query
 
-from app.api.deps import AuditDep, DBDep, UserDep
+from app.api.deps import AuditDep, DBDep, SettingsDep, UserDep
 from app.api.schemas import (
     ROM_FIELDS,
     Page,
@@ -20,6 +20,7 @@ from app.api.schemas import (
 from app.api.messages import field_words
 from app.errors import FieldError
 from app.live.plan import build_plan, check_patient_limits, default_patient_limits
+from app.settings import Settings
 from app.store import crud
 from core.clinical import joint_to_clinical_deg
 
@@ -76,18 +77,18 @@ def update_patient(patient_id: Id, body: PatientUpdate, user: UserDep, db: DBDep
     return PatientOut.model_validate(p)
 
 
-def _validated(body: PrescriptionCreate, db: Any, request: Request) -> tuple[Any, Any]:
+def _validated(body: PrescriptionCreate, db: Any, settings: Settings) -> tuple[Any, Any]:
     patient = crud.get_patient(db, body.patient_id)
     if body.protocol_id is not None:
         proto = crud.get_protocol(db, body.protocol_id)
         if proto.patient_id != patient.id:
             raise FieldError("protocol_id", "This protocol belongs to another patient")
-    ex = build_plan(body, patient, request.app.state.settings)
+    ex = build_plan(body, patient, settings)
     return patient, ex
 
 
 @router.post("/prescriptions", response_model=PrescriptionOut, status_code=201)
-def create_prescription(body: PrescriptionCreate, request: Request, user: UserDep, db: DBDep) -> PrescriptionOut:
+def create_prescription(body: PrescriptionCreate, user: UserDep, db: DBDep, settings: SettingsDep) -> PrescriptionOut:
     """Validate and store a prescription.
 
     422 (naming the field and the limit, storing nothing) when a range leaves
@@ -95,16 +96,16 @@ def create_prescription(body: PrescriptionCreate, request: Request, user: UserDe
     speed exceeds the limit, the session is too long, or the stability check
     rejects the controller / gains / control rate.
     """
-    patient, ex = _validated(body, db, request)
+    patient, ex = _validated(body, db, settings)
     return PrescriptionOut.model_validate(crud.create_prescription(db, patient, body.model_dump(), ex.derived, user,
                                                                    protocol_id=body.protocol_id))
 
 
 @router.post("/prescriptions/preview")
-def preview_prescription(body: PrescriptionCreate, request: Request, user: UserDep, db: DBDep,
+def preview_prescription(body: PrescriptionCreate, user: UserDep, db: DBDep, settings: SettingsDep,
                          points: Annotated[int, Query(ge=10, le=5000)] = 500) -> dict:
     """Validate without storing; return what would be derived and the planned trajectory (clinical degrees)."""
-    _, ex = _validated(body, db, request)
+    _, ex = _validated(body, db, settings)
     t = np.linspace(0.0, ex.duration, points)
     q, qd, _ = ex.trajectory.evaluate(t)
     clin = joint_to_clinical_deg(q)

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, Path, Query
 from pydantic import ValidationError
 
-from app.api.deps import AuditDep, DBDep, UserDep
+from app.api.deps import AuditDep, DBDep, SettingsDep, UserDep
 from app.api.messages import clinical_message
 from app.api.schemas import PrescriptionCreate, ProtocolCreate, ProtocolOut, ProtocolUpdate
 from app.clinic.protocols import check_progression, next_prescription
@@ -35,7 +35,8 @@ def protocol_out(db: Any, p: Any) -> ProtocolOut:
 
 
 @router.post("/patients/{patient_id}/protocols", response_model=ProtocolOut, status_code=201)
-def create_protocol(patient_id: Id, body: ProtocolCreate, request: Request, user: UserDep, db: DBDep) -> ProtocolOut:
+def create_protocol(patient_id: Id, body: ProtocolCreate, user: UserDep, db: DBDep,
+                    settings: SettingsDep) -> ProtocolOut:
     """Save a prescription as a protocol of this patient (422, nothing stored, if it is not valid for them)."""
     patient = crud.get_patient(db, patient_id)
     if body.prescription.patient_id != patient.id:
@@ -43,7 +44,7 @@ def create_protocol(patient_id: Id, body: ProtocolCreate, request: Request, user
     spec = body.prescription.model_dump(exclude={"patient_id", "protocol_id"})
     check_progression(spec, body.progression_deg, body.progression_end)
     try:
-        build_plan(body.prescription, patient, request.app.state.settings)
+        build_plan(body.prescription, patient, settings)
     except FieldError as exc:       # the prescription's fields sit under "prescription" in this body
         for e in exc.errors:
             e["loc"] = ["body", "prescription", *e["loc"][1:]]
@@ -85,7 +86,7 @@ def update_protocol(protocol_id: Id, body: ProtocolUpdate, user: UserDep, db: DB
 
 
 @router.get("/protocols/{protocol_id}/next")
-def next_of_protocol(protocol_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep) -> dict:
+def next_of_protocol(protocol_id: Id, user: UserDep, db: DBDep, audit: AuditDep, settings: SettingsDep) -> dict:
     """The prescription for the protocol's next session (not stored): its range progressed by
     ``progression_deg`` per completed session, capped at the patient's assessed limits; and whether it is valid
     now (``valid``, else ``errors``: e.g. the patient was reassessed with tighter limits)."""
@@ -95,7 +96,7 @@ def next_of_protocol(protocol_id: Id, request: Request, user: UserDep, db: DBDep
                              crud.completed_sessions_of_protocol(db, p.id))
     errors: list[dict[str, Any]] = []
     try:
-        build_plan(PrescriptionCreate(**prog.spec), patient, request.app.state.settings, check_stability=False)
+        build_plan(PrescriptionCreate(**prog.spec), patient, settings, check_stability=False)
     except FieldError as exc:
         errors = exc.errors
     except ValidationError as exc:

@@ -6,10 +6,10 @@ import json
 from typing import Annotated, Any, Iterator
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, Path, Query
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
-from app.api.deps import AuditDep, DBDep, UserDep
+from app.api.deps import AuditDep, DBDep, SessionmakerDep, UserDep
 from app.api.schemas import EventOut, Page
 from app.clinic.record import clinical_extremes
 from app.errors import FieldError
@@ -58,7 +58,7 @@ def _window(t_from: float | None, t_to: float | None) -> None:
 
 
 @router.get("/sessions/{session_id}/samples")
-def get_samples(session_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep,
+def get_samples(session_id: Id, user: UserDep, db: DBDep, audit: AuditDep,
                 offset: Annotated[int, Query(ge=0, le=2**40, description="first sample index")] = 0,
                 limit: Annotated[int, Query(ge=1, le=20000)] = 2000,
                 decimate: Decimate = 1,
@@ -131,8 +131,8 @@ def _envelope_response(head: dict[str, Any], env: pyramid.Envelope, extremes: li
 
 
 # ---------------------------------------------------------------- exports
-def _record(request: Request, db: Any, sid: int) -> record.SessionRecord:
-    return record.load(db, sid, request.app.state.sessionmaker)
+def _record(sessionmaker: Any, db: Any, sid: int) -> record.SessionRecord:
+    return record.load(db, sid, sessionmaker)
 
 
 def _download(body: Iterator[bytes], media: str, sid: int, ext: str) -> StreamingResponse:
@@ -143,10 +143,10 @@ def _download(body: Iterator[bytes], media: str, sid: int, ext: str) -> Streamin
 @router.get("/sessions/{session_id}/export.csv", response_class=StreamingResponse,
             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
                              "description": "CSV, one row per sample"}})
-def export_csv(session_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
+def export_csv(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
                ) -> StreamingResponse:
     """Every sample as CSV (header row first; non-finite values as ``nan``, ``inf``, ``-inf``)."""
-    rec = _record(request, db, session_id)
+    rec = _record(sm, db, session_id)
     audit.read(user, "export_csv", "session", session_id, {"decimate": decimate})
     return _download(text.csv_stream(rec, decimate), "text/csv", session_id, "csv")
 
@@ -154,12 +154,12 @@ def export_csv(session_id: Id, request: Request, user: UserDep, db: DBDep, audit
 @router.get("/sessions/{session_id}/export.json", response_class=StreamingResponse,
             responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
                              "description": "The whole session log"}})
-def export_json(session_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
+def export_json(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
                 ) -> StreamingResponse:
     """The whole session log as JSON: session, prescription, patient code, summary, events, metadata, samples
     (``samples.columns`` names the entries of each row of ``samples.rows``; non-finite values are the strings
     ``"NaN"``, ``"Infinity"``, ``"-Infinity"``)."""
-    rec = _record(request, db, session_id)
+    rec = _record(sm, db, session_id)
     body = text.json_stream(rec, decimate)
     audit.read(user, "export_json", "session", session_id, {"decimate": decimate})
     return _download(body, "application/json", session_id, "json")
@@ -169,10 +169,10 @@ def export_json(session_id: Id, request: Request, user: UserDep, db: DBDep, audi
             responses={200: {"content": {"application/vnd.apache.parquet": {"schema": {"type": "string",
                                                                                          "format": "binary"}}},
                              "description": "Parquet, one row per sample, metadata in the schema"}})
-def export_parquet(session_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
-                   ) -> StreamingResponse:
+def export_parquet(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep,
+                   decimate: Decimate = 1) -> StreamingResponse:
     """Every sample as a Parquet table (typed columns with units; the session's metadata in the schema)."""
-    rec = _record(request, db, session_id)
+    rec = _record(sm, db, session_id)
     audit.read(user, "export_parquet", "session", session_id, {"decimate": decimate})
     return _download(parquet.stream(rec, decimate), "application/vnd.apache.parquet", session_id, "parquet")
 
@@ -181,12 +181,12 @@ def export_parquet(session_id: Id, request: Request, user: UserDep, db: DBDep, a
             responses={200: {"content": {"application/octet-stream": {"schema": {"type": "string",
                                                                                  "format": "binary"}}},
                              "description": "C3D: angles as points, torques and errors as analog channels, events"}})
-def export_c3d(session_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1,
+def export_c3d(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1,
                t_from: TFrom = None, t_to: TTo = None) -> StreamingResponse:
     """The session (or the window [t_from, t_to]) as C3D; at most 65 535 frames (422 beyond, naming the
     decimation that fits)."""
     _window(t_from, t_to)
-    rec = _record(request, db, session_id)
+    rec = _record(sm, db, session_id)
     try:
         body = c3d.stream(rec, decimate, t_from, t_to)
     except c3d.TooManyFrames as exc:
@@ -198,9 +198,9 @@ def export_c3d(session_id: Id, request: Request, user: UserDep, db: DBDep, audit
 @router.get("/sessions/{session_id}/export.fhir.json",
             responses={200: {"content": {"application/fhir+json": {"schema": {"type": "object"}}},
                              "description": "FHIR R4 Bundle"}})
-def export_fhir(session_id: Id, request: Request, user: UserDep, db: DBDep, audit: AuditDep) -> JSONResponse:
+def export_fhir(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep) -> JSONResponse:
     """The session as a FHIR R4 Bundle: pseudonymous Patient, Procedure, Observations, DetectedIssues."""
-    data = fhir.bundle(_record(request, db, session_id))
+    data = fhir.bundle(_record(sm, db, session_id))
     audit.read(user, "export_fhir", "session", session_id)
     return JSONResponse(data, media_type="application/fhir+json",
                         headers={"Content-Disposition": f'attachment; filename="session-{session_id}.fhir.json"'})

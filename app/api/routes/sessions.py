@@ -18,11 +18,11 @@ import uuid
 from datetime import timedelta
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, Path, Query
 from pydantic import ValidationError
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
-from app.api.deps import AuditDep, DashboardDep, DBDep, LiveDep, SettingsDep, UserDep
+from app.api.deps import AuditDep, DashboardDep, DBDep, JournalDep, LiveDep, SettingsDep, UserDep
 from app.api.schemas import (CommandOut, DisturbanceRequest, GuidanceRequest, Page, PrescriptionCreate, SessionCreate,
                              SessionOut, StartRequest, StopRequest, UtcDateTime)
 from app.errors import Conflict, FieldError, Unavailable
@@ -30,7 +30,7 @@ from app.live import states
 from app.live.hub import LiveHub
 from app.live.plan import GUIDED_MODES, build_plan
 from app.store import commands, crud, leases
-from app.store.guard import store_error_text
+from app.store.guard import EstopJournal, store_error_text
 from app.store.models import Session as SessionRow
 from app.store.models import utcnow
 
@@ -280,8 +280,8 @@ router.post("/sessions/{session_id}/stop", response_model=SessionOut, name="stop
 
 
 @router.post("/sessions/{session_id}/emergency-stop", response_model=SessionOut)
-def emergency_stop(session_id: Id, request: Request, user: UserDep, db: DBDep, hub: LiveDep,
-                   settings: SettingsDep, body: StopRequest | None = None) -> SessionOut:
+def emergency_stop(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep,
+                   journal: JournalDep, body: StopRequest | None = None) -> SessionOut:
     """Cut the drive at once and latch, from any service process, whatever the session's state.
 
     scheduled | running | paused -> aborted, latched until ``reset`` (a start in flight never runs); a
@@ -314,15 +314,15 @@ def emergency_stop(session_id: Id, request: Request, user: UserDep, db: DBDep, h
     except SQLAlchemyError as exc:
         db.rollback()
         ended = hub.station is not None and hub.station.ended_here(session_id)
-        raise estop_not_stored(request, session_id, user, reason, end_reason, piped, exc, ended=ended) from exc
+        raise estop_not_stored(journal, session_id, user, reason, end_reason, piped, exc, ended=ended) from exc
 
 
-def estop_not_stored(request: Request, sid: int, user: Any, reason: str, end_reason: str, piped: bool,
+def estop_not_stored(journal: EstopJournal, sid: int, user: Any, reason: str, end_reason: str, piped: bool,
                      exc: Exception, ended: bool = False) -> Unavailable:
     """An emergency stop the store did not take: journal it (``app.store.guard.EstopJournal``, replayed at the
     next start) and say what was done and what was not (HTTP 503). ``ended``: the session's runner was this
     station's and has ended (its process, and the drive with it)."""
-    where = request.app.state.estop_journal.append({
+    where = journal.append({
         "session_id": sid, "reason": end_reason, "user_reason": reason, "user_id": user.id,
         "username": user.username})
     log.critical("emergency stop of session %s not stored (%s); drive cut through the pipe: %s", sid, exc, piped)

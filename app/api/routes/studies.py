@@ -5,11 +5,11 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Path, Query, Request
+from fastapi import APIRouter, Path, Query
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from sqlalchemy import func, select
 
-from app.api.deps import DBDep, UserDep
+from app.api.deps import DBDep, SettingsDep, UserDep
 from app.api.schemas import Page
 from app.errors import NotFound
 from app.store import crud
@@ -64,19 +64,19 @@ def _get(db: Any, sid: int) -> Study:
 
 
 @router.post("/studies", response_model=StudyOut, status_code=202)
-def create_study(body: StudyCreate, request: Request, user: UserDep, db: DBDep) -> StudyOut:
+def create_study(body: StudyCreate, user: UserDep, db: DBDep, settings: SettingsDep) -> StudyOut:
     """Queue a population study; a low-priority worker process runs it (poll ``GET /studies/{id}``)."""
     s = Study(created_by=user.id, state="queued", request=body.model_dump(mode="json"), progress=0.0)
     db.add(s)
     db.flush()
     crud.audit(db, user, "create", "study", s.id, body.model_dump(mode="json"), commit=False)
     db.commit()
-    worker.ensure_worker(request.app.state.settings.db_url)
+    worker.ensure_worker(settings.db_url)
     return StudyOut.model_validate(s)
 
 
 @router.get("/studies", response_model=Page)
-def list_studies(request: Request, user: UserDep, db: DBDep,
+def list_studies(user: UserDep, db: DBDep,
                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
                  limit: Annotated[int, Query(ge=1, le=200)] = 50) -> Page:
     """Studies, newest first (summaries included)."""
@@ -88,11 +88,11 @@ def list_studies(request: Request, user: UserDep, db: DBDep,
 
 
 @router.get("/studies/{study_id}", response_model=StudyOut)
-def get_study(study_id: Id, request: Request, user: UserDep, db: DBDep) -> StudyOut:
+def get_study(study_id: Id, user: UserDep, db: DBDep, settings: SettingsDep) -> StudyOut:
     """One study: its state and progress while it runs, its summary when done."""
     worker.mark_stale(db)
     s = _get(db, study_id)
     if s.state == "queued":
-        worker.ensure_worker(request.app.state.settings.db_url)   # e.g. queued before a restart
+        worker.ensure_worker(settings.db_url)   # e.g. queued before a restart
     db.refresh(s)
     return StudyOut.model_validate(s)

@@ -8,7 +8,7 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from app.api.deps import COOKIE_NAME
+from app.api.deps import COOKIE_NAME, AuditDep, LiveDep, SessionmakerDep, SettingsDep
 from app.api.security import origin_allowed
 from app.api.schemas import SessionOut
 from app.live import states
@@ -24,8 +24,8 @@ def _bearer_header(websocket: WebSocket) -> str | None:
 
 
 @router.websocket("/sessions/{session_id}/telemetry")
-async def telemetry(websocket: WebSocket, session_id: int, token: str | None = None,
-                    rate_hz: float = 30.0) -> None:
+async def telemetry(websocket: WebSocket, session_id: int, settings: SettingsDep, sessionmaker: SessionmakerDep,
+                    audit: AuditDep, hub: LiveDep, token: str | None = None, rate_hz: float = 30.0) -> None:
     """Live stream of a session for the browser (WebSocket, JSON text messages).
 
     Authenticate with ``?token=<bearer token>`` or the session cookie. Sends
@@ -37,18 +37,17 @@ async def telemetry(websocket: WebSocket, session_id: int, token: str | None = N
     ``Origin`` without a bearer token): accepted, then closed with 1008 and the reason, before any message.
     A bearer token may come as ``?token=`` or an ``Authorization: Bearer`` header.
     """
-    app = websocket.app
     bearer = token or _bearer_header(websocket)
     tok = bearer or websocket.cookies.get(COOKIE_NAME)
     # refusals are close frames after the handshake (code 1008, a reason), never an HTTP status a browser
     # script cannot read
     await websocket.accept()
-    ok, why = origin_allowed(websocket.headers.get("origin"), websocket.scope, app.state.settings.origin_list,
+    ok, why = origin_allowed(websocket.headers.get("origin"), websocket.scope, settings.origin_list,
                              bearer is not None)
     if not ok:
         await websocket.close(code=1008, reason=why)
         return
-    with app.state.sessionmaker() as db:
+    with sessionmaker() as db:
         user = crud.user_for_token(db, tok) if tok and len(tok) < 512 else None
         if user is None:
             await websocket.close(code=1008, reason="not authenticated")
@@ -58,9 +57,9 @@ async def telemetry(websocket: WebSocket, session_id: int, token: str | None = N
         except Exception:  # noqa: BLE001 - unknown id
             await websocket.close(code=1008, reason="unknown session")
             return
-        app.state.read_audit.read(user, "watch", "session", session_id)
+        audit.read(user, "watch", "session", session_id)
         hello = SessionOut.model_validate(s).model_dump(mode="json")
-    sub = app.state.live.bus.subscribe(session_id)
+    sub = hub.bus.subscribe(session_id)
     period = 1.0 / min(max(rate_hz, 1.0), 60.0) if math.isfinite(rate_hz) else 1.0 / 30.0
     gone = asyncio.Event()
 
@@ -92,7 +91,7 @@ async def telemetry(websocket: WebSocket, session_id: int, token: str | None = N
             if ended or now - last_db_check > 0.5:
                 # over when its state is final and no runner holds it any more (the runner may live elsewhere)
                 last_db_check = now
-                with app.state.sessionmaker() as db:
+                with sessionmaker() as db:
                     cur = db.get(SessionRow, session_id)
                     state_now = cur.state if cur else None
                     driving = cur is not None and leases.drive_may_be_on(cur)
