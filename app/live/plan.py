@@ -55,8 +55,7 @@ from core.clinical import CLINICAL_NAMES, CLINICAL_NORMS_DEG, HARDWARE_LIMITS_DE
 from core.feasibility import check_feasibility
 from core.safety import SafetyError, SafetyLimits, combine_rom
 from core.stability import check_stability
-# Hold and TimeShift are imported from here by the runner and its reactions (their home is core.trajectory)
-from core.trajectory import Gait, Hold, LeadInThen, MinimumJerk, RomCycle, TimeShift, Trajectory  # noqa: F401
+from core.trajectory import Gait, LeadInThen, MinimumJerk, RomCycle, TimeShift, Trajectory
 
 JOINT_FIELDS = CLINICAL_NAMES
 SINGLE = {"hip_rom": 0, "knee_rom": 1, "ankle_rom": 2}

@@ -46,12 +46,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from app.live.plan import GUIDED_MODES, SETTLE_S, Hold, SessionPlan, TimeShift
+from app.live.plan import GUIDED_MODES, SETTLE_S, SessionPlan
 from app.clinic.trip_words import clinical_message
 from app.vocabulary import CLINICAL_LABELS, JOINT_LABELS
 from core.clinical import CLINICAL_NAMES, JOINTS, joint_to_clinical_deg
 from core.plant import TorquePulse
 from core.safety import EMERGENCY_STOP, SafetyLimits, Supervisor, Trip
+from core.trajectory import Hold, TimeShift
 
 #: The event that ends a controlled stop (the robot holds the leg, at rest).
 AT_REST = "The leg is at rest and held."
@@ -353,7 +354,7 @@ class SessionControl:
             return False
         pulse = TorquePulse(joint=int(joint), magnitude=float(magnitude), start=self.sim.t, duration=float(duration))
         self.sim.set_plant(self.sim.plant.with_disturbances(pulse))
-        self._event("info", f"Test push on the {JOINT_LABELS[JOINTS[pulse.joint]].lower()}: {pulse.magnitude:g} N·m for "
-                    f"{pulse.duration:g} s",
+        where = JOINT_LABELS[JOINTS[pulse.joint]].lower()
+        self._event("info", f"Test push on the {where}: {pulse.magnitude:g} N·m for {pulse.duration:g} s",
                     data={"joint": pulse.joint, "magnitude_nm": pulse.magnitude, "duration_s": pulse.duration})
         return True

@@ -61,7 +61,7 @@ from app.live.bus import StateBus
 from app.live.channel import StationLink, StorePublisher
 from app.live.mailbox import Mailbox
 from app.live.messages import RunnerStatus, SessionInfo, StateMessage, finite_list
-from app.live.plan import GUIDED_MODES, Hold, SessionPlan
+from app.live.plan import GUIDED_MODES, SessionPlan
 from app.live.reactions import Record, SessionControl
 from app.live.summary import SummaryAccumulator, interaction_summary
 from app.live.writer import StoreWriter
@@ -72,6 +72,7 @@ from app.store.models import Session, utcnow
 from core.clinical import joint_to_clinical_deg
 from core.metrics import InteractionAccumulator
 from core.safety import Supervisor, Trip
+from core.trajectory import Hold
 
 log = logging.getLogger("rehab.runner")
 

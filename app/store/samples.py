@@ -25,8 +25,9 @@ import zlib
 import numpy as np
 import zstandard
 
+from core.clinical import JOINTS
+
 FIELDS = ("q", "qd", "q_ref", "qd_ref", "tau", "error")
-JOINTS = ("hip", "knee", "ankle")
 #: The 18 stored channels, ``<field>_<joint>``, in storage order.
 CHANNELS = tuple(f"{f}_{j}" for f in FIELDS for j in JOINTS)
 #: The version :func:`encode` writes.

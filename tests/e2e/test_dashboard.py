@@ -242,7 +242,7 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_url(f"**/log.html?session={sid}")
     wait_ready(page)
     page.wait_for_selector("#summary:has-text('ROM achieved')")
-    page.wait_for_selector("#events tbody tr:has-text('emergency_stop')")
+    page.wait_for_selector("#events tbody tr:has-text('emergency stop')")        # the cause's label, not its code
     for sel in ("#plot-angles canvas", "#plot-error canvas", "#plot-torque canvas"):
         drawn = page.evaluate(COUNT_COLOURED, [sel, SERIES_RGB])
         assert drawn and drawn[0]["w"] > 200 and drawn[0]["coloured"] > 100, (sel, drawn)
