@@ -21,6 +21,18 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.postgres)
 
 
+@pytest.fixture
+def store(tmp_path: Path) -> Iterator[Any]:
+    """A migrated SQLite store of this test's own, as its sessionmaker (the record and sample tests without a
+    service)."""
+    from app.store.db import make_engine, make_sessionmaker, migrate
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'rehab.db'}")
+    migrate(engine)
+    yield make_sessionmaker(engine)
+    engine.dispose()
+
+
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     """One service per test module."""

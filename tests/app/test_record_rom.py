@@ -4,24 +4,14 @@ the full pass over the samples gives (app.clinic.record.rom_from against rom_fro
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from sqlalchemy import text
 
 from app.clinic import record
 from app.store import crud, pyramid, samples
-from app.store.db import make_engine, make_sessionmaker, migrate
 from tests.support.records import CHUNK, store_session
 
 #: 300 s at 1 kHz: 1200 chunks, pyramid levels 0 to 2.
 SECONDS = 300.0
-
-
-@pytest.fixture
-def store(tmp_path):
-    engine = make_engine(f"sqlite:///{tmp_path / 'rehab.db'}")
-    migrate(engine)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _plant(first: int, t: np.ndarray, a: dict) -> None:

@@ -19,14 +19,6 @@ from tests.support.records import simulated_run, store_session
 DATA = Path(__file__).parent / "data"
 
 
-@pytest.fixture
-def store(tmp_path):
-    engine = make_engine(f"sqlite:///{tmp_path / 'rehab.db'}")
-    migrate(engine)
-    yield make_sessionmaker(engine)
-    engine.dispose()
-
-
 def _nasty(first: int, t: np.ndarray, a: dict) -> None:
     """Plant non-finite values in the chunk holding samples 1000-1249."""
     if first == 1000:
