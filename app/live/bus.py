@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from typing import Any, Callable
+from typing import Callable
 
-Message = dict[str, Any]
+from app.live.messages import Message
 
 
 class Subscription:

@@ -18,9 +18,10 @@ telemetry WebSocket, the viewer and the API's ``live`` status. SI units.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
-from typing import Any, Literal, TypedDict
+from typing import Any, Literal, TypedDict, get_type_hints
 
 #: Longest text a message carries (a NOTIFY payload is limited to 8000 bytes; the store keeps the whole event).
 MAX_TEXT = 2000
@@ -64,6 +65,8 @@ class RunnerStatus(TypedDict, total=False):
     station: str
     pid: int
     started_wall: float    #: time.time() when the loop started (wall - started_wall - sim_t is the drift)
+    drive_cut_t: float | None    #: simulated time of the drive cut (None: the drive was not cut)
+    supervised: bool             #: a supervising page must keep being heard from (else the session pauses)
     therapy_mode: str      #: core.interaction.MODES (passive: the robot moves the leg)
     guidance_pct: float | None   #: assist-as-needed and active assist: the guidance now [%]
 
@@ -122,20 +125,38 @@ class StatusMessage(TypedDict, total=False):
     final: bool
 
 
-class SessionMessage(TypedDict, total=False):
-    """A live session appeared or its runner finished."""
+class SessionMessage(SessionInfo, total=False):
+    """A live session appeared (with its :class:`SessionInfo`) or its runner finished."""
 
     type: Literal["session"]
     session_id: int
     action: Literal["created", "ended"]
-    patient: PatientInfo
-    plant: str
-    controller: str
-    exercise_type: str
-    station: str
 
 
 Message = StateMessage | EventMessage | StatusMessage | SessionMessage
+#: Each message's schema by its ``type``.
+SCHEMAS: dict[str, type] = {"state": StateMessage, "event": EventMessage, "status": StatusMessage,
+                            "session": SessionMessage}
+
+
+def problems(msg: Any) -> list[str]:
+    """What makes ``msg`` not a message of this schema (``[]``: it is one): an unknown ``type``, no integer
+    ``session_id``, a key its type does not declare, or a :class:`StateMessage`'s ``info`` or ``status`` with
+    keys their types do not declare. The tests check what the runner really publishes with it."""
+    if not isinstance(msg, dict) or msg.get("type") not in SCHEMAS:
+        return [f"not a live message: type {msg.get('type') if isinstance(msg, dict) else type(msg).__name__!r}"]
+    out = [] if isinstance(msg.get("session_id"), int) else ["session_id: missing or not an integer"]
+    out += [f"{msg['type']}: undeclared key {k!r}" for k in msg if k not in _keys(SCHEMAS[msg["type"]])]
+    for key, schema in (("info", SessionInfo), ("status", RunnerStatus)):
+        if msg["type"] == "state" and isinstance(msg.get(key), dict):
+            out += [f"state.{key}: undeclared key {k!r}" for k in msg[key] if k not in _keys(schema)]
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _keys(schema: type) -> frozenset[str]:
+    """The keys a TypedDict declares, its bases' included."""
+    return frozenset(get_type_hints(schema))
 
 
 def finite_list(values: Any) -> list[float | None]:
@@ -159,7 +180,7 @@ def encode(msg: dict[str, Any]) -> str:
 def decode(text: str) -> dict[str, Any]:
     """Inverse of :func:`encode`; ``ValueError`` for anything that is not a message."""
     msg = json.loads(text)
-    if not isinstance(msg, dict) or msg.get("type") not in ("state", "event", "status", "session") \
+    if not isinstance(msg, dict) or msg.get("type") not in SCHEMAS \
             or not isinstance(msg.get("session_id"), int):
         raise ValueError("not a live message")
     return msg

@@ -7,9 +7,11 @@ import json
 import threading
 import time
 
+import pytest
 import websockets
 
 from app.live.bus import StateBus
+from app.live.messages import problems
 from tests.support.service import Server, new_session, wait_ended
 
 
@@ -32,9 +34,11 @@ async def _collect(url: str, seconds: float, on_open=None) -> tuple[list[dict], 
     return msgs, code
 
 
-def test_stream_of_a_live_session(srv: Server) -> None:
+@pytest.mark.parametrize("mode", [{}, {"mode": "assist_as_needed", "patient_strength_pct": 50.0}],
+                         ids=["passive", "assist_as_needed"])
+def test_stream_of_a_live_session(srv: Server, mode: dict) -> None:
     c = srv.client
-    sid = new_session(c, period_s=2.0, repetitions=1)["id"]
+    sid = new_session(c, period_s=2.0, repetitions=1, **mode)["id"]
     url = srv.base.replace("http", "ws") + f"/api/v1/sessions/{sid}/telemetry?token={srv.token}"
 
     async def main() -> tuple[list[dict], int | None]:
@@ -45,6 +49,11 @@ def test_stream_of_a_live_session(srv: Server) -> None:
         return await _collect(url, 10.0, go)
 
     msgs, code = asyncio.run(main())
+    # everything the runner published, as it reached the socket, is a message of the bus's one schema
+    bus = [m for m in msgs if m["type"] not in ("hello", "pong")]
+    assert {m["type"] for m in bus} >= {"state", "status"}
+    assert not mode or all("interaction_nm" in m for m in bus if m["type"] == "state")
+    assert not [p for m in bus for p in problems(m)], [p for m in bus for p in problems(m)][:5]
     states = [m for m in msgs if m["type"] == "state"]
     assert len(states) > 30  # about 2 s of exercise + 1 s settle at up to 30 Hz
     ts = [m["t"] for m in states]

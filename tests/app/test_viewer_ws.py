@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from app.live.bus import StateBus
+from app.live.messages import problems
 from app.viewer.geometry import LegGeometry, chain_positions, joint_wxyz
 from tests.support.viewer_probe import ViserProbe
 from app.viewer.scene import RED
@@ -31,13 +32,16 @@ INFO = {"patient": PATIENT, "plant": "ideal", "controller": "cgpd", "exercise_ty
 
 
 def state(sid: int, t: float, q: Any, q_ref: Any | None = None, **kw: Any) -> dict[str, Any]:
+    """A runner's state message (of the bus's schema, app.live.messages)."""
     q = np.asarray(q, dtype=float)
     qr = np.asarray(q if q_ref is None else q_ref, dtype=float)
-    return {"type": "state", "session_id": sid, "t": t, "wall": time.time(), "state": "running",
+    msg = {"type": "state", "session_id": sid, "t": t, "wall": time.time(), "state": "running",
             "q": q.tolist(), "qd": [0.0, 0.0, 0.0], "q_ref": qr.tolist(), "tau": [10.0, 2.0, 0.1],
             "error": (qr - q).tolist(), "clinical_deg": joint_to_clinical_deg(q).tolist(),
             "clinical_ref_deg": joint_to_clinical_deg(qr).tolist(), "repetitions": 0, "cycles": 3,
             "exercise_t": t, "lag_s": 0.001, "tripped": False, "estop": False, **kw}
+    assert not problems(msg), problems(msg)
+    return msg
 
 
 def moving(t: float) -> np.ndarray:
@@ -91,7 +95,9 @@ def viewer(bus: StateBus) -> Iterator[Viewer]:
 
 
 def created(bus: StateBus, sid: int, q: Any, **info: Any) -> None:
-    bus.publish({"type": "session", "action": "created", "session_id": sid, **INFO, **info})
+    msg = {"type": "session", "action": "created", "session_id": sid, **INFO, **info}
+    assert not problems(msg), problems(msg)
+    bus.publish(msg)
     bus.publish(state(sid, 0.0, q))
 
 
