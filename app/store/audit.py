@@ -42,6 +42,9 @@ class ReadAudit(threading.Thread):
         self._q: deque[dict[str, Any]] = deque(maxlen=MAX_PENDING)
         self._halt = threading.Event()
         self._flushed = threading.Event()
+        #: one writer at a time: a flush waits for the batch the thread is writing (it had left the queue
+        #: empty, and a flush that saw that answered before the batch was committed)
+        self._writing = threading.Lock()
         self.written = 0
         self.failing_since: float | None = None
         self.last_error: str | None = None
@@ -67,6 +70,10 @@ class ReadAudit(threading.Thread):
         return self._write() or self._flushed.wait(timeout)
 
     def _write(self) -> bool:
+        with self._writing:
+            return self._write_batch()
+
+    def _write_batch(self) -> bool:
         batch = []
         while self._q and len(batch) < 5000:
             batch.append(self._q.popleft())
