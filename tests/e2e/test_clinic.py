@@ -178,6 +178,38 @@ def test_trip_messages_prefer_the_clinical_message(service: Service, browser: An
         ctx.close()
 
 
+def test_the_record_flags_motion_beyond_the_assessed_limits(service: Service, browser: Any, artifacts: Path) -> None:
+    """Issue 18, item 3: a leg that went past the patient's assessed range (a drive cut, a spasm) is flagged on the
+    record with the joint, the motion, degrees and when, at both sizes; here the stored samples put the knee 0.2 rad
+    (11.5°) into extension for 0.1 s at 10.1 s, past the assessed 0°, and the record's own summary finds it."""
+    from app.store.db import make_engine, make_sessionmaker
+    from tests.support.records import CHUNK, store_session
+
+    at = 10_100                                         # sample index (1 kHz)
+
+    def hyperextend(first: int, t: Any, arrays: dict) -> None:
+        lo = at - first
+        if 0 <= lo < len(t):
+            arrays["q"][lo:lo + 100, 1] = 0.2           # joint coordinates: the knee's sign is flipped
+
+    engine = make_engine(f"sqlite:///{service.data_dir / 'rehab.db'}")
+    sid = store_session(make_sessionmaker(engine), 20.0, code="BEYOND-1", state="aborted", edit=hyperextend)
+    engine.dispose()
+    assert at % CHUNK + 100 <= CHUNK                   # (one chunk holds the whole excursion)
+    for size in SIZES:
+        ctx, page, errors = page_for(browser, service, size.values[0])
+        page.goto(f"{service.base}/static/log.html?session={sid}")
+        wait_ready(page)
+        flag = page.locator("#beyond")
+        assert flag.is_visible()
+        text = flag.inner_text()
+        assert "knee extension reached -11.5°" in text and "11.5° beyond the assessed limit of 0°" in text, text
+        assert "at 10.1 s" in text, text
+        shot(page, artifacts, "record-beyond-assessed", size.values[0])
+        assert not real_errors(errors), errors
+        ctx.close()
+
+
 # ---------------------------------------------------------------- item 5: the CPM-like prescription
 @pytest.mark.parametrize("size", SIZES)
 def test_cpm_prescription(service: Service, browser: Any, artifacts: Path, size: tuple[int, int]) -> None:

@@ -4,7 +4,8 @@ A real ``rehab serve`` (viewer on, ``REHAB_SUPERVISION_TIMEOUT_S`` = 5 s) and he
 key events (Playwright's keyboard, not synthetic DOM events):
 
 * while a session is live, every page shows its stop in the header, the third stop of the Tab key;
-* Esc stops the session while the focus is inside the 3D view's iframe (another origin);
+* every test at both sizes of the clinic's screens, 1280x800 and 1024x768;
+* Esc and Space stop the session after a click into the 3D view's iframe (another origin);
 * Space on a focused button does what the button does (Pause), never an emergency stop;
 * a session started from the dashboard is supervised by that browser: it keeps running while its page is
   open, and pauses, holding the leg, when the page is closed or its network is cut, whatever other
@@ -19,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from tests.e2e.test_clinic import patient
+from tests.e2e.test_clinic import SIZES, patient
 from tests.e2e.test_dashboard import real_errors, watch_errors
 from tests.support.browser import Service, login, new_context
 
@@ -64,25 +65,29 @@ def _start_from_page(page: Any, service: Service, sid: int) -> None:
     page.wait_for_selector("#btn-pause:visible")
 
 
-def test_every_page_shows_the_stop_within_three_tabs(service: Service, browser: Any, artifacts: Path) -> None:
+@pytest.mark.parametrize("size", SIZES)
+def test_every_page_shows_the_stop_within_three_tabs(service: Service, browser: Any, artifacts: Path,
+                                                     size: tuple[int, int]) -> None:
     api = service.api()
-    sid = _live(api, "BAR-1")
-    ctx = new_context(browser, viewer=False)
+    code = f"BAR-{size[0]}"
+    sid = _live(api, code)
+    ctx = new_context(browser, *size, viewer=False)
     page = ctx.new_page()
     errors = watch_errors(page)
     try:
         login(page, service)
-        for name in ("patients", "history", "compare", "exercise"):
-            page.goto(f"{service.base}/static/{name}.html")
+        for name in ("patients", "history", "compare", "exercise", f"live.html?session={sid}",
+                     f"log.html?session={sid}"):
+            page.goto(f"{service.base}/static/{name if '?' in name else name + '.html'}")
             bar = page.wait_for_selector(f"header.top button.stop-bar[data-id='{sid}']")
-            assert "BAR-1" in bar.inner_text()
+            assert code in bar.inner_text()
             page.evaluate("document.activeElement && document.activeElement.blur()")
             page.keyboard.press("Tab")
             page.keyboard.press("Tab")
             page.keyboard.press("Tab")
             # the third Tab reaches the bar's first stop (other tests' sessions may be live too, before ours)
             assert page.evaluate("document.activeElement.classList.contains('stop-bar')"), name
-        page.screenshot(path=str(artifacts / "stop-bar-exercise.png"))
+        page.screenshot(path=str(artifacts / f"stop-bar-log-{size[0]}.png"))
         # the bar's stop is an emergency stop
         page.focus(f"header.top button.stop-bar[data-id='{sid}']")
         page.keyboard.press("Enter")
@@ -95,10 +100,14 @@ def test_every_page_shows_the_stop_within_three_tabs(service: Service, browser: 
     assert not real_errors(errors), errors
 
 
-def test_esc_stops_from_inside_the_3d_view(service: Service, browser: Any, artifacts: Path) -> None:
+@pytest.mark.parametrize("size", SIZES)
+@pytest.mark.parametrize("key", ["Escape", "Space"])
+def test_the_stop_keys_stop_from_inside_the_3d_view(service: Service, browser: Any, artifacts: Path,
+                                                    size: tuple[int, int], key: str) -> None:
+    """Esc, and Space (no button has the focus: the iframe never keeps it), after a click into the 3D view."""
     api = service.api()
-    sid = _live(api, "ESC-1")
-    ctx = new_context(browser, viewer=True)
+    sid = _live(api, f"KEY-{key}-{size[0]}")
+    ctx = new_context(browser, *size, viewer=True)
     page = ctx.new_page()
     try:
         login(page, service)
@@ -110,19 +119,20 @@ def test_esc_stops_from_inside_the_3d_view(service: Service, browser: Any, artif
         page.wait_for_timeout(300)
         # the iframe never keeps the keyboard focus while a session is live
         assert page.evaluate("document.activeElement.tagName") != "IFRAME"
-        page.keyboard.press("Escape")
+        page.keyboard.press(key)
         s = _wait(api, sid, "aborted", 10)
-        assert s["estop_latched"] and "key Escape" in (s["end_reason"] or ""), s
-        page.screenshot(path=str(artifacts / "stop-esc-from-viewer.png"))
+        assert s["estop_latched"] and f"key {key}" in (s["end_reason"] or ""), s
+        page.screenshot(path=str(artifacts / f"stop-{key}-from-viewer-{size[0]}.png"))
     finally:
         ctx.close()
         api.post(f"/sessions/{sid}/reset")
 
 
-def test_space_on_a_focused_button_presses_the_button(service: Service, browser: Any) -> None:
+@pytest.mark.parametrize("size", SIZES)
+def test_space_on_a_focused_button_presses_the_button(service: Service, browser: Any, size: tuple[int, int]) -> None:
     api = service.api()
-    sid = _live(api, "SPACE-1")
-    ctx = new_context(browser, viewer=False)
+    sid = _live(api, f"SPACE-{size[0]}")
+    ctx = new_context(browser, *size, viewer=False)
     page = ctx.new_page()
     try:
         login(page, service)
@@ -143,18 +153,20 @@ def test_space_on_a_focused_button_presses_the_button(service: Service, browser:
 
 
 @pytest.mark.timing
+@pytest.mark.parametrize("size", SIZES)
 @pytest.mark.parametrize("how", ["closed", "offline"])
-def test_a_session_nobody_supervises_pauses_and_stays_paused(service: Service, browser: Any, how: str) -> None:
+def test_a_session_nobody_supervises_pauses_and_stays_paused(service: Service, browser: Any, how: str,
+                                                             size: tuple[int, int]) -> None:
     api = service.api()
-    sid = _scheduled(api, f"SUP-{how}")
-    ctx = new_context(browser, viewer=False)
+    sid = _scheduled(api, f"SUP-{how}-{size[0]}")
+    ctx = new_context(browser, *size, viewer=False)
     page = ctx.new_page()
     other = None
     try:
         login(page, service)
         _start_from_page(page, service, sid)
         assert _state(api, sid)["supervised"]
-        other = new_context(browser, viewer=False)             # another therapist's browser shows its stop
+        other = new_context(browser, *size, viewer=False)      # another therapist's browser shows its stop
         watcher = other.new_page()
         login(watcher, service)
         watcher.wait_for_selector(f"header.top button.stop-bar[data-id='{sid}']")
