@@ -11,7 +11,8 @@ the tracking shows what the *controller* does and the drive is judged apart by
 Where the patients come from (all assumptions are stated, none is fitted):
 
 * **Sex** 50/50. **Height** normal per sex, **BMI** log-normal per sex, body mass =
-  BMI x height²: the means are the US adult (>= 20 y) NHANES 2015-2018 values of the
+  BMI x height² (the log-normal's median is the reported mean BMI, so its mean is 2-3 % higher): the
+  means are the US adult (>= 20 y) NHANES 2015-2018 values of the
   National Center for Health Statistics (Fryar et al., *Anthropometric reference data
   for children and adults: United States, 2015-2018*, Vital Health Stat 3(46), 2021;
   NCHS FastStats "Body measurements"): height 175.4 / 161.7 cm, BMI 29.1 / 29.6 kg/m²
