@@ -52,7 +52,10 @@ def test_stream_of_a_live_session(srv: Server, mode: dict) -> None:
     # everything the runner published, as it reached the socket, is a message of the bus's one schema
     bus = [m for m in msgs if m["type"] not in ("hello", "pong")]
     assert {m["type"] for m in bus} >= {"state", "status"}
-    assert not mode or all("interaction_nm" in m for m in bus if m["type"] == "state")
+    # a therapy mode's states carry the interaction once it is measured (the first, before the loop's first
+    # step, has none), the passive mode's never
+    carry = ["interaction_nm" in m for m in bus if m["type"] == "state"]
+    assert (any(carry) and all(carry[carry.index(True):])) if mode else not any(carry), carry
     assert not [p for m in bus for p in problems(m)], [p for m in bus for p in problems(m)][:5]
     states = [m for m in msgs if m["type"] == "state"]
     assert len(states) > 30  # about 2 s of exercise + 1 s settle at up to 30 Hz

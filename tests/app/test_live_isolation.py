@@ -22,6 +22,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from app.live.runner import RUNNER_NICENESS
 from tests.support.server import admin_client, first_admin_password, free_port, serve_subprocess, stop_gracefully, \
     wait_healthy
 from tests.support.service import hip_rom
@@ -63,6 +64,10 @@ def test_live_sessions_keep_pace_under_a_flood_of_requests(tmp_path: Path) -> No
             assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
             sids.append(sid)
         time.sleep(1.0)
+        # the runners go before the API on the cores where the system lets them (root here, as in CI)
+        pid = c.get(f"/api/v1/sessions/{sids[0]}").json()["live"]["pid"]
+        if os.geteuid() == 0:
+            assert os.getpriority(os.PRIO_PROCESS, pid) == RUNNER_NICENESS
         preview = hip_rom(pids[0], repetitions=3, controller="fuzzy", plant="patient", control_rate_hz=1000.0)
         stop, counts = threading.Event(), {}
         threads = [threading.Thread(target=_flood, args=(base, token, "/api/v1/sessions?limit=50", stop, counts))
