@@ -49,7 +49,11 @@ def test_sampled_patients_follow_the_cited_distributions_and_the_seed():
 def test_population_rows_are_single_simulations_of_each_patient():
     """Each patient's outcome from the batch equals simulate() of that patient's plant with a controller
     holding the nominal (Winter) model; the drive's verdict is core.feasibility's on the same leg."""
-    res = run_population(["cgpd", "idpd"], 5, "ankle-rom", seed=3)
+    ticks: list[tuple[int, int]] = []
+    res = run_population(["cgpd", "idpd", "fuzzy"], 5, "ankle-rom", seed=3,
+                         progress=lambda done, total, label: ticks.append((done, total)))
+    # the progress reaches its total, never goes back (the CLI's bar is drawn from it)
+    assert ticks and ticks[-1][0] == ticks[-1][1] and all(b[0] >= a[0] for a, b in zip(ticks, ticks[1:]))
     ex = exercise("ankle-rom")
     limit = MotorParams().torque_limit[0]
     for i, sp in enumerate(res.patients):
@@ -57,7 +61,7 @@ def test_population_rows_are_single_simulations_of_each_patient():
         plant = replace(sc.plant, patient=sp.patient, spasticity=sp.spasticity)
         assert res.infeasible[i] == (not check_feasibility(replace(plant, motor=MotorParams()), ex.reference,
                                                            ex.duration).feasible)
-        for name in ("cgpd", "idpd"):
+        for name in ("cgpd", "idpd", "fuzzy"):          # the adaptive law's batch rows too
             if res.refused[name][i]:
                 continue
             one = simulate(sc.controller(name), ex.reference, ex.duration, plant=plant, dt=sc.dt,
@@ -68,7 +72,7 @@ def test_population_rows_are_single_simulations_of_each_patient():
             over = np.any(np.abs(one.tau) > limit, axis=1).sum() * 1e-3
             assert res.outcomes[name]["time_over_limit_s"][i] == pytest.approx(over, abs=1e-12)
     s = summarise(res)
-    assert s["n"] == 5 and set(s["controllers"]) == {"cgpd", "idpd"}
+    assert s["n"] == 5 and set(s["controllers"]) == {"cgpd", "idpd", "fuzzy"}
     b = s["controllers"]["idpd"]["rms_error_deg"]
     assert b["p5"] <= b["median"] <= b["p95"]
 
