@@ -321,7 +321,11 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.select_option("#c-rx", index=1)
     assert page.locator("#c-max").is_disabled()
     page.click("#run")
-    page.wait_for_selector("#metrics caption:has-text('Knee flexion')", timeout=60000)
+    try:   # (a loaded 2-core CI machine once took over 60 s here; the page's status line says what it saw)
+        page.wait_for_selector("#metrics caption:has-text('Knee flexion')", timeout=120000)
+    except Exception as exc:
+        raise AssertionError(f"stored comparison: {page.inner_text('#run-status')!r}, caption "
+                             f"{page.locator('#metrics caption').all_inner_texts()}") from exc
 
     assert not real_errors(errors), errors
     ctx.close()
