@@ -52,6 +52,14 @@ def _live_session(srv: Server) -> tuple[int, int]:
     return pid, sid
 
 
+def _full_disk_during_a_session(srv: Server) -> tuple[int, int, DiskFull]:
+    """(patient, live session, the store's fault, switched on): the disk fills while a session runs."""
+    pid, sid = _live_session(srv)
+    fault = DiskFull(srv.app.state.engine)
+    fault.on = True
+    return pid, sid, fault
+
+
 def _drive_cut(srv: Server, sid: int, timeout: float = 2.0) -> bool:
     """The runner acted on the stop: it cut the drive and ended, releasing its lease through the runner
     process's own connection to the store (not the API's failing engine), so no drive may be on any more.
@@ -93,9 +101,7 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
     data = tmp_path / "data"
     srv = start_server(data)
     try:
-        pid, sid = _live_session(srv)
-        fault = DiskFull(srv.app.state.engine)
-        fault.on = True
+        pid, sid, fault = _full_disk_during_a_session(srv)
         # a write: 503 with the reason, and nothing stored
         r = srv.client.post("/api/v1/patients", json={"code": "LOST-1", "leg_side": "left", "body_mass_kg": 70,
                                                        "height_m": 1.7})
@@ -188,9 +194,7 @@ def test_a_journaled_estop_is_stored_by_a_workers_deployment_at_its_start(tmp_pa
     data = tmp_path / "data"
     srv = start_server(data)
     try:
-        pid, sid = _live_session(srv)
-        fault = DiskFull(srv.app.state.engine)
-        fault.on = True
+        pid, sid, fault = _full_disk_during_a_session(srv)
         r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": "journal for the workers"})
         assert r.status_code == 503 and "journaled in" in r.json()["detail"], r.text
         assert _drive_cut(srv, sid)
@@ -223,8 +227,7 @@ def test_a_journaled_estop_is_stored_by_a_workers_deployment_at_its_start(tmp_pa
 def test_estop_journaled_to_stderr_when_even_the_journal_fails(tmp_path: Path, capfd: Any) -> None:
     srv = start_server(tmp_path / "data")
     try:
-        _, sid = _live_session(srv)
-        DiskFull(srv.app.state.engine).on = True
+        _, sid, _ = _full_disk_during_a_session(srv)
         srv.app.state.estop_journal.path = tmp_path / "no-such-dir" / JOURNAL_NAME
         r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": "nowhere"})
         assert r.status_code == 503 and "could not be journaled either" in r.json()["detail"]
