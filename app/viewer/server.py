@@ -62,7 +62,6 @@ class ClientContext:
     list_version: int = -1
     auto: bool = True        # follow the newest live session until the user picks a view
     errors: int = 0
-    syncing: bool = False    # the server is setting the selector itself: not a user's choice
     pending: str | None = None   # asked for (URL) but not known yet: switch when its first state arrives
     pending_since: float = 0.0
     camera_for: tuple[str, str] = ("", "")   # (view, leg side) the camera was last placed for
@@ -146,7 +145,7 @@ class Viewer:
             with ctx.lock:
                 g = client.gui
                 ctx.selector = g.add_dropdown("View", (IDLE_LABEL,), initial_value=IDLE_LABEL)
-                ctx.selector.on_update(lambda _e, c=ctx: self._on_select(c))
+                ctx.selector.on_update(lambda e, c=ctx: self._on_select(c, e))
                 g.add_divider()
                 self._refresh_selector(ctx)
                 key = want or self._default_key()
@@ -232,16 +231,12 @@ class Viewer:
         opts = self._options()
         ctx.labels = opts
         current = next((lab for lab, k in opts.items() if k == ctx.view_key), None)
-        ctx.syncing = True
-        try:
-            ctx.selector.options = tuple(opts)
-            if current is not None and ctx.selector.value != current:
-                ctx.selector.value = current
-        finally:
-            ctx.syncing = False
+        ctx.selector.options = tuple(opts)
+        if current is not None and ctx.selector.value != current:
+            ctx.selector.value = current
 
-    def _on_select(self, ctx: ClientContext) -> None:
-        if ctx.syncing:
+    def _on_select(self, ctx: ClientContext, event: Any) -> None:
+        if event.client_id is None:       # the echo of the server's own assignment, not a person's choice
             return
         key = ctx.labels.get(ctx.selector.value)
         if key is None or key == ctx.view_key:
@@ -258,31 +253,30 @@ class Viewer:
             ctx.view = None
         client = ctx.client
         ctx.pending = None
-        if key.startswith("session:"):
-            feed = self.feeds.get(int(key.split(":", 1)[1]))
-            if feed is None:
-                ctx.pending, ctx.pending_since = key, time.monotonic()
-                key = "idle"
+        # one batch: the tab sees the view's controls only once their callbacks exist (a choice made in between
+        # would be lost)
+        with client.atomic():
+            if key.startswith("session:"):
+                feed = self.feeds.get(int(key.split(":", 1)[1]))
+                if feed is None:
+                    ctx.pending, ctx.pending_since = key, time.monotonic()
+                    key = "idle"
+                else:
+                    ctx.view = SessionView(client, self.plot_hz, feed)
+            elif key == "comparison" and self.engine is not None:
+                ctx.view = ComparisonView(client, self.plot_hz, self.engine)
             else:
-                ctx.view = SessionView(client, self.plot_hz, feed)
-        elif key == "comparison" and self.engine is not None:
-            ctx.view = ComparisonView(client, self.plot_hz, self.engine)
-        else:
-            key = "idle"
-        if ctx.view is None:
-            waiting = ctx.pending.split(":", 1)[1] if ctx.pending else None
-            ctx.view = IdleView(client, self.plot_hz, has_comparison=self.engine is not None, waiting_for=waiting)
+                key = "idle"
+            if ctx.view is None:
+                waiting = ctx.pending.split(":", 1)[1] if ctx.pending else None
+                ctx.view = IdleView(client, self.plot_hz, has_comparison=self.engine is not None, waiting_for=waiting)
         ctx.view_key = key
         label = next((lab for lab, k in ctx.labels.items() if k == key), None)
         if label is None:
             ctx.list_version = -1
             self._refresh_selector(ctx)
         elif ctx.selector.value != label:
-            ctx.syncing = True
-            try:
-                ctx.selector.value = label
-            finally:
-                ctx.syncing = False
+            ctx.selector.value = label
 
     # ------------------------------------------------------------------ the render loop
     def _loop(self) -> None:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from app.vocabulary import (CLINICAL_LABELS, rgb, CONTROLLER_LABELS, EXERCISE_LA
                             TORQUE_COLOURS, TORQUE_LABELS)
 from core.clinical import joint_to_clinical_deg
 from core.params import LegParams
+
+if TYPE_CHECKING:
+    import viser
 
 LEG_COLOR = (222, 184, 150)
 
@@ -303,7 +306,6 @@ class ComparisonView(View):
         super().__init__(client, plot_hz)
         self.engine = engine
         self.on_change = on_change
-        self._syncing = False
         self._seen = -1
         self._cfg_seen = -1
         self._metrics_next = 0.0
@@ -391,9 +393,9 @@ class ComparisonView(View):
             self.btn_gains_default = g.add_button("Paper defaults", color="gray")
         self.md_log = self._keep(g.add_markdown(""))
 
-        self.dd_ex.on_update(lambda _: self._guard(
-            lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value])))
-        self.dd_sc.on_update(lambda _: self._guard(lambda: self._configure(scenario=self.dd_sc.value)))
+        self.dd_ex.on_update(lambda ev: self._guard(
+            ev, lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value])))
+        self.dd_sc.on_update(lambda ev: self._guard(ev, lambda: self._configure(scenario=self.dd_sc.value)))
         self.btn_pause.on_click(lambda _: self._act(lambda: e.set_paused(not e.paused)))
         self.btn_reset.on_click(lambda _: self._act(e.reset))
         self.btn_pulse.on_click(lambda _: self._act(lambda: e.disturb(JOINTS.index(self.dd_djoint.value),
@@ -403,7 +405,7 @@ class ComparisonView(View):
             n: {k: float(h.value) for k, h in d.items()} for n, d in self.gain_inputs.items()})))
         self.btn_gains_default.on_click(lambda _: self._act(lambda: e.configure(gains=cmpmod.DEFAULT_GAINS)))
         self.dd_joint.on_update(lambda _: self._retitle())
-        self.dd_compare.on_update(lambda _: self._guard(lambda: self._configure(
+        self.dd_compare.on_update(lambda ev: self._guard(ev, lambda: self._configure(
             compare=COMPARE_OPTIONS[self.dd_compare.value])))
         if self.btn_strength is not None:
             self.btn_strength.on_click(lambda _: self._act(lambda: e.configure(
@@ -419,8 +421,12 @@ class ComparisonView(View):
         return (f"<div style='font-size:0.9em'><b>Live comparison</b> — same reference, same plant, in lockstep;"
                 f" ghost = reference.<br>{sw}{who}</div>")
 
-    def _guard(self, fn: Callable[[], Any]) -> None:
-        if self._syncing:
+    def _guard(self, event: viser.GuiEvent, fn: Callable[[], Any]) -> None:
+        """Act on a change a person made in a browser; ignore the echo of the view's own assignment (viser calls
+        the callbacks of a value the server assigns synchronously, with no client). A flag set around
+        :meth:`_sync_gui` would also swallow a person's change that arrives, on the websocket's thread, while the
+        sync runs."""
+        if event.client_id is None:
             return
         self._act(fn)
 
@@ -444,37 +450,35 @@ class ComparisonView(View):
         self._metrics_next = 0.0
 
     def _rebuild(self) -> None:
-        """What is compared changed (lanes, controls): draw the view again."""
-        self.close()
-        self._seen = self._plot_version = -1
-        self._build_scene()
-        self._build_gui()
+        """What is compared changed (lanes, controls): draw the view again, in one batch (the tab sees the new
+        controls only once their callbacks exist)."""
+        with self.client.atomic():
+            self.close()
+            self._seen = self._plot_version = -1
+            self._build_scene()
+            self._build_gui()
 
     def _sync_gui(self, snap: dict[str, Any]) -> None:
         """Show the engine's configuration (another viewer, or a refused change, may have altered it)."""
-        self._syncing = True
-        try:
-            if self.num_strength is not None and abs(float(self.num_strength.value) - snap["strength_pct"]) > 1e-9:
-                self.num_strength.value = snap["strength_pct"]
-            label = cmpmod.EXERCISES[snap["exercise"]].label
-            if self.dd_ex.value != label:
-                self.dd_ex.value = label
-            if self.dd_sc.value != snap["scenario"]:
-                self.dd_sc.value = snap["scenario"]
-            for n, d in self.gain_inputs.items():
-                for k, h in d.items():
-                    if abs(float(h.value) - snap["gains"][n][k]) > 1e-12:
-                        h.value = snap["gains"][n][k]
-            want = "Resume" if snap["paused"] else "Pause"
-            if self.btn_pause.label != want:
-                self.btn_pause.label = want
-            if tuple(snap["lengths"]) != tuple(self._lengths):
-                for root in ("/env", "/cmp"):
-                    self.scene.remove_by_name(root)
-                self._scene_roots = []
-                self._build_scene()
-        finally:
-            self._syncing = False
+        if self.num_strength is not None and abs(float(self.num_strength.value) - snap["strength_pct"]) > 1e-9:
+            self.num_strength.value = snap["strength_pct"]
+        label = cmpmod.EXERCISES[snap["exercise"]].label
+        if self.dd_ex.value != label:
+            self.dd_ex.value = label
+        if self.dd_sc.value != snap["scenario"]:
+            self.dd_sc.value = snap["scenario"]
+        for n, d in self.gain_inputs.items():
+            for k, h in d.items():
+                if abs(float(h.value) - snap["gains"][n][k]) > 1e-12:
+                    h.value = snap["gains"][n][k]
+        want = "Resume" if snap["paused"] else "Pause"
+        if self.btn_pause.label != want:
+            self.btn_pause.label = want
+        if tuple(snap["lengths"]) != tuple(self._lengths):
+            for root in ("/env", "/cmp"):
+                self.scene.remove_by_name(root)
+            self._scene_roots = []
+            self._build_scene()
 
     # ------------------------------------------------------------------ refresh
     def render(self, now: float) -> None:

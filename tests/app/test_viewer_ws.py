@@ -284,6 +284,49 @@ def test_comparison_view_three_legs_and_its_controls(viewer: Viewer) -> None:
     e.configure(scenario="ideal")
 
 
+def test_comparison_controls_arrive_whole_and_only_a_persons_change_acts(viewer: Viewer) -> None:
+    """A tab sees the view's controls in one batch, once their callbacks exist: a choice made as soon as the first
+    control shows is acted on (CI once lost one made while the view was still being built). The echo of the
+    server's own assignment changes nothing; a person's change always acts, whatever the server does meanwhile."""
+    e = viewer.engine
+    with ViserProbe(viewer.url, url_params={"view": "comparison"}) as p:
+        assert p.wait_for(lambda s: s.gui_by_label("Compare") is not None, 15)
+        labels = ("Compare", "Exercise", "Scenario", "Pause", "Apply torque pulse", "Apply gains and restart",
+                  "Paper defaults", "Hip torque")
+        assert all(p.gui_by_label(lab) is not None for lab in labels), "the view's controls came in pieces"
+        assert len({p.gui_by_label(lab)[1]["frame"] for lab in labels}) == 1
+        ctx = next(c for c in viewer.clients.values() if c.view_key == "comparison")
+        view = ctx.view
+        assert view is not None
+        # the server assigns a control's value (as when it shows another viewer's change): nothing restarts
+        version = e.config_version
+        with ctx.lock:
+            view.dd_sc.value = "mismatch"
+        time.sleep(0.3)
+        assert e.scenario_key == "ideal" and e.config_version == version
+        # a person's choice acts even while the server shows a configuration on another thread (a flag around that
+        # once swallowed it)
+        stop = threading.Event()
+
+        def show() -> None:
+            while not stop.is_set():
+                try:
+                    view._sync_gui(e.snapshot())
+                except Exception:  # noqa: BLE001 - the view was rebuilt for the new choice: done
+                    return
+
+        t = threading.Thread(target=show, daemon=True)
+        t.start()
+        try:
+            uuid, _ = p.gui_by_label("Compare")
+            p.set_gui(uuid, value=next(o for o in p.gui[uuid]["props"]["options"] if "modes" in o.lower()))
+            assert p.wait_for(lambda s: e.compare == "modes", 20)
+        finally:
+            stop.set()
+            t.join(5)
+    e.configure(compare="controllers", scenario="ideal")
+
+
 def therapy(interaction: list[float], patient: list[float], **kw: Any) -> dict[str, Any]:
     """The fields a therapy-mode runner adds to its state messages (app.live.runner)."""
     return {"interaction_nm": interaction, "patient_nm": patient, "patient_capacity_nm": [96.0, 88.0, 32.0],

@@ -184,7 +184,7 @@ class ViserProbe:
         elif "uuid" in m and "props" in m and typ.startswith("Gui"):
             self.gui[m["uuid"]] = {"type": typ, "props": dict(m["props"]), "value": m.get("value"),
                                    "container": m.get("container_uuid"), "updates": 0, "update_times": [],
-                                   "created": now}
+                                   "created": now, "frame": self.frames}
 
     # ------------------------------------------------------------------ queries
     def wait_for(self, predicate: Callable[["ViserProbe"], bool], timeout: float = 10.0) -> bool:
