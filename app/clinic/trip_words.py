@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 
-from app.live.plan import VELOCITY_TRIP_FACTOR
 from app.vocabulary import JOINT_LABELS, MOTIONS, motion_label
 from core.clinical import JOINTS, joint_to_clinical_deg
 from core.safety import (EMERGENCY_STOP, INTERACTION_TORQUE, NON_FINITE, POSITION, TORQUE, TRACKING_ERROR, VELOCITY,
@@ -37,8 +36,13 @@ def _motion(joint: int, change: float) -> str:
     return MOTIONS[JOINTS[joint]][1 if towards_max else 0]
 
 
-def clinical_message(trip: Trip, *, drive_cut: bool) -> str:
-    """The trip as the therapist reads it (``drive_cut``: the drive was cut rather than a controlled stop)."""
+def clinical_message(trip: Trip, *, drive_cut: bool, speed_limit_deg_s: float | None = None) -> str:
+    """The trip as the therapist reads it (``drive_cut``: the drive was cut rather than a controlled stop).
+
+    ``speed_limit_deg_s`` is the session's speed limit, the number the therapist knows: a speed trip quotes it.
+    The trip's own limit is above it (``VELOCITY_TRIP_FACTOR`` times it while the exercise runs, and relaxed
+    further during a controlled stop), so it cannot be derived from the trip. Without it, the trip's limit is
+    quoted as the stop's threshold."""
     after = BRAKED if drive_cut else HELD
     when = f" after {trip.t:.1f} s" if math.isfinite(trip.t) else ""
     j = trip.joint if trip.joint is not None and 0 <= trip.joint < 3 else None
@@ -51,10 +55,12 @@ def clinical_message(trip: Trip, *, drive_cut: bool) -> str:
         return (f"{motion} reached {v:.{d}f}°, beyond the limit of {lim:.{d}f}° for this session{when}. {after} "
                 "Check the patient and the assessed range before starting again.")
     if trip.cause == VELOCITY and j is not None and value is not None and limit is not None:
-        # the stop acts at 1.25 x the session's speed limit: the therapist knows the speed limit, one number
-        return (f"The {joint} moved in {_motion(j, value)} at {abs(math.degrees(value)):.0f} °/s, well above this "
-                f"session's speed limit of {math.degrees(limit) / VELOCITY_TRIP_FACTOR:.0f} °/s{when}: a sudden "
-                f"movement of the leg or the robot. {after} Check the patient before starting again.")
+        # the stop acts above the session's speed limit (VELOCITY_TRIP_FACTOR x, more in a controlled stop): the
+        # therapist knows the speed limit, one number
+        bound = (f"well above this session's speed limit of {speed_limit_deg_s:.0f} °/s" if speed_limit_deg_s
+                 else f"above the stop threshold of {math.degrees(limit):.0f} °/s")
+        return (f"The {joint} moved in {_motion(j, value)} at {abs(math.degrees(value)):.0f} °/s, {bound}{when}: a "
+                f"sudden movement of the leg or the robot. {after} Check the patient before starting again.")
     if trip.cause == TORQUE and j is not None and value is not None and limit is not None:
         return (f"The robot had to push the {joint} towards {_motion(j, value)} with {abs(value):.0f} N·m, more than "
                 f"its limit of {limit:.0f} N·m{when}: the patient may be resisting or in spasm. {after} Check the "

@@ -213,8 +213,12 @@ class SessionControl:
         self.mode = "stopping"
         self.stop_until = self.sim.t + SETTLE_S
 
+    def _words(self, trip: Trip, cut: bool) -> str:
+        """The trip in the therapist's words, quoting this session's speed limit (not the trip's threshold)."""
+        return clinical_message(trip, drive_cut=cut, speed_limit_deg_s=self.plan.derived.get("speed_limit_deg_s"))
+
     def _safety_event(self, trip: Trip, *, cut: bool, user_id: int | None = None) -> None:
-        data = {**trip.as_event(), "clinical_message": clinical_message(trip, drive_cut=cut), "drive_cut": cut}
+        data = {**trip.as_event(), "clinical_message": self._words(trip, cut), "drive_cut": cut}
         self._event("safety", trip.message, cause=trip.cause, data=data, t=trip.t, user_id=user_id)
 
     def _halt(self) -> None:
@@ -231,7 +235,7 @@ class SessionControl:
             # the session's end reason is what the therapist reads in the history, the log and the banner: the
             # clinical sentence (the event's message keeps the engineering one, in radians)
             self.final_action = "abort"
-            self.final_reason = clinical_message(trip, drive_cut=cut)
+            self.final_reason = self._words(trip, cut)
         if cut:
             self._halt()
             self._event("info", "The drive was switched off by the emergency stop." if trip.cause == EMERGENCY_STOP
@@ -315,7 +319,7 @@ class SessionControl:
         self._safety_event(trip, cut=True)
         self._event("info", "The drive was switched off because the robot's control stopped keeping time.", t=trip.t)
         if self.final_action is None:
-            self.final_action, self.final_reason = "abort", clinical_message(trip, drive_cut=True)
+            self.final_action, self.final_reason = "abort", self._words(trip, True)
         self._halt()
 
     def supervision_lost(self, silent_s: float) -> bool:

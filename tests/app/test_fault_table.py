@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import pytest
 
+from app.settings import Settings
 from bench.faults import CASES, run_all
+
+SPEED_LIMIT_DEG_S = Settings().max_speed_deg_s
 
 EXPECTED_CAUSE = {
     "sensor NaN": {"non_finite"},
@@ -46,5 +49,10 @@ def test_fault_is_stopped_recorded_and_latched(outcomes: dict, case: str) -> Non
     assert o.beyond_assessed_deg <= (1.0 if case == "runaway gains" else 0.0), o
     if o.reaction == "drive cut":
         assert o.beyond_without_brakes_deg is not None and o.beyond_without_brakes_deg > 20.0, o
+    # a speed trip quotes the session's speed limit, the number the therapist set, also when it came during the
+    # controlled stop (whose threshold is relaxed by STOP_RELAX_FACTOR): never the trip's own threshold
+    for e in o.events:
+        if e["kind"] == "safety" and e["cause"] == "velocity":
+            assert f"speed limit of {SPEED_LIMIT_DEG_S:.0f} °/s" in e["data"]["clinical_message"], e
     if case in ("sensor NaN", "emergency stop"):
         assert o.reaction == "drive cut"

@@ -36,13 +36,24 @@ CASES = [
 @pytest.mark.parametrize("trip, words", CASES, ids=[c[0].cause + str(c[0].joint) for c in CASES])
 @pytest.mark.parametrize("cut", [False, True])
 def test_each_trip_reads_in_clinical_words(trip: Trip, words: tuple[str, ...], cut: bool) -> None:
-    msg = clinical_message(trip, drive_cut=cut)
+    msg = clinical_message(trip, drive_cut=cut, speed_limit_deg_s=90.0)
     for w in words:
         assert w in msg, (w, msg)
     # what the leg does now: held by the robot after a controlled stop, on its brakes after a cut
     always_cut = trip.cause in (NON_FINITE, WATCHDOG, EMERGENCY_STOP)
     assert (BRAKED if cut or always_cut else HELD) in msg, msg
     assert "rad" not in msg and "_" not in msg and "beyond limit" not in msg and "t=" not in msg, msg
+
+
+def test_a_speed_trip_quotes_the_session_limit_not_the_trips_threshold() -> None:
+    """During a controlled stop the threshold is relaxed (STOP_RELAX_FACTOR): the message still quotes the limit the
+    therapist set, and without it, names the threshold for what it is."""
+    from app.live.reactions import STOP_RELAX_FACTOR
+
+    trip = Trip(VELOCITY, 3.2, 1, -4.5, math.radians(90.0 * VELOCITY_TRIP_FACTOR * STOP_RELAX_FACTOR))
+    assert "speed limit of 90 °/s" in clinical_message(trip, drive_cut=True, speed_limit_deg_s=90.0)
+    bare = clinical_message(trip, drive_cut=True)
+    assert "stop threshold of 225 °/s" in bare and "speed limit" not in bare, bare
 
 
 def test_every_cause_has_a_therapists_label() -> None:
