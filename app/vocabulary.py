@@ -18,7 +18,8 @@ from typing import Any
 from app.live import states as _states
 from core.clinical import CLINICAL_NAMES, JOINTS
 from core.control import CONTROLLERS as _CORE_CONTROLLERS
-from core.interaction import MODES as _CORE_MODES
+from core.interaction import GUIDED_MODES, MODES as _CORE_MODES, PATIENT_MOVES
+from core.safety import VELOCITY_TRIP_FACTOR
 
 __all__ = ["JOINTS", "CLINICAL_NAMES", "JOINT_LABELS", "CLINICAL_LABELS", "MOTIONS", "JOINT_COLOURS",
            "CONTROLLERS", "CONTROLLER_LABELS", "CONTROLLER_SHORT", "CONTROLLER_COLOURS", "REFERENCE_COLOUR",
@@ -112,6 +113,7 @@ def as_config() -> dict[str, Any]:
             "controller_colours": CONTROLLER_COLOURS, "reference_colour": REFERENCE_COLOUR,
             "exercise_labels": EXERCISE_LABELS, "exercise_joint": EXERCISE_JOINT, "plant_labels": PLANT_LABELS,
             "state_labels": STATE_LABELS, "live_states": list(LIVE_STATES), "final_states": list(FINAL_STATES),
-            "modes": list(MODES), "mode_labels": MODE_LABELS,
-            "mode_explanations": MODE_EXPLANATIONS, "mode_colours": MODE_COLOURS,
+            "modes": list(MODES), "guided_modes": list(GUIDED_MODES),
+            "patient_moves_modes": list(PATIENT_MOVES), "velocity_trip_factor": VELOCITY_TRIP_FACTOR,
+            "mode_labels": MODE_LABELS, "mode_explanations": MODE_EXPLANATIONS, "mode_colours": MODE_COLOURS,
             "torque_colours": TORQUE_COLOURS, "torque_labels": TORQUE_LABELS, "cause_labels": CAUSE_LABELS}

@@ -37,6 +37,11 @@ from core.trajectory import Trajectory
 
 #: The therapy modes (``passive`` is the existing CGPD/IDPD/fuzzy tracking of :mod:`core.simulate`).
 MODES = ("passive", "assist_as_needed", "active_assist", "resistive", "transparent")
+#: The therapy modes with a guidance, the share of the plan's correction the robot gives (the therapist sets it, and
+#: may change it live).
+GUIDED_MODES = ("assist_as_needed", "active_assist")
+#: The modes in which the robot does not move the leg along the plan: the patient must take part.
+PATIENT_MOVES = ("resistive", "transparent")
 MODE_CLASSES = {"assist_as_needed": AssistAsNeeded, "active_assist": Impedance, "resistive": Resistive,
                 "transparent": Transparent}
 TRIP_CAUSES = {"interaction_torque": hri_kernels.TRIP_INTERACTION}

@@ -57,6 +57,9 @@ CONTROLLED_STOP_CAUSES = (POSITION, VELOCITY, TORQUE, TRACKING_ERROR, WATCHDOG, 
 #: Default tolerance band around the prescribed range [deg]: the leg may lag or
 #: overshoot the plan by this much before the ROM limit trips.
 DEFAULT_ROM_MARGIN_DEG = 5.0
+#: A session's velocity trip sits this factor above its planning speed limit (the plan never asks for more than the
+#: speed limit, so a trip means a motion nobody planned).
+VELOCITY_TRIP_FACTOR = 1.25
 #: Default tolerance on the patient's assessed limits [deg]: a goniometric
 #: assessment is good to a few degrees, and an exercise that goes exactly to an
 #: assessed limit must not trip on a fraction of a degree of overshoot.

@@ -28,6 +28,7 @@ from sqlalchemy import Engine
 
 from app.errors import Unavailable
 from app.live.bus import StateBus
+from app.live.priority import lower_priority
 from app.live.channel import StoreSubscriber
 from app.live.housekeeping import Housekeeper
 from app.live.station import Station, runners_refusal
@@ -154,29 +155,3 @@ class LiveHub:
     def live_count(self) -> int:
         """Runner processes of this process's station."""
         return self.station.live_count() if self.station is not None else 0
-
-
-#: This process's nice value before :func:`lower_priority` changed it (``None``: untouched).
-_ORIGINAL_NICE: int | None = None
-
-
-def lower_priority(by: int) -> int:
-    """Lower this process's scheduling priority (raise its nice value) by ``by``, thread by thread (on
-    Linux the nice value belongs to each thread; threads started later inherit their creator's). Every
-    thread ends at the process's original nice value plus ``by`` (calling it again changes nothing).
-    Returns that value."""
-    global _ORIGINAL_NICE
-    if _ORIGINAL_NICE is None:
-        _ORIGINAL_NICE = os.getpriority(os.PRIO_PROCESS, os.getpid())
-    target = min(19, _ORIGINAL_NICE + by)
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [os.getpid()]
-    for tid in tids:
-        try:
-            if os.getpriority(os.PRIO_PROCESS, tid) < target:
-                os.setpriority(os.PRIO_PROCESS, tid, target)
-        except OSError:
-            log.warning("could not lower the priority of thread %s", tid)
-    return target

@@ -53,7 +53,8 @@ from core.brakes import HoldingBrakes
 from core.clinical import CLINICAL_NAMES, CLINICAL_NORMS_DEG, HARDWARE_LIMITS_DEG, JOINTS, clinical_deg_to_joint, \
     joint_to_clinical_deg
 from core.feasibility import check_feasibility
-from core.safety import SafetyError, SafetyLimits, combine_rom
+from core.interaction import GUIDED_MODES, PATIENT_MOVES
+from core.safety import VELOCITY_TRIP_FACTOR, SafetyError, SafetyLimits, combine_rom
 from core.stability import check_stability
 from core.trajectory import Gait, LeadInThen, MinimumJerk, RomCycle, TimeShift, Trajectory
 
@@ -64,18 +65,12 @@ DEFAULT_PERIOD_S = {"rom": 8.0, "gait": 6.0}
 SPEC_VERSION = 2
 #: Minimum-jerk peak speed is 1.875 x (range / move time).
 MJ_PEAK = 1.875
-#: The velocity trip limit sits this factor above the planning speed limit.
-VELOCITY_TRIP_FACTOR = 1.25
 #: Time the leg is held at the final pose before a session completes [s].
 SETTLE_S = 1.0
 #: Version 2: the move from rest to the start of the range peaks at no more than this share of the speed limit.
 LEAD_IN_SPEED_SHARE = 0.5
 #: The shortest and longest motion of one cycle [s].
 PERIOD_RANGE_S = (0.5, 600.0)
-#: The therapy modes whose guidance the therapist sets (and may change live).
-GUIDED_MODES = ("assist_as_needed", "active_assist")
-#: The modes in which the robot does not move the leg along the plan: the patient must take part.
-PATIENT_MOVES = ("resistive", "transparent")
 #: A therapy mode's control rate when neither the prescription nor the plant gives one [Hz].
 MODE_CONTROL_RATE_HZ = 1000.0
 

@@ -61,7 +61,9 @@ from app.live.bus import StateBus
 from app.live.channel import StationLink, StorePublisher
 from app.live.mailbox import Mailbox
 from app.live.messages import RunnerStatus, SessionInfo, StateMessage, finite_list
-from app.live.plan import GUIDED_MODES, SessionPlan
+from app.live.plan import SessionPlan
+from app.live.priority import raise_for_control_loop
+from core.interaction import GUIDED_MODES
 from app.live.reactions import Record, SessionControl
 from app.live.summary import SummaryAccumulator, interaction_summary
 from app.live.writer import StoreWriter
@@ -78,10 +80,6 @@ log = logging.getLogger("rehab.runner")
 
 #: Exit codes of a runner process.
 EXIT_OK, EXIT_NOT_STARTED, EXIT_CRASHED = 0, 3, 4
-#: A runner process asks for this scheduling niceness (below the API's 0: a control loop goes before web
-#: traffic on the same cores); where the system does not allow it (no CAP_SYS_NICE, RLIMIT_NICE) it keeps
-#: the default and says so once.
-RUNNER_NICENESS = -5
 #: The runner tick is max(REHAB_TICK_S, this x the station's live sessions) [s].
 TICK_PER_SESSION_S = 0.002
 #: A chunk is stored every max(REHAB_FLUSH_INTERVAL_S, this x the station's live sessions) [s], at most 1 s.
@@ -642,15 +640,6 @@ def load_plan(db: Any, sid: int, settings: Any) -> tuple[SessionPlan, SessionInf
     return plan, info, s
 
 
-def _raise_priority() -> None:
-    """Ask for :data:`RUNNER_NICENESS` before any other thread of this process exists (Linux keeps a niceness
-    per thread, inherited by the threads it starts): the loop, its writer and its monitor all get it."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, RUNNER_NICENESS)
-    except OSError as exc:
-        log.info("runner keeps the default scheduling priority (%s): web traffic shares the cores with it", exc)
-
-
 def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], station: str, telemetry: Any,
                 control: Any, heartbeat: Any, station_live: Any = None,
                 store_identity: tuple[int, int] | None = None) -> None:
@@ -663,7 +652,7 @@ def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], 
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the whole group: the station decides
     logging.basicConfig(level=logging.WARNING, format=f"%(levelname)s session {sid}: %(message)s")
-    _raise_priority()
+    raise_for_control_loop()
     settings = Settings(**settings_data)
     engine = make_engine(settings.db_url, pool_size=4, immediate=True)
     sm = make_sessionmaker(engine)

@@ -156,14 +156,13 @@ function gains() {
 
 // ---------------------------------------------------------------- therapy mode (issue 13)
 // the modes, their labels and the therapist's explanations come from app/vocabulary.py (VOCAB)
-const GUIDED = ["assist_as_needed", "active_assist"];
 $("#modes").innerHTML = VOCAB.modes.map((m, i) =>
   `<label><input type="radio" name="mode" value="${m}"${i === 0 ? " checked" : ""}> ${esc(VOCAB.mode_labels[m])}</label>`).join("");
 const therapyMode = () => form.querySelector("input[name=mode]:checked").value;
 function showMode() {
   const m = therapyMode();
   $("#mode-explanation").textContent = VOCAB.mode_explanations[m];
-  $("#guidance-field").hidden = !GUIDED.includes(m);
+  $("#guidance-field").hidden = !VOCAB.guided_modes.includes(m);
   $("#resistance-field").hidden = m !== "resistive";
   $("#effort-field").hidden = m === "passive";
 }
@@ -173,7 +172,7 @@ function modeFields(b) {
   b.mode = m;
   if (m === "passive") return;
   const num = (el) => parseNum(el.value);
-  if (GUIDED.includes(m)) b.guidance_pct = num(form.guidance_pct);
+  if (VOCAB.guided_modes.includes(m)) b.guidance_pct = num(form.guidance_pct);
   if (m === "resistive" && form.resistance_nm.value.trim() !== "") b.resistance_nm = num(form.resistance_nm);
   b.patient_strength_pct = num(form.patient_strength_pct);
   b.patient_fatigue = form.patient_fatigue.checked;

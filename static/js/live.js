@@ -57,10 +57,10 @@ $("#engineering-text").innerHTML = (mode
   : `Controller ${esc(CONTROLLER_LABEL[rx.controller] || rx.controller)}${rx.spec.gains ? " (custom gains)" : ""}`)
   + `; simulated plant: ${esc(PLANT_LABEL[rx.spec.plant] || rx.spec.plant)}.`
   + (sf.rom_deg ? `<br>The safety supervisor trips beyond: range ${JOINTS.map((j, i) =>
-    `${j} ${fmt(sf.rom_deg[i][0], 0)}…${fmt(sf.rom_deg[i][1], 0)}°`).join(", ")} (${["resistive", "transparent"].includes(mode)
+    `${j} ${fmt(sf.rom_deg[i][0], 0)}…${fmt(sf.rom_deg[i][1], 0)}°`).join(", ")} (${VOCAB.patient_moves_modes.includes(mode)
     ? "the patient's assessed range where he moves the leg, the prescribed range with a margin elsewhere"
     : "the prescribed range with a margin"});
-    a joint speed of ${fmt(deg(Math.max(...sf.qd_max)), 0)} °/s (1.25 × the speed limit); a torque of ${fmt(Math.max(...sf.tau_max), 0)} N·m;
+    a joint speed of ${fmt(deg(Math.max(...sf.qd_max)), 0)} °/s (${VOCAB.velocity_trip_factor} × the speed limit); a torque of ${fmt(Math.max(...sf.tau_max), 0)} N·m;
     ${trackingText}` : "");
 embedViewer($("#viewer"), cfg, "live", `3D view of session ${sid}`, `?session=${sid}`);
 
@@ -174,7 +174,10 @@ if (therapy) {
   $("#therapy").hidden = false;
   $("#therapy-mode").textContent = VOCAB.mode_labels[therapy];
   $("#therapy-explanation").textContent = VOCAB.mode_explanations[therapy];
-  $("#live-guidance").hidden = !["assist_as_needed", "active_assist"].includes(therapy);
+  // a guidance only where the mode has one (VOCAB.guided_modes): the tile and the slider
+  const guided = VOCAB.guided_modes.includes(therapy);
+  $("#live-guidance").hidden = !guided;
+  $("#kpi-guidance").closest(".kpi").hidden = !guided;
 }
 function showInteraction(m) {
   for (let j = 0; j < 3; j++) {

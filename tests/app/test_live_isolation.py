@@ -22,7 +22,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from app.live.runner import RUNNER_NICENESS
+from app.live.priority import RUNNER_NICENESS
 from tests.support.server import admin_client, first_admin_password, free_port, serve_subprocess, stop_gracefully, \
     wait_healthy
 from tests.support.service import hip_rom

@@ -73,3 +73,30 @@ def test_assist_as_needed_from_the_dashboard(service: Service, browser: Any, art
     page.screenshot(path=str(out / "log.png"), full_page=True)
     assert not real_errors(errors), errors
     ctx.close()
+
+
+def test_a_mode_without_guidance_shows_no_guidance(service: Service, browser: Any, artifacts: Path) -> None:
+    """Resistive: the robot resists the patient, it does not guide him. The live page shows no guidance tile and
+    no slider (they read '0 %' before, which a therapist would take for a setting), but the participation."""
+    api = service.api()
+    p = patient(api, "MODES-R", treated_joint="hip")
+    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
+                                          "hip_flexion_max_deg": 30, "period_s": 4, "repetitions": 2,
+                                          "mode": "resistive", "patient_strength_pct": 80})
+    assert rx.status_code == 201, rx.text
+    sid = api.post("/sessions", json={"prescription_id": rx.json()["id"]}).json()["id"]
+    ctx, page, errors = page_for(browser, service, (1280, 800))
+    page.goto(f"{service.base}/static/live.html?session={sid}")
+    page.wait_for_selector("#therapy:not([hidden])")
+    assert page.inner_text("#therapy-mode") == "Resistive"
+    assert page.is_hidden("#kpi-guidance") and page.is_hidden("#live-guidance")
+    assert page.is_visible("#kpi-participation")
+    # the engineering details: the assessed range where the patient moves the leg, the served trip factor
+    page.click("#engineering-details summary")
+    text = page.inner_text("#engineering-text")
+    assert "assessed range where he moves the leg" in text and "1.25 × the speed limit" in text, text
+    out = artifacts / "modes"
+    out.mkdir(exist_ok=True)
+    page.screenshot(path=str(out / "live-resistive.png"), full_page=False)
+    assert not real_errors(errors), errors
+    ctx.close()
