@@ -16,22 +16,27 @@ from typing import Any
 class FieldError(Exception):
     """One or more request fields break a limit (HTTP 422)."""
 
-    def __init__(self, field: str, msg: str, *, limit: Any = None, source: str | None = None,
-                 loc_prefix: str = "body") -> None:
+    def __init__(
+        self, field: str, msg: str, *, limit: Any = None, source: str | None = None, loc_prefix: str = "body"
+    ) -> None:
         super().__init__(f"{field}: {msg}")
         self.errors: list[dict[str, Any]] = []
         self.add(field, msg, limit=limit, source=source, loc_prefix=loc_prefix)
 
-    def add(self, field: str, msg: str, *, limit: Any = None, source: str | None = None,
-            loc_prefix: str = "body") -> "FieldError":
+    def add(
+        self, field: str, msg: str, *, limit: Any = None, source: str | None = None, loc_prefix: str = "body"
+    ) -> "FieldError":
         """Append another field's error."""
         ctx: dict[str, Any] = {}
         if limit is not None:
             ctx["limit"] = limit
         if source is not None:
             ctx["source"] = source
-        err: dict[str, Any] = {"type": "limit_error" if limit is not None else "value_error",
-                               "loc": [loc_prefix, field], "msg": msg}
+        err: dict[str, Any] = {
+            "type": "limit_error" if limit is not None else "value_error",
+            "loc": [loc_prefix, field],
+            "msg": msg,
+        }
         if ctx:
             err["ctx"] = ctx
         self.errors.append(err)

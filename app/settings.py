@@ -19,8 +19,9 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class Settings(BaseSettings):
     """All knobs of the service; each field is ``REHAB_<FIELD>``, documented by its docstring."""
 
-    model_config = SettingsConfigDict(env_prefix="REHAB_", extra="ignore", populate_by_name=True,
-                                      use_attribute_docstrings=True)
+    model_config = SettingsConfigDict(
+        env_prefix="REHAB_", extra="ignore", populate_by_name=True, use_attribute_docstrings=True
+    )
 
     host: str = "127.0.0.1"
     """API bind address."""

@@ -26,8 +26,14 @@ from pathlib import Path
 
 import httpx
 
-from tests.support.server import (admin_client, first_admin_password, free_port, hip_rom_session, serve_subprocess,
-                              wait_healthy)
+from tests.support.server import (
+    admin_client,
+    first_admin_password,
+    free_port,
+    hip_rom_session,
+    serve_subprocess,
+    wait_healthy,
+)
 from app.store.samples import decode
 
 
@@ -40,8 +46,9 @@ def check_file(db: Path, sids: list[int], t_at_kill: dict[int, float]) -> tuple[
     try:
         ok &= con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         for sid in sids:
-            rows = con.execute("SELECT first_index, n, t0, t1, data FROM sample_chunks WHERE session_id = ? "
-                               "ORDER BY seq", (sid,)).fetchall()
+            rows = con.execute(
+                "SELECT first_index, n, t0, t1, data FROM sample_chunks WHERE session_id = ? ORDER BY seq", (sid,)
+            ).fetchall()
             idx = 0
             for first, n, t0, t1, blob in rows:
                 t, _ = decode(blob)
@@ -67,8 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     previous: list[int] = []
     all_ok = True
     worst_lost = 0.0
-    print("| cycle | live sessions | kill after | integrity + chunks | samples stored | worst lost | "
-          "previous sessions interrupted |")
+    print(
+        "| cycle | live sessions | kill after | integrity + chunks | samples stored | worst lost | "
+        "previous sessions interrupted |"
+    )
     print("|---:|---:|---:|---|---:|---:|---|")
     for cycle in range(1, args.cycles + 1):
         port = free_port()
@@ -89,8 +98,10 @@ def main(argv: list[str] | None = None) -> int:
                     i = 0
                     while not stop_writes.is_set():
                         try:
-                            w.post("/api/v1/patients", json={"code": f"W{cycle}-{i}", "leg_side": "left",
-                                                             "body_mass_kg": 60, "height_m": 1.6})
+                            w.post(
+                                "/api/v1/patients",
+                                json={"code": f"W{cycle}-{i}", "leg_side": "left", "body_mass_kg": 60, "height_m": 1.6},
+                            )
                         except httpx.HTTPError:
                             return
                         i += 1
@@ -115,8 +126,11 @@ def main(argv: list[str] | None = None) -> int:
         cycle_ok = ok and lost <= 1.0 and prev_ok
         all_ok &= cycle_ok
         worst_lost = max(worst_lost, lost)
-        print(f"| {cycle} | {len(sids)} | {wait:.1f} s | {'ok' if ok else 'FAILED'} | {stored} | "
-              f"{lost * 1000:.0f} ms | {'yes' if prev_ok else 'NO'} |", flush=True)
+        print(
+            f"| {cycle} | {len(sids)} | {wait:.1f} s | {'ok' if ok else 'FAILED'} | {stored} | "
+            f"{lost * 1000:.0f} ms | {'yes' if prev_ok else 'NO'} |",
+            flush=True,
+        )
         previous = sids
     # the last cycle's sessions, after one more restart
     port = free_port()
@@ -130,8 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(30)
-    print(f"\n{args.cycles} kill -9 cycles: worst samples lost {worst_lost * 1000:.0f} ms; "
-          + ("every check passed" if all_ok else "A CHECK FAILED"))
+    print(
+        f"\n{args.cycles} kill -9 cycles: worst samples lost {worst_lost * 1000:.0f} ms; "
+        + ("every check passed" if all_ok else "A CHECK FAILED")
+    )
     return 0 if all_ok else 1
 
 

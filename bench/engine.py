@@ -35,6 +35,7 @@ FUZZY_DATA = Path(__file__).resolve().parent.parent / "tests" / "core" / "data" 
 def reference():
     """The benchmark's sine (hip, knee and ankle together)."""
     from core.trajectory import Sine
+
     return Sine(amplitude=AMPLITUDE, omega=(OMEGA,) * 3, offset=OFFSET)
 
 
@@ -67,8 +68,28 @@ def bare_loop(controller, reference, duration: float, dt: float) -> Callable[[],
 
     def call() -> None:
         x, mem, status = x0.copy(), np.zeros(kernels.MEM_SIZE), np.zeros(3, dtype=np.int64)
-        kernels.integrate(*controller.flags(), c, pp, *plant.flags(), x, mem, ref, dist, noise, dt, n, 0, 1, True,
-                          lim, out_x, out_tau, out_aux, out_ref, status)
+        kernels.integrate(
+            *controller.flags(),
+            c,
+            pp,
+            *plant.flags(),
+            x,
+            mem,
+            ref,
+            dist,
+            noise,
+            dt,
+            n,
+            0,
+            1,
+            True,
+            lim,
+            out_x,
+            out_tau,
+            out_aux,
+            out_ref,
+            status,
+        )
 
     return call
 
@@ -84,27 +105,43 @@ def single_run(quick: bool, rows: Rows, checks: Checks) -> None:
     ref = reference()
     n = int(round(duration / dt))
     repeat = 3 if quick else 10
-    cgpd = CGPD()       # an input of simulate(), built once (its construction validates and packs: ~0.1 ms)
+    cgpd = CGPD()  # an input of simulate(), built once (its construction validates and packs: ~0.1 ms)
     simulate(cgpd, ref, 0.01, dt=dt)
     whole = best_of(lambda: simulate(cgpd, ref, duration, dt=dt), repeat)
     loop = bare_loop(CGPD(), ref, duration, dt)
     loop()
     bare = best_of(loop, repeat)
-    rows.append((f"single run: whole simulate(), CGPD {duration:g} s at 0.25 ms", f"{whole / n * 1e6:.3f} us/step",
-                 f"{duration / whole:,.0f}x real time, {whole / bare:.2f}x the bare loop"))
-    rows.append(("single run: the bare compiled loop (kernels.integrate)", f"{bare / n * 1e6:.3f} us/step",
-                 f"{duration / bare:,.0f}x real time"))
+    rows.append(
+        (
+            f"single run: whole simulate(), CGPD {duration:g} s at 0.25 ms",
+            f"{whole / n * 1e6:.3f} us/step",
+            f"{duration / whole:,.0f}x real time, {whole / bare:.2f}x the bare loop",
+        )
+    )
+    rows.append(
+        (
+            "single run: the bare compiled loop (kernels.integrate)",
+            f"{bare / n * 1e6:.3f} us/step",
+            f"{duration / bare:,.0f}x real time",
+        )
+    )
     with tempfile.TemporaryDirectory(prefix="bench-c-") as tmp:
         exe, how = build(tmp)
         if exe is None:
             rows.append(("single run: hand-written C reference", "skipped", how))
             return
         c_wall, c_q = run_cgpd(exe, NumpyLeg(), AMPLITUDE, OMEGA, OFFSET, duration, dt, repeat)
-    rows.append((f"single run: hand-written C reference ({how})", f"{c_wall / n * 1e6:.3f} us/step",
-                 f"{duration / c_wall:,.0f}x real time; whole simulate() at {c_wall / whole:.2f}x C's speed"))
+    rows.append(
+        (
+            f"single run: hand-written C reference ({how})",
+            f"{c_wall / n * 1e6:.3f} us/step",
+            f"{duration / c_wall:,.0f}x real time; whole simulate() at {c_wall / whole:.2f}x C's speed",
+        )
+    )
     ours = simulate(CGPD(), ref, duration, dt=dt).q
-    checks.append((f"C reference vs ours, CGPD {duration:g} s (same physics?)",
-                   f"max |dq| = {np.abs(c_q - ours).max():.2e} rad"))
+    checks.append(
+        (f"C reference vs ours, CGPD {duration:g} s (same physics?)", f"max |dq| = {np.abs(c_q - ours).max():.2e} rad")
+    )
 
 
 def _batch_cases(quick: bool) -> list[tuple[str, Callable, object, float, float | None, float]]:
@@ -113,16 +150,28 @@ def _batch_cases(quick: bool) -> list[tuple[str, Callable, object, float, float 
     from core.params import LegParams
     from core.plant import Plant
 
-    ideal = lambda s: Plant(body=LegParams().scaled(s))                                   # noqa: E731
-    realistic = lambda s: replace(Plant.realistic(), body=LegParams().scaled(s))           # noqa: E731
+    ideal = lambda s: Plant(body=LegParams().scaled(s))  # noqa: E731
+    realistic = lambda s: replace(Plant.realistic(), body=LegParams().scaled(s))  # noqa: E731
     T = 0.5 if quick else 2.0
     return [
         ("CGPD, ideal, 0.25 ms, continuous", lambda g: CGPD(Kp=450.0 * g * g, Kd=50.0 * g), ideal, 2.5e-4, None, T),
         ("IDPD, ideal, 1 ms, continuous", lambda g: IDPD(Kp=156.25 * g * g, Kd=25.0 * g), ideal, 1e-3, None, 4 * T),
-        ("IDPD, realistic (motors, friction), 0.25 ms, sampled 1 kHz", lambda g: IDPD(Kp=156.25 * g * g, Kd=25.0 * g),
-         realistic, 2.5e-4, 1000.0, T),
-        ("CGPD, realistic, 0.25 ms, sampled 1 kHz", lambda g: CGPD(Kp=450.0 * g * g, Kd=50.0 * g), realistic, 2.5e-4,
-         1000.0, T),
+        (
+            "IDPD, realistic (motors, friction), 0.25 ms, sampled 1 kHz",
+            lambda g: IDPD(Kp=156.25 * g * g, Kd=25.0 * g),
+            realistic,
+            2.5e-4,
+            1000.0,
+            T,
+        ),
+        (
+            "CGPD, realistic, 0.25 ms, sampled 1 kHz",
+            lambda g: CGPD(Kp=450.0 * g * g, Kd=50.0 * g),
+            realistic,
+            2.5e-4,
+            1000.0,
+            T,
+        ),
         ("adaptive fuzzy, ideal, 0.25 ms, sampled 1 kHz", lambda g: AdaptiveFuzzy(), ideal, 2.5e-4, 1000.0, T / 4),
     ]
 
@@ -144,15 +193,21 @@ def batch(quick: bool, size: int, rows: Rows, checks: Checks) -> None:
         walls, qs = {}, {}
         for engine in ("scalar", "simd"):
             simulate_batch(ctrls[:16], ref, 0.01, engine=engine, keep_results=False, **{**kw, "plants": plants[:16]})
-            walls[engine] = best_of(lambda: simulate_batch(ctrls, ref, T, engine=engine, keep_results=False, **kw),
-                                    2 if quick else 3)
+            walls[engine] = best_of(
+                lambda: simulate_batch(ctrls, ref, T, engine=engine, keep_results=False, **kw), 2 if quick else 3
+            )
             qs[engine] = simulate_batch(ctrls, ref, T, engine=engine, keep_results=False, **kw).q
         steps = n_b * int(round(T / dt))
-        rows.append((f"batch {n_b} x {T:g} s: {label}",
-                     f"simd {steps / walls['simd'] / 1e6:.1f} M steps/s, scalar {steps / walls['scalar'] / 1e6:.1f}",
-                     f"simd {walls['scalar'] / walls['simd']:.2f}x scalar"))
-        checks.append((f"SIMD vs scalar batch, {label}",
-                       f"max |dq| = {np.abs(qs['simd'] - qs['scalar']).max():.2e} rad"))
+        rows.append(
+            (
+                f"batch {n_b} x {T:g} s: {label}",
+                f"simd {steps / walls['simd'] / 1e6:.1f} M steps/s, scalar {steps / walls['scalar'] / 1e6:.1f}",
+                f"simd {walls['scalar'] / walls['simd']:.2f}x scalar",
+            )
+        )
+        checks.append(
+            (f"SIMD vs scalar batch, {label}", f"max |dq| = {np.abs(qs['simd'] - qs['scalar']).max():.2e} rad")
+        )
 
 
 def fuzzy_law(quick: bool, rows: Rows, checks: Checks) -> None:
@@ -176,14 +231,24 @@ def fuzzy_law(quick: bool, rows: Rows, checks: Checks) -> None:
                 fine = simulate(fuzzy, ref, T, dt=dt / 8, control_rate=rate, record_every=8)
                 coarse = simulate(fuzzy, ref, T, dt=dt, control_rate=rate)
                 step += f", {np.abs(coarse.q - fine.q).max():.0e} rad from dt/8"
-            rows.append((f"fuzzy law, {label}, {T:g} s at {step}", f"{wall / T * 1e3:.2f} ms per simulated s",
-                         f"{T / wall:,.0f}x real time ({wall / cgpd:.1f}x CGPD's cost at 0.25 ms)"))
+            rows.append(
+                (
+                    f"fuzzy law, {label}, {T:g} s at {step}",
+                    f"{wall / T * 1e3:.2f} ms per simulated s",
+                    f"{T / wall:,.0f}x real time ({wall / cgpd:.1f}x CGPD's cost at 0.25 ms)",
+                )
+            )
     if FUZZY_DATA.exists():
         before = np.load(FUZZY_DATA)
         worst = 0.0
         for approximator in ("joint", "coupled"):
             for rate, tag in ((None, "cont"), (1000.0, "sampled")):
-                r = simulate(AdaptiveFuzzy(approximator=approximator, feedforward=approximator == "coupled"), ref, 2.0,
-                             control_rate=rate, record_every=20)
+                r = simulate(
+                    AdaptiveFuzzy(approximator=approximator, feedforward=approximator == "coupled"),
+                    ref,
+                    2.0,
+                    control_rate=rate,
+                    record_every=20,
+                )
                 worst = max(worst, float(np.abs(r.q - before[f"sim_{approximator}_{tag}_q"]).max()))
         checks.append(("fast fuzzy law vs the direct law of c6186a7, 2 s x 4 cases", f"max |dq| = {worst:.2e} rad"))

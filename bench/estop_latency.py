@@ -44,9 +44,14 @@ def _trials(via, owner, n: int, label: str) -> dict:
             res = db.scalar(select(SessionCommand.result).where(SessionCommand.id == cmd["id"]))
         send_to_cut.append(res["drive_cut_wall"] - t0)
         api_to_cut.append(cmd["latency_ms"] / 1e3)
-    return {name: (float(np.percentile(a, 50)) * 1e3, float(np.percentile(a, 99)) * 1e3, float(np.max(a)) * 1e3)
-            for name, a in (("request -> cut", np.array(send_to_cut)), ("API -> cut", np.array(api_to_cut)),
-                            ("HTTP answer", np.array(http)))}
+    return {
+        name: (float(np.percentile(a, 50)) * 1e3, float(np.percentile(a, 99)) * 1e3, float(np.max(a)) * 1e3)
+        for name, a in (
+            ("request -> cut", np.array(send_to_cut)),
+            ("API -> cut", np.array(api_to_cut)),
+            ("HTTP answer", np.array(http)),
+        )
+    }
 
 
 _engines: dict = {}
@@ -71,8 +76,10 @@ def measure(db_url: str | None, trials: int) -> dict:
     for svc in (a, b):
         svc.db_url = db_url or f"sqlite:///{(data / 'rehab.db').resolve()}"
     try:
-        return {"through another process": _trials(b, a, trials, "B"),
-                "through the station's own process": _trials(a, a, trials, "A")}
+        return {
+            "through another process": _trials(b, a, trials, "B"),
+            "through the station's own process": _trials(a, a, trials, "A"),
+        }
     finally:
         a.close()
         b.close()

@@ -119,8 +119,14 @@ def tree(rev: str | None) -> Path:
 def build(code: Path, data: Path, seconds: float) -> tuple[int, float]:
     """Store the warm-up and the long session with ``code``'s own store; returns (session id, build seconds)."""
     env = {**os.environ, "PYTHONPATH": str(code)}
-    out = subprocess.run([sys.executable, "-c", BUILD, str(data), str(seconds)], cwd=code, env=env,
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", BUILD, str(data), str(seconds)],
+        cwd=code,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     sid, wall = out.stdout.split()[-2:]
     return int(sid), float(wall)
 
@@ -131,8 +137,13 @@ def sizes(data: Path, sid: int) -> dict[str, float]:
     n = db.execute("select sum(n) from sample_chunks where session_id=?", (sid,)).fetchone()[0]
     chunks = db.execute("select sum(length(data)) from sample_chunks where session_id=?", (sid,)).fetchone()[0]
     has_pyramid = db.execute("select count(*) from sqlite_master where name='sample_envelopes'").fetchone()[0]
-    pyr = db.execute("select coalesce(sum(length(data)), 0) from sample_envelopes where session_id=?",
-                     (sid,)).fetchone()[0] if has_pyramid else 0
+    pyr = (
+        db.execute("select coalesce(sum(length(data)), 0) from sample_envelopes where session_id=?", (sid,)).fetchone()[
+            0
+        ]
+        if has_pyramid
+        else 0
+    )
     db.close()
     return {"samples": n, "chunk": chunks / n, "pyramid": pyr / n, "file": (data / "rehab.db").stat().st_size / n}
 
@@ -186,8 +197,14 @@ def stages(code: Path, data: Path, sid: int) -> dict[str, float] | None:
     if not (code / "app" / "export" / "text.py").exists():
         return None
     env = {**os.environ, "PYTHONPATH": str(code)}
-    out = subprocess.run([sys.executable, "-c", STAGES, str(data), str(sid)], cwd=code, env=env,
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", STAGES, str(data), str(sid)],
+        cwd=code,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(out.stdout.splitlines()[-1])
 
 
@@ -205,10 +222,18 @@ def log_page(client: httpx.Client, sid: int) -> float:
     get("/dashboard/config")
     s = get(f"/sessions/{sid}")
     with ThreadPoolExecutor(5) as pool:
-        list(pool.map(lambda a: get(*a[:1], **a[1]), [
-            (f"/prescriptions/{s['prescription_id']}", {}), (f"/patients/{s['patient_id']}", {}),
-            (f"/sessions/{sid}/summary", {}), (f"/sessions/{sid}/events", {"limit": 1000}),
-            (f"/sessions/{sid}/record", {})]))
+        list(
+            pool.map(
+                lambda a: get(*a[:1], **a[1]),
+                [
+                    (f"/prescriptions/{s['prescription_id']}", {}),
+                    (f"/patients/{s['patient_id']}", {}),
+                    (f"/sessions/{sid}/summary", {}),
+                    (f"/sessions/{sid}/events", {"limit": 1000}),
+                    (f"/sessions/{sid}/record", {}),
+                ],
+            )
+        )
     get(f"/sessions/{sid}/samples", max_points=3000)
     return time.perf_counter() - t
 
@@ -228,9 +253,26 @@ def serve(code: Path, data: Path) -> tuple[subprocess.Popen, str]:
     # an API without a station where the tree has roles: nothing here runs a session, and a tree's runners
     # compile the simulation kernels first on a fresh cache (minutes)
     role = ["--role", "api"] if "--role" in (code / "app" / "cli" / "serve.py").read_text() else []
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--data-dir", str(data),
-                             "--no-viewer", "--log-level", "warning", *role], cwd=code, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--data-dir",
+            str(data),
+            "--no-viewer",
+            "--log-level",
+            "warning",
+            *role,
+        ],
+        cwd=code,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     base = f"http://127.0.0.1:{port}"
     wait_healthy(base, proc)
     return proc, base
@@ -260,13 +302,16 @@ def run_tree(label: str, code: Path, seconds: float, new: bool, only: set[str] |
     res: dict[str, object] = {"label": label, "samples": n, "add_chunk_ms": build_s / chunks * 1e3, **sz}
     try:
         c = httpx.Client(base_url=base + "/api/v1", timeout=600)
-        c.headers["Authorization"] = "Bearer " + c.post("/auth/token", data={"username": USER, "password": PASSWORD}
-                                                        ).json()["access_token"]
+        c.headers["Authorization"] = (
+            "Bearer " + c.post("/auth/token", data={"username": USER, "password": PASSWORD}).json()["access_token"]
+        )
         lat = {}
         has_record = c.get(f"/sessions/{sid - 1}/record").status_code == 200
-        for name, path, params in (("samples?max_points=3000", f"/sessions/{sid}/samples", {"max_points": 3000}),
-                                   ("summary", f"/sessions/{sid}/summary", {}),
-                                   ("record", f"/sessions/{sid}/record", {})):
+        for name, path, params in (
+            ("samples?max_points=3000", f"/sessions/{sid}/samples", {"max_points": 3000}),
+            ("summary", f"/sessions/{sid}/summary", {}),
+            ("record", f"/sessions/{sid}/record", {}),
+        ):
             if name == "record" and not has_record:
                 continue
             c.get(f"/sessions/{sid - 1}/summary")  # warm the route
@@ -286,10 +331,12 @@ def run_tree(label: str, code: Path, seconds: float, new: bool, only: set[str] |
         formats = [("CSV", "export.csv", {}, n), ("JSON", "export.json", {}, n)]
         if new:
             every = -(-n // 65535)
-            formats += [("Parquet", "export.parquet", {}, n),
-                        (f"C3D, decimate {every}", "export.c3d", {"decimate": every}, -(-n // every)),
-                        ("C3D, 65 s window at 1 kHz", "export.c3d", {"t_from": 0, "t_to": 64.999}, 65000),
-                        ("FHIR Bundle", "export.fhir.json", {}, 0)]
+            formats += [
+                ("Parquet", "export.parquet", {}, n),
+                (f"C3D, decimate {every}", "export.c3d", {"decimate": every}, -(-n // every)),
+                ("C3D, 65 s window at 1 kHz", "export.c3d", {"t_from": 0, "t_to": 64.999}, 65000),
+                ("FHIR Bundle", "export.fhir.json", {}, 0),
+            ]
         rows = []
         for name, ext, params, count in formats:
             if only is not None and ext.removeprefix("export.") not in only:
@@ -308,20 +355,26 @@ def run_tree(label: str, code: Path, seconds: float, new: bool, only: set[str] |
 
 def report(r: dict[str, object]) -> None:
     print(f"\n### {r['label']}: {r['samples']:,} samples\n")
-    print(f"- storage: chunks {r['chunk']:.1f} B/sample, pyramid {r['pyramid']:.1f} B/sample, database file "
-          f"{r['file']:.1f} B/sample; add_chunk + commit {r['add_chunk_ms']:.2f} ms per 250-sample chunk")
+    print(
+        f"- storage: chunks {r['chunk']:.1f} B/sample, pyramid {r['pyramid']:.1f} B/sample, database file "
+        f"{r['file']:.1f} B/sample; add_chunk + commit {r['add_chunk_ms']:.2f} ms per 250-sample chunk"
+    )
     for name, (best, med) in r["latency"].items():
         print(f"- {name}: best {best * 1e3:.0f} ms, median {med * 1e3:.0f} ms")
-    print("\n| export | rows | seconds | rows/s | MB | server RSS growth (of it in the 2nd half) |\n"
-          "|---|---:|---:|---:|---:|---:|")
+    print(
+        "\n| export | rows | seconds | rows/s | MB | server RSS growth (of it in the 2nd half) |\n"
+        "|---|---:|---:|---:|---:|---:|"
+    )
     for name, count, wall, size, (grow, late) in r["exports"]:
         rate = f"{count / wall:,.0f}" if count else "–"
         print(f"| {name} | {count:,} | {wall:.2f} | {rate} | {size / 1e6:.1f} | {grow:.0f} MB ({late:+.0f} MB) |")
     st = r.get("stages")
     if st:
-        print(f"\nCSV in one process, no HTTP ({st['rows']:,} rows, {st['bytes'] / st['rows']:.0f} B/row): "
-              f"csv_stream {st['csv_stream']:,.0f} rows/s; its stages alone: read {st['read']:,.0f}, "
-              f"values {st['values']:,.0f}, format_rows {st['format']:,.0f} rows/s")
+        print(
+            f"\nCSV in one process, no HTTP ({st['rows']:,} rows, {st['bytes'] / st['rows']:.0f} B/row): "
+            f"csv_stream {st['csv_stream']:,.0f} rows/s; its stages alone: read {st['read']:,.0f}, "
+            f"values {st['values']:,.0f}, format_rows {st['format']:,.0f} rows/s"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -329,8 +382,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=3600.0, help="length of the synthetic session at 1 kHz")
     ap.add_argument("--quick", action="store_true", help="a 300 s session")
     ap.add_argument("--baseline", default="aee8543", help="git revision to measure beside this tree ('' = none)")
-    ap.add_argument("--formats", default="", help="comma-separated exports to measure (csv, json, parquet, c3d, "
-                                                  "fhir.json); default all")
+    ap.add_argument(
+        "--formats",
+        default="",
+        help="comma-separated exports to measure (csv, json, parquet, c3d, fhir.json); default all",
+    )
     args = ap.parse_args(argv)
     seconds = 300.0 if args.quick else args.seconds
     only = set(args.formats.split(",")) if args.formats else None
@@ -338,8 +394,15 @@ def main(argv: list[str] | None = None) -> int:
     report(results[0])
     if args.baseline:
         base = tree(args.baseline)
-        results.append(run_tree(f"baseline {args.baseline}", base, seconds,
-                                new=(base / "app" / "export" / "parquet.py").exists(), only=only))
+        results.append(
+            run_tree(
+                f"baseline {args.baseline}",
+                base,
+                seconds,
+                new=(base / "app" / "export" / "parquet.py").exists(),
+                only=only,
+            )
+        )
         report(results[1])
         now, old = results
         print("\n### ratios (baseline / this tree)\n")

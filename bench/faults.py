@@ -96,8 +96,11 @@ class FaultySimulation(LiveSimulation):
                 break
         if len(pieces) == 1:
             return pieces[0]
-        arrays = {f.name: np.concatenate([getattr(p, f.name) for p in pieces])
-                  for f in dataclasses.fields(pieces[0]) if isinstance(getattr(pieces[0], f.name), np.ndarray)}
+        arrays = {
+            f.name: np.concatenate([getattr(p, f.name) for p in pieces])
+            for f in dataclasses.fields(pieces[0])
+            if isinstance(getattr(pieces[0], f.name), np.ndarray)
+        }
         return dataclasses.replace(pieces[-1], **arrays)
 
     def _advance_faulty(self, seconds: float) -> Any:
@@ -132,9 +135,19 @@ class Outcome:
 
 def make_exercise(settings: Settings, **kw: Any) -> Any:
     patient = types.SimpleNamespace(body_mass_kg=75.0, height_m=1.75, **default_patient_limits())
-    body = {"patient_id": 1, "exercise_type": "combined", "hip_flexion_min_deg": 0.0, "hip_flexion_max_deg": 40.0,
-            "knee_flexion_min_deg": 5.0, "knee_flexion_max_deg": 45.0, "period_s": 4.0, "repetitions": 3,
-            "plant": "patient", "controller": "cgpd", **kw}
+    body = {
+        "patient_id": 1,
+        "exercise_type": "combined",
+        "hip_flexion_min_deg": 0.0,
+        "hip_flexion_max_deg": 40.0,
+        "knee_flexion_min_deg": 5.0,
+        "knee_flexion_max_deg": 45.0,
+        "period_s": 4.0,
+        "repetitions": 3,
+        "plant": "patient",
+        "controller": "cgpd",
+        **kw,
+    }
     return build_plan(PrescriptionCreate(**body), patient, settings)
 
 
@@ -145,9 +158,16 @@ class FaultRun:
         self.plan = plan
         self.sup = Supervisor(plan.limits, watchdog_s=settings.watchdog_s)
         ce = max(1, int(round(1.0 / (plan.control_rate * plan.dt))))
-        self.sim = FaultySimulation(controller or plan.make_controller(), plan.trajectory, plant=plan.plant,
-                                    dt=plan.dt, control_rate=plan.control_rate, q0=plan.q0, record_every=ce,
-                                    limits=plan.limits.to_kernel())
+        self.sim = FaultySimulation(
+            controller or plan.make_controller(),
+            plan.trajectory,
+            plant=plan.plant,
+            dt=plan.dt,
+            control_rate=plan.control_rate,
+            q0=plan.q0,
+            record_every=ce,
+            limits=plan.limits.to_kernel(),
+        )
         self.wall = 0.0
         self.heartbeat = 0.0
         self.stall_until = -1.0
@@ -164,9 +184,9 @@ class FaultRun:
         """The session state the runner would write."""
         if self.control.live:
             return states.PAUSED if self.control.mode == "paused" else states.RUNNING
-        return {"complete": states.COMPLETED, "abort": states.ABORTED}.get(self.control.final_action or "",
-                                                                          states.ABORTED if self.sup.latched
-                                                                          else states.STOPPED)
+        return {"complete": states.COMPLETED, "abort": states.ABORTED}.get(
+            self.control.final_action or "", states.ABORTED if self.sup.latched else states.STOPPED
+        )
 
     def tick(self) -> None:
         self.wall += TICK_S
@@ -219,7 +239,7 @@ def _quiet() -> Iterator[None]:
 
 def run_case(name: str, settings: Settings, brakes: bool = True) -> Outcome:
     ex = make_exercise(settings)
-    if not brakes:                               # the counterfactual: a robot without holding brakes
+    if not brakes:  # the counterfactual: a robot without holding brakes
         ex = dataclasses.replace(ex, plant=dataclasses.replace(ex.plant, brakes=None))
     controller = None
     if name == "runaway gains":
@@ -253,7 +273,7 @@ def run_case(name: str, settings: Settings, brakes: bool = True) -> Outcome:
                     r.sim.set_plant(r.sim.plant.with_disturbances(TorquePulse(0, 30.0, r.sim.t, 10.0)))
                     r.pending.append("estop")
             r.tick()
-        rec = r.control.after_cut()              # the leg on its brakes after a drive cut, as the runner does
+        rec = r.control.after_cut()  # the leg on its brakes after a drive cut, as the runner does
         if rec is not None:
             r.t.append(rec.t)
             r.q.append(rec.arrays["q"])
@@ -272,8 +292,11 @@ def summarise(name: str, r: FaultRun, t_fault: float) -> Outcome:
         below = np.nanmax(rom[:, 0] - clin, initial=-np.inf)
         above = np.nanmax(clin - rom[:, 1], initial=-np.inf)
         assessed = r.plan.assessed_deg
-        beyond = max(0.0, float(np.nanmax(assessed[:, 0] - clin, initial=0.0)),
-                      float(np.nanmax(clin - assessed[:, 1], initial=0.0)))
+        beyond = max(
+            0.0,
+            float(np.nanmax(assessed[:, 0] - clin, initial=0.0)),
+            float(np.nanmax(clin - assessed[:, 1], initial=0.0)),
+        )
     excursion = max(0.0, float(below), float(above))
     safety = [e for e in r.events if e["kind"] == "safety"]
     trip_t = safety[0]["t"] if safety else None
@@ -283,21 +306,42 @@ def summarise(name: str, r: FaultRun, t_fault: float) -> Outcome:
     elif trip_t is not None:
         ta, qa = t[t >= trip_t], np.degrees(np.abs(qd[t >= trip_t])).max(axis=1)
         moving = np.nonzero(qa >= STOPPED_DEG_S)[0]
-        stop_t = float(ta[moving[-1] + 1]) if moving.size and moving[-1] + 1 < ta.size else float(ta[0]) \
-            if not moving.size else None
+        stop_t = (
+            float(ta[moving[-1] + 1])
+            if moving.size and moving[-1] + 1 < ta.size
+            else float(ta[0])
+            if not moving.size
+            else None
+        )
     if name == "watchdog timeout" and trip_t is not None:
         # wall-clock detection: the loop was stuck, sim time stood still
         trip_t = t_fault + (r.sup.tripped.value or 0.0)
         stop_t = trip_t
-    return Outcome(name, safety[0]["cause"] if safety else None,
-                   None if trip_t is None else trip_t - t_fault,
-                   None if stop_t is None else max(0.0, stop_t - t_fault), excursion, beyond, bool(safety),
-                   r.resumes_without_reset(), "drive cut" if r.cut_at is not None else
-                   ("controlled stop" if safety else "none"), r.events)
+    return Outcome(
+        name,
+        safety[0]["cause"] if safety else None,
+        None if trip_t is None else trip_t - t_fault,
+        None if stop_t is None else max(0.0, stop_t - t_fault),
+        excursion,
+        beyond,
+        bool(safety),
+        r.resumes_without_reset(),
+        "drive cut" if r.cut_at is not None else ("controlled stop" if safety else "none"),
+        r.events,
+    )
 
 
-CASES = ("sensor NaN", "encoder dropout", "encoder jump", "spasm pulse", "knee pulse 80 N m", "overspeed reference",
-         "runaway gains", "watchdog timeout", "emergency stop")
+CASES = (
+    "sensor NaN",
+    "encoder dropout",
+    "encoder jump",
+    "spasm pulse",
+    "knee pulse 80 N m",
+    "overspeed reference",
+    "runaway gains",
+    "watchdog timeout",
+    "emergency stop",
+)
 
 
 def run_all(settings: Settings | None = None) -> list[Outcome]:
@@ -310,16 +354,20 @@ def run_all(settings: Settings | None = None) -> list[Outcome]:
 
 
 def table(outs: list[Outcome]) -> str:
-    rows = ["| fault | recorded cause | reaction | fault → trip | fault → stopped | max beyond ROM | "
-            "beyond assessed | (without brakes) | event recorded | resumes without reset |",
-            "|---|---|---|---:|---:|---:|---:|---:|---|---|"]
+    rows = [
+        "| fault | recorded cause | reaction | fault → trip | fault → stopped | max beyond ROM | "
+        "beyond assessed | (without brakes) | event recorded | resumes without reset |",
+        "|---|---|---|---:|---:|---:|---:|---:|---|---|",
+    ]
     for o in outs:
-        f = (lambda x: "–" if x is None else f"{x * 1000:.0f} ms")
-        rows.append(f"| {o.case} | {o.cause or '–'} | {o.reaction} | {f(o.detect_s)} | {f(o.stop_s)} | "
-                    f"{o.excursion_deg:.2f}° | {o.beyond_assessed_deg:.2f}° | "
-                    f"{'–' if o.beyond_without_brakes_deg is None else f'{o.beyond_without_brakes_deg:.1f}°'} | "
-                    f"{'yes' if o.event_recorded else 'NO'} | "
-                    f"{'YES' if o.resumes_without_reset else 'no'} |")
+        f = lambda x: "–" if x is None else f"{x * 1000:.0f} ms"
+        rows.append(
+            f"| {o.case} | {o.cause or '–'} | {o.reaction} | {f(o.detect_s)} | {f(o.stop_s)} | "
+            f"{o.excursion_deg:.2f}° | {o.beyond_assessed_deg:.2f}° | "
+            f"{'–' if o.beyond_without_brakes_deg is None else f'{o.beyond_without_brakes_deg:.1f}°'} | "
+            f"{'yes' if o.event_recorded else 'NO'} | "
+            f"{'YES' if o.resumes_without_reset else 'no'} |"
+        )
     return "\n".join(rows)
 
 
@@ -328,8 +376,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.parse_args(argv)
     outs = run_all()
     print(table(outs))
-    ok = all(o.event_recorded and o.excursion_deg <= 2.0 and not o.resumes_without_reset and o.stop_s is not None
-             for o in outs)
+    ok = all(
+        o.event_recorded and o.excursion_deg <= 2.0 and not o.resumes_without_reset and o.stop_s is not None
+        for o in outs
+    )
     print("\nall properties hold" if ok else "\nPROPERTY VIOLATED", file=sys.stderr)
     return 0 if ok else 1
 

@@ -29,12 +29,16 @@ from pathlib import Path
 
 import httpx
 
-BEFORE = {"flood": "5 of 5 aborted, lag up to 300 ms", "listing": "0 aborted, lag p95 71 ms, max 131 ms",
-          "starts": "20 of 32 aborted"}
+BEFORE = {
+    "flood": "5 of 5 aborted, lag up to 300 ms",
+    "listing": "0 aborted, lag p95 71 ms, max 131 ms",
+    "starts": "20 of 32 aborted",
+}
 
 
-def _client(base: str, token: str, method: str, path: str, body: dict | None, stop: threading.Event,
-            counts: dict) -> None:
+def _client(
+    base: str, token: str, method: str, path: str, body: dict | None, stop: threading.Event, counts: dict
+) -> None:
     os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
     with httpx.Client(base_url=base, timeout=120, headers={"Authorization": f"Bearer {token}"}) as c:
         while not stop.is_set():
@@ -50,10 +54,19 @@ def _sessions(c: httpx.Client, n: int, tag: str, start: bool = True) -> list[int
 
     out = []
     for i in range(n):
-        p = c.post("/api/v1/patients", json={"code": f"{tag}-{i}-{time.monotonic_ns()}", "leg_side": "right",
-                                             "body_mass_kg": 75, "height_m": 1.75}).json()["id"]
-        rx = c.post("/api/v1/prescriptions", json=hip_rom(p, repetitions=100, plant="patient", controller="cgpd",
-                                                         control_rate_hz=1000.0)).json()["id"]
+        p = c.post(
+            "/api/v1/patients",
+            json={
+                "code": f"{tag}-{i}-{time.monotonic_ns()}",
+                "leg_side": "right",
+                "body_mass_kg": 75,
+                "height_m": 1.75,
+            },
+        ).json()["id"]
+        rx = c.post(
+            "/api/v1/prescriptions",
+            json=hip_rom(p, repetitions=100, plant="patient", controller="cgpd", control_rate_hz=1000.0),
+        ).json()["id"]
         sid = c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
         if start:
             r = c.post(f"/api/v1/sessions/{sid}/start")
@@ -77,8 +90,14 @@ def _verdict(c: httpx.Client, sids: list[int]) -> tuple[int, float, dict[str, in
 
 
 def run(scenario: str, seconds: float) -> str:
-    from tests.support.server import admin_client, first_admin_password, free_port, serve_subprocess, \
-        stop_gracefully, wait_healthy
+    from tests.support.server import (
+        admin_client,
+        first_admin_password,
+        free_port,
+        serve_subprocess,
+        stop_gracefully,
+        wait_healthy,
+    )
 
     port = free_port()
     base = f"http://127.0.0.1:{port}"
@@ -130,8 +149,9 @@ def run(scenario: str, seconds: float) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.live_load", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--scenarios", nargs="*", default=["flood", "listing", "starts"],
-                    choices=["flood", "listing", "starts"])
+    ap.add_argument(
+        "--scenarios", nargs="*", default=["flood", "listing", "starts"], choices=["flood", "listing", "starts"]
+    )
     args = ap.parse_args(argv)
     print("| scenario | runners in the API process (issue 11) | a process per runner (now) |")
     print("|---|---|---|")

@@ -24,7 +24,6 @@ import tempfile
 import time
 
 
-
 def run(n: int, seconds: float) -> dict:
     """Run ``n`` concurrent sessions for ``seconds`` and return the figures."""
     from app.settings import Settings
@@ -51,9 +50,17 @@ def run(n: int, seconds: float) -> dict:
         c.post(f"/api/v1/sessions/{sid}/stop")
     local.stop()
     f = pace.figures()
-    return {"sessions": n, "alive": alive, "tick_ms": settings.tick_s * 1e3, "lag_median_ms": f["lag_median_ms"],
-            "lag_p95_ms": f["lag_p95_ms"], "lag_max_ms": f["lag_max_ms"], "drift_median_ms": f["drift_median_ms"],
-            "cpu_cores": (cpu1 - cpu0) / (wall1 - wall0), "samples_per_s": stored}
+    return {
+        "sessions": n,
+        "alive": alive,
+        "tick_ms": settings.tick_s * 1e3,
+        "lag_median_ms": f["lag_median_ms"],
+        "lag_p95_ms": f["lag_p95_ms"],
+        "lag_max_ms": f["lag_max_ms"],
+        "drift_median_ms": f["drift_median_ms"],
+        "cpu_cores": (cpu1 - cpu0) / (wall1 - wall0),
+        "samples_per_s": stored,
+    }
 
 
 def _stored(local, sids) -> int:
@@ -83,13 +90,18 @@ def main() -> None:
     ap.add_argument("--sessions", type=int, nargs="*", default=[1, 10, 20])
     ap.add_argument("--seconds", type=float, default=10.0)
     args = ap.parse_args()
-    print(f"{'sessions':>8} {'alive':>5} {'tick ms':>7} {'lag med':>8} {'lag p95':>8} {'lag max':>8} "
-          f"{'drift med':>9} {'CPU cores':>9} {'samples/s':>9}")
+    print(
+        f"{'sessions':>8} {'alive':>5} {'tick ms':>7} {'lag med':>8} {'lag p95':>8} {'lag max':>8} "
+        f"{'drift med':>9} {'CPU cores':>9} {'samples/s':>9}"
+    )
     for n in args.sessions:
         r = run(n, args.seconds)
-        print(f"{r['sessions']:>8} {r['alive']:>5} {r['tick_ms']:>7.0f} {r['lag_median_ms']:>7.1f}m "
-              f"{r['lag_p95_ms']:>7.1f}m {r['lag_max_ms']:>7.1f}m {r['drift_median_ms']:>8.1f}m {r['cpu_cores']:>9.2f} "
-              f"{r['samples_per_s']:>9.0f}", flush=True)
+        print(
+            f"{r['sessions']:>8} {r['alive']:>5} {r['tick_ms']:>7.0f} {r['lag_median_ms']:>7.1f}m "
+            f"{r['lag_p95_ms']:>7.1f}m {r['lag_max_ms']:>7.1f}m {r['drift_median_ms']:>8.1f}m {r['cpu_cores']:>9.2f} "
+            f"{r['samples_per_s']:>9.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -34,15 +34,17 @@ def mjcf(params: LegParams, timestep: float, integrator: str = "RK4") -> str:
             f'<body name="link{i + 1}" pos="{pos}">'
             f'<joint name="joint{i + 1}" type="hinge" axis="0 0 1" armature="{float(rotor[i])!r}"/>'
             f'<inertial pos="{float(params.com[i])!r} 0 0" mass="{float(params.masses[i])!r}" '
-            f'diaginertia="1e-12 {Iz!r} {Iz!r}"/>')
+            f'diaginertia="1e-12 {Iz!r} {Iz!r}"/>'
+        )
         closed.append("</body>")
     return (
         '<mujoco model="leg3">'
         '<compiler angle="radian" inertiafromgeom="false"/>'
         f'<option timestep="{float(timestep)!r}" integrator="{integrator}" gravity="0 {-float(params.g)!r} 0">'
         '<flag contact="disable"/></option>'
-        f'<worldbody>{"".join(opened)}{"".join(closed)}</worldbody>'
-        '</mujoco>')
+        f"<worldbody>{''.join(opened)}{''.join(closed)}</worldbody>"
+        "</mujoco>"
+    )
 
 
 def mujoco_model(params: LegParams, timestep: float):
@@ -56,8 +58,9 @@ def mujoco_model(params: LegParams, timestep: float):
 class NumpyLeg:
     """Eq. (1) in plain numpy, and the CGPD closed loop integrated by RK4."""
 
-    def __init__(self, params: LegParams | None = None, Kp: float = 450.0, Kd: float = 50.0,
-                 nominal: LegParams | None = None) -> None:
+    def __init__(
+        self, params: LegParams | None = None, Kp: float = 450.0, Kd: float = 50.0, nominal: LegParams | None = None
+    ) -> None:
         p = params if params is not None else LegParams()
         self.p = p
         self.nominal = nominal if nominal is not None else p
@@ -89,20 +92,30 @@ class NumpyLeg:
         m02 = Cc + E * c23 + F * c3
         m12 = Cc + F * c3
         m01 = B + Cc + D * c2 + E * c23 + 2 * F * c3
-        return np.array([
-            [A + B + Cc + 2 * (D * c2 + E * c23 + F * c3) + r[0], m01, m02],
-            [m01, B + Cc + 2 * F * c3 + r[1], m12],
-            [m02, m12, Cc + r[2]]])
+        return np.array(
+            [
+                [A + B + Cc + 2 * (D * c2 + E * c23 + F * c3) + r[0], m01, m02],
+                [m01, B + Cc + 2 * F * c3 + r[1], m12],
+                [m02, m12, Cc + r[2]],
+            ]
+        )
 
     def velocity_coupling(self, q, qd):
         _, _, _, D, E, F, _ = self._consts
         s2, s3, s23 = math.sin(q[1]), math.sin(q[2]), math.sin(q[1] + q[2])
         w1, w2, w3 = qd
-        return np.array([
-            -(D * s2 * w2 * (2 * w1 + w2) + E * s23 * (w1 + w2 + w3) ** 2 - E * s23 * w1 * w1
-              + F * s3 * w3 * (2 * w1 + 2 * w2 + w3)),
-            (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2 * w1 + 2 * w2 + w3),
-            E * s23 * w1 * w1 + F * s3 * (w1 + w2) ** 2])
+        return np.array(
+            [
+                -(
+                    D * s2 * w2 * (2 * w1 + w2)
+                    + E * s23 * (w1 + w2 + w3) ** 2
+                    - E * s23 * w1 * w1
+                    + F * s3 * w3 * (2 * w1 + 2 * w2 + w3)
+                ),
+                (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2 * w1 + 2 * w2 + w3),
+                E * s23 * w1 * w1 + F * s3 * (w1 + w2) ** 2,
+            ]
+        )
 
     @staticmethod
     def _gravity(k, q):
@@ -143,8 +156,17 @@ class NumpyLeg:
         return out
 
 
-def run_mujoco_cgpd(params: LegParams, reference, duration: float, dt: float, *, continuous: bool,
-                    Kp: float = 450.0, Kd: float = 50.0, q0=(0.0, 0.0, 0.0)) -> np.ndarray:
+def run_mujoco_cgpd(
+    params: LegParams,
+    reference,
+    duration: float,
+    dt: float,
+    *,
+    continuous: bool,
+    Kp: float = 450.0,
+    Kd: float = 50.0,
+    q0=(0.0, 0.0, 0.0),
+) -> np.ndarray:
     """CGPD on the MuJoCo model, torque computed in numpy and applied as ``qfrc_applied``.
 
     ``continuous=False``: the torque is computed once per step from the state at
@@ -166,6 +188,7 @@ def run_mujoco_cgpd(params: LegParams, reference, duration: float, dt: float, *,
     out = np.empty((n + 1, 3))
     out[0] = data.qpos
     if continuous:
+
         def control(m, d):
             h = int(round(d.time / (0.5 * dt)))
             d.qfrc_applied[:] = leg.cgpd(d.qpos, d.qvel, ref[h])

@@ -28,8 +28,15 @@ def therapy_modes(quick: bool, rows: Rows, best_of: Callable[[Callable[[], objec
     duration = 2.0 if quick else 10.0
     repeat = 3 if quick else 5
     neutral = clinical_deg_to_joint([0.0, 0.0, 0.0])
-    ref = RomCycle(neutral, clinical_deg_to_joint([50.0, 0.0, 0.0]), 4.0, cycles=int(duration // 4) + 1, hold=0.5,
-                   start=neutral, lead_in=0.0)
+    ref = RomCycle(
+        neutral,
+        clinical_deg_to_joint([50.0, 0.0, 0.0]),
+        4.0,
+        cycles=int(duration // 4) + 1,
+        hold=0.5,
+        start=neutral,
+        lead_in=0.0,
+    )
     n = int(round(duration / dt))
     cgpd = sc.controller("cgpd")
 
@@ -38,18 +45,33 @@ def therapy_modes(quick: bool, rows: Rows, best_of: Callable[[Callable[[], objec
 
     passive()
     base = best_of(passive, repeat)
-    rows.append((f"therapy modes: CGPD (passive mode), patient plant, {duration:g} s at 0.25 ms / {rate:g} Hz",
-                 f"{base / n * 1e6:.3f} us/step", f"{duration / base:,.0f}x real time (the reference below)"))
-    for mode, strength in (("active_assist", 0.0), ("assist_as_needed", 80.0), ("resistive", 80.0),
-                           ("transparent", 80.0)):
+    rows.append(
+        (
+            f"therapy modes: CGPD (passive mode), patient plant, {duration:g} s at 0.25 ms / {rate:g} Hz",
+            f"{base / n * 1e6:.3f} us/step",
+            f"{duration / base:,.0f}x real time (the reference below)",
+        )
+    )
+    for mode, strength in (
+        ("active_assist", 0.0),
+        ("assist_as_needed", 80.0),
+        ("resistive", 80.0),
+        ("transparent", 80.0),
+    ):
         law = mode_controller(mode, sc.plant, repetition=(0.0, 4.0))
         patient = ActivePatient(strength_pct=strength)
 
         def one() -> object:
-            return simulate_interaction(law, ref, duration, patient, plant=sc.plant, q0=neutral, dt=dt,
-                                        control_rate=rate, check=False)
+            return simulate_interaction(
+                law, ref, duration, patient, plant=sc.plant, q0=neutral, dt=dt, control_rate=rate, check=False
+            )
 
         one()
         wall = best_of(one, repeat)
-        rows.append((f"therapy modes: {mode}, patient {strength:g} %", f"{wall / n * 1e6:.3f} us/step",
-                     f"{duration / wall:,.0f}x real time = {base / wall:.2f}x CGPD's"))
+        rows.append(
+            (
+                f"therapy modes: {mode}, patient {strength:g} %",
+                f"{wall / n * 1e6:.3f} us/step",
+                f"{duration / wall:,.0f}x real time = {base / wall:.2f}x CGPD's",
+            )
+        )

@@ -49,15 +49,35 @@ def recorded_run(n_samples: int) -> tuple[np.ndarray, dict[str, np.ndarray], obj
     from core.simulate import LiveSimulation
 
     patient = types.SimpleNamespace(body_mass_kg=75.0, height_m=1.75, **default_patient_limits())
-    spec = PrescriptionCreate(patient_id=1, exercise_type="hip_rom", hip_flexion_min_deg=0, hip_flexion_max_deg=40,
-                              period_s=4.0, repetitions=3)
+    spec = PrescriptionCreate(
+        patient_id=1,
+        exercise_type="hip_rom",
+        hip_flexion_min_deg=0,
+        hip_flexion_max_deg=40,
+        period_s=4.0,
+        repetitions=3,
+    )
     ex = build_plan(spec, patient, Settings(data_dir=tempfile.gettempdir(), viewer=False))
-    sim = LiveSimulation(ex.make_controller(), ex.trajectory, plant=ex.plant, dt=ex.dt, control_rate=ex.control_rate,
-                         q0=ex.q0, record_every=4, limits=ex.limits.to_kernel())
+    sim = LiveSimulation(
+        ex.make_controller(),
+        ex.trajectory,
+        plant=ex.plant,
+        dt=ex.dt,
+        control_rate=ex.control_rate,
+        q0=ex.q0,
+        record_every=4,
+        limits=ex.limits.to_kernel(),
+    )
     res = sim.advance(n_samples * 1e-3)
     k = min(n_samples, len(res.t))
-    arrays = {"q": res.q[:k], "qd": res.qd[:k], "q_ref": res.q_ref[:k], "qd_ref": res.qd_ref[:k], "tau": res.tau[:k],
-              "error": (res.q_ref - res.q)[:k]}
+    arrays = {
+        "q": res.q[:k],
+        "qd": res.qd[:k],
+        "q_ref": res.q_ref[:k],
+        "qd_ref": res.qd_ref[:k],
+        "tau": res.tau[:k],
+        "error": (res.q_ref - res.q)[:k],
+    }
     return res.t[:k], arrays, (spec, ex)
 
 
@@ -81,22 +101,47 @@ def build_store(data_dir: Path, n_sessions: int, n_samples: int) -> None:
         admin = crud.create_user(db, "admin", PASSWORD, is_admin=True)
         rxs = []
         for i in range(100):
-            p = crud.create_patient(db, {"code": f"LOAD-{i:03d}", "leg_side": "right", "body_mass_kg": 75.0,
-                                         "height_m": 1.75, "notes": "", **_limits()}, admin)
-            rxs.append(crud.create_prescription(db, p, spec.model_dump(mode="json") | {"patient_id": p.id},
-                                                {k: v for k, v in ex.derived.items() if k != "stability"}, admin))
+            p = crud.create_patient(
+                db,
+                {
+                    "code": f"LOAD-{i:03d}",
+                    "leg_side": "right",
+                    "body_mass_kg": 75.0,
+                    "height_m": 1.75,
+                    "notes": "",
+                    **_limits(),
+                },
+                admin,
+            )
+            rxs.append(
+                crud.create_prescription(
+                    db,
+                    p,
+                    spec.model_dump(mode="json") | {"patient_id": p.id},
+                    {k: v for k, v in ex.derived.items() if k != "stability"},
+                    admin,
+                )
+            )
         for i in range(n_sessions):
             rx = rxs[i % len(rxs)]
-            s = Session(patient_id=rx.patient_id, prescription_id=rx.id, state=states.COMPLETED, created_by=admin.id,
-                        sim_t=float(t[-1]), summary=summary)
+            s = Session(
+                patient_id=rx.patient_id,
+                prescription_id=rx.id,
+                state=states.COMPLETED,
+                created_by=admin.id,
+                sim_t=float(t[-1]),
+                summary=summary,
+            )
             db.add(s)
             db.flush()
-            crud.add_event(db, s.id, "state", "session scheduled", t=0.0, data={"state": states.SCHEDULED},
-                           commit=False)
-            crud.add_event(db, s.id, "state", "session completed", t=float(t[-1]),
-                           data={"state": states.COMPLETED}, commit=False)
+            crud.add_event(
+                db, s.id, "state", "session scheduled", t=0.0, data={"state": states.SCHEDULED}, commit=False
+            )
+            crud.add_event(
+                db, s.id, "state", "session completed", t=float(t[-1]), data={"state": states.COMPLETED}, commit=False
+            )
             for seq, a in enumerate(range(0, t.size, chunk)):
-                crud.add_chunk(db, s.id, seq, a, t[a:a + chunk], {k: v[a:a + chunk] for k, v in arrays.items()})
+                crud.add_chunk(db, s.id, seq, a, t[a : a + chunk], {k: v[a : a + chunk] for k, v in arrays.items()})
             if i % 50 == 49:
                 db.commit()
         db.commit()
@@ -141,8 +186,13 @@ def drive(base: str, token: str, clients: int, requests_each: int, path_of) -> d
             f.result()
         wall = time.perf_counter() - t0
     a = np.array(lat)
-    return {"n": a.size, "p50_ms": float(np.percentile(a, 50) * 1e3), "p99_ms": float(np.percentile(a, 99) * 1e3),
-            "rps": a.size / wall, "non_200": bad[0]}
+    return {
+        "n": a.size,
+        "p50_ms": float(np.percentile(a, 50) * 1e3),
+        "p99_ms": float(np.percentile(a, 99) * 1e3),
+        "rps": a.size / wall,
+        "non_200": bad[0],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,20 +203,44 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--requests", type=int, default=20, help="requests per client and operation")
     ap.add_argument("--workers", type=int, default=1, help="API worker processes (rehab serve --workers)")
     ap.add_argument("--only", choices=["list", "summary", "export"], help="one operation only")
-    ap.add_argument("--wrk", type=float, default=0.0, metavar="SECONDS",
-                    help="also drive the listing with wrk (C, Debian's wrk package) for this long, when installed")
+    ap.add_argument(
+        "--wrk",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="also drive the listing with wrk (C, Debian's wrk package) for this long, when installed",
+    )
     args = ap.parse_args(argv)
     data = Path(tempfile.mkdtemp(prefix="rehab-load-"))
     t0 = time.perf_counter()
     build_store(data, args.sessions, args.samples)
     size_mb = (data / "rehab.db").stat().st_size / 1e6
-    print(f"store: {args.sessions} sessions x {args.samples} samples, {size_mb:.0f} MB, built in "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(
+        f"store: {args.sessions} sessions x {args.samples} samples, {size_mb:.0f} MB, built in "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
     port = free_port()
     env = {**os.environ, "REHAB_LOGIN_MAX_FAILURES": "1000"}
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--data-dir", str(data), "--port", str(port),
-                             "--no-viewer", "--log-level", "warning", "--workers", str(args.workers)], env=env,
-                            stdout=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "serve",
+            "--data-dir",
+            str(data),
+            "--port",
+            str(port),
+            "--no-viewer",
+            "--log-level",
+            "warning",
+            "--workers",
+            str(args.workers),
+        ],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     base = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 60
@@ -177,27 +251,49 @@ def main(argv: list[str] | None = None) -> int:
             except httpx.HTTPError:
                 pass
             time.sleep(0.2)
-        token = httpx.post(f"{base}/api/v1/auth/token", data={"username": "admin", "password": PASSWORD}
-                           ).json()["access_token"]
-        ops = [("list", "list sessions (limit 50)", lambda rng: "/api/v1/sessions?limit=50"),
-               ("summary", "read a summary", lambda rng: f"/api/v1/sessions/{rng.randint(1, args.sessions)}/summary"),
-               ("export", f"export CSV ({args.samples} samples)",
-                lambda rng: f"/api/v1/sessions/{rng.randint(1, args.sessions)}/export.csv")]
+        token = httpx.post(f"{base}/api/v1/auth/token", data={"username": "admin", "password": PASSWORD}).json()[
+            "access_token"
+        ]
+        ops = [
+            ("list", "list sessions (limit 50)", lambda rng: "/api/v1/sessions?limit=50"),
+            ("summary", "read a summary", lambda rng: f"/api/v1/sessions/{rng.randint(1, args.sessions)}/summary"),
+            (
+                "export",
+                f"export CSV ({args.samples} samples)",
+                lambda rng: f"/api/v1/sessions/{rng.randint(1, args.sessions)}/export.csv",
+            ),
+        ]
         ops = [(name, path) for key, name, path in ops if args.only in (None, key)]
-        print(f"\n{args.clients} concurrent clients, {args.requests} requests each per operation, "
-              f"{args.workers} API worker(s)\n")
+        print(
+            f"\n{args.clients} concurrent clients, {args.requests} requests each per operation, "
+            f"{args.workers} API worker(s)\n"
+        )
         print("| operation | requests | p50 | p99 | throughput | non-200 |")
         print("|---|---:|---:|---:|---:|---:|")
         for name, path in ops:
             drive(base, token, min(args.clients, 5), 2, path)  # warm-up
             r = drive(base, token, args.clients, args.requests, path)
-            print(f"| {name} | {r['n']} | {r['p50_ms']:.0f} ms | {r['p99_ms']:.0f} ms | {r['rps']:.0f} /s | "
-                  f"{r['non_200']} |", flush=True)
+            print(
+                f"| {name} | {r['n']} | {r['p50_ms']:.0f} ms | {r['p99_ms']:.0f} ms | {r['rps']:.0f} /s | "
+                f"{r['non_200']} |",
+                flush=True,
+            )
         if args.wrk and shutil.which("wrk"):
             print(f"\nwrk, {args.clients} connections, 2 threads, {args.wrk:g} s: GET /api/v1/sessions?limit=50")
-            out = subprocess.run(["wrk", "-t2", f"-c{args.clients}", f"-d{args.wrk:g}s", "--latency", "-H",
-                                  f"Authorization: Bearer {token}", f"{base}/api/v1/sessions?limit=50"],
-                                 capture_output=True, text=True).stdout
+            out = subprocess.run(
+                [
+                    "wrk",
+                    "-t2",
+                    f"-c{args.clients}",
+                    f"-d{args.wrk:g}s",
+                    "--latency",
+                    "-H",
+                    f"Authorization: Bearer {token}",
+                    f"{base}/api/v1/sessions?limit=50",
+                ],
+                capture_output=True,
+                text=True,
+            ).stdout
             keys = ("50%", "99%", "Requests/sec", "Non-2xx", "Latency ", "requests in")
             print("\n".join(line for line in out.splitlines() if any(k in line for k in keys)))
     finally:

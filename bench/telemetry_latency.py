@@ -27,8 +27,14 @@ from pathlib import Path
 import numpy as np
 import websockets
 
-from tests.support.server import (admin_client, first_admin_password, free_port, hip_rom_session, serve_subprocess,
-                              wait_healthy)
+from tests.support.server import (
+    admin_client,
+    first_admin_password,
+    free_port,
+    hip_rom_session,
+    serve_subprocess,
+    wait_healthy,
+)
 
 
 async def _watch(url: str, seconds: float) -> tuple[list[float], list[float]]:
@@ -68,8 +74,17 @@ def run(n: int, seconds: float) -> dict:
             proc.kill()
             proc.wait()
     d, a = np.array(delivery) * 1e3, np.array(age) * 1e3
-    return {"n": n, "msgs": d.size, "rate": d.size / seconds, "d50": np.percentile(d, 50), "d99": np.percentile(d, 99),
-            "dmax": d.max(), "a50": np.percentile(a, 50), "a99": np.percentile(a, 99), "amax": a.max()}
+    return {
+        "n": n,
+        "msgs": d.size,
+        "rate": d.size / seconds,
+        "d50": np.percentile(d, 50),
+        "d99": np.percentile(d, 99),
+        "dmax": d.max(),
+        "a50": np.percentile(a, 50),
+        "a99": np.percentile(a, 99),
+        "amax": a.max(),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,8 +96,11 @@ def main(argv: list[str] | None = None) -> int:
     print("|---:|---:|---|---|")
     for n in args.sessions:
         r = run(n, args.seconds)
-        print(f"| {n} | {r['rate']:.1f} | {r['d50']:.1f} / {r['d99']:.1f} / {r['dmax']:.1f} ms | "
-              f"{r['a50']:.1f} / {r['a99']:.1f} / {r['amax']:.1f} ms |", flush=True)
+        print(
+            f"| {n} | {r['rate']:.1f} | {r['d50']:.1f} / {r['d99']:.1f} / {r['dmax']:.1f} ms | "
+            f"{r['a50']:.1f} / {r['a99']:.1f} / {r['amax']:.1f} ms |",
+            flush=True,
+        )
     return 0
 
 

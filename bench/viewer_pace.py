@@ -47,8 +47,12 @@ def _start_service():
     from tests.support.server import free_port, start_in_process
     from app.settings import Settings
 
-    settings = Settings(data_dir=tempfile.mkdtemp(prefix="rehab-viewer-bench-"), viewer=True, viewer_port=free_port(),
-                        allow_unsupervised=True)
+    settings = Settings(
+        data_dir=tempfile.mkdtemp(prefix="rehab-viewer-bench-"),
+        viewer=True,
+        viewer_port=free_port(),
+        allow_unsupervised=True,
+    )
     local = start_in_process(settings)
     return local.app, local.server, local.thread, local.client
 
@@ -64,10 +68,24 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
     viewer = app.state.viewer.viewer
     proc = None
     if n_viewers:
-        proc = subprocess.Popen([sys.executable, "-m", "tests.support.viewer_probe", viewer.url, "--n", str(n_viewers),
-                                 "--session", str(sid), "--seconds", str(seconds + 2.0)], cwd=ROOT,
-                                stdout=subprocess.PIPE, text=True)
-        line = proc.stdout.readline()             # {"ready": true} once every viewer has its plots
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tests.support.viewer_probe",
+                viewer.url,
+                "--n",
+                str(n_viewers),
+                "--session",
+                str(sid),
+                "--seconds",
+                str(seconds + 2.0),
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        line = proc.stdout.readline()  # {"ready": true} once every viewer has its plots
         assert "ready" in line, line
     r = mgr.get(sid)
     lags, tick_times, lag_at = [], [], []
@@ -94,36 +112,52 @@ def measure(app, sid: int, n_viewers: int, seconds: float) -> dict:
                 seen = json.loads(line)
     vs = seen.get("viewers", [])
     lag = np.array(lags)
-    return {"viewers": n_viewers, "pace": (sim1 - sim0) / (wall1 - wall0),
-            "lag_med_ms": 1e3 * np.median(lag), "lag_p99_ms": 1e3 * np.percentile(lag, 99),
-            "lag_max_ms": 1e3 * lag.max(), "lag_max_at_s": lag_at[int(np.argmax(lag))],
-            "tick_ms": 1e3 * np.mean(tick_times), "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
-            "frame_ms": 1e3 * float(np.mean(ft)), "viewer_fps": (frames1 - frames0) / (wall1 - wall0),
-            "plot_hz": float(np.mean([v["plot_updates_per_s"] for v in vs])) if vs else float("nan"),
-            "kB_s": float(np.mean([v["kbytes_per_s"] for v in vs])) if vs else float("nan"),
-            "cpu": ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / (wall1 - wall0)}
+    return {
+        "viewers": n_viewers,
+        "pace": (sim1 - sim0) / (wall1 - wall0),
+        "lag_med_ms": 1e3 * np.median(lag),
+        "lag_p99_ms": 1e3 * np.percentile(lag, 99),
+        "lag_max_ms": 1e3 * lag.max(),
+        "lag_max_at_s": lag_at[int(np.argmax(lag))],
+        "tick_ms": 1e3 * np.mean(tick_times),
+        "tick_p99_ms": 1e3 * np.percentile(tick_times, 99),
+        "frame_ms": 1e3 * float(np.mean(ft)),
+        "viewer_fps": (frames1 - frames0) / (wall1 - wall0),
+        "plot_hz": float(np.mean([v["plot_updates_per_s"] for v in vs])) if vs else float("nan"),
+        "kB_s": float(np.mean([v["kbytes_per_s"] for v in vs])) if vs else float("nan"),
+        "cpu": ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)) / (wall1 - wall0),
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--viewers", type=int, nargs="*", default=[0, 1, 5])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--control-hogs", type=int, default=2,
-                    help="finish with a control run: 0 viewers but this many busy-looping processes (the CPU the "
-                         "headless viewers' own process takes from the runner on a small machine); 0 skips it")
+    ap.add_argument(
+        "--control-hogs",
+        type=int,
+        default=2,
+        help="finish with a control run: 0 viewers but this many busy-looping processes (the CPU the "
+        "headless viewers' own process takes from the runner on a small machine); 0 skips it",
+    )
     args = ap.parse_args()
     app, server, th, c = _start_service()
     try:
         sid = _session(c)
         time.sleep(1.0)
-        print(f"{'viewers':>7} {'pace':>6} {'lag med':>8} {'lag p99':>8} {'lag max':>8} {'tick':>6} {'tick p99':>8} "
-              f"{'frame':>6} {'fps':>4} {'plot Hz':>7} {'kB/s':>6} {'CPU':>5}")
+        print(
+            f"{'viewers':>7} {'pace':>6} {'lag med':>8} {'lag p99':>8} {'lag max':>8} {'tick':>6} {'tick p99':>8} "
+            f"{'frame':>6} {'fps':>4} {'plot Hz':>7} {'kB/s':>6} {'CPU':>5}"
+        )
         for n in args.viewers:
             m = measure(app, sid, n, args.seconds)
-            print(f"{m['viewers']:>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms {m['lag_p99_ms']:>6.1f}ms "
-                  f"{m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms "
-                  f"{m['frame_ms']:>4.1f}ms "
-                  f"{m['viewer_fps']:>4.0f} {m['plot_hz']:>7.1f} {m['kB_s']:>6.0f} {m['cpu']:>5.2f}", flush=True)
+            print(
+                f"{m['viewers']:>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms {m['lag_p99_ms']:>6.1f}ms "
+                f"{m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms {m['tick_p99_ms']:>6.1f}ms "
+                f"{m['frame_ms']:>4.1f}ms "
+                f"{m['viewer_fps']:>4.0f} {m['plot_hz']:>7.1f} {m['kB_s']:>6.0f} {m['cpu']:>5.2f}",
+                flush=True,
+            )
         if args.control_hogs:
             hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.control_hogs)]
             try:
@@ -131,11 +165,14 @@ def main() -> None:
             finally:
                 for h in hogs:
                     h.kill()
-            print(f"{'0+' + str(args.control_hogs) + 'hog':>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms "
-                  f"{m['lag_p99_ms']:>6.1f}ms {m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms "
-                  f"{m['tick_p99_ms']:>6.1f}ms "
-                  f"{m['frame_ms']:>4.1f}ms {m['viewer_fps']:>4.0f}       -      -  {m['cpu']:>5.2f}   "
-                  f"(control: no viewer, {args.control_hogs} CPU-bound processes)", flush=True)
+            print(
+                f"{'0+' + str(args.control_hogs) + 'hog':>7} {m['pace']:>6.3f} {m['lag_med_ms']:>6.1f}ms "
+                f"{m['lag_p99_ms']:>6.1f}ms {m['lag_max_ms']:>6.1f}ms {m['tick_ms']:>4.1f}ms "
+                f"{m['tick_p99_ms']:>6.1f}ms "
+                f"{m['frame_ms']:>4.1f}ms {m['viewer_fps']:>4.0f}       -      -  {m['cpu']:>5.2f}   "
+                f"(control: no viewer, {args.control_hogs} CPU-bound processes)",
+                flush=True,
+            )
         c.post(f"/api/v1/sessions/{sid}/stop")
     finally:
         c.close()

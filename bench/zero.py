@@ -22,6 +22,6 @@ class ZeroTorque(CGPD):
 
     def pack(self):
         c = super().pack()
-        c[kernels.C_KP:kernels.C_KP + 9] = 0.0
-        c[kernels.C_KD:kernels.C_KD + 9] = 0.0
+        c[kernels.C_KP : kernels.C_KP + 9] = 0.0
+        c[kernels.C_KD : kernels.C_KD + 9] = 0.0
         return c

@@ -230,10 +230,10 @@ class ActivePatient:
         p = np.zeros(PA_SIZE)
         s = self.strength
         p[PA_ON] = 1.0 if s > 0 else 0.0
-        p[PA_CAP:PA_CAP + 3] = self.capacity
-        p[PA_KH:PA_KH + 3] = s * np.asarray(self.stiffness)
-        p[PA_BH:PA_BH + 3] = s * np.asarray(self.damping)
-        p[PA_KI:PA_KI + 3] = s * np.asarray(self.effort_gain)
+        p[PA_CAP : PA_CAP + 3] = self.capacity
+        p[PA_KH : PA_KH + 3] = s * np.asarray(self.stiffness)
+        p[PA_BH : PA_BH + 3] = s * np.asarray(self.damping)
+        p[PA_KI : PA_KI + 3] = s * np.asarray(self.effort_gain)
         p[PA_TI] = self.effort_forgetting_s
         p[PA_LRN] = 1.0 if (self.learning and s > 0) else 0.0
         p[PA_LBIN] = self.learning_bin_s
@@ -244,12 +244,12 @@ class ActivePatient:
         p[PA_VAR] = self.variability
         p[PA_TVAR] = self.variability_time_s
         p[PA_FAT] = 1.0 if self.fatigue else 0.0
-        p[PA_EFAT:PA_EFAT + 3] = self.fatigue_work_j
+        p[PA_EFAT : PA_EFAT + 3] = self.fatigue_work_j
         p[PA_TREC] = self.recovery_s
         p[PA_FMIN] = self.fatigue_floor
         p[PA_PATTERN] = PATTERNS.index(self.pattern)
-        p[PA_CC:PA_CC + 3] = self.co_contraction
-        p[PA_BODY:PA_BODY + 16] = leg.pack()
+        p[PA_CC : PA_CC + 3] = self.co_contraction
+        p[PA_BODY : PA_BODY + 16] = leg.pack()
         sensor.pack_into(p)
         return p
 
@@ -287,8 +287,8 @@ class TorqueSensor:
             raise ValueError(f"accel_filter_s: must be non-negative, got {self.accel_filter_s}")
 
     def pack_into(self, p: np.ndarray) -> None:
-        p[PA_SNOISE:PA_SNOISE + 3] = self.noise_std
-        p[PA_SBIAS:PA_SBIAS + 3] = self.bias
+        p[PA_SNOISE : PA_SNOISE + 3] = self.noise_std
+        p[PA_SBIAS : PA_SBIAS + 3] = self.bias
         p[PA_STAU] = 0.0 if np.isinf(self.bandwidth_hz) else 1.0 / (2 * np.pi * self.bandwidth_hz)
-        p[PA_ILIM:PA_ILIM + 3] = self.limit_nm
+        p[PA_ILIM : PA_ILIM + 3] = self.limit_nm
         p[PA_ATAU] = self.accel_filter_s

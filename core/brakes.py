@@ -78,17 +78,18 @@ class HoldingBrakes:
 class CoastResult:
     """The leg's motion after a drive cut: one row per record, times continuing the session's."""
 
-    t: np.ndarray            #: (n,) [s]
-    q: np.ndarray            #: (n, 3) joint angles [rad]
-    qd: np.ndarray           #: (n, 3) [rad/s]
+    t: np.ndarray  #: (n,) [s]
+    q: np.ndarray  #: (n, 3) joint angles [rad]
+    qd: np.ndarray  #: (n, 3) [rad/s]
     brake_torque: np.ndarray  #: (n, 3) torque of the brakes on the joints [N m]
     engaged_at: float | None  #: when the brakes engaged [s] (None: no brakes)
-    x: np.ndarray            #: the plant state at the end (q, qd, current; bristles)
+    x: np.ndarray  #: the plant state at the end (q, qd, current; bristles)
 
 
 @njit(cache=True)
-def _brake_torque(q: np.ndarray, qd: np.ndarray, anchor: np.ndarray, hold: np.ndarray, k: float,
-                  c: np.ndarray, out: np.ndarray) -> None:
+def _brake_torque(
+    q: np.ndarray, qd: np.ndarray, anchor: np.ndarray, hold: np.ndarray, k: float, c: np.ndarray, out: np.ndarray
+) -> None:
     for j in range(3):
         tb = -(k * (q[j] - anchor[j]) + c[j] * qd[j])
         if tb > hold[j]:
@@ -99,8 +100,9 @@ def _brake_torque(q: np.ndarray, qd: np.ndarray, anchor: np.ndarray, hold: np.nd
 
 
 @njit(cache=True)
-def _coast(pp, motor, friction, spastic, stiction, x, n, dt, record_every, engage_step, hold, k, c, dist,
-           out_x, out_tb):
+def _coast(
+    pp, motor, friction, spastic, stiction, x, n, dt, record_every, engage_step, hold, k, c, dist, out_x, out_tb
+):
     """RK4 from ``x`` for ``n`` steps with zero motor command; brakes from step ``engage_step`` on.
     ``dist`` (2n + 1, 3): the external torque at every half step. Records every ``record_every`` steps."""
     m = x.size
@@ -155,8 +157,9 @@ def _coast(pp, motor, friction, spastic, stiction, x, n, dt, record_every, engag
     return rec
 
 
-def coast(plant: Any, x: np.ndarray, t0: float, seconds: float, dt: float, record_every: int = 1,
-          cut_at: float | None = None) -> CoastResult:
+def coast(
+    plant: Any, x: np.ndarray, t0: float, seconds: float, dt: float, record_every: int = 1, cut_at: float | None = None
+) -> CoastResult:
     """The leg's motion for ``seconds`` from the plant state ``x`` (q, qd, current, then the LuGre bristles
     when modelled) at time ``t0``, the drive cut at ``cut_at`` (default ``t0``): zero motor command, the
     plant's external torques go on, and its :class:`HoldingBrakes` (``plant.brakes``; none: the leg is free)
@@ -179,12 +182,27 @@ def coast(plant: Any, x: np.ndarray, t0: float, seconds: float, dt: float, recor
     rows = n // record_every
     out_x, out_tb = np.zeros((rows, 6)), np.zeros((rows, 3))
     motor, friction, spastic, stiction = plant.flags()
-    rec = _coast(plant.pack(), motor, friction, spastic, stiction, x, n, dt, record_every, engage_step, hold, k, c,
-                 dist, out_x, out_tb)
+    rec = _coast(
+        plant.pack(),
+        motor,
+        friction,
+        spastic,
+        stiction,
+        x,
+        n,
+        dt,
+        record_every,
+        engage_step,
+        hold,
+        k,
+        c,
+        dist,
+        out_x,
+        out_tb,
+    )
     t = t0 + dt * record_every * np.arange(1, rec + 1)
     engaged = None if brakes is None or engage_step >= n else t0 + engage_step * dt
-    return CoastResult(t=t, q=out_x[:rec, 0:3], qd=out_x[:rec, 3:6], brake_torque=out_tb[:rec], engaged_at=engaged,
-                       x=x)
+    return CoastResult(t=t, q=out_x[:rec, 0:3], qd=out_x[:rec, 3:6], brake_torque=out_tb[:rec], engaged_at=engaged, x=x)
 
 
 kernel_cache.depends_on(globals(), kernels, vecmath)

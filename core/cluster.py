@@ -34,20 +34,21 @@ def batch_engine(kind: int, n_rows: int) -> str:
     """The engine ``simulate_batch(engine="auto")`` picks for ``n_rows`` runs of controller ``kind``
     (see :func:`core.simulate.simulate_batch`), to hand to each piece of that batch explicitly."""
     from core.kernels import FUZZY_KIND
+
     return "simd" if n_rows >= LANES and kind != FUZZY_KIND else "scalar"
 
 
 def piece_size(n_rows: int, n_workers: int, groups: int = GROUPS_PER_PIECE) -> int:
     """Runs per piece: ``groups`` lane groups, fewer when that would leave workers idle (at least
     two pieces per worker when the work allows), always a whole number of lane groups."""
-    per_worker = -(-n_rows // max(1, 2 * n_workers))          # ceil: two pieces per worker
+    per_worker = -(-n_rows // max(1, 2 * n_workers))  # ceil: two pieces per worker
     g = max(1, min(groups, -(-per_worker // LANES)))
     return g * LANES
 
 
 def pieces(items: Sequence[Any], size: int) -> list[Sequence[Any]]:
     """``items`` cut into consecutive pieces of ``size`` (the last may be shorter)."""
-    return [items[i:i + size] for i in range(0, len(items), size)]
+    return [items[i : i + size] for i in range(0, len(items), size)]
 
 
 def warm_up() -> str:
@@ -65,8 +66,16 @@ def warm_up() -> str:
     for make in (CGPD, IDPD, AdaptiveFuzzy):
         for rate in (None, 1000.0):
             for engine in ("scalar", "simd"):
-                simulate_batch([make()] * 2, ref, 2e-3, dt=2.5e-4, control_rate=rate, engine=engine,
-                               plants=Plant(), keep_results=False)
+                simulate_batch(
+                    [make()] * 2,
+                    ref,
+                    2e-3,
+                    dt=2.5e-4,
+                    control_rate=rate,
+                    engine=engine,
+                    plants=Plant(),
+                    keep_results=False,
+                )
     return f"warm in {time.perf_counter() - t:.2f} s"
 
 
@@ -75,8 +84,14 @@ class LocalRunner:
 
     n_workers = 1
 
-    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress | None = None,
-            label: str = "", sizes: Sequence[int] | None = None) -> list[Any]:
+    def map(
+        self,
+        fn: Callable[[Any], Any],
+        items: Sequence[Any],
+        progress: Progress | None = None,
+        label: str = "",
+        sizes: Sequence[int] | None = None,
+    ) -> list[Any]:
         """``[fn(item) for item in items]``; ``progress(done, total, label)`` after each, counted in
         ``sizes[i]`` (default 1) per item."""
         sizes = list(sizes) if sizes is not None else [1] * len(items)
@@ -107,7 +122,7 @@ class DaskRunner:
     def __init__(self, scheduler: Any, *, threads_per_piece: int = 1, warm: bool = True) -> None:
         try:
             from distributed import Client
-        except ImportError as exc:        # the engine is an optional extra
+        except ImportError as exc:  # the engine is an optional extra
             raise RuntimeError("the dask engine needs dask.distributed: pip install 'rehab-robot[cluster]'") from exc
         self.client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
         self._own = not isinstance(scheduler, Client)
@@ -119,8 +134,14 @@ class DaskRunner:
         """Worker threads the scheduler knows (the pieces that can run at once)."""
         return max(1, sum(w["nthreads"] for w in self.client.scheduler_info()["workers"].values()))
 
-    def map(self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress | None = None,
-            label: str = "", sizes: Sequence[int] | None = None) -> list[Any]:
+    def map(
+        self,
+        fn: Callable[[Any], Any],
+        items: Sequence[Any],
+        progress: Progress | None = None,
+        label: str = "",
+        sizes: Sequence[int] | None = None,
+    ) -> list[Any]:
         """``[fn(item) for item in items]`` on the workers, in order; ``progress`` as pieces complete."""
         from distributed import as_completed
 

@@ -54,7 +54,7 @@ class Entry:
     stability: StabilityReport
     result: SimulationResult | None = None
     metrics: Metrics | None = None
-    margins: LoopMargins | None = None   #: per-joint GM, PM, Ms (when asked for)
+    margins: LoopMargins | None = None  #: per-joint GM, PM, Ms (when asked for)
 
     @property
     def diverged(self) -> bool:
@@ -71,9 +71,17 @@ class Comparison:
     entries: dict[str, Entry] = field(default_factory=dict)
 
 
-def compare(exercise: Exercise, scenario: Scenario, *, duration: float | None = None, gains: dict | None = None,
-            controllers: tuple[str, ...] = CONTROLLER_NAMES, seed: int = 0, record_every: int = 4,
-            margins: bool = False) -> Comparison:
+def compare(
+    exercise: Exercise,
+    scenario: Scenario,
+    *,
+    duration: float | None = None,
+    gains: dict | None = None,
+    controllers: tuple[str, ...] = CONTROLLER_NAMES,
+    seed: int = 0,
+    record_every: int = 4,
+    margins: bool = False,
+) -> Comparison:
     """Run each controller on ``exercise`` under ``scenario`` (``gains``: {name: kwargs}); with ``margins``
     also each loop's gain and phase margins and sensitivity peak (:func:`core.margins.loop_margins`)."""
     T = float(duration if duration is not None else exercise.duration)
@@ -82,16 +90,28 @@ def compare(exercise: Exercise, scenario: Scenario, *, duration: float | None = 
     out = Comparison(exercise, scenario, T)
     for name in controllers:
         ctrl = scenario.controller(name, (gains or {}).get(name))
-        report = check_stability(ctrl, scenario.plant, dt=scenario.dt, control_rate=scenario.control_rate,
-                                 reference=exercise.reference)
+        report = check_stability(
+            ctrl, scenario.plant, dt=scenario.dt, control_rate=scenario.control_rate, reference=exercise.reference
+        )
         entry = Entry(name, report)
         if margins:
             from core.margins import loop_margins  # python-control: only when asked for
-            entry.margins = loop_margins(ctrl, scenario.plant, dt=scenario.dt, control_rate=scenario.control_rate,
-                                         reference=exercise.reference)
+
+            entry.margins = loop_margins(
+                ctrl, scenario.plant, dt=scenario.dt, control_rate=scenario.control_rate, reference=exercise.reference
+            )
         if report.stable:
-            res = simulate(ctrl, exercise.reference, T, plant=scenario.plant, dt=scenario.dt,
-                           control_rate=scenario.control_rate, q0=exercise.q0, seed=seed, record_every=record_every)
+            res = simulate(
+                ctrl,
+                exercise.reference,
+                T,
+                plant=scenario.plant,
+                dt=scenario.dt,
+                control_rate=scenario.control_rate,
+                q0=exercise.q0,
+                seed=seed,
+                record_every=record_every,
+            )
             entry.result = res
             if not entry.diverged:
                 entry.metrics = evaluate(res)
@@ -108,13 +128,21 @@ class Sweep:
     ise: np.ndarray
     overshoot: np.ndarray
     settling_time: np.ndarray
-    unstable: np.ndarray     #: rejected by the stability check, shape (len(kp), len(kd))
-    diverged: np.ndarray     #: non-finite in simulation, shape (len(kp), len(kd))
+    unstable: np.ndarray  #: rejected by the stability check, shape (len(kp), len(kd))
+    diverged: np.ndarray  #: non-finite in simulation, shape (len(kp), len(kd))
 
 
-def sweep_gains(controller: str, kp: np.ndarray, kd: np.ndarray, exercise: Exercise, scenario: Scenario, *,
-                duration: float | None = None, runner: "LocalRunner | DaskRunner | None" = None,
-                progress: "Progress | None" = None) -> Sweep:
+def sweep_gains(
+    controller: str,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    exercise: Exercise,
+    scenario: Scenario,
+    *,
+    duration: float | None = None,
+    runner: "LocalRunner | DaskRunner | None" = None,
+    progress: "Progress | None" = None,
+) -> Sweep:
     """Run the whole Kp x Kd grid and check each cell's stability.
 
     Locally (``runner=None``) the grid is one batch (numba ``prange`` over all cores); a
@@ -133,14 +161,23 @@ def sweep_gains(controller: str, kp: np.ndarray, kd: np.ndarray, exercise: Exerc
         for k, d in enumerate(kd):
             c = scenario.controller(controller, {"Kp": p, "Kd": d})
             ctrls.append(c)
-            unstable[i, k] = not check_stability(c, scenario.plant, dt=scenario.dt, control_rate=scenario.control_rate,
-                                                 poses=[exercise.q0, exercise.reference(0.0)[0]]).stable
+            unstable[i, k] = not check_stability(
+                c,
+                scenario.plant,
+                dt=scenario.dt,
+                control_rate=scenario.control_rate,
+                poses=[exercise.q0, exercise.reference(0.0)[0]],
+            ).stable
     runner = runner if runner is not None else LocalRunner()
     engine = batch_engine(ctrls[0].kind, len(ctrls))
     size = len(ctrls) if isinstance(runner, LocalRunner) else piece_size(len(ctrls), runner.n_workers)
     parts = pieces(ctrls, size)
-    jobs = [SweepPiece(list(part), exercise.reference, T, scenario.plant, scenario.dt, scenario.control_rate,
-                       exercise.q0, engine) for part in parts]
+    jobs = [
+        SweepPiece(
+            list(part), exercise.reference, T, scenario.plant, scenario.dt, scenario.control_rate, exercise.q0, engine
+        )
+        for part in parts
+    ]
     cells = [cell for out in runner.map(sweep_piece, jobs, progress, "sweep", [len(p) for p in parts]) for cell in out]
     shape = (kp.size, kd.size, 3)
     ise, over, settle = np.full(shape, np.nan), np.full(shape, np.nan), np.full(shape, np.nan)
@@ -170,8 +207,17 @@ class SweepPiece:
 
 def sweep_piece(job: SweepPiece) -> list[tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """Per cell of ``job``: (ISE, overshoot, settling time) per joint, or ``None`` if it diverged."""
-    batch = simulate_batch(job.controllers, job.reference, job.duration, plants=job.plant, dt=job.dt,
-                           control_rate=job.control_rate, q0=job.q0, record_every=4, engine=job.engine)
+    batch = simulate_batch(
+        job.controllers,
+        job.reference,
+        job.duration,
+        plants=job.plant,
+        dt=job.dt,
+        control_rate=job.control_rate,
+        q0=job.q0,
+        record_every=4,
+        engine=job.engine,
+    )
     out = []
     for res in batch.results:
         if diverged(res):

@@ -107,24 +107,35 @@ def _pade(delay: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     return np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C), np.asarray(sys.D)
 
 
-def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, *, strength: float, guidance: float,
-                   load: float, pose: np.ndarray, control_rate: float, moving: bool = False,
-                   plan_speed: Sequence[float] | float = 0.0, sensor: TorqueSensor | None = None) -> np.ndarray:
+def coupled_matrix(
+    controller: Impedance,
+    plant: Plant,
+    patient: ActivePatient,
+    *,
+    strength: float,
+    guidance: float,
+    load: float,
+    pose: np.ndarray,
+    control_rate: float,
+    moving: bool = False,
+    plan_speed: Sequence[float] | float = 0.0,
+    sensor: TorqueSensor | None = None,
+) -> np.ndarray:
     """The state matrix of the linearised coupled loop (module docstring) at one point of the grid;
     ``plan_speed`` is v_d [rad/s], where the tracking intention's gain is frozen; ``sensor`` the torque
     sensor the law's force feedback reads (default :class:`~core.active_patient.TorqueSensor`)."""
     pp = plant.pack()
-    body = pp[kernels.P_BODY:kernels.P_BODY + 16]
+    body = pp[kernels.P_BODY : kernels.P_BODY + 16]
     M = np.empty((3, 3))
     kernels.mass_matrix(body, pose, M)
     c = controller.pack()
     Gp = _gravity_jacobian(body, pose)
-    Gr = _gravity_jacobian(c[kernels.C_BODY:kernels.C_BODY + 16], pose)
+    Gr = _gravity_jacobian(c[kernels.C_BODY : kernels.C_BODY + 16], pose)
     Gl = _gravity_jacobian(c[34:50], pose) if controller.guided_model is not None else np.zeros((3, 3))
     Gleg = _gravity_jacobian(controller.guided_model.pack(), pose) if controller.guided_model is not None else Gl
     K, B = controller.Kp, controller.Kd
     kres, bres, _ = controller.load_terms()
-    gj = np.diag(controller.joint_guidance(guidance))        # 1 at the joints the law holds
+    gj = np.diag(controller.joint_guidance(guidance))  # 1 at the joints the law holds
     Kq = (Gr if controller.gravity_compensation else 0.0) + gj @ (Gl - K) - load * np.diag(kres)
     Df = np.zeros(3)
     Dhat = np.zeros(3)
@@ -206,8 +217,9 @@ def coupled_matrix(controller: Impedance, plant: Plant, patient: ActivePatient, 
     return A
 
 
-def sensor_loop_radius(controller: Impedance, plant: Plant, pose: np.ndarray, control_rate: float,
-                       sensor: TorqueSensor | None = None) -> float:
+def sensor_loop_radius(
+    controller: Impedance, plant: Plant, pose: np.ndarray, control_rate: float, sensor: TorqueSensor | None = None
+) -> float:
     """Spectral radius of the sampled force-feedback loop (module docstring): the drive torque
     -k_f τ_s[k-1] - k_i z[k-1] reaches the cuffs at once through the rigid body (τ_int = M_l M^-1 τ_drive
     + ...), the sensor's first-order filter, updated once per control sample with a = T_s / (τ_s + T_s),
@@ -229,7 +241,7 @@ def sensor_loop_radius(controller: Impedance, plant: Plant, pose: np.ndarray, co
     tau_s = 0.0 if np.isinf(sensor.bandwidth_hz) else 1.0 / (2 * np.pi * sensor.bandwidth_hz)
     a = Ts / (tau_s + Ts)
     M = np.empty((3, 3))
-    kernels.mass_matrix(plant.pack()[kernels.P_BODY:kernels.P_BODY + 16], pose, M)
+    kernels.mass_matrix(plant.pack()[kernels.P_BODY : kernels.P_BODY + 16], pose, M)
     L = _leg_mass(plant, pose) @ np.linalg.inv(M)
     F = (1.0 - a) * np.eye(3) - a * L @ np.diag(kf)
     if np.any(ki > 0):
@@ -247,8 +259,9 @@ def _learning_inputs(A: np.ndarray, tau_b: float) -> tuple[np.ndarray, np.ndarra
     return B, C
 
 
-def learning_radius(A: np.ndarray, patient: ActivePatient, strength: float, period: float,
-                    inertia: np.ndarray) -> tuple[float, float]:
+def learning_radius(
+    A: np.ndarray, patient: ActivePatient, strength: float, period: float, inertia: np.ndarray
+) -> tuple[float, float]:
     """(max ρ(Φ), the frequency [Hz] where it occurs) of the trial-to-trial map at the linearised loop
     ``A`` (:func:`coupled_matrix`) for a repetition of ``period`` s; ``inertia`` the diagonal of his leg's
     mass matrix at the pose (module docstring)."""
@@ -328,8 +341,9 @@ def _plan_points(q0, reference: Trajectory | None) -> tuple[list[np.ndarray], np
     return poses, np.abs(qd).max(axis=0)
 
 
-def _worst(controller, plant, patient, control_rate, poses, speed,
-           sensor=None) -> tuple[float, float, float, np.ndarray, float]:
+def _worst(
+    controller, plant, patient, control_rate, poses, speed, sensor=None
+) -> tuple[float, float, float, np.ndarray, float]:
     """(worst growth rate, its strength, guidance and pose, the worst ρ of the trial-to-trial map or nan)."""
     strengths, guid, loads = _grid(controller, patient)
     worst = (-np.inf, 0.0, 0.0, poses[0])
@@ -340,10 +354,20 @@ def _worst(controller, plant, patient, control_rate, poses, speed,
         for s in strengths:
             for g in guid:
                 for lam in loads:
-                    for moving in ((False, True) if plant.friction is not None else (False,)):
-                        A = coupled_matrix(controller, plant, patient, strength=s, guidance=g, load=lam, pose=pose,
-                                           control_rate=control_rate, moving=moving, plan_speed=speed,
-                                           sensor=sensor)
+                    for moving in (False, True) if plant.friction is not None else (False,):
+                        A = coupled_matrix(
+                            controller,
+                            plant,
+                            patient,
+                            strength=s,
+                            guidance=g,
+                            load=lam,
+                            pose=pose,
+                            control_rate=control_rate,
+                            moving=moving,
+                            plan_speed=speed,
+                            sensor=sensor,
+                        )
                         rate = float(np.linalg.eigvals(A).real.max())
                         if rate > worst[0]:
                             worst = (rate, float(s), float(g), pose)
@@ -368,6 +392,7 @@ def _remedies(controller: Impedance) -> list[tuple[str, Impedance]]:
 
 def _copy(controller: Impedance, **attrs) -> Impedance:
     import copy
+
     c = copy.copy(controller)
     for k, v in attrs.items():
         setattr(c, k, v)
@@ -377,10 +402,16 @@ def _copy(controller: Impedance, **attrs) -> Impedance:
     return c
 
 
-def check_coupled_stability(controller: Impedance, plant: Plant, patient: ActivePatient, *,
-                            control_rate: float = 1000.0,
-                            q0: Sequence[float] | float = 0.0, reference: Trajectory | None = None,
-                            sensor: TorqueSensor | None = None) -> CoupledReport:
+def check_coupled_stability(
+    controller: Impedance,
+    plant: Plant,
+    patient: ActivePatient,
+    *,
+    control_rate: float = 1000.0,
+    q0: Sequence[float] | float = 0.0,
+    reference: Trajectory | None = None,
+    sensor: TorqueSensor | None = None,
+) -> CoupledReport:
     """The worst growth rate of the coupled loop over the patient's stiffness range (module docstring);
     ``sensor`` the torque sensor a law with force feedback reads."""
     poses, speed = _plan_points(q0, reference)
@@ -388,15 +419,25 @@ def check_coupled_stability(controller: Impedance, plant: Plant, patient: Active
     rs = max((sensor_loop_radius(controller, plant, p, control_rate, sensor) for p in poses), default=float("nan"))
     stable = rate <= MAX_GROWTH_RATE and not rho >= 1.0 and not rs >= 1.0
     remedy = ""
-    if rs >= 1.0 and np.any(controller.force_integral > 0) and max(
+    if (
+        rs >= 1.0
+        and np.any(controller.force_integral > 0)
+        and max(
             sensor_loop_radius(_copy(controller, force_integral=np.zeros(3)), plant, p, control_rate, sensor)
-            for p in poses) < 1.0:
-        remedy = (f"lower the force feedback's integral gain k_i (now {controller.force_integral.tolist()} /s; the "
-                  f"sampled sensor loop rings at {rs:.2f} per sample)")
+            for p in poses
+        )
+        < 1.0
+    ):
+        remedy = (
+            f"lower the force feedback's integral gain k_i (now {controller.force_integral.tolist()} /s; the "
+            f"sampled sensor loop rings at {rs:.2f} per sample)"
+        )
     elif rs >= 1.0:
         kf = np.asarray(controller.force_feedback, dtype=float)
-        remedy = (f"lower the force feedback k_f below {np.round(kf / rs, 2).tolist()} (the sampled sensor loop "
-                  f"rings at {rs:.2f} per sample)")
+        remedy = (
+            f"lower the force feedback k_f below {np.round(kf / rs, 2).tolist()} (the sampled sensor loop "
+            f"rings at {rs:.2f} per sample)"
+        )
     elif rate <= MAX_GROWTH_RATE and rho >= 1.0:
         remedy = "lower the patient's learning rate (his repetition-to-repetition learning would not settle)"
     elif not stable:
@@ -405,8 +446,16 @@ def check_coupled_stability(controller: Impedance, plant: Plant, patient: Active
             if _worst(cand, plant, patient, control_rate, poses, speed, sensor)[0] <= MAX_GROWTH_RATE:
                 remedy = text
                 break
-    return CoupledReport(growth_rate=rate, strength=s, guidance=g, pose=pose, stable=stable, remedy=remedy,
-                         learning_radius=rho, sensor_radius=rs)
+    return CoupledReport(
+        growth_rate=rate,
+        strength=s,
+        guidance=g,
+        pose=pose,
+        stable=stable,
+        remedy=remedy,
+        learning_radius=rho,
+        sensor_radius=rs,
+    )
 
 
 def refuse_coupled_unstable(controller: Impedance, plant: Plant, patient: ActivePatient, **kwargs) -> CoupledReport:
@@ -415,14 +464,17 @@ def refuse_coupled_unstable(controller: Impedance, plant: Plant, patient: Active
     if rep.sensor_radius >= 1.0:
         raise UnstableConfiguration(
             f"{controller.name}: the force feedback on the torque sensor would oscillate (radius "
-            f"{rep.sensor_radius:.3g} >= 1 of the sampled loop); remedy: {rep.remedy}")
+            f"{rep.sensor_radius:.3g} >= 1 of the sampled loop); remedy: {rep.remedy}"
+        )
     if not rep and rep.growth_rate <= MAX_GROWTH_RATE:
         raise UnstableConfiguration(
             f"{controller.name} with this patient: his repetition-to-repetition learning would not settle (spectral "
-            f"radius {rep.learning_radius:.3g} >= 1 of the trial-to-trial map); remedy: {rep.remedy}")
+            f"radius {rep.learning_radius:.3g} >= 1 of the trial-to-trial map); remedy: {rep.remedy}"
+        )
     if not rep:
         raise UnstableConfiguration(
             f"{controller.name} with this patient would oscillate: the coupled loop grows at {rep.growth_rate:.3g} 1/s "
             f"with the patient at {rep.strength * 100:.0f} % strength and {rep.guidance * 100:.0f} % guidance "
-            f"(delay {patient.delay_s * 1000:.0f} ms); remedy: {rep.remedy}")
+            f"(delay {patient.delay_s * 1000:.0f} ms); remedy: {rep.remedy}"
+        )
     return rep

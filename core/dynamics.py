@@ -81,8 +81,9 @@ class LegDynamics:
         q = _vec(q, "q")
         m, L, a = p.masses, p.lengths, p.com
         s1, s12, s123 = np.sin(q[0]), np.sin(q[0] + q[1]), np.sin(q.sum())
-        return p.g * ((m[0] * a[0] + (m[1] + m[2]) * L[0]) * s1
-                      + (m[1] * a[1] + m[2] * L[1]) * s12 + m[2] * a[2] * s123)
+        return p.g * (
+            (m[0] * a[0] + (m[1] + m[2]) * L[0]) * s1 + (m[1] * a[1] + m[2] * L[1]) * s12 + m[2] * a[2] * s123
+        )
 
     def joint_positions(self, q: np.ndarray) -> np.ndarray:
         """Planar positions (x, y) [m] of hip, knee, ankle and toe, shape (4, 2)."""

@@ -34,8 +34,16 @@ class Exercise:
 
 
 def _rom(low_deg, high_deg, period=6.0, cycles=3, hold=0.5, warmup=1) -> Waypoints:
-    return RomCycle(clinical_deg_to_joint(low_deg), clinical_deg_to_joint(high_deg), period, cycles=cycles,
-                    hold=hold, warmup_cycles=warmup, start=NEUTRAL, lead_in=2.0)
+    return RomCycle(
+        clinical_deg_to_joint(low_deg),
+        clinical_deg_to_joint(high_deg),
+        period,
+        cycles=cycles,
+        hold=hold,
+        warmup_cycles=warmup,
+        start=NEUTRAL,
+        lead_in=2.0,
+    )
 
 
 def exercise(name: str) -> Exercise:
@@ -46,8 +54,13 @@ def exercise(name: str) -> Exercise:
     if name == "design":
         return Exercise(name, Step(PAPER_Q_DESIGN), zero, 10.0, "step to the paper's q_design = [1.5, 1, 1.2] rad")
     if name == "sine":
-        return Exercise(name, Sine(), zero, 10.0,
-                        "hip sine, 1 rad amplitude at 1 rad/s (Simulink's default Sine Wave; the paper states neither)")
+        return Exercise(
+            name,
+            Sine(),
+            zero,
+            10.0,
+            "hip sine, 1 rad amplitude at 1 rad/s (Simulink's default Sine Wave; the paper states neither)",
+        )
     if name == "hip-rom":
         ref = _rom([0, 0, 0], [60, 0, 0])
         return Exercise(name, ref, NEUTRAL, ref.duration, "hip flexion 0-60°, 6 s cycles, 0.5 s holds, 1 warm-up cycle")

@@ -32,9 +32,9 @@ class Feasibility:
     """Per-joint peak required torque, the available torque there, and the verdict."""
 
     feasible: bool
-    required_peak: np.ndarray      #: max |τ_req| per joint [N m]
-    utilisation: np.ndarray        #: max over time of |τ_req| / τ_max per joint (inf without margin)
-    worst_time: np.ndarray         #: when the utilisation peaks, per joint [s]
+    required_peak: np.ndarray  #: max |τ_req| per joint [N m]
+    utilisation: np.ndarray  #: max over time of |τ_req| / τ_max per joint (inf without margin)
+    worst_time: np.ndarray  #: when the utilisation peaks, per joint [s]
     message: str
 
 
@@ -42,7 +42,7 @@ def required_torque(plant: Plant, reference: Trajectory, t: np.ndarray) -> np.nd
     """τ_req(t) of the module docstring, shape (len(t), 3) [N m]."""
     q, qd, qdd = reference.evaluate(np.asarray(t, dtype=float))
     pp = plant.pack()
-    body = np.ascontiguousarray(pp[kernels.P_BODY:kernels.P_BODY + 16])
+    body = np.ascontiguousarray(pp[kernels.P_BODY : kernels.P_BODY + 16])
     M, V, G = np.empty((3, 3)), np.empty(3), np.empty(3)
     out = np.empty((q.shape[0], 3))
     for k in range(q.shape[0]):
@@ -68,8 +68,9 @@ def available_torque(plant: Plant, qd: np.ndarray) -> np.ndarray:
     return m.Kg * m.Km * current
 
 
-def check_feasibility(plant: Plant, reference: Trajectory, duration: float, *, margin: float = 0.9,
-                      samples_per_second: float = 200.0) -> Feasibility:
+def check_feasibility(
+    plant: Plant, reference: Trajectory, duration: float, *, margin: float = 0.9, samples_per_second: float = 200.0
+) -> Feasibility:
     """Is τ_req <= ``margin`` τ_max along the first ``duration`` seconds of ``reference``?"""
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration: must be positive, got {duration}")
@@ -89,6 +90,8 @@ def check_feasibility(plant: Plant, reference: Trajectory, duration: float, *, m
     else:
         j = int(np.argmax(peak_util))
         k = worst[j]
-        msg = (f"infeasible: the {names[j]} must deliver {abs(req[k, j]):.1f} N m at t = {t[k]:.2f} s but its drive "
-               f"gives at most {avail[k, j]:.1f} N m at that speed ({margin:.0%} margin applied)")
+        msg = (
+            f"infeasible: the {names[j]} must deliver {abs(req[k, j]):.1f} N m at t = {t[k]:.2f} s but its drive "
+            f"gives at most {avail[k, j]:.1f} N m at that speed ({margin:.0%} margin applied)"
+        )
     return Feasibility(feasible, np.abs(req).max(axis=0), peak_util, t[worst], msg)

@@ -29,14 +29,14 @@ def available() -> tuple[bool, str]:
     """(True, device name) when numba sees a CUDA device, else (False, why not)."""
     try:
         from numba import cuda
-    except ImportError as exc:           # numba without its CUDA target
+    except ImportError as exc:  # numba without its CUDA target
         return False, f"numba.cuda is not importable ({exc})"
     try:
         if not cuda.is_available():
             return False, "no CUDA device or driver visible to numba.cuda"
         name = cuda.get_current_device().name
         return True, name.decode() if isinstance(name, bytes) else str(name)
-    except Exception as exc:             # a broken driver installation reports itself by raising
+    except Exception as exc:  # a broken driver installation reports itself by raising
         return False, f"numba.cuda failed to query the device ({exc})"
 
 
@@ -47,5 +47,7 @@ def integrate_cuda(*args) -> None:
     ok, why = available()
     if not ok:
         raise RuntimeError(f"engine 'cuda': {why}; use engine='simd' or 'auto' (the CPU)")
-    raise RuntimeError(f"engine 'cuda': a device is visible ({why}) but the CUDA kernel is not written yet "
-                       f"(design in core/gpu.py); use engine='simd'")
+    raise RuntimeError(
+        f"engine 'cuda': a device is visible ({why}) but the CUDA kernel is not written yet "
+        f"(design in core/gpu.py); use engine='simd'"
+    )

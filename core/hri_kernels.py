@@ -38,15 +38,69 @@ import numpy as np
 from numba import njit
 
 from core import active_patient, kernel_cache, kernels, motor_learning, vecmath
-from core.active_patient import (PA_ATAU, PA_BH, PA_BODY, PA_CAP, PA_CC, PA_EFAT, PA_FAT, PA_FMIN, PA_ILIM, PA_KH,
-                                 PA_KI, PA_LRN, PA_ND, PA_ON, PA_PATTERN, PA_SBIAS, PA_SNOISE, PA_STAU, PA_TBW, PA_TI,
-                                 PA_TREC, PA_TVAR, PA_VAR)
+from core.active_patient import (
+    PA_ATAU,
+    PA_BH,
+    PA_BODY,
+    PA_CAP,
+    PA_CC,
+    PA_EFAT,
+    PA_FAT,
+    PA_FMIN,
+    PA_ILIM,
+    PA_KH,
+    PA_KI,
+    PA_LRN,
+    PA_ND,
+    PA_ON,
+    PA_PATTERN,
+    PA_SBIAS,
+    PA_SNOISE,
+    PA_STAU,
+    PA_TBW,
+    PA_TI,
+    PA_TREC,
+    PA_TVAR,
+    PA_VAR,
+)
 from core.control import impedance
-from core.control.impedance import (H_AAN, H_ANCHOR, H_BRES, H_EFF, H_FCAP, H_FF, H_FI, H_FL, H_FRIC, H_HELD, H_KRES,
-                                    H_LEG, H_OPT, H_REP)
-from core.kernels import (C_BODY, FMA, P_BODY, P_SPASTIC, TRIP_NONE, _axpy, _check_limits, _gain_row, _plant,
-                          body_constants, ext_row, grid_strides, gravity_terms, mass_terms, rk4_stage, sample_state,
-                          trig, trig_near, velocity_terms)
+from core.control.impedance import (
+    H_AAN,
+    H_ANCHOR,
+    H_BRES,
+    H_EFF,
+    H_FCAP,
+    H_FF,
+    H_FI,
+    H_FL,
+    H_FRIC,
+    H_HELD,
+    H_KRES,
+    H_LEG,
+    H_OPT,
+    H_REP,
+)
+from core.kernels import (
+    C_BODY,
+    FMA,
+    P_BODY,
+    P_SPASTIC,
+    TRIP_NONE,
+    _axpy,
+    _check_limits,
+    _gain_row,
+    _plant,
+    body_constants,
+    ext_row,
+    grid_strides,
+    gravity_terms,
+    mass_terms,
+    rk4_stage,
+    sample_state,
+    trig,
+    trig_near,
+    velocity_terms,
+)
 from core.motor_learning import feed_forward, learn
 
 TRIP_INTERACTION = 6
@@ -63,13 +117,13 @@ R_PATIENT, R_INT, R_SENS, R_EST, R_FAT, R_GUIDE, R_LOAD, R_REP = 0, 3, 6, 9, 12,
 R_SIZE = 18
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _friction_hat(c, i, v):
     """The nominal friction F̂_c tanh(v / ε) + b̂ v of joint ``i`` the law compensates."""
     return c[H_FRIC + i] * math.tanh(v / c[H_FRIC + 6 + i]) + c[H_FRIC + 3 + i] * v
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def hri_law(c, kr, kl, tr, qm, ref, h, g, lam):
     """τ of :mod:`core.control.impedance` at the measured state ``qm`` = (q, q̇), guidance ``g``,
     load scale ``lam``; ``kr``/``kl`` the body constants of the nominal robot and leg."""
@@ -100,24 +154,25 @@ def hri_law(c, kr, kl, tr, qm, ref, h, g, lam):
     return r0 + g0 * u0 - lam * l0, r1 + g1 * u1 - lam * l1, r2 + g2 * u2 - lam * l2
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def joint_guidance(c, g):
     """The guidance of each joint: ``g``, and 1 at the joints the law holds (``Impedance.held``)."""
     return (1.0 if c[H_HELD] > 0.5 else g, 1.0 if c[H_HELD + 1] > 0.5 else g, 1.0 if c[H_HELD + 2] > 0.5 else g)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def law_array(c, qm, ref_row, g, lam, tau):
     """:func:`hri_law` for Python callers, into ``tau``; ``ref_row`` = [q_d, q̇_d, q̈_d]."""
     ref = np.empty((1, 9))
     for r in range(9):
         ref[0, r] = ref_row[r]
     q = (qm[0], qm[1], qm[2], qm[3], qm[4], qm[5])
-    tau[0], tau[1], tau[2] = hri_law(c, body_constants(c, C_BODY), body_constants(c, H_LEG), trig(qm[0], qm[1], qm[2]),
-                                     q, ref, 0, g, lam)
+    tau[0], tau[1], tau[2] = hri_law(
+        c, body_constants(c, C_BODY), body_constants(c, H_LEG), trig(qm[0], qm[1], qm[2]), q, ref, 0, g, lam
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
     """The patient's voluntary torque at a control instant ``t`` (see :mod:`core.active_patient`): updates
     the delay line, variability, activation and fatigue in ``ps``/``pbuf`` and his trial-to-trial memory
@@ -135,9 +190,11 @@ def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
     Gp = gravity_terms(kp, trq)
     mp = mass_terms(kp, trq)
     a0, a1, a2 = ref[h, 6], ref[h, 7], ref[h, 8]
-    ff = ((1.0 - g[0]) * (Gp[0] + mp[0] * a0 + mp[1] * a1 + mp[2] * a2),
-          (1.0 - g[1]) * (Gp[1] + mp[1] * a0 + mp[3] * a1 + mp[4] * a2),
-          (1.0 - g[2]) * (Gp[2] + mp[2] * a0 + mp[4] * a1 + mp[5] * a2))
+    ff = (
+        (1.0 - g[0]) * (Gp[0] + mp[0] * a0 + mp[1] * a1 + mp[2] * a2),
+        (1.0 - g[1]) * (Gp[1] + mp[1] * a0 + mp[3] * a1 + mp[4] * a2),
+        (1.0 - g[2]) * (Gp[2] + mp[2] * a0 + mp[4] * a1 + mp[5] * a2),
+    )
     a_b = Ts / (pat[PA_TBW] + Ts)
     a_v = math.exp(-Ts / pat[PA_TVAR])
     w_v = math.sqrt(1.0 - a_v * a_v)
@@ -206,7 +263,7 @@ def _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pn, Ts, g, t, t_first, period):
     return out0, out1, out2
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _interaction(pp, spastic, kp, tr, s, qdd, tp):
     """τ_int = M_l q̈ + V_l + G_l - (τ_patient - τ_spastic): the torque the robot applies to the leg."""
     m = mass_terms(kp, tr)
@@ -222,7 +279,7 @@ def _interaction(pp, spastic, kp, tr, s, qdd, tp):
     return o0, o1, o2
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _spastic_at(pp, i, v):
     """The spastic resistance of joint ``i`` at velocity ``v`` (as :func:`core.kernels._joint` applies it)."""
     excess = abs(v) - pp[P_SPASTIC + 3 + i]
@@ -231,10 +288,37 @@ def _spastic_at(pp, i, v):
     return 0.0
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
-def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, ref, dist, noise, pnoise, dt, n_steps,
-                  ctrl_every, step0, record_every, include_end, limits, out_x, out_tau, out_aux, out_p, out_ref,
-                  status):
+@njit(cache=True, error_model="numpy", fastmath=FMA)
+def integrate_hri(
+    motor,
+    friction,
+    spastic,
+    c,
+    pp,
+    pat,
+    x,
+    mem,
+    ps,
+    pbuf,
+    lrn,
+    ref,
+    dist,
+    noise,
+    pnoise,
+    dt,
+    n_steps,
+    ctrl_every,
+    step0,
+    record_every,
+    include_end,
+    limits,
+    out_x,
+    out_tau,
+    out_aux,
+    out_p,
+    out_ref,
+    status,
+):
     """Fixed-step RK4 of the robot, leg and patient over ``n_steps`` steps (see the module docstring).
 
     As :func:`core.kernels.integrate` with sampled control (``ctrl_every >= 1``), plus: ``pat`` the
@@ -249,8 +333,9 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
         raise ValueError("integrate_hri: record buffers too small")
     if out_aux.shape[0] < n_rec or ref.shape[0] < 2 * n_steps + 1 or ctrl_every < 1:
         raise ValueError("integrate_hri: aux buffer, reference grid or control period invalid")
-    if ((dist.shape[0] != 1 and dist.shape[0] < 2 * n_steps + 1)
-            or (noise.shape[0] != 1 and noise.shape[0] < n_steps + 1)):
+    if (dist.shape[0] != 1 and dist.shape[0] < 2 * n_steps + 1) or (
+        noise.shape[0] != 1 and noise.shape[0] < n_steps + 1
+    ):
         raise ValueError("integrate_hri: dist/noise shorter than the run")
     if (pnoise.shape[0] != 1 and pnoise.shape[0] < n_steps + 1) or pbuf.shape[0] < 9 * max(int(pat[PA_ND]), 1):
         raise ValueError("integrate_hri: patient noise or delay line too short")
@@ -262,7 +347,7 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
     sixth = dt / 6.0
     a_s = Ts / (pat[PA_STAU] + Ts)
     a_a = Ts / (pat[PA_ATAU] + Ts)
-    rho_f = 1.0 - Ts / c[H_FL]                  # the force feedback integral's leak per control sample
+    rho_f = 1.0 - Ts / c[H_FL]  # the force feedback integral's leak per control sample
     d_row, n_row = grid_strides(dist, noise)
     p_row = 1 if pnoise.shape[0] > 1 else 0
     on = pat[PA_ON] > 0.5
@@ -283,8 +368,9 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
         if is_ctrl:
             first = mem[9] < 0.5
             v_old = (s[3], s[4], s[5]) if first else (mem[6], mem[7], mem[8])
-            y, v = sample_state(pp, s, ext_row(noise, step * n_row), (mem[3], mem[4], mem[5]),
-                                (mem[6], mem[7], mem[8]), first, Ts)
+            y, v = sample_state(
+                pp, s, ext_row(noise, step * n_row), (mem[3], mem[4], mem[5]), (mem[6], mem[7], mem[8]), first, Ts
+            )
             mem[3], mem[4], mem[5] = y
             mem[6], mem[7], mem[8] = v
             mem[9] = 1.0
@@ -296,9 +382,11 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
             hold = hri_law(c, kr, kl, trm, qm, ref, h, ps[PS_GUIDE], ps[PS_LOAD])
             # force feedback on the torque sensor's reading (of the previous control instant), proportional
             # and on its leaky integral, whose torque is clipped (the anti-windup); then the integral steps
-            hold = (hold[0] - c[H_FF] * ps[PS_SENS] - c[H_FI] * ps[PS_FINT],
-                    hold[1] - c[H_FF + 1] * ps[PS_SENS + 1] - c[H_FI + 1] * ps[PS_FINT + 1],
-                    hold[2] - c[H_FF + 2] * ps[PS_SENS + 2] - c[H_FI + 2] * ps[PS_FINT + 2])
+            hold = (
+                hold[0] - c[H_FF] * ps[PS_SENS] - c[H_FI] * ps[PS_FINT],
+                hold[1] - c[H_FF + 1] * ps[PS_SENS + 1] - c[H_FI + 1] * ps[PS_FINT + 1],
+                hold[2] - c[H_FF + 2] * ps[PS_SENS + 2] - c[H_FI + 2] * ps[PS_FINT + 2],
+            )
             for i in range(3):
                 if c[H_FI + i] > 0.0:
                     zi = rho_f * ps[PS_FINT + i] + Ts * ps[PS_SENS + i]
@@ -306,8 +394,22 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                     ps[PS_FINT + i] = min(max(zi, -cap), cap)
             mem[0], mem[1], mem[2] = hold
             if on:
-                tp = _patient(pat, kp, ps, pbuf, lrn, s, ref, h, pnoise[step * p_row], Ts,
-                              joint_guidance(c, ps[PS_GUIDE]), (step0 + step) * dt, c[H_REP], c[H_REP + 1])
+                tp = _patient(
+                    pat,
+                    kp,
+                    ps,
+                    pbuf,
+                    lrn,
+                    s,
+                    ref,
+                    h,
+                    pnoise[step * p_row],
+                    Ts,
+                    joint_guidance(c, ps[PS_GUIDE]),
+                    (step0 + step) * dt,
+                    c[H_REP],
+                    c[H_REP + 1],
+                )
         tb = trig(s[0], s[1], s[2])
         acc = s
         kj = s
@@ -331,8 +433,11 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                     Gr = gravity_terms(kr, trm)
                     mr = mass_terms(kr, trm)
                     qa = (ps[PS_ACC], ps[PS_ACC + 1], ps[PS_ACC + 2])
-                    mq = (mr[0] * qa[0] + mr[1] * qa[1] + mr[2] * qa[2], mr[1] * qa[0] + mr[3] * qa[1] + mr[4] * qa[2],
-                          mr[2] * qa[0] + mr[4] * qa[1] + mr[5] * qa[2])
+                    mq = (
+                        mr[0] * qa[0] + mr[1] * qa[1] + mr[2] * qa[2],
+                        mr[1] * qa[0] + mr[3] * qa[1] + mr[4] * qa[2],
+                        mr[2] * qa[0] + mr[4] * qa[1] + mr[5] * qa[2],
+                    )
                     for i in range(3):
                         raw = ti[i] + pat[PA_SBIAS + i] + pat[PA_SNOISE + i] * pnoise[pr, i]
                         ps[PS_SENS + i] += a_s * (raw - ps[PS_SENS + i])
@@ -350,7 +455,7 @@ def integrate_hri(motor, friction, spastic, c, pp, pat, x, mem, ps, pbuf, lrn, r
                     t_abs = (step0 + step) * dt
                     if t_abs >= t_first and not tripped:
                         for i in range(3):
-                            if c[H_HELD + i] < 0.5:     # the repetition's error and load: the exercised joints
+                            if c[H_HELD + i] < 0.5:  # the repetition's error and load: the exercised joints
                                 ps[PS_ESUM + i] += (ref[h, i] - qm[i]) ** 2
                                 ps[PS_TSUM + i] += ps[PS_SENS + i] ** 2
                         ps[PS_N] += 1.0

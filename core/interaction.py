@@ -31,8 +31,17 @@ from core.dynamics import LegDynamics
 from core.motor_learning import new_memory
 from core.params import LegParams
 from core.plant import Plant, leg_segments
-from core.simulate import (NOISE_BLOCK, Limits, SimulationResult, LoopTrip, _ctrl_every, _grids, _trip, encoder_noise,
-                           DEFAULT_DT)
+from core.simulate import (
+    NOISE_BLOCK,
+    Limits,
+    SimulationResult,
+    LoopTrip,
+    _ctrl_every,
+    _grids,
+    _trip,
+    encoder_noise,
+    DEFAULT_DT,
+)
 from core.trajectory import Trajectory
 
 #: The therapy modes (``passive`` is the existing CGPD/IDPD/fuzzy tracking of :mod:`core.simulate`).
@@ -42,16 +51,21 @@ MODES = ("passive", "assist_as_needed", "active_assist", "resistive", "transpare
 GUIDED_MODES = ("assist_as_needed", "active_assist")
 #: The modes in which the robot does not move the leg along the plan: the patient must take part.
 PATIENT_MOVES = ("resistive", "transparent")
-MODE_CLASSES = {"assist_as_needed": AssistAsNeeded, "active_assist": Impedance, "resistive": Resistive,
-                "transparent": Transparent}
+MODE_CLASSES = {
+    "assist_as_needed": AssistAsNeeded,
+    "active_assist": Impedance,
+    "resistive": Resistive,
+    "transparent": Transparent,
+}
 TRIP_CAUSES = {"interaction_torque": hri_kernels.TRIP_INTERACTION}
 #: The impedance a controlled stop holds the leg with at least [N m/rad], [N m s/rad]: active assist's defaults.
 TAKE_OVER_K = inspect.signature(Impedance).parameters["K"].default
 TAKE_OVER_B = inspect.signature(Impedance).parameters["B"].default
 
 
-def mode_controller(mode: str, plant: Plant, *, guidance: float = 1.0, repetition: tuple[float, float] = (0.0, np.inf),
-                    **kwargs) -> Impedance:
+def mode_controller(
+    mode: str, plant: Plant, *, guidance: float = 1.0, repetition: tuple[float, float] = (0.0, np.inf), **kwargs
+) -> Impedance:
     """The law of ``mode`` for ``plant``: the nominal robot is the plant's links (with the reflected
     rotor inertia when the drive is modelled) and the nominal leg its patient's segments; the plant's
     friction is compensated when it has one. ``kwargs`` go to the class (K, B, forgetting, B_res, ...)."""
@@ -69,13 +83,13 @@ def mode_controller(mode: str, plant: Plant, *, guidance: float = 1.0, repetitio
 class InteractionResult(SimulationResult):
     """:class:`~core.simulate.SimulationResult` with the interaction records (one row per record)."""
 
-    tau_patient: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   #: voluntary torque [N m]
+    tau_patient: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: voluntary torque [N m]
     tau_interaction: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: robot on leg, true [N m]
-    tau_sensor: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))    #: the sensor's reading [N m]
+    tau_sensor: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: the sensor's reading [N m]
     tau_estimate: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: model-based estimate [N m]
-    fatigue: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))       #: F, fraction of strength left
-    guidance: np.ndarray = field(default_factory=lambda: np.zeros(0))           #: g in [0, 1]
-    load_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))         #: λ
+    fatigue: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: F, fraction of strength left
+    guidance: np.ndarray = field(default_factory=lambda: np.zeros(0))  #: g in [0, 1]
+    load_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))  #: λ
     repetition: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  #: repetitions completed
     mode: str = ""
 
@@ -87,16 +101,27 @@ def _patient_noise(patient: ActivePatient, sensor: TorqueSensor, first_step: int
     b0, b1 = first_step // NOISE_BLOCK, (first_step + n - 1) // NOISE_BLOCK
     blocks = [np.random.default_rng([patient.seed, 13, b]).standard_normal((NOISE_BLOCK, 6)) for b in range(b0, b1 + 1)]
     start = first_step - b0 * NOISE_BLOCK
-    return np.ascontiguousarray(np.concatenate(blocks)[start:start + n])
+    return np.ascontiguousarray(np.concatenate(blocks)[start : start + n])
 
 
 class LiveInteraction:
     """A mode run advanced chunk by chunk; ``set_guidance`` changes g between chunks (the live command)."""
 
-    def __init__(self, controller: Impedance, reference: Trajectory, patient: ActivePatient | None = None, *,
-                 plant: Plant | None = None, sensor: TorqueSensor | None = None, dt: float = DEFAULT_DT,
-                 control_rate: float = 1000.0, q0: Sequence[float] | float = 0.0, seed: int = 0,
-                 record_every: int | None = None, limits: Limits | None = None) -> None:
+    def __init__(
+        self,
+        controller: Impedance,
+        reference: Trajectory,
+        patient: ActivePatient | None = None,
+        *,
+        plant: Plant | None = None,
+        sensor: TorqueSensor | None = None,
+        dt: float = DEFAULT_DT,
+        control_rate: float = 1000.0,
+        q0: Sequence[float] | float = 0.0,
+        seed: int = 0,
+        record_every: int | None = None,
+        limits: Limits | None = None,
+    ) -> None:
         if not getattr(controller, "interaction", False):
             raise ValueError("controller: a therapy-mode law (core.control.impedance and its subclasses) is needed")
         self.controller = controller
@@ -128,7 +153,7 @@ class LiveInteraction:
         self.x[0:3] = np.broadcast_to(np.asarray(q0, dtype=float), (3,))
         self.mem = np.zeros(kernels.MEM_SIZE)
         self.ps = np.zeros(hri_kernels.PS_SIZE)
-        self.ps[hri_kernels.PS_FAT:hri_kernels.PS_FAT + 3] = 1.0
+        self.ps[hri_kernels.PS_FAT : hri_kernels.PS_FAT + 3] = 1.0
         self.ps[hri_kernels.PS_GUIDE] = controller.guidance
         self.ps[hri_kernels.PS_LOAD] = controller.load_scale
         if leg is not None and self.patient.strength > 0:
@@ -136,16 +161,16 @@ class LiveInteraction:
             # state at q0): started from no torque, his leg fell under its weight until his activation rose
             # (5 deg at the hip in transparent mode, and a held knee pushed past his assessed 0 deg)
             share = 1.0 - controller.joint_guidance(controller.guidance)
-            cap = self._pat[PA_CAP:PA_CAP + 3]
+            cap = self._pat[PA_CAP : PA_CAP + 3]
             hold = share * LegDynamics(leg).gravity_vector(self.x[0:3])
-            self.ps[hri_kernels.PS_ACT:hri_kernels.PS_ACT + 3] = np.clip(hold, -cap, cap)
+            self.ps[hri_kernels.PS_ACT : hri_kernels.PS_ACT + 3] = np.clip(hold, -cap, cap)
         self.pbuf = np.zeros(9 * max(int(self._pat[PA_ND]), 1))
         self.pbuf[0::9], self.pbuf[1::9], self.pbuf[2::9] = self.x[0], self.x[1], self.x[2]
         #: the patient's trial-to-trial memory (core.motor_learning), phase samples over the law's period
         self.lrn = new_memory(controller.repetition[1], self.patient.learning_bin_s)
         self.step = 0
         self.trip: LoopTrip | None = None
-        self.drive_cut = False           #: after :meth:`coast`: the drive is off for good
+        self.drive_cut = False  #: after :meth:`coast`: the drive is off for good
 
     @property
     def t(self) -> float:
@@ -176,7 +201,7 @@ class LiveInteraction:
     @property
     def interaction_limit(self) -> np.ndarray:
         """The interaction-torque limit on the sensor's reading [N m] per joint."""
-        return self._pat[PA_ILIM:PA_ILIM + 3].copy()
+        return self._pat[PA_ILIM : PA_ILIM + 3].copy()
 
     def set_reference(self, reference: Trajectory) -> None:
         """Follow a new plan from now on (evaluated at absolute simulated time)."""
@@ -192,7 +217,7 @@ class LiveInteraction:
         lim = np.broadcast_to(np.asarray(limit_nm, dtype=float), (3,))
         if np.any(np.isnan(lim)) or np.any(lim <= 0):
             raise ValueError(f"limit_nm: must be positive, got {lim.tolist()}")
-        self._pat[PA_ILIM:PA_ILIM + 3] = lim
+        self._pat[PA_ILIM : PA_ILIM + 3] = lim
 
     def set_plant(self, plant: Plant) -> None:
         """Replace the plant from now on (a disturbance added; the same body and patient)."""
@@ -215,10 +240,10 @@ class LiveInteraction:
         self.set_repetition_start(np.inf)
         self.ps[hri_kernels.PS_GUIDE] = 1.0
         self.ps[hri_kernels.PS_LOAD] = 0.0
-        self._c[H_FF:H_FF + 3] = 0.0       # it holds the leg: no force feedback yielding to the patient
-        self._c[H_FI:H_FI + 3] = 0.0
-        kp = self._c[kernels.C_KP:kernels.C_KP + 9].reshape(3, 3)
-        kd = self._c[kernels.C_KD:kernels.C_KD + 9].reshape(3, 3)
+        self._c[H_FF : H_FF + 3] = 0.0  # it holds the leg: no force feedback yielding to the patient
+        self._c[H_FI : H_FI + 3] = 0.0
+        kp = self._c[kernels.C_KP : kernels.C_KP + 9].reshape(3, 3)
+        kd = self._c[kernels.C_KD : kernels.C_KD + 9].reshape(3, 3)
         for i in range(3):
             kp[i, i] = max(kp[i, i], float(np.asarray(K)[i]))
             kd[i, i] = max(kd[i, i], float(np.asarray(B)[i]))
@@ -255,28 +280,65 @@ class LiveInteraction:
         pnoise = _patient_noise(self.patient, self.sensor, self.step, n + 1)
         lim = self.limits.pack()
         flags = self.plant.flags()[:3]
-        count = hri_kernels.integrate_hri(*flags, self._c, self._pp, self._pat, self.x, self.mem, self.ps, self.pbuf,
-                                          self.lrn, ref, dist, noise, pnoise, self.dt, n, self.ctrl_every, self.step,
-                                          self.record_every, include_end, lim, out_x, out_tau, out_aux, out_p, out_ref,
-                                          status)
+        count = hri_kernels.integrate_hri(
+            *flags,
+            self._c,
+            self._pp,
+            self._pat,
+            self.x,
+            self.mem,
+            self.ps,
+            self.pbuf,
+            self.lrn,
+            ref,
+            dist,
+            noise,
+            pnoise,
+            self.dt,
+            n,
+            self.ctrl_every,
+            self.step,
+            self.record_every,
+            include_end,
+            lim,
+            out_x,
+            out_tau,
+            out_aux,
+            out_p,
+            out_ref,
+            status,
+        )
         steps = self.step + np.arange(count) * self.record_every
         trip = None
         if status[0] != kernels.TRIP_NONE:
             steps[-1] = self.step + int(status[2])
-            trip = self._trip(status, out_x[count - 1], out_tau[count - 1], out_ref[count - 1], out_p[count - 1],
-                              steps[-1] * self.dt, lim)
+            trip = self._trip(
+                status,
+                out_x[count - 1],
+                out_tau[count - 1],
+                out_ref[count - 1],
+                out_p[count - 1],
+                steps[-1] * self.dt,
+                lim,
+            )
             self.trip = trip
             self.step += int(status[2])
         else:
             self.step += n
-        return _interaction_result(self.controller, steps, out_x, out_tau, out_aux, out_p, out_ref, count, self.dt,
-                                   self.control_rate, trip)
+        return _interaction_result(
+            self.controller, steps, out_x, out_tau, out_aux, out_p, out_ref, count, self.dt, self.control_rate, trip
+        )
 
     def _trip(self, status, x, tau, ref, p, t, lim) -> LoopTrip:
         if status[0] == hri_kernels.TRIP_INTERACTION:
             j = int(status[1])
-            return LoopTrip(cause="interaction_torque", joint=j, t=float(t), value=float(p[hri_kernels.R_SENS + j]),
-                        limit=float(self.sensor.limit_nm[j]))
+            return LoopTrip(
+                cause="interaction_torque",
+                joint=j,
+                t=float(t),
+                value=float(p[hri_kernels.R_SENS + j]),
+                limit=float(self.sensor.limit_nm[j]),
+            )
         return _trip(status, x, tau, ref, t, lim)
 
 
@@ -287,13 +349,31 @@ _NO_LEG = LegParams(masses=(1e-12, 1e-12, 1e-12), inertia=(0.0, 0.0, 0.0))
 def _interaction_result(controller, steps, x, tau, aux, p, ref, n, dt, control_rate, trip) -> InteractionResult:
     R = hri_kernels
     return InteractionResult(
-        t=steps[:n] * dt, q=x[:n, 0:3], qd=x[:n, 3:6], q_ref=ref[:n, 0:3], qd_ref=ref[:n, 3:6], qdd_ref=ref[:n, 6:9],
-        tau=tau[:n], tau_joint=aux[:n, 0:3], current=x[:n, 6:9], voltage=aux[:n, 3:6], theta=np.zeros((n, 0)),
-        controller=controller.name, dt=dt, control_rate=control_rate, trip=trip,
-        tau_patient=p[:n, R.R_PATIENT:R.R_PATIENT + 3], tau_interaction=p[:n, R.R_INT:R.R_INT + 3],
-        tau_sensor=p[:n, R.R_SENS:R.R_SENS + 3], tau_estimate=p[:n, R.R_EST:R.R_EST + 3],
-        fatigue=p[:n, R.R_FAT:R.R_FAT + 3], guidance=p[:n, R.R_GUIDE], load_scale=p[:n, R.R_LOAD],
-        repetition=p[:n, R.R_REP].astype(int), mode=getattr(controller, "mode", ""))
+        t=steps[:n] * dt,
+        q=x[:n, 0:3],
+        qd=x[:n, 3:6],
+        q_ref=ref[:n, 0:3],
+        qd_ref=ref[:n, 3:6],
+        qdd_ref=ref[:n, 6:9],
+        tau=tau[:n],
+        tau_joint=aux[:n, 0:3],
+        current=x[:n, 6:9],
+        voltage=aux[:n, 3:6],
+        theta=np.zeros((n, 0)),
+        controller=controller.name,
+        dt=dt,
+        control_rate=control_rate,
+        trip=trip,
+        tau_patient=p[:n, R.R_PATIENT : R.R_PATIENT + 3],
+        tau_interaction=p[:n, R.R_INT : R.R_INT + 3],
+        tau_sensor=p[:n, R.R_SENS : R.R_SENS + 3],
+        tau_estimate=p[:n, R.R_EST : R.R_EST + 3],
+        fatigue=p[:n, R.R_FAT : R.R_FAT + 3],
+        guidance=p[:n, R.R_GUIDE],
+        load_scale=p[:n, R.R_LOAD],
+        repetition=p[:n, R.R_REP].astype(int),
+        mode=getattr(controller, "mode", ""),
+    )
 
 
 def concatenate(parts: Sequence[InteractionResult]) -> InteractionResult:
@@ -307,11 +387,22 @@ def concatenate(parts: Sequence[InteractionResult]) -> InteractionResult:
     return InteractionResult(**kw)
 
 
-def simulate_interaction(controller: Impedance, reference: Trajectory, duration: float,
-                         patient: ActivePatient | None = None, *, plant: Plant | None = None,
-                         sensor: TorqueSensor | None = None, dt: float = DEFAULT_DT, control_rate: float = 1000.0,
-                         q0: Sequence[float] | float = 0.0, seed: int = 0, record_every: int | None = None,
-                         limits: Limits | None = None, check: bool = True) -> InteractionResult:
+def simulate_interaction(
+    controller: Impedance,
+    reference: Trajectory,
+    duration: float,
+    patient: ActivePatient | None = None,
+    *,
+    plant: Plant | None = None,
+    sensor: TorqueSensor | None = None,
+    dt: float = DEFAULT_DT,
+    control_rate: float = 1000.0,
+    q0: Sequence[float] | float = 0.0,
+    seed: int = 0,
+    record_every: int | None = None,
+    limits: Limits | None = None,
+    check: bool = True,
+) -> InteractionResult:
     """Run a therapy-mode law with a patient who takes part for ``duration`` s.
 
     By default the coupled robot-patient loop is first checked over the patient's stiffness range
@@ -324,10 +415,23 @@ def simulate_interaction(controller: Impedance, reference: Trajectory, duration:
     patient = patient if patient is not None else ActivePatient()
     if check:
         from core.coupled_stability import refuse_coupled_unstable
-        refuse_coupled_unstable(controller, plant, patient, control_rate=control_rate, q0=q0, reference=reference,
-                                sensor=sensor)
-    live = LiveInteraction(controller, reference, patient, plant=plant, sensor=sensor, dt=dt,
-                           control_rate=control_rate, q0=q0, seed=seed, record_every=record_every, limits=limits)
+
+        refuse_coupled_unstable(
+            controller, plant, patient, control_rate=control_rate, q0=q0, reference=reference, sensor=sensor
+        )
+    live = LiveInteraction(
+        controller,
+        reference,
+        patient,
+        plant=plant,
+        sensor=sensor,
+        dt=dt,
+        control_rate=control_rate,
+        q0=q0,
+        seed=seed,
+        record_every=record_every,
+        limits=limits,
+    )
     n = int(round(duration / dt))
     parts = []
     chunk = max(1, 8192 // live.granule) * live.granule
@@ -344,8 +448,13 @@ def simulate_interaction(controller: Impedance, reference: Trajectory, duration:
 
 #: The runs of :func:`mode_study` by default: (mode, patient strength %) — the figure of docs/modes.md
 #: (assist-as-needed with a weak and an able patient) and one run of each other mode.
-MODE_STUDY_RUNS = (("assist_as_needed", 10.0), ("assist_as_needed", 80.0), ("active_assist", 0.0),
-                   ("resistive", 80.0), ("transparent", 80.0))
+MODE_STUDY_RUNS = (
+    ("assist_as_needed", 10.0),
+    ("assist_as_needed", 80.0),
+    ("active_assist", 0.0),
+    ("resistive", 80.0),
+    ("transparent", 80.0),
+)
 
 
 @dataclass
@@ -359,9 +468,16 @@ class ModeRun:
     wall_s: float
 
 
-def mode_study(runs: Sequence[tuple[str, float]] = MODE_STUDY_RUNS, *, repetitions: int = 10,
-               period_s: float = 6.0, hip_deg: tuple[float, float] = (0.0, 50.0), fatigue: bool = False,
-               scenario_name: str = "patient", seed: int = 0) -> list[ModeRun]:
+def mode_study(
+    runs: Sequence[tuple[str, float]] = MODE_STUDY_RUNS,
+    *,
+    repetitions: int = 10,
+    period_s: float = 6.0,
+    hip_deg: tuple[float, float] = (0.0, 50.0),
+    fatigue: bool = False,
+    scenario_name: str = "patient",
+    seed: int = 0,
+) -> list[ModeRun]:
     """The therapy modes side by side on one exercise: hip flexion ``hip_deg`` for ``repetitions`` cycles of
     ``period_s`` (0.5 s pauses at the ends, after a 2 s lead-in from neutral) on ``scenario_name``'s plant,
     each run with an :class:`ActivePatient` of the given strength; metrics of
@@ -376,15 +492,23 @@ def mode_study(runs: Sequence[tuple[str, float]] = MODE_STUDY_RUNS, *, repetitio
     sc = scenario(scenario_name)
     lead = 2.0
     neutral = clinical_deg_to_joint([0.0, 0.0, 0.0])
-    ref = RomCycle(clinical_deg_to_joint([hip_deg[0], 0, 0]), clinical_deg_to_joint([hip_deg[1], 0, 0]), period_s,
-                   cycles=repetitions, hold=0.5, start=neutral, lead_in=lead)
+    ref = RomCycle(
+        clinical_deg_to_joint([hip_deg[0], 0, 0]),
+        clinical_deg_to_joint([hip_deg[1], 0, 0]),
+        period_s,
+        cycles=repetitions,
+        hold=0.5,
+        start=neutral,
+        lead_in=lead,
+    )
     out = []
     for mode, strength in runs:
         c = mode_controller(mode, sc.plant, repetition=(lead, period_s))
         patient = ActivePatient(strength_pct=strength, fatigue=fatigue, seed=seed)
         t0 = time.perf_counter()
-        res = simulate_interaction(c, ref, ref.duration, patient, plant=sc.plant, q0=neutral, seed=seed,
-                                   control_rate=sc.control_rate or 1000.0)
+        res = simulate_interaction(
+            c, ref, ref.duration, patient, plant=sc.plant, q0=neutral, seed=seed, control_rate=sc.control_rate or 1000.0
+        )
         wall = time.perf_counter() - t0
         out.append(ModeRun(mode, float(strength), res, interaction_metrics(res), wall))
     return out

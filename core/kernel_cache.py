@@ -46,7 +46,7 @@ def depends_on(namespace: dict[str, Any], *modules: ModuleType) -> int:
         stamp = getattr(cache_file, "_source_stamp", None)
         if cache_file is None or stamp is None:
             continue
-        base = getattr(cache_file, "_own_stamp", stamp)      # a second call replaces, never nests
+        base = getattr(cache_file, "_own_stamp", stamp)  # a second call replaces, never nests
         cache_file._own_stamp = base
         cache_file._source_stamp = (base, extra)
         done += 1

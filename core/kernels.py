@@ -47,27 +47,42 @@ FUZZY_SETS = 5
 #: Fuzzy block layout, relative to C_FUZZY.
 #: F_DQ / F_DV spacing / width^2 of the Gaussians (the centres are equally spaced), F_KQ / F_KV
 #: exp(-(spacing / width)^2 / 2) (see :func:`memberships`), F_CENTRES the centres (FUZZY_SETS on q, then on qd).
-(F_LAMBDA, F_KD, F_W, F_PHI, F_GAMMA, F_SIGMA, F_THMAX, F_FF, F_COUPLED, F_ASCALE, F_DQ, F_DV,
- F_KQ, F_KV, F_CENTRES) = (0, 3, 6, 9, 12, 15, 18, 21, 22, 23, 24, 25, 26, 27, 28)
+(
+    F_LAMBDA,
+    F_KD,
+    F_W,
+    F_PHI,
+    F_GAMMA,
+    F_SIGMA,
+    F_THMAX,
+    F_FF,
+    F_COUPLED,
+    F_ASCALE,
+    F_DQ,
+    F_DV,
+    F_KQ,
+    F_KV,
+    F_CENTRES,
+) = (0, 3, 6, 9, 12, 15, 18, 21, 22, 23, 24, 25, 26, 27, 28)
 
 #: Offsets in the packed plant vector (see :mod:`core.plant`).
 P_BODY = 0
 P_HAS_FRICTION = 16
-P_FRICTION = 17      # Fs Fc b vs eps (15)
+P_FRICTION = 17  # Fs Fc b vs eps (15)
 P_HAS_MOTOR = 32
-P_MOTOR = 33         # Km Ke Lm Rm Kg vmax imax kc (24)
-P_SPASTIC = 57       # gain (3), threshold velocity (3)
-P_ENC_RES = 63       # encoder resolution [rad] (3), 0 = ideal
-P_VEL_TAU = 66       # velocity-estimate filter time constant [s]
-P_LUGRE = 67         # LuGre bristle stiffness sigma0 (3), bristle damping sigma1 (3)
+P_MOTOR = 33  # Km Ke Lm Rm Kg vmax imax kc (24)
+P_SPASTIC = 57  # gain (3), threshold velocity (3)
+P_ENC_RES = 63  # encoder resolution [rad] (3), 0 = ideal
+P_VEL_TAU = 66  # velocity-estimate filter time constant [s]
+P_LUGRE = 67  # LuGre bristle stiffness sigma0 (3), bristle damping sigma1 (3)
 PLANT_SIZE = 73
 
 #: Let LLVM fuse a * b + c into one fused multiply-add (a single rounding, so
 #: never less accurate); no other fast-math licence is taken.
-FMA = {'contract': True}
+FMA = {"contract": True}
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _exp(vec, x):
     """e^x: the C library's (``vec is None``, the bit-exact scalar path) or :func:`core.vecmath.exp`,
     which a lane loop vectorises (any array as ``vec``; numba compiles the other branch away)."""
@@ -76,7 +91,7 @@ def _exp(vec, x):
     return vecmath.exp(x)
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _tanh(vec, x):
     """tanh x, the C library's or :func:`core.vecmath.tanh` (see :func:`_exp`)."""
     if vec is None:
@@ -84,7 +99,7 @@ def _tanh(vec, x):
     return vecmath.tanh(x)
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def rk4_stage(j, dt):
     """Stage ``j`` of the classic RK4 step: ``(a_j, w_j, dh)``. The stage evaluates the derivative at
     s + a_j k_(j-1) and t + c_j dt (``dh`` half-steps after the step's start) and enters the step with
@@ -94,19 +109,19 @@ def rk4_stage(j, dt):
     return a_j, w_j, (j + 1) // 2
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def grid_strides(dist, noise):
     """Row steps into the disturbance and encoder-noise grids: 0 for the one-row "none" grid."""
     return (1 if dist.shape[0] > 1 else 0), (1 if noise.shape[0] > 1 else 0)
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def ref_row(ref, h):
     """Row ``h`` of the reference grid as a 9-tuple (q_d, qd_d, qdd_d): the laws take values, not the grid."""
     return (ref[h, 0], ref[h, 1], ref[h, 2], ref[h, 3], ref[h, 4], ref[h, 5], ref[h, 6], ref[h, 7], ref[h, 8])
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def ext_row(dist, hd):
     """Row ``hd`` of the external-torque (or encoder-noise) grid as a 3-tuple."""
     return dist[hd, 0], dist[hd, 1], dist[hd, 2]
@@ -119,7 +134,8 @@ def ext_row(dist, hd):
 
 # --------------------------------------------------------------------- rigid body, Eq. (1)
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def body_constants(p, o):
     """Constants of the closed-form M, V and G, from the body parameters at ``p[o:o + 16]``.
 
@@ -137,11 +153,23 @@ def body_constants(p, o):
     A = p[o + 9] + m1 * a1 * a1 + (m2 + m3) * L1 * L1
     B = p[o + 10] + m2 * a2 * a2 + m3 * L2 * L2
     Cc = p[o + 11] + m3 * a3 * a3
-    return (A, B, Cc, (m2 * a2 + m3 * L2) * L1, m3 * a3 * L1, m3 * a3 * L2, p[o + 13], p[o + 14], p[o + 15],
-            g * (m1 * a1 + (m2 + m3) * L1), g * (m2 * a2 + m3 * L2), g * m3 * a3)
+    return (
+        A,
+        B,
+        Cc,
+        (m2 * a2 + m3 * L2) * L1,
+        m3 * a3 * L1,
+        m3 * a3 * L2,
+        p[o + 13],
+        p[o + 14],
+        p[o + 15],
+        g * (m1 * a1 + (m2 + m3) * L1),
+        g * (m2 * a2 + m3 * L2),
+        g * m3 * a3,
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def trig(q1, q2, q3):
     """(cos q1, sin q1, cos q2, sin q2, cos q3, sin q3)."""
     return math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2), math.cos(q3), math.sin(q3)
@@ -150,7 +178,7 @@ def trig(q1, q2, q3):
 _INV6, _INV12, _INV20, _INV30, _INV42 = (1 / 6, 1 / 12, 1 / 20, 1 / 30, 1 / 42)
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def sincos_near(c0, s0, d):
     """cos and sin of (a + d) from c0 = cos a, s0 = sin a.
 
@@ -177,7 +205,7 @@ def sincos_near(c0, s0, d):
     return c0 * cd - s0 * sd, s0 * cd + c0 * sd
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def trig_near(tb, d1, d2, d3):
     """:func:`trig` of (q + d) from ``tb = trig(q)`` (see :func:`sincos_near`)."""
     c1, s1 = sincos_near(tb[0], tb[1], d1)
@@ -186,22 +214,24 @@ def trig_near(tb, d1, d2, d3):
     return c1, s1, c2, s2, c3, s3
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def mass_terms(k, tr):
     """The six distinct entries (M11, M12, M13, M22, M23, M33) of M(q), Eq. (1), from
     :func:`body_constants` ``k`` and :func:`trig` ``tr``."""
     A, B, Cc, D, E, F = k[0], k[1], k[2], k[3], k[4], k[5]
     c2, s2, c3, s3 = tr[2], tr[3], tr[4], tr[5]
     c23 = c2 * c3 - s2 * s3
-    return (A + B + Cc + 2.0 * (D * c2 + E * c23 + F * c3) + k[6],
-            B + Cc + D * c2 + E * c23 + 2.0 * F * c3,
-            Cc + E * c23 + F * c3,
-            B + Cc + 2.0 * F * c3 + k[7],
-            Cc + F * c3,
-            Cc + k[8])
+    return (
+        A + B + Cc + 2.0 * (D * c2 + E * c23 + F * c3) + k[6],
+        B + Cc + D * c2 + E * c23 + 2.0 * F * c3,
+        Cc + E * c23 + F * c3,
+        B + Cc + 2.0 * F * c3 + k[7],
+        Cc + F * c3,
+        Cc + k[8],
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def velocity_terms(k, tr, w1, w2, w3):
     """V(q, qd) = C(q, qd) qd of Eq. (1) in closed form:
     V_i = sum_jk (dM_ij/dq_k - dM_jk/dq_i / 2) qd_j qd_k (Eq. 6)."""
@@ -209,14 +239,18 @@ def velocity_terms(k, tr, w1, w2, w3):
     c2, s2, c3, s3 = tr[2], tr[3], tr[4], tr[5]
     s23 = s2 * c3 + c2 * s3
     w12 = w1 + w2
-    return (-(D * s2 * w2 * (2.0 * w1 + w2)
-              + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
-              + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)),
-            (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3),
-            E * s23 * w1 * w1 + F * s3 * w12 * w12)
+    return (
+        -(
+            D * s2 * w2 * (2.0 * w1 + w2)
+            + E * s23 * (2.0 * w1 * w2 + 2.0 * w1 * w3 + w2 * w2 + 2.0 * w2 * w3 + w3 * w3)
+            + F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3)
+        ),
+        (D * s2 + E * s23) * w1 * w1 - F * s3 * w3 * (2.0 * w1 + 2.0 * w2 + w3),
+        E * s23 * w1 * w1 + F * s3 * w12 * w12,
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def gravity_terms(k, tr):
     """G(q) of Eq. (1); gravity along -y, θ1 from +x (relative angles)."""
     c1, s1, c2, s2, c3, s3 = tr[0], tr[1], tr[2], tr[3], tr[4], tr[5]
@@ -227,7 +261,7 @@ def gravity_terms(k, tr):
     return k[9] * c1 + g2, g2, g3
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _christoffel(d, w, i, j):
     acc = 0.0
     for kk in range(3):
@@ -235,7 +269,7 @@ def _christoffel(d, w, i, j):
     return acc
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def christoffel_matrix(k, tr, w1, w2, w3):
     """Christoffel-form C(q, qd) of Eq. (6), row-major 9-tuple: C_ij = sum_k c_ijk qd_k,
     c_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2, so that dM/dt - 2C is
@@ -250,16 +284,50 @@ def christoffel_matrix(k, tr, w1, w2, w3):
     es = E * s23
     fs = F * s3
     # d[kk * 9 + i * 3 + j] = dM_ij / dq_kk; M does not depend on q1.
-    d = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-         -2.0 * a, -a, -es, -a, 0.0, 0.0, -es, 0.0, 0.0,
-         -2.0 * b, -es - 2.0 * fs, -b, -es - 2.0 * fs, -2.0 * fs, -fs, -b, -fs, 0.0)
+    d = (
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -2.0 * a,
+        -a,
+        -es,
+        -a,
+        0.0,
+        0.0,
+        -es,
+        0.0,
+        0.0,
+        -2.0 * b,
+        -es - 2.0 * fs,
+        -b,
+        -es - 2.0 * fs,
+        -2.0 * fs,
+        -fs,
+        -b,
+        -fs,
+        0.0,
+    )
     w = (w1, w2, w3)
-    return (_christoffel(d, w, 0, 0), _christoffel(d, w, 0, 1), _christoffel(d, w, 0, 2),
-            _christoffel(d, w, 1, 0), _christoffel(d, w, 1, 1), _christoffel(d, w, 1, 2),
-            _christoffel(d, w, 2, 0), _christoffel(d, w, 2, 1), _christoffel(d, w, 2, 2))
+    return (
+        _christoffel(d, w, 0, 0),
+        _christoffel(d, w, 0, 1),
+        _christoffel(d, w, 0, 2),
+        _christoffel(d, w, 1, 0),
+        _christoffel(d, w, 1, 1),
+        _christoffel(d, w, 1, 2),
+        _christoffel(d, w, 2, 0),
+        _christoffel(d, w, 2, 1),
+        _christoffel(d, w, 2, 2),
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def solve_sym3(m, b0, b1, b2):
     """Solve M x = b for the symmetric M given as (M11, M12, M13, M22, M23, M33),
     by the adjugate (one division).
@@ -276,14 +344,17 @@ def solve_sym3(m, b0, b1, b2):
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
     inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    return ((c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
-            (c01 * b0 + c11 * b1 + c12 * b2) * inv_det,
-            (c02 * b0 + c12 * b1 + c22 * b2) * inv_det)
+    return (
+        (c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
+        (c01 * b0 + c11 * b1 + c12 * b2) * inv_det,
+        (c02 * b0 + c12 * b1 + c22 * b2) * inv_det,
+    )
 
 
 # Array-writing forms for Python callers (core.dynamics, core.feasibility, core.stability).
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
     """M(q), V(q, qd) and G(q) of Eq. (1) into ``M`` (3x3), ``V``, ``G``; body parameters at ``p[o:o + 16]``."""
     k = body_constants(p, o)
@@ -296,25 +367,25 @@ def body_terms(p, o, q1, q2, q3, w1, w2, w3, M, V, G):
     G[0], G[1], G[2] = gravity_terms(k, tr)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def mass_matrix(p, q, M):
     """Joint-space inertia matrix M(q) of Eq. (1), written into ``M`` (3x3)."""
     body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, M, np.empty(3), np.empty(3))
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def coriolis_vector(p, q, qd, V):
     """Velocity coupling V(q, qd) = C(q, qd) qd of Eq. (1), into ``V`` (closed form)."""
     body_terms(p, 0, q[0], q[1], q[2], qd[0], qd[1], qd[2], np.empty((3, 3)), V, np.empty(3))
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def gravity_vector(p, q, G):
     """Gravity torques G(q) of Eq. (1) into ``G``; gravity along -y, theta1 from +x."""
     body_terms(p, 0, q[0], q[1], q[2], 0.0, 0.0, 0.0, np.empty((3, 3)), np.empty(3), G)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def coriolis_matrix(p, q, qd, C):
     """Christoffel-form C(q, qd) of Eq. (6) into ``C`` (see :func:`christoffel_matrix`)."""
     c = christoffel_matrix(body_constants(p, 0), trig(q[0], q[1], q[2]), qd[0], qd[1], qd[2])
@@ -323,7 +394,7 @@ def coriolis_matrix(p, q, qd, C):
             C[i, j] = c[3 * i + j]
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def solve3(M, b, out):
     """Solve the symmetric 3x3 system M out = b (:func:`solve_sym3`)."""
     out[0], out[1], out[2] = solve_sym3((M[0, 0], M[0, 1], M[0, 2], M[1, 1], M[1, 2], M[2, 2]), b[0], b[1], b[2])
@@ -333,7 +404,7 @@ def solve3(M, b, out):
 VEC_TRIG_RANGE = 1e5
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def _sincos_rows(t, w, ph, s, c):
     """s[k], c[k] = sin and cos of w t[k] + ph; a call-free loop LLVM vectorises when every argument
     is within :data:`VEC_TRIG_RANGE`, else the C library's one by one."""
@@ -350,7 +421,7 @@ def _sincos_rows(t, w, ph, s, c):
             s[k], c[k] = math.sin(x), math.cos(x)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def sine_rows(t, A, w, ph, off, shared, out):
     """Fill ``out`` (n, 9) with [q_d, qd_d, qdd_d] of q_d = off + A sin(w t + phase) at the times ``t``
     (``shared``: the joints share w[0] and ph[0], one sine and cosine per instant).
@@ -387,7 +458,8 @@ def sine_rows(t, A, w, ph, off, shared, out):
 
 # ------------------------------------------------------------------------ controllers
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _gain_row(c, acc, i, e, v):
     """acc + sum_j (Kp_ij e_j + Kd_ij v_j), gains from the packed controller ``c``."""
     r = 3 * i
@@ -397,7 +469,7 @@ def _gain_row(c, acc, i, e, v):
     return acc
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _cgpd_law(c, kc, tr, qm, e):
     """Eq. (11): tau = G^(q) + Kp e - Kd qd."""
     G = gravity_terms(kc, tr)
@@ -405,7 +477,7 @@ def _cgpd_law(c, kc, tr, qm, e):
     return _gain_row(c, G[0], 0, e, v), _gain_row(c, G[1], 1, e, v), _gain_row(c, G[2], 2, e, v)
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _idpd_law(c, kc, tr, qm, e, de, r):
     """Eqs. (12), (14): tau = M^(q)(qdd_d + Kp e + Kd de) + V^(q, qd) + G^(q); ``r`` the reference row."""
     m = mass_terms(kc, tr)
@@ -414,12 +486,14 @@ def _idpd_law(c, kc, tr, qm, e, de, r):
     u0 = _gain_row(c, r[6], 0, e, de)
     u1 = _gain_row(c, r[7], 1, e, de)
     u2 = _gain_row(c, r[8], 2, e, de)
-    return (V[0] + G[0] + m[0] * u0 + m[1] * u1 + m[2] * u2,
-            V[1] + G[1] + m[1] * u0 + m[3] * u1 + m[4] * u2,
-            V[2] + G[2] + m[2] * u0 + m[4] * u1 + m[5] * u2)
+    return (
+        V[0] + G[0] + m[0] * u0 + m[1] * u1 + m[2] * u2,
+        V[1] + G[1] + m[1] * u0 + m[3] * u1 + m[4] * u2,
+        V[2] + G[2] + m[2] * u0 + m[4] * u1 + m[5] * u2,
+    )
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA, _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=FMA, _nrt=False)
 def _fuzzy_law(vec, c, kc, tr, qm, e, de, r, th, toff, dth, doff, wf):
     """Adaptive fuzzy sliding law (see :func:`control_law` and :mod:`core.control.fuzzy`);
     theta read from ``th[toff:]``, its rate written to ``dth[doff:]``, ``wf`` scratch."""
@@ -433,21 +507,25 @@ def _fuzzy_law(vec, c, kc, tr, qm, e, de, r, th, toff, dth, doff, wf):
         G = gravity_terms(kc, tr)
         a = (r[6] + lam[0] * de[0], r[7] + lam[1] * de[1], r[8] + lam[2] * de[2])
         b = (r[3] + lam[0] * e[0], r[4] + lam[1] * e[1], r[5] + lam[2] * e[2])
-        ff = (G[0] + (m[0] * a[0] + Cm[0] * b[0]) + (m[1] * a[1] + Cm[1] * b[1]) + (m[2] * a[2] + Cm[2] * b[2]),
-              G[1] + (m[1] * a[0] + Cm[3] * b[0]) + (m[3] * a[1] + Cm[4] * b[1]) + (m[4] * a[2] + Cm[5] * b[2]),
-              G[2] + (m[2] * a[0] + Cm[6] * b[0]) + (m[4] * a[1] + Cm[7] * b[1]) + (m[5] * a[2] + Cm[8] * b[2]))
+        ff = (
+            G[0] + (m[0] * a[0] + Cm[0] * b[0]) + (m[1] * a[1] + Cm[1] * b[1]) + (m[2] * a[2] + Cm[2] * b[2]),
+            G[1] + (m[1] * a[0] + Cm[3] * b[0]) + (m[3] * a[1] + Cm[4] * b[1]) + (m[4] * a[2] + Cm[5] * b[2]),
+            G[2] + (m[2] * a[0] + Cm[6] * b[0]) + (m[4] * a[1] + Cm[7] * b[1]) + (m[5] * a[2] + Cm[8] * b[2]),
+        )
     else:
         ff = (0.0, 0.0, 0.0)
     # The coupled approximator's regressors: every joint's reference acceleration
     # qdd_r = qdd_d + Lambda de, over the scale A (so that each consequent is a torque).
     ia = 1.0 / c[f + F_ASCALE]
     acc = ((r[6] + lam[0] * de[0]) * ia, (r[7] + lam[1] * de[1]) * ia, (r[8] + lam[2] * de[2]) * ia)
-    return (ff[0] + _fuzzy_joint(vec, c, 0, qm[0], qm[3], s[0], acc, th, toff, dth, doff, wf),
-            ff[1] + _fuzzy_joint(vec, c, 1, qm[1], qm[4], s[1], acc, th, toff, dth, doff, wf),
-            ff[2] + _fuzzy_joint(vec, c, 2, qm[2], qm[5], s[2], acc, th, toff, dth, doff, wf))
+    return (
+        ff[0] + _fuzzy_joint(vec, c, 0, qm[0], qm[3], s[0], acc, th, toff, dth, doff, wf),
+        ff[1] + _fuzzy_joint(vec, c, 1, qm[1], qm[4], s[1], acc, th, toff, dth, doff, wf),
+        ff[2] + _fuzzy_joint(vec, c, 2, qm[2], qm[5], s[2], acc, th, toff, dth, doff, wf),
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _adapt(th, toff, dth, doff, k, w, gsig, thmax):
     """Consequent ``th[toff + k]``: its rate Gamma (s xi - sigma theta) = w - (Gamma sigma) theta, with
     w = Gamma s xi, zeroed where the projection |theta| <= theta_max would be left, into
@@ -463,7 +541,7 @@ def _adapt(th, toff, dth, doff, k, w, gsig, thmax):
     return t_
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def memberships(vec, x, c_mid, slope, k1, out, o):
     """Gaussian memberships exp(-((x - c_a) / width)^2 / 2) of ``x`` in the :data:`FUZZY_SETS` = 5 sets
     with equally spaced centres c_a = c_mid + (a - 2) spacing, up to a common factor, into
@@ -495,7 +573,7 @@ def memberships(vec, x, c_mid, slope, k1, out, o):
     return total
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _tanh_law(vec, x):
     """tanh x for the fuzzy law's robust term: 1 - 2 / (e^(2|x|) + 1) with the sign of x, one ``exp``
     (half the C library's tanh here); |x| is clamped to 20, where tanh rounds to 1. Its absolute error
@@ -509,7 +587,7 @@ def _tanh_law(vec, x):
     return -t if x < 0.0 else t
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _fuzzy_joint(vec, c, i, q, qd, si, acc, th, toff, dth, doff, wf):
     """Joint ``i``'s fuzzy approximation, sliding terms and adaptation (see :func:`_fuzzy_law`):
     returns F^(q, qd | theta_i) + K_D s + W tanh(s / phi) and writes dtheta_i. The coupled
@@ -564,7 +642,7 @@ def _fuzzy_joint(vec, c, i, q, qd, si, acc, th, toff, dth, doff, wf):
     return fhat + c[f + F_KD + i] * si + c[f + F_W + i] * _tanh_law(vec, si / c[f + F_PHI + i])
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _law(vec, idpd, fuzzy, c, kc, tr, qm, r, th, toff, dth, doff, wf):
     """Torque of the controller at the measured state ``qm = (q, qd)`` and the reference row
     ``r = (q_d, qd_d, qdd_d)`` (see :func:`control_law`)."""
@@ -577,7 +655,7 @@ def _law(vec, idpd, fuzzy, c, kc, tr, qm, r, th, toff, dth, doff, wf):
     return _cgpd_law(c, kc, tr, qm, e)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def control_law(idpd, fuzzy, c, qm, ref, h, th, toff, tau, dth, doff):
     """Torque of the controller at the measured state ``qm = [q, qd]``, into ``tau``.
 
@@ -595,13 +673,27 @@ def control_law(idpd, fuzzy, c, qm, ref, h, th, toff, tau, dth, doff):
     """
     wf = np.zeros(16 + max(th.shape[0], 1))
     q = (qm[0], qm[1], qm[2], qm[3], qm[4], qm[5])
-    tau[0], tau[1], tau[2] = _law(None, idpd, fuzzy, c, body_constants(c, C_BODY), trig(qm[0], qm[1], qm[2]), q,
-                                  ref_row(ref, h), th, toff, dth, doff, wf)
+    tau[0], tau[1], tau[2] = _law(
+        None,
+        idpd,
+        fuzzy,
+        c,
+        body_constants(c, C_BODY),
+        trig(qm[0], qm[1], qm[2]),
+        q,
+        ref_row(ref, h),
+        th,
+        toff,
+        dth,
+        doff,
+        wf,
+    )
 
 
 # ------------------------------------------------------------------------------ plant
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def friction_at(vec, fp, o, i, v):
     """Smoothed Stribeck friction torque of joint ``i`` at velocity ``v``
     (see :class:`core.params.FrictionParams`); parameters at ``fp[o:o + 15]``."""
@@ -611,7 +703,7 @@ def friction_at(vec, fp, o, i, v):
     return (Fc + (Fs - Fc) * _exp(vec, -r * r)) * _tanh(vec, v / fp[o + 12 + i]) + fp[o + 6 + i] * v
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def lugre_at(vec, pp, i, v, z):
     """LuGre friction of joint ``i`` (Canudas de Wit et al. 1995): (torque, dz/dt) at velocity ``v`` and
     bristle deflection ``z``:  dz/dt = v - sigma0 |v| z / g(v),  g(v) = Fc + (Fs - Fc) exp(-(v/v_s)^2),
@@ -626,7 +718,7 @@ def lugre_at(vec, pp, i, v, z):
     return s0 * z + pp[P_LUGRE + 3 + i] * dz + pp[o + 6 + i] * v, dz
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _joint(vec, pp, motor, friction, spastic, stiction, i, tau_cmd, v, cur, tau_ext, z):
     """One joint's drive and resistive torques: (net joint torque, di/dt, tau_joint, voltage, dz/dt).
 
@@ -671,7 +763,7 @@ def _joint(vec, pp, motor, friction, spastic, stiction, i, tau_cmd, v, cur, tau_
     return net, di, tj, u, dz
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _plant(vec, pp, kb, motor, friction, spastic, stiction, s, z, tr, tau, ext):
     """Time derivative of the plant state ``s`` (9-tuple q, qd, current), (tau_joint, voltage) and the
     bristle rates dz/dt (zeros without stiction; ``z`` the bristle deflections): rigid body, Eq. (1),
@@ -686,7 +778,7 @@ def _plant(vec, pp, kb, motor, friction, spastic, stiction, s, z, tr, tau, ext):
     return (s[3], s[4], s[5], a[0], a[1], a[2], di0, di1, di2), (tj0, tj1, tj2, u0, u1, u2), (z0, z1, z2)
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def plant_derivative(pp, motor, friction, spastic, stiction, x, tau_cmd, tau_ext, dx, aux):
     """Time derivative of the plant state ``x[0:9]`` (q, qd, motor current; with stiction
     also the bristle deflections ``x[9:12]``) under the commanded torque ``tau_cmd`` and
@@ -701,9 +793,20 @@ def plant_derivative(pp, motor, friction, spastic, stiction, x, tau_cmd, tau_ext
     z = (0.0, 0.0, 0.0)
     if stiction is not None:
         z = (x[9], x[10], x[11])
-    ds, ax, dz = _plant(None, pp, body_constants(pp, P_BODY), motor, friction, spastic, stiction, s, z,
-                        trig(x[0], x[1], x[2]), (tau_cmd[0], tau_cmd[1], tau_cmd[2]),
-                        (tau_ext[0], tau_ext[1], tau_ext[2]))
+    ds, ax, dz = _plant(
+        None,
+        pp,
+        body_constants(pp, P_BODY),
+        motor,
+        friction,
+        spastic,
+        stiction,
+        s,
+        z,
+        trig(x[0], x[1], x[2]),
+        (tau_cmd[0], tau_cmd[1], tau_cmd[2]),
+        (tau_ext[0], tau_ext[1], tau_ext[2]),
+    )
     for r in range(9):
         dx[r] = ds[r]
     if stiction is not None:
@@ -714,9 +817,33 @@ def plant_derivative(pp, motor, friction, spastic, stiction, x, tau_cmd, tau_ext
 
 # ----------------------------------------------------------------------- closed loop
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
-def _stage(vec, idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, stiction, s, z, tr, r, ext, continuous,
-           hold, ths, toff, kth, koff, wf):
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
+def _stage(
+    vec,
+    idpd,
+    fuzzy,
+    c,
+    kc,
+    pp,
+    kb,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    s,
+    z,
+    tr,
+    r,
+    ext,
+    continuous,
+    hold,
+    ths,
+    toff,
+    kth,
+    koff,
+    wf,
+):
     """Closed-loop derivative at the RK4 stage state ``s`` (bristles ``z``) whose joint angles'
     cosines and sines are ``tr``. In continuous mode the controller is evaluated here on
     the true state (theta at ``ths``, its rate into ``kth[koff:]``); sampled, the
@@ -730,25 +857,34 @@ def _stage(vec, idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, stiction, 
     return ds, tau, aux, dz
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _axpy(a, k, s):
     """s + a k for 9-tuples."""
-    return (s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2], s[3] + a * k[3], s[4] + a * k[4],
-            s[5] + a * k[5], s[6] + a * k[6], s[7] + a * k[7], s[8] + a * k[8])
+    return (
+        s[0] + a * k[0],
+        s[1] + a * k[1],
+        s[2] + a * k[2],
+        s[3] + a * k[3],
+        s[4] + a * k[4],
+        s[5] + a * k[5],
+        s[6] + a * k[6],
+        s[7] + a * k[7],
+        s[8] + a * k[8],
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _axpy3(a, k, s):
     """s + a k for 3-tuples."""
     return s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2]
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def project_theta(c, x, o, n_th):
     """Projection of the fuzzy consequents ``x[o:o + n_th]`` onto the box |theta_ij| <= theta_max,i
     after each update (the rate-level projection alone lets one step overshoot)."""
     f = C_FUZZY
-    nr = n_th // 3          # consequents per joint
+    nr = n_th // 3  # consequents per joint
     for i in range(3):
         lim = c[f + F_THMAX + i]
         for r in range(o + i * nr, o + (i + 1) * nr):
@@ -756,7 +892,7 @@ def project_theta(c, x, o, n_th):
             x[r] = lim if v > lim else (-lim if v < -lim else v)
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def advance_theta(c, x, o, n_th, kth, m, sixth):
     """The RK4 step of the fuzzy consequents ``x[o:o + n_th]`` from their rates at the four stages
     (``kth[j m:]``), then their projection onto the box (as :func:`project_theta`), in one pass."""
@@ -776,7 +912,7 @@ TRIP_NONE, TRIP_NONFINITE, TRIP_POSITION, TRIP_VELOCITY, TRIP_TORQUE, TRIP_TRACK
 MEM_SIZE = 10
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def limit_code(limits, qm, tau, r):
     """(trip code, joint) of the measured state ``qm = (q, qd)``, torque ``tau`` and reference row
     ``r``; limits = [q_min(3) q_max(3) qd_max(3) tau_max(3) e_max(3)]. A non-finite value on any
@@ -784,7 +920,7 @@ def limit_code(limits, qm, tau, r):
     tracking error. Written with selects only (no early exit), so a lane loop vectorises it."""
     code = TRIP_NONE
     joint = 0
-    for i in range(2, -1, -1):            # the lowest joint is decided last, so it wins
+    for i in range(2, -1, -1):  # the lowest joint is decided last, so it wins
         k = TRIP_TRACKING if abs(r[i] - qm[i]) > limits[12 + i] else TRIP_NONE
         k = TRIP_TORQUE if abs(tau[i]) > limits[9 + i] else k
         k = TRIP_VELOCITY if abs(qm[3 + i]) > limits[6 + i] else k
@@ -798,7 +934,7 @@ def limit_code(limits, qm, tau, r):
     return code, joint
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _check_limits(limits, qm, tau, r, status, step):
     """Per-step safety check (:func:`limit_code`); a trip writes [code, joint, step] into ``status``."""
     code, joint = limit_code(limits, qm, tau, r)
@@ -810,7 +946,7 @@ def _check_limits(limits, qm, tau, r, status, step):
     return False
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def _encoder(pp, i, y):
     """Encoder reading of joint ``i``: ``y`` (true angle + noise) quantised to the resolution.
     A NaN/inf reading stays non-finite (floor would garble it into a number)."""
@@ -820,7 +956,7 @@ def _encoder(pp, i, y):
     return y
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 def sample_state(pp, s, nz, enc, vel, first, Ts):
     """The measured state at a control instant: encoder readings ``y`` of the true angles ``s[0:3]``
     plus the noise ``nz`` (:func:`_encoder`), and the velocity estimate, a backward difference from
@@ -830,13 +966,40 @@ def sample_state(pp, s, nz, enc, vel, first, Ts):
     if first:
         return y, (s[3], s[4], s[5])
     alpha = Ts / (pp[P_VEL_TAU] + Ts)
-    return y, (vel[0] + alpha * ((y[0] - enc[0]) / Ts - vel[0]), vel[1] + alpha * ((y[1] - enc[1]) / Ts - vel[1]),
-               vel[2] + alpha * ((y[2] - enc[2]) / Ts - vel[2]))
+    return y, (
+        vel[0] + alpha * ((y[0] - enc[0]) / Ts - vel[0]),
+        vel[1] + alpha * ((y[1] - enc[1]) / Ts - vel[1]),
+        vel[2] + alpha * ((y[2] - enc[2]) / Ts - vel[2]),
+    )
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
-def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, dist, noise, dt, n_steps, ctrl_every,
-              record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status):
+@njit(cache=True, error_model="numpy", fastmath=FMA)
+def integrate(
+    idpd,
+    fuzzy,
+    c,
+    pp,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    x,
+    mem,
+    ref,
+    dist,
+    noise,
+    dt,
+    n_steps,
+    ctrl_every,
+    record_every,
+    include_end,
+    limits,
+    out_x,
+    out_tau,
+    out_aux,
+    out_ref,
+    status,
+):
     """Fixed-step RK4 over ``n_steps`` steps of ``dt``, advancing ``x`` and ``mem`` in place.
 
     ``ref`` (2 n_steps + 1, 9) and ``dist`` (2 n_steps + 1, 3) are sampled on the
@@ -875,14 +1038,69 @@ def integrate(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, re
     if stiction is not None and x.shape[0] < 12:
         raise ValueError("integrate: a plant with stiction needs the bristle states at the end of x")
     m = max(x.shape[0] - 9, 1)
-    return _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, dist, noise, dt, n_steps,
-                 ctrl_every, record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status,
-                 np.zeros(m), np.zeros(4 * m), np.zeros(m), np.zeros(16 + m))
+    return _loop(
+        idpd,
+        fuzzy,
+        c,
+        pp,
+        motor,
+        friction,
+        spastic,
+        stiction,
+        x,
+        mem,
+        ref,
+        dist,
+        noise,
+        dt,
+        n_steps,
+        ctrl_every,
+        record_every,
+        include_end,
+        limits,
+        out_x,
+        out_tau,
+        out_aux,
+        out_ref,
+        status,
+        np.zeros(m),
+        np.zeros(4 * m),
+        np.zeros(m),
+        np.zeros(16 + m),
+    )
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA, _nrt=False)
-def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, dist, noise, dt, n_steps, ctrl_every,
-          record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status, ths, kth, dtheta, wf):
+@njit(cache=True, error_model="numpy", fastmath=FMA, _nrt=False)
+def _loop(
+    idpd,
+    fuzzy,
+    c,
+    pp,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    x,
+    mem,
+    ref,
+    dist,
+    noise,
+    dt,
+    n_steps,
+    ctrl_every,
+    record_every,
+    include_end,
+    limits,
+    out_x,
+    out_tau,
+    out_aux,
+    out_ref,
+    status,
+    ths,
+    kth,
+    dtheta,
+    wf,
+):
     """The loop of :func:`integrate`, given its scratch arrays: ``ths`` (the adaptive
     parameters at an RK4 stage), ``kth`` (their rates at the four stages),
     ``dtheta`` (their rate at a control instant) and ``wf`` (fuzzy memberships).
@@ -895,15 +1113,15 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
     """
     n = x.shape[0]
     m = max(n - 9, 1)
-    n_th = n - 9               # adaptive parameters (then the bristle states, with stiction)
-    zs = (0.0, 0.0, 0.0)       # bristle deflections (stay zero without stiction)
+    n_th = n - 9  # adaptive parameters (then the bristle states, with stiction)
+    zs = (0.0, 0.0, 0.0)  # bristle deflections (stay zero without stiction)
     accz = zs
     kz = zs
     if stiction is not None:
         n_th = n - 12
         zs = (x[n - 3], x[n - 2], x[n - 1])
-    kb = body_constants(pp, P_BODY)     # the plant's rigid body
-    kc = body_constants(c, C_BODY)      # the controller's nominal model
+    kb = body_constants(pp, P_BODY)  # the plant's rigid body
+    kc = body_constants(c, C_BODY)  # the controller's nominal model
     continuous = ctrl_every == 0
     adapt_stages = continuous and fuzzy is not None
     Ts = dt * ctrl_every
@@ -922,8 +1140,15 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
         if step == n_steps and not include_end:
             break
         if not continuous and is_ctrl:
-            y, v = sample_state(pp, s, ext_row(noise, step * n_row), (mem[3], mem[4], mem[5]),
-                                (mem[6], mem[7], mem[8]), mem[9] < 0.5, Ts)
+            y, v = sample_state(
+                pp,
+                s,
+                ext_row(noise, step * n_row),
+                (mem[3], mem[4], mem[5]),
+                (mem[6], mem[7], mem[8]),
+                mem[9] < 0.5,
+                Ts,
+            )
             mem[3], mem[4], mem[5] = y
             mem[6], mem[7], mem[8] = v
             mem[9] = 1.0
@@ -962,9 +1187,31 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
                 # with the increment a_j qd_(j-1) taken as is (one subtraction off the critical path).
                 tr = trig_near(tb, a_j * kj[0], a_j * kj[1], a_j * kj[2])
             rj = ref_row(ref, hj)
-            kj, tau, aux, kz = _stage(None, idpd, fuzzy, c, kc, pp, kb, motor, friction, spastic, stiction, sj, zj,
-                                      tr, rj, ext_row(dist, hj * d_row), continuous, hold, th_j, th_o, kth, j * m,
-                                      wf)
+            kj, tau, aux, kz = _stage(
+                None,
+                idpd,
+                fuzzy,
+                c,
+                kc,
+                pp,
+                kb,
+                motor,
+                friction,
+                spastic,
+                stiction,
+                sj,
+                zj,
+                tr,
+                rj,
+                ext_row(dist, hj * d_row),
+                continuous,
+                hold,
+                th_j,
+                th_o,
+                kth,
+                j * m,
+                wf,
+            )
             if j == 0:
                 if is_ctrl:
                     # qm is the measured state (continuous mode: the true state).
@@ -1008,27 +1255,122 @@ def _loop(idpd, fuzzy, c, pp, motor, friction, spastic, stiction, x, mem, ref, d
     return rec
 
 
-@njit(cache=True, parallel=True, error_model='numpy', fastmath=FMA)
-def integrate_batch(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, MEM, ref, dist, noise, dt,
-                    n_steps, ctrl_every, record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status,
-                    counts):
+@njit(cache=True, parallel=True, error_model="numpy", fastmath=FMA)
+def integrate_batch(
+    idpd,
+    fuzzy,
+    C,
+    PP,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    X,
+    MEM,
+    ref,
+    dist,
+    noise,
+    dt,
+    n_steps,
+    ctrl_every,
+    record_every,
+    include_end,
+    limits,
+    out_x,
+    out_tau,
+    out_aux,
+    out_ref,
+    status,
+    counts,
+):
     """:func:`integrate` for each row of C (controllers), PP (plants), X (states), MEM."""
     for b in prange(C.shape[0]):
-        counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, stiction, X[b], MEM[b], ref, dist,
-                              noise, dt, n_steps, ctrl_every, record_every, include_end, limits, out_x[b], out_tau[b],
-                              out_aux[b], out_ref[b], status[b])
+        counts[b] = integrate(
+            idpd,
+            fuzzy,
+            C[b],
+            PP[b],
+            motor,
+            friction,
+            spastic,
+            stiction,
+            X[b],
+            MEM[b],
+            ref,
+            dist,
+            noise,
+            dt,
+            n_steps,
+            ctrl_every,
+            record_every,
+            include_end,
+            limits,
+            out_x[b],
+            out_tau[b],
+            out_aux[b],
+            out_ref[b],
+            status[b],
+        )
 
 
-@njit(cache=True, error_model='numpy', fastmath=FMA)
-def integrate_rows(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, MEM, ref, dist, noise, dt, n_steps,
-                   ctrl_every, record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status, counts):
+@njit(cache=True, error_model="numpy", fastmath=FMA)
+def integrate_rows(
+    idpd,
+    fuzzy,
+    C,
+    PP,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    X,
+    MEM,
+    ref,
+    dist,
+    noise,
+    dt,
+    n_steps,
+    ctrl_every,
+    record_every,
+    include_end,
+    limits,
+    out_x,
+    out_tau,
+    out_aux,
+    out_ref,
+    status,
+    counts,
+):
     """:func:`integrate_batch` in one thread. For many short runs (the stability check's perturbed
     states): it compiles in a fraction of the parallel version's time, which a first ``simulate()``
     (it checks stability) would otherwise pay."""
     for b in range(C.shape[0]):
-        counts[b] = integrate(idpd, fuzzy, C[b], PP[b], motor, friction, spastic, stiction, X[b], MEM[b], ref, dist,
-                              noise, dt, n_steps, ctrl_every, record_every, include_end, limits, out_x[b], out_tau[b],
-                              out_aux[b], out_ref[b], status[b])
+        counts[b] = integrate(
+            idpd,
+            fuzzy,
+            C[b],
+            PP[b],
+            motor,
+            friction,
+            spastic,
+            stiction,
+            X[b],
+            MEM[b],
+            ref,
+            dist,
+            noise,
+            dt,
+            n_steps,
+            ctrl_every,
+            record_every,
+            include_end,
+            limits,
+            out_x[b],
+            out_tau[b],
+            out_aux[b],
+            out_ref[b],
+            status[b],
+        )
 
 
 kernel_cache.depends_on(globals(), vecmath)

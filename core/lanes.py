@@ -53,26 +53,26 @@ from core import kernel_cache, vecmath
 LANES = 8
 
 # Row offsets in a group's block (times LANES for the element index).
-R_S = 0          # state q, qd, current (9)
-R_KJ = 9         # the previous RK4 stage's derivative (9)
-R_ACC = 18       # the step's weighted sum of stage derivatives (9)
-R_Z = 27         # LuGre bristle deflections (3)
-R_KZ = 30        # their previous stage rate (3)
-R_ACCZ = 33      # their weighted sum (3)
-R_TAU = 36       # commanded torque at the step's first stage (3)
-R_AUX = 39       # joint torque and voltage at the first stage (6)
-R_HOLD = 45      # held torque (sampled control) (3)
-R_ENC = 48       # previous encoder reading (3)
-R_VEL = 51       # velocity estimate (3)
-R_QM = 54        # measured state at the last control instant (6)
-R_FIRST = 60     # 1 before the first control instant (the filter starts from the true velocity)
-R_LIVE = 61      # 1 while the run goes on, 0 once it has tripped or ended
-R_CODE = 62      # trip code found at this step's check (0 = none)
-R_JOINT = 63     # the joint it concerns
-R_KB = 64        # the plant's body constants (12, core.kernels.body_constants)
-R_KC = 76        # the controller model's body constants (12)
-R_P = 88         # packed plant (core.kernels.PLANT_SIZE)
-R_C = R_P + K.PLANT_SIZE     # packed controller, then the adaptive parameters' rows (layout())
+R_S = 0  # state q, qd, current (9)
+R_KJ = 9  # the previous RK4 stage's derivative (9)
+R_ACC = 18  # the step's weighted sum of stage derivatives (9)
+R_Z = 27  # LuGre bristle deflections (3)
+R_KZ = 30  # their previous stage rate (3)
+R_ACCZ = 33  # their weighted sum (3)
+R_TAU = 36  # commanded torque at the step's first stage (3)
+R_AUX = 39  # joint torque and voltage at the first stage (6)
+R_HOLD = 45  # held torque (sampled control) (3)
+R_ENC = 48  # previous encoder reading (3)
+R_VEL = 51  # velocity estimate (3)
+R_QM = 54  # measured state at the last control instant (6)
+R_FIRST = 60  # 1 before the first control instant (the filter starts from the true velocity)
+R_LIVE = 61  # 1 while the run goes on, 0 once it has tripped or ended
+R_CODE = 62  # trip code found at this step's check (0 = none)
+R_JOINT = 63  # the joint it concerns
+R_KB = 64  # the plant's body constants (12, core.kernels.body_constants)
+R_KC = 76  # the controller model's body constants (12)
+R_P = 88  # packed plant (core.kernels.PLANT_SIZE)
+R_C = R_P + K.PLANT_SIZE  # packed controller, then the adaptive parameters' rows (layout())
 
 
 @njit(cache=True)
@@ -97,49 +97,81 @@ def lane_row(typingctx, arr, start, n, step):
     vectorise the loop around it. Here the address is plain arithmetic on ``start``; the caller
     guarantees the bounds (the blocks are sized by :func:`layout`).
     """
-    view = types.Array(arr.dtype, 1, 'A')
+    view = types.Array(arr.dtype, 1, "A")
 
     def codegen(context, builder, signature, args):
         src, first, count, stride = args
         a = make_array(signature.args[0])(context, builder, src)
         out = make_array(view)(context, builder)
         size = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
-        populate_array(out, data=cgutils.gep(builder, a.data, first), shape=[count],
-                       strides=[builder.mul(stride, size)], itemsize=size, meminfo=None)
+        populate_array(
+            out,
+            data=cgutils.gep(builder, a.data, first),
+            shape=[count],
+            strides=[builder.mul(stride, size)],
+            itemsize=size,
+            meminfo=None,
+        )
         return out._getvalue()
 
     return view(arr, start, n, step), codegen
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _get3(W, r, l):
     L = LANES
     return W[r * L + l], W[(r + 1) * L + l], W[(r + 2) * L + l]
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _get6(W, r, l):
     L = LANES
-    return (W[r * L + l], W[(r + 1) * L + l], W[(r + 2) * L + l], W[(r + 3) * L + l], W[(r + 4) * L + l],
-            W[(r + 5) * L + l])
+    return (
+        W[r * L + l],
+        W[(r + 1) * L + l],
+        W[(r + 2) * L + l],
+        W[(r + 3) * L + l],
+        W[(r + 4) * L + l],
+        W[(r + 5) * L + l],
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _get9(W, r, l):
     L = LANES
-    return (W[r * L + l], W[(r + 1) * L + l], W[(r + 2) * L + l], W[(r + 3) * L + l], W[(r + 4) * L + l],
-            W[(r + 5) * L + l], W[(r + 6) * L + l], W[(r + 7) * L + l], W[(r + 8) * L + l])
+    return (
+        W[r * L + l],
+        W[(r + 1) * L + l],
+        W[(r + 2) * L + l],
+        W[(r + 3) * L + l],
+        W[(r + 4) * L + l],
+        W[(r + 5) * L + l],
+        W[(r + 6) * L + l],
+        W[(r + 7) * L + l],
+        W[(r + 8) * L + l],
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _get12(W, r, l):
     L = LANES
-    return (W[r * L + l], W[(r + 1) * L + l], W[(r + 2) * L + l], W[(r + 3) * L + l], W[(r + 4) * L + l],
-            W[(r + 5) * L + l], W[(r + 6) * L + l], W[(r + 7) * L + l], W[(r + 8) * L + l],
-            W[(r + 9) * L + l], W[(r + 10) * L + l], W[(r + 11) * L + l])
+    return (
+        W[r * L + l],
+        W[(r + 1) * L + l],
+        W[(r + 2) * L + l],
+        W[(r + 3) * L + l],
+        W[(r + 4) * L + l],
+        W[(r + 5) * L + l],
+        W[(r + 6) * L + l],
+        W[(r + 7) * L + l],
+        W[(r + 8) * L + l],
+        W[(r + 9) * L + l],
+        W[(r + 10) * L + l],
+        W[(r + 11) * L + l],
+    )
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _put3(W, r, l, v):
     L = LANES
     W[r * L + l] = v[0]
@@ -147,14 +179,14 @@ def _put3(W, r, l, v):
     W[(r + 2) * L + l] = v[2]
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _put9(W, r, l, v):
     L = LANES
     for k in range(9):
         W[(r + k) * L + l] = v[k]
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=K.FMA)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=K.FMA)
 def _trig(q1, q2, q3):
     """:func:`core.kernels.trig` from :func:`core.vecmath.sincos`."""
     s1, c1 = vecmath.sincos(q1)
@@ -163,23 +195,57 @@ def _trig(q1, q2, q3):
     return c1, s1, c2, s2, c3, s3
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _pick3(keep, new, old):
     """``new`` where ``keep``, else ``old`` (3-tuples; a select, not a branch)."""
     return (new[0] if keep else old[0], new[1] if keep else old[1], new[2] if keep else old[2])
 
 
-@njit(cache=True, inline='always', error_model='numpy')
+@njit(cache=True, inline="always", error_model="numpy")
 def _pick9(keep, new, old):
-    return (new[0] if keep else old[0], new[1] if keep else old[1], new[2] if keep else old[2],
-            new[3] if keep else old[3], new[4] if keep else old[4], new[5] if keep else old[5],
-            new[6] if keep else old[6], new[7] if keep else old[7], new[8] if keep else old[8])
+    return (
+        new[0] if keep else old[0],
+        new[1] if keep else old[1],
+        new[2] if keep else old[2],
+        new[3] if keep else old[3],
+        new[4] if keep else old[4],
+        new[5] if keep else old[5],
+        new[6] if keep else old[6],
+        new[7] if keep else old[7],
+        new[8] if keep else old[8],
+    )
 
 
-@njit(cache=True, error_model='numpy', fastmath=K.FMA, _nrt=False)
-def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, ref, dist, noise, dt, n_steps,
-           ctrl_every, record_every, include_end, limits, b0, n_runs, out_x, out_tau, out_aux, out_ref, status,
-           counts):
+@njit(cache=True, error_model="numpy", fastmath=K.FMA, _nrt=False)
+def _group(
+    vec,
+    idpd,
+    fuzzy,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    W,
+    n_c,
+    n_th,
+    ref,
+    dist,
+    noise,
+    dt,
+    n_steps,
+    ctrl_every,
+    record_every,
+    include_end,
+    limits,
+    b0,
+    n_runs,
+    out_x,
+    out_tau,
+    out_aux,
+    out_ref,
+    status,
+    counts,
+):
     """One group's ``LANES`` runs (block ``W``, runs ``b0 .. b0 + n_runs - 1`` of the output buffers):
     :func:`core.kernels._loop` with a lane loop inside every phase of a step. Same arguments and
     semantics; a run that trips stops there (its lane keeps computing but is no longer advanced)."""
@@ -212,9 +278,21 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
                 vel = _get3(W, R_VEL, l)
                 y, v = K.sample_state(pp, s, nz, enc, vel, W[R_FIRST * L + l] > 0.5, Ts)
                 qm = (y[0], y[1], y[2], v[0], v[1], v[2])
-                hold = K._law(vec, idpd, fuzzy, c, _get12(W, R_KC, l), _trig(y[0], y[1], y[2]), qm, rh,
-                              lane_row(W, r_th * L + l, m, L), 0, lane_row(W, r_dth * L + l, m, L), 0,
-                              lane_row(W, r_wf * L + l, 16 + m, L))
+                hold = K._law(
+                    vec,
+                    idpd,
+                    fuzzy,
+                    c,
+                    _get12(W, R_KC, l),
+                    _trig(y[0], y[1], y[2]),
+                    qm,
+                    rh,
+                    lane_row(W, r_th * L + l, m, L),
+                    0,
+                    lane_row(W, r_dth * L + l, m, L),
+                    0,
+                    lane_row(W, r_wf * L + l, 16 + m, L),
+                )
                 _put3(W, R_ENC, l, _pick3(live, y, enc))
                 _put3(W, R_VEL, l, _pick3(live, v, vel))
                 _put3(W, R_HOLD, l, _pick3(live, hold, _get3(W, R_HOLD, l)))
@@ -245,12 +323,31 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
                 zj = z
                 if stiction is not None:
                     zj = z if j == 0 else K._axpy3(a_j, _get3(W, R_KZ, l), z)
-                kj, tau, aux, kz = K._stage(vec, idpd, fuzzy, lane_row(W, R_C * L + l, n_c, L), _get12(W, R_KC, l),
-                                            lane_row(W, R_P * L + l, K.PLANT_SIZE, L), _get12(W, R_KB, l), motor,
-                                            friction, spastic, stiction, sj, zj, _trig(sj[0], sj[1], sj[2]), rj, ext,
-                                            continuous, _get3(W, R_HOLD, l), lane_row(W, r_ths * L + l, m, L), 0,
-                                            lane_row(W, r_kth * L + l, 4 * m, L), j * m,
-                                            lane_row(W, r_wf * L + l, 16 + m, L))
+                kj, tau, aux, kz = K._stage(
+                    vec,
+                    idpd,
+                    fuzzy,
+                    lane_row(W, R_C * L + l, n_c, L),
+                    _get12(W, R_KC, l),
+                    lane_row(W, R_P * L + l, K.PLANT_SIZE, L),
+                    _get12(W, R_KB, l),
+                    motor,
+                    friction,
+                    spastic,
+                    stiction,
+                    sj,
+                    zj,
+                    _trig(sj[0], sj[1], sj[2]),
+                    rj,
+                    ext,
+                    continuous,
+                    _get3(W, R_HOLD, l),
+                    lane_row(W, r_ths * L + l, m, L),
+                    0,
+                    lane_row(W, r_kth * L + l, 4 * m, L),
+                    j * m,
+                    lane_row(W, r_wf * L + l, 16 + m, L),
+                )
                 _put9(W, R_KJ, l, kj)
                 _put9(W, R_ACC, l, kj if j == 0 else K._axpy(w_j, kj, _get9(W, R_ACC, l)))
                 if stiction is not None:
@@ -320,8 +417,9 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
             for r in range(n_th):
                 for l in range(L):
                     k = r_kth + r
-                    d = sixth * (W[k * L + l] + 2.0 * W[(k + m) * L + l] + 2.0 * W[(k + 2 * m) * L + l]
-                                 + W[(k + 3 * m) * L + l])
+                    d = sixth * (
+                        W[k * L + l] + 2.0 * W[(k + m) * L + l] + 2.0 * W[(k + 2 * m) * L + l] + W[(k + 3 * m) * L + l]
+                    )
                     W[(r_th + r) * L + l] += d if W[R_LIVE * L + l] > 0.5 else 0.0
             for l in range(L):
                 K.project_theta(lane_row(W, R_C * L + l, n_c, L), lane_row(W, r_th * L + l, m, L), 0, n_th)
@@ -329,7 +427,7 @@ def _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W, n_c, n_th, r
             break
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model="numpy")
 def fill_blocks(C, PP, X, MEM, n_th, W):
     """Lay the runs' controllers ``C``, plants ``PP``, states ``X`` and memories ``MEM`` (one row each)
     out in the groups' blocks ``W`` (G, rows * LANES); the last group is padded with the last run."""
@@ -367,7 +465,7 @@ def fill_blocks(C, PP, X, MEM, n_th, W):
                 w[(R_C + r) * L + l] = C[b, r]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model="numpy")
 def read_blocks(W, n_c, n_th, X, MEM):
     """The runs' final states and controller memories back from the blocks (inverse of :func:`fill_blocks`)."""
     L = LANES
@@ -390,9 +488,34 @@ def read_blocks(W, n_c, n_th, X, MEM):
         MEM[b, 9] = 0.0 if w[R_FIRST * L + l] > 0.5 else 1.0
 
 
-@njit(cache=True, parallel=True, error_model='numpy', fastmath=K.FMA)
-def integrate_lanes(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, MEM, ref, dist, noise, dt, n_steps,
-                    ctrl_every, record_every, include_end, limits, out_x, out_tau, out_aux, out_ref, status, counts):
+@njit(cache=True, parallel=True, error_model="numpy", fastmath=K.FMA)
+def integrate_lanes(
+    idpd,
+    fuzzy,
+    C,
+    PP,
+    motor,
+    friction,
+    spastic,
+    stiction,
+    X,
+    MEM,
+    ref,
+    dist,
+    noise,
+    dt,
+    n_steps,
+    ctrl_every,
+    record_every,
+    include_end,
+    limits,
+    out_x,
+    out_tau,
+    out_aux,
+    out_ref,
+    status,
+    counts,
+):
     """:func:`core.kernels.integrate_batch` (same arguments and results, to the last bits: see the module
     docstring), ``LANES`` runs per group of vector lanes, the groups in parallel (``prange``)."""
     B = C.shape[0]
@@ -416,9 +539,35 @@ def integrate_lanes(idpd, fuzzy, C, PP, motor, friction, spastic, stiction, X, M
         status[b, 0] = K.TRIP_NONE
     for g in prange(G):
         b0 = g * LANES
-        _group(vec, idpd, fuzzy, motor, friction, spastic, stiction, W[g], n_c, n_th, ref, dist, noise, dt, n_steps,
-               ctrl_every, record_every, include_end, limits, b0, min(LANES, B - b0), out_x, out_tau, out_aux,
-               out_ref, status, counts)
+        _group(
+            vec,
+            idpd,
+            fuzzy,
+            motor,
+            friction,
+            spastic,
+            stiction,
+            W[g],
+            n_c,
+            n_th,
+            ref,
+            dist,
+            noise,
+            dt,
+            n_steps,
+            ctrl_every,
+            record_every,
+            include_end,
+            limits,
+            b0,
+            min(LANES, B - b0),
+            out_x,
+            out_tau,
+            out_aux,
+            out_ref,
+            status,
+            counts,
+        )
     read_blocks(W, n_c, n_th, X, MEM)
 
 

@@ -62,15 +62,18 @@ class JointMargins:
     ms: float
     w_gm: float
     w_pm: float
-    gm_down: float = 0.0      #: gain-reduction margin (< 1; 0 if none): a loop with integral action
-                              #: (the adaptive law) goes unstable if its gain falls below it
-    stable: bool = True       #: the linearised closed loop (all joints) at this point does not grow
+    gm_down: float = 0.0  #: gain-reduction margin (< 1; 0 if none): a loop with integral action
+    #: (the adaptive law) goes unstable if its gain falls below it
+    stable: bool = True  #: the linearised closed loop (all joints) at this point does not grow
 
     @property
     def gm_db(self) -> float:
         """20 log10 GM [dB] (inf without a phase crossover)."""
-        return float(20 * np.log10(self.gm)) if self.gm > 0 and np.isfinite(self.gm) else (
-            float("inf") if self.gm == np.inf else float("nan"))
+        return (
+            float(20 * np.log10(self.gm))
+            if self.gm > 0 and np.isfinite(self.gm)
+            else (float("inf") if self.gm == np.inf else float("nan"))
+        )
 
 
 @dataclass
@@ -80,12 +83,14 @@ class LoopMargins:
     joints: list[JointMargins]
     mode: str
     points: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
-    radii: list[float] = field(default_factory=list)   #: closed-loop spectral radius at each point
+    radii: list[float] = field(default_factory=list)  #: closed-loop spectral radius at each point
 
     def as_dict(self) -> dict:
         """JSON-friendly {joint: {gm_db, pm_deg, ms}} (inf/NaN become None)."""
+
         def num(v: float):
             return float(v) if np.isfinite(v) else None
+
         return {n: {"gm_db": num(j.gm_db), "pm_deg": num(j.pm), "ms": num(j.ms)} for n, j in zip(JOINTS, self.joints)}
 
 
@@ -142,8 +147,9 @@ def _law_jacobians(controller: Controller, q: np.ndarray, v: np.ndarray, ref: tu
     return J[:3, 0:3], J[:3, 3:6], J[:3, 6:], J[3:, 0:3], J[3:, 3:6], J[3:, 6:]
 
 
-def _controller_system(controller: Controller, plant: Plant, q: np.ndarray, v: np.ndarray, ref: tuple,
-                       Ts: float | None) -> control.StateSpace:
+def _controller_system(
+    controller: Controller, plant: Plant, q: np.ndarray, v: np.ndarray, ref: tuple, Ts: float | None
+) -> control.StateSpace:
     """The controller side of the loop, input: measured angles y (3), output: torque (3)."""
     Ky, Kv, Kt, Gy, Gv, Gt = _law_jacobians(controller, q, v, ref)
     m = Kt.shape[1]
@@ -156,18 +162,24 @@ def _controller_system(controller: Controller, plant: Plant, q: np.ndarray, v: n
     a = Ts / (tau + Ts)
     I3, Z3 = np.eye(3), np.zeros((3, 3))
     # States [y_prev, v_prev, theta]; v_k = (1 - a) v_prev + (a / Ts)(y_k - y_prev).
-    Vs = np.hstack([-(a / Ts) * I3, (1 - a) * I3, np.zeros((3, m))])   # v_k from the state
-    Vy = (a / Ts) * I3                                                  # v_k from the input
+    Vs = np.hstack([-(a / Ts) * I3, (1 - a) * I3, np.zeros((3, m))])  # v_k from the state
+    Vy = (a / Ts) * I3  # v_k from the input
     Cs = Kv @ Vs + np.hstack([Z3, Z3, Kt])
     Ds = Ky + Kv @ Vy
-    A = np.vstack([np.hstack([Z3, Z3, np.zeros((3, m))]), Vs,
-                   np.hstack([Ts * (Gv @ Vs[:, :6]), np.eye(m) + Ts * (Gt + Gv @ Vs[:, 6:])])])
+    A = np.vstack(
+        [
+            np.hstack([Z3, Z3, np.zeros((3, m))]),
+            Vs,
+            np.hstack([Ts * (Gv @ Vs[:, :6]), np.eye(m) + Ts * (Gt + Gv @ Vs[:, 6:])]),
+        ]
+    )
     B = np.vstack([I3, Vy, Ts * (Gy + Gv @ Vy)])
     return control.ss(A, B, Cs, Ds, Ts)
 
 
-def _joint_loops(controller: Controller, plant: Plant, Ts: float | None, pose: np.ndarray, vel: np.ndarray,
-                 ref: tuple) -> tuple[list[JointMargins], float]:
+def _joint_loops(
+    controller: Controller, plant: Plant, Ts: float | None, pose: np.ndarray, vel: np.ndarray, ref: tuple
+) -> tuple[list[JointMargins], float]:
     """The three joints' margins at one operating point, and the closed loop's spectral radius per
     control period (continuous: e^(max Re pole) per second)."""
     n_x = 9 + plant.n_friction_states
@@ -179,22 +191,22 @@ def _joint_loops(controller: Controller, plant: Plant, Ts: float | None, pose: n
     if plant.stiction is not None:
         f = plant.friction
         assert f is not None  # Plant refuses stiction without friction (its __post_init__)
-        g = f.Fc + (f.Fs - f.Fc) * np.exp(-(vel / f.stribeck_velocity) ** 2)
-        x0[n_x - 3:] = g * np.sign(vel) / plant.stiction.sigma0
+        g = f.Fc + (f.Fs - f.Fc) * np.exp(-((vel / f.stribeck_velocity) ** 2))
+        x0[n_x - 3 :] = g * np.sign(vel) / plant.stiction.sigma0
     A, B, active = _plant_jacobians(plant, x0, u0)
     nq = len(active)
     if Ts is None:
-        P = control.ss(A, B, np.eye(nq)[:6], np.zeros((6, 3)))            # outputs (q, qd)
+        P = control.ss(A, B, np.eye(nq)[:6], np.zeros((6, 3)))  # outputs (q, qd)
     else:
-        P = control.c2d(control.ss(A, B, np.eye(nq)[:3], np.zeros((3, 3))), Ts, "zoh")   # outputs q
+        P = control.c2d(control.ss(A, B, np.eye(nq)[:3], np.zeros((3, 3))), Ts, "zoh")  # outputs q
     K = _controller_system(controller, plant, pose, vel, ref, Ts)
-    H = control.series(P, K)                 # plant input torque -> the controller's torque
+    H = control.series(P, K)  # plant input torque -> the controller's torque
     # One MIMO frequency response, then loop at a time per frequency: with loops o closed (u_o = the
     # controller's u_o), the controller's u_i = [H_ii + H_io (I - H_oo)^-1 H_oi] u_i = -L_i u_i.
     # Margins from the response on a dense grid (python-control's polynomial route is ill-conditioned
     # at these orders and misplaces crossovers), up to the Nyquist frequency when sampled.
     w = np.logspace(-1, np.log10(0.999 * np.pi / Ts if Ts else W_MAX), N_FREQ)
-    Hw = np.moveaxis(np.asarray(H.frequency_response(w).complex), -1, 0)      # (n_freq, 3, 3)
+    Hw = np.moveaxis(np.asarray(H.frequency_response(w).complex), -1, 0)  # (n_freq, 3, 3)
     poles = control.feedback(H, np.eye(3), sign=1).poles()
     grow = np.log(np.abs(poles)) / Ts if Ts else poles.real
     radius = float(np.abs(poles).max()) if Ts else float(np.exp(poles.real.max()))
@@ -203,8 +215,9 @@ def _joint_loops(controller: Controller, plant: Plant, Ts: float | None, pose: n
     for i in range(3):
         o = [k for k in range(3) if k != i]
         Hoo = Hw[:, o][:, :, o]
-        closed = Hw[:, i, i] + np.einsum("fa,fa->f", Hw[:, i, o],
-                                         np.linalg.solve(np.eye(2) - Hoo, Hw[:, o, i][..., None])[..., 0])
+        closed = Hw[:, i, i] + np.einsum(
+            "fa,fa->f", Hw[:, i, o], np.linalg.solve(np.eye(2) - Hoo, Hw[:, o, i][..., None])[..., 0]
+        )
         Lw = -closed
         L = control.frd(Lw, w)
         # |S| -> 1 as the (strictly proper) loop gain dies out above the grid, so Ms >= 1.
@@ -212,11 +225,13 @@ def _joint_loops(controller: Controller, plant: Plant, Ts: float | None, pose: n
         if not stable:
             # The closed loop already grows: python-control's nearest margins (GM < 1 or PM < 0 say by how much).
             gm, pm, _, w_gm, w_pm, _ = control.stability_margins(L)
-            out.append(JointMargins(gm=float(gm), pm=float(pm), ms=ms, w_gm=float(w_gm), w_pm=float(w_pm),
-                                    stable=False))
+            out.append(
+                JointMargins(gm=float(gm), pm=float(pm), ms=ms, w_gm=float(w_gm), w_pm=float(w_pm), stable=False)
+            )
             continue
-        gms, pms, _, wpcs, wgcs, _ = (np.atleast_1d(np.asarray(v, float))
-                                      for v in control.stability_margins(L, returnall=True))
+        gms, pms, _, wpcs, wgcs, _ = (
+            np.atleast_1d(np.asarray(v, float)) for v in control.stability_margins(L, returnall=True)
+        )
         up, down = gms > 1.0, gms < 1.0
         gm = float(gms[up].min()) if up.any() else float("inf")
         w_gm = float(wpcs[up][np.argmin(gms[up])]) if up.any() else float("nan")
@@ -228,9 +243,15 @@ def _joint_loops(controller: Controller, plant: Plant, Ts: float | None, pose: n
     return out, radius
 
 
-def loop_margins(controller: Controller, plant: Plant | None = None, *, dt: float = DEFAULT_DT,
-                 control_rate: float | None = None, reference: Trajectory | None = None,
-                 poses: list | None = None) -> LoopMargins:
+def loop_margins(
+    controller: Controller,
+    plant: Plant | None = None,
+    *,
+    dt: float = DEFAULT_DT,
+    control_rate: float | None = None,
+    reference: Trajectory | None = None,
+    poses: list | None = None,
+) -> LoopMargins:
     """Per-joint GM, PM and Ms, the worst over the operating points of :func:`core.stability.check_stability`
     (the rest pose and the reference's planned states; with friction also at speed)."""
     plant = plant if plant is not None else Plant()
@@ -247,10 +268,18 @@ def loop_margins(controller: Controller, plant: Plant | None = None, *, dt: floa
         if worst is None:
             worst = js
         else:
-            worst = [JointMargins(min(a.gm, b.gm), min(a.pm, b.pm), max(a.ms, b.ms),
-                                  a.w_gm if a.gm <= b.gm else b.w_gm, a.w_pm if a.pm <= b.pm else b.w_pm,
-                                  max(a.gm_down, b.gm_down), a.stable and b.stable)
-                     for a, b in zip(worst, js)]
+            worst = [
+                JointMargins(
+                    min(a.gm, b.gm),
+                    min(a.pm, b.pm),
+                    max(a.ms, b.ms),
+                    a.w_gm if a.gm <= b.gm else b.w_gm,
+                    a.w_pm if a.pm <= b.pm else b.w_pm,
+                    max(a.gm_down, b.gm_down),
+                    a.stable and b.stable,
+                )
+                for a, b in zip(worst, js)
+            ]
     mode = "continuous" if Ts is None else f"sampled at {control_rate:g} Hz"
     # Every operating point sets worst; only an empty ``poses`` (no points) leaves it None, passed on as before.
     return LoopMargins(cast("list[JointMargins]", worst), mode, points, radii)

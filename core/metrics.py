@@ -69,8 +69,9 @@ class Metrics:
 
     def as_dict(self) -> dict[str, list[float | None]]:
         """JSON-friendly {metric: [hip, knee, ankle]} (NaN becomes None)."""
-        return {k: [None if not np.isfinite(v) else float(v) for v in np.asarray(arr)]
-                for k, arr in asdict(self).items()}
+        return {
+            k: [None if not np.isfinite(v) else float(v) for v in np.asarray(arr)] for k, arr in asdict(self).items()
+        }
 
 
 def _integral(y: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -79,8 +80,9 @@ def _integral(y: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.trapezoid(y, t, axis=0)
 
 
-def evaluate(result: SimulationResult, *, band: float = SETTLING_BAND, t_start: float = 0.0,
-             final_value: bool = False) -> Metrics:
+def evaluate(
+    result: SimulationResult, *, band: float = SETTLING_BAND, t_start: float = 0.0, final_value: bool = False
+) -> Metrics:
     """Metrics of ``result`` from ``t_start`` on (see the module docstring).
 
     ``final_value``: overshoot, settling and rise of set-point joints against the response's
@@ -100,7 +102,7 @@ def evaluate(result: SimulationResult, *, band: float = SETTLING_BAND, t_start: 
     delta = target - q[0]
     step_scale = np.abs(delta)
     scale = np.where(is_setpoint, step_scale, np.ptp(q_ref, axis=0))
-    off = np.where(is_setpoint, np.abs(q - target), ae)   # distance from the target (set-points) or |e|
+    off = np.where(is_setpoint, np.abs(q - target), ae)  # distance from the target (set-points) or |e|
     overshoot = np.zeros(3)
     settling = np.zeros(3)
     rise = np.full(3, np.nan)
@@ -115,7 +117,7 @@ def evaluate(result: SimulationResult, *, band: float = SETTLING_BAND, t_start: 
             if outside.size == 0:
                 settling[j] = 0.0
             elif outside[-1] == t.size - 1:
-                settling[j] = np.nan        # still outside the band at the end: not settled
+                settling[j] = np.nan  # still outside the band at the end: not settled
             else:
                 settling[j] = float(t[outside[-1] + 1] - t[0])
         if is_setpoint[j] and step_scale[j] > 1e-9 and np.isfinite(settling[j]):
@@ -129,11 +131,20 @@ def evaluate(result: SimulationResult, *, band: float = SETTLING_BAND, t_start: 
     power = np.abs(result.tau_joint[keep] * qd)
     epower = np.abs(result.voltage[keep] * result.current[keep])
     return Metrics(
-        ise=_integral(e**2, t), iae=_integral(ae, t), itae=_integral((t - t[0])[:, None] * ae, t),
-        overshoot=overshoot, settling_time=settling, rise_time=rise,
-        steady_state_error=ae[tail].mean(axis=0), max_error=ae.max(axis=0), rms_error=np.sqrt((e**2).mean(axis=0)),
-        peak_torque=np.abs(tau).max(axis=0), rms_torque=np.sqrt((tau**2).mean(axis=0)),
-        energy=_integral(power, t), electrical_energy=_integral(epower, t))
+        ise=_integral(e**2, t),
+        iae=_integral(ae, t),
+        itae=_integral((t - t[0])[:, None] * ae, t),
+        overshoot=overshoot,
+        settling_time=settling,
+        rise_time=rise,
+        steady_state_error=ae[tail].mean(axis=0),
+        max_error=ae.max(axis=0),
+        rms_error=np.sqrt((e**2).mean(axis=0)),
+        peak_torque=np.abs(tau).max(axis=0),
+        rms_torque=np.sqrt((tau**2).mean(axis=0)),
+        energy=_integral(power, t),
+        electrical_energy=_integral(epower, t),
+    )
 
 
 def per_repetition(result: SimulationResult, period: float, *, start: float = 0.0) -> list[dict[str, list[float]]]:
@@ -150,9 +161,14 @@ def per_repetition(result: SimulationResult, period: float, *, start: float = 0.
     while start + (k + 1) * period <= result.t[-1] + 1e-12:
         m = (result.t >= start + k * period) & (result.t < start + (k + 1) * period)
         e = result.error[m]
-        out.append({"max_error": np.abs(e).max(axis=0).tolist(), "rms_error": np.sqrt((e**2).mean(axis=0)).tolist(),
-                    "rom": np.ptp(result.q[m], axis=0).tolist(),
-                    "peak_torque": np.abs(result.tau[m]).max(axis=0).tolist()})
+        out.append(
+            {
+                "max_error": np.abs(e).max(axis=0).tolist(),
+                "rms_error": np.sqrt((e**2).mean(axis=0)).tolist(),
+                "rom": np.ptp(result.q[m], axis=0).tolist(),
+                "peak_torque": np.abs(result.tau[m]).max(axis=0).tolist(),
+            }
+        )
         k += 1
     return out
 
@@ -177,8 +193,16 @@ def interaction_metrics(result) -> dict:
     live session's summary), and this function is that accumulator fed the whole result at once.
     """
     acc = InteractionAccumulator()
-    acc.update(result.t, result.q, result.qd, result.tau_patient, result.tau_interaction, result.tau_sensor,
-               result.guidance, result.repetition)
+    acc.update(
+        result.t,
+        result.q,
+        result.qd,
+        result.tau_patient,
+        result.tau_interaction,
+        result.tau_sensor,
+        result.guidance,
+        result.repetition,
+    )
     return acc.result()
 
 
@@ -192,18 +216,26 @@ class InteractionAccumulator:
 
     def __init__(self) -> None:
         self.n = 0
-        self._last: tuple[float, np.ndarray, np.ndarray] | None = None   # t, τ_p q̇, τ_int q̇ of the last sample
-        self.work = np.zeros(2)          # net work: patient, robot [J]
-        self.work_pos = np.zeros(2)      # positive work: patient, robot [J]
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None  # t, τ_p q̇, τ_int q̇ of the last sample
+        self.work = np.zeros(2)  # net work: patient, robot [J]
+        self.work_pos = np.zeros(2)  # positive work: patient, robot [J]
         self.sens2 = np.zeros(3)
         self.sens_peak = np.zeros(3)
         self.q_min = np.full(3, np.inf)
         self.q_max = np.full(3, -np.inf)
-        self.reps: dict[int, list[float]] = {}   # repetition -> [Σ g, samples, W⁺_patient, W⁺_robot]
+        self.reps: dict[int, list[float]] = {}  # repetition -> [Σ g, samples, W⁺_patient, W⁺_robot]
 
-    def update(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, tau_patient: np.ndarray,
-               tau_interaction: np.ndarray, tau_sensor: np.ndarray, guidance: np.ndarray,
-               repetition: np.ndarray) -> None:
+    def update(
+        self,
+        t: np.ndarray,
+        q: np.ndarray,
+        qd: np.ndarray,
+        tau_patient: np.ndarray,
+        tau_interaction: np.ndarray,
+        tau_sensor: np.ndarray,
+        guidance: np.ndarray,
+        repetition: np.ndarray,
+    ) -> None:
         """Add samples: times (n,), joint states and torques (n, 3), guidance (n,) in [0, 1], repetitions (n,)."""
         t = np.asarray(t, dtype=float)
         if t.size == 0:
@@ -218,9 +250,9 @@ class InteractionAccumulator:
         else:
             tt, pp_, pr_ = t, pp, pr
         h = np.diff(tt)[:, None]
-        seg_rep = reps[-h.shape[0]:] if h.shape[0] else reps[:0]
+        seg_rep = reps[-h.shape[0] :] if h.shape[0] else reps[:0]
 
-        def trap(y: np.ndarray) -> np.ndarray:       # per segment, summed over the joints
+        def trap(y: np.ndarray) -> np.ndarray:  # per segment, summed over the joints
             return (0.5 * h * (y[1:] + y[:-1])).sum(axis=1)
 
         wp, wr = trap(pp_), trap(pr_)
@@ -236,7 +268,7 @@ class InteractionAccumulator:
             r[2] += float(wpp[ms].sum())
             r[3] += float(wrp[ms].sum())
         sens = np.asarray(tau_sensor, dtype=float)
-        self.sens2 += (sens ** 2).sum(axis=0)
+        self.sens2 += (sens**2).sum(axis=0)
         self.sens_peak = np.maximum(self.sens_peak, np.abs(sens).max(axis=0))
         q = np.asarray(q, dtype=float)
         self.q_min, self.q_max = np.minimum(self.q_min, q.min(axis=0)), np.maximum(self.q_max, q.max(axis=0))
@@ -263,9 +295,13 @@ class InteractionAccumulator:
             "active_rom_deg": (np.rad2deg(self.q_max - self.q_min) if self.n else np.zeros(3)).tolist(),
             "guidance_pct": guid,
             "reps_guidance_below_50": int(sum(g < 50.0 for g in guid)),
-            "per_repetition": [{"repetition": k, "guidance_pct": 100.0 * r[0] / r[1],
-                                "participation_pct": self._share(r[2], r[3])} for k, r in sorted(self.reps.items())],
+            "per_repetition": [
+                {"repetition": k, "guidance_pct": 100.0 * r[0] / r[1], "participation_pct": self._share(r[2], r[3])}
+                for k, r in sorted(self.reps.items())
+            ],
         }
+
+
 class StreamingMetrics:
     """Tracking and torque statistics folded block by block, for a run that is still going (the live
     session's summary, the viewer's comparison table); :func:`evaluate` is the whole-record version.
@@ -303,11 +339,11 @@ class StreamingMetrics:
         # sample spacing for the integral: difference to the previous sample (continuing across blocks)
         prev = self.prev_t if self.prev_t is not None else (t[0] - (t[1] - t[0]) if t.size > 1 else t[0])
         h = np.clip(np.diff(np.concatenate([[prev], t])), 0.0, None)
-        self.e2 += (error ** 2).sum(axis=0)
+        self.e2 += (error**2).sum(axis=0)
         self.e_max = np.maximum(self.e_max, np.abs(error).max(axis=0))
-        self.tau2 += (tau ** 2).sum(axis=0)
+        self.tau2 += (tau**2).sum(axis=0)
         self.tau_peak = np.maximum(self.tau_peak, np.abs(tau).max(axis=0))
-        self.ise += (error ** 2 * h[:, None]).sum(axis=0)
+        self.ise += (error**2 * h[:, None]).sum(axis=0)
         self.n += int(t.size)
         self.t_first = float(t[0]) if self.t_first is None else self.t_first
         self.t_last = float(t[-1])
@@ -326,16 +362,21 @@ class StreamingMetrics:
     @property
     def duration(self) -> float:
         """Time from the first to the last folded sample [s]."""
-        return (self.t_last - self.t_first) if self.n and self.t_first is not None and self.t_last is not None \
-            else 0.0
+        return (self.t_last - self.t_first) if self.n and self.t_first is not None and self.t_last is not None else 0.0
 
     def state(self) -> dict[str, object]:
         """Everything folded so far, JSON-friendly (see :meth:`from_state`)."""
+
         def vec(a: np.ndarray) -> list[float | None]:
             return [float(v) if np.isfinite(v) else None for v in a]
 
-        return {"n": self.n, "t_first": self.t_first, "t_last": self.t_last, "prev_t": self.prev_t,
-                **{k: vec(getattr(self, k)) for k in self._VECTORS}}
+        return {
+            "n": self.n,
+            "t_first": self.t_first,
+            "t_last": self.t_last,
+            "prev_t": self.prev_t,
+            **{k: vec(getattr(self, k)) for k in self._VECTORS},
+        }
 
     @classmethod
     def from_state(cls, state: dict) -> "StreamingMetrics":

@@ -56,7 +56,7 @@ from core.kernels import FMA
 
 #: Compiled and inlined into :func:`core.hri_kernels.integrate_hri` like the patient's other terms (a dict,
 #: so that numba's flags dict for ``fastmath`` passes the type stubs).
-_INLINE: dict[str, Any] = dict(cache=True, inline='always', error_model='numpy', fastmath=FMA)
+_INLINE: dict[str, Any] = dict(cache=True, inline="always", error_model="numpy", fastmath=FMA)
 
 
 def n_bins(period: float, bin_s: float) -> int:
@@ -83,16 +83,16 @@ def _n(lrn: np.ndarray) -> int:
 def learned_profile(lrn: np.ndarray) -> np.ndarray:
     """The learnt feed-forward u^f + u^s per joint and phase sample [N m], shape (3, n)."""
     n = _n(lrn)
-    return (lrn[0:3 * n] + lrn[3 * n:6 * n]).reshape(3, n)
+    return (lrn[0 : 3 * n] + lrn[3 * n : 6 * n]).reshape(3, n)
 
 
-def limb_impedance(inertia: np.ndarray, viscosity: np.ndarray, damping: np.ndarray, stiffness: np.ndarray,
-                   w: float) -> np.ndarray:
+def limb_impedance(
+    inertia: np.ndarray, viscosity: np.ndarray, damping: np.ndarray, stiffness: np.ndarray, w: float
+) -> np.ndarray:
     """Z_i(jω) = -M̂_ii ω² + jω (c_i + s B_h,i) + s K_h,i per joint (``damping``, ``stiffness`` already
     scaled by s): his model of his own limb and reflexes, through which he turns an error into the torque
     that would have removed it (module docstring)."""
-    return (-np.asarray(inertia) * w ** 2 + 1j * w * (np.asarray(viscosity) + np.asarray(damping))
-            + np.asarray(stiffness))
+    return -np.asarray(inertia) * w**2 + 1j * w * (np.asarray(viscosity) + np.asarray(damping)) + np.asarray(stiffness)
 
 
 @njit(**_INLINE)
@@ -146,8 +146,11 @@ def learn(lrn, pat, t_d, t_first, period, e, de, m_diag):
                     dd = 0.0
                     if lrn[seen + up] > 0.5 and lrn[seen + dn] > 0.5:
                         dd = (lrn[9 * n + i * n + up] - lrn[9 * n + i * n + dn]) / (2.0 * h)
-                    drive = (m_diag[i] * dd + (pat[PA_CC + i] + pat[PA_BH + i]) * lrn[9 * n + i * n + jj]
-                             + pat[PA_KH + i] * lrn[6 * n + i * n + jj])
+                    drive = (
+                        m_diag[i] * dd
+                        + (pat[PA_CC + i] + pat[PA_BH + i]) * lrn[9 * n + i * n + jj]
+                        + pat[PA_KH + i] * lrn[6 * n + i * n + jj]
+                    )
                     cap = pat[PA_CAP + i]
                     uf = pat[PA_LAF] * lrn[i * n + jj] + pat[PA_LBF] * drive
                     us = pat[PA_LAS] * lrn[3 * n + i * n + jj] + pat[PA_LBS] * drive

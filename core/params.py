@@ -96,8 +96,9 @@ class LegParams:
         _positive(m, "masses")
         _positive(L, "lengths")
         if np.any(a < 0) or np.any(a > L):
-            raise ValueError(f"com: each centre of mass must lie on its link (0 <= a_i <= L_i), "
-                             f"got a={a.tolist()}, L={L.tolist()}")
+            raise ValueError(
+                f"com: each centre of mass must lie on its link (0 <= a_i <= L_i), got a={a.tolist()}, L={L.tolist()}"
+            )
         if isinstance(self.inertia, str):
             if self.inertia not in ("rod", "point"):
                 raise ValueError(f"inertia: expected 'rod', 'point' or 3 values, got {self.inertia!r}")
@@ -136,8 +137,9 @@ class LegParams:
 
     def pack(self) -> np.ndarray:
         """Flat vector ``[m, L, a, I, g, rotor]`` read by :mod:`core.kernels`."""
-        return np.concatenate([self.masses, self.lengths, self.com, self.centroidal_inertia,
-                               [self.g], self.rotor_inertia])
+        return np.concatenate(
+            [self.masses, self.lengths, self.com, self.centroidal_inertia, [self.g], self.rotor_inertia]
+        )
 
 
 #: One motor constant for torque and back-EMF [N m/A = V s/rad]. Table 1 gives Km = 0.08 N m/A but
@@ -248,8 +250,9 @@ class FrictionParams:
             _positive(arr, name)
             object.__setattr__(self, name, arr)
         if np.any(self.Fs < self.Fc):
-            raise ValueError(f"Fs: static friction must be >= Coulomb friction Fc, "
-                             f"got Fs={self.Fs.tolist()}, Fc={self.Fc.tolist()}")
+            raise ValueError(
+                f"Fs: static friction must be >= Coulomb friction Fc, got Fs={self.Fs.tolist()}, Fc={self.Fc.tolist()}"
+            )
 
     def pack(self) -> np.ndarray:
         """Flat vector ``[Fs, Fc, b, v_s, eps]`` (5 x 3)."""

@@ -94,8 +94,13 @@ def leg_segments(robot: LegParams, patient: Patient) -> LegParams:
     lengths, COMs clamped onto the links). The therapy modes split the torques with it.
     """
     seg = patient.segments()
-    return LegParams(masses=seg["mass"], lengths=robot.lengths, com=np.minimum(seg["com"], robot.lengths),
-                     inertia=seg["inertia"], g=robot.g)
+    return LegParams(
+        masses=seg["mass"],
+        lengths=robot.lengths,
+        com=np.minimum(seg["com"], robot.lengths),
+        inertia=seg["inertia"],
+        g=robot.g,
+    )
 
 
 @dataclass(frozen=True)
@@ -156,8 +161,9 @@ class TorquePulse:
         if not np.isfinite(self.magnitude):
             raise ValueError("magnitude: must be finite")
         if not (np.isfinite(self.start) and self.duration > 0):
-            raise ValueError(f"start/duration: need a finite start and positive duration, "
-                             f"got {self.start}, {self.duration}")
+            raise ValueError(
+                f"start/duration: need a finite start and positive duration, got {self.start}, {self.duration}"
+            )
 
     def torque(self, t: np.ndarray) -> np.ndarray:
         """External torque on the three joints at times ``t``, shape (n, 3)."""
@@ -201,15 +207,29 @@ class Plant:
 
     def __post_init__(self) -> None:
         if self.stiction is not None and self.friction is None:
-            raise ValueError("stiction: the LuGre model uses the friction's Fs, Fc and b; "
-                             "give friction=FrictionParams() too")
+            raise ValueError(
+                "stiction: the LuGre model uses the friction's Fs, Fc and b; give friction=FrictionParams() too"
+            )
 
     @classmethod
-    def realistic(cls, patient: Patient | None = None, *, spasticity: Spasticity | None = None,
-                  noise_std: float = 5e-5, disturbances: Sequence[TorquePulse] = ()) -> "Plant":
+    def realistic(
+        cls,
+        patient: Patient | None = None,
+        *,
+        spasticity: Spasticity | None = None,
+        noise_std: float = 5e-5,
+        disturbances: Sequence[TorquePulse] = (),
+    ) -> "Plant":
         """Motors with drive limits, friction, encoder quantisation and noise, holding brakes (and a patient)."""
-        return cls(patient=patient, motor=MotorParams(), friction=FrictionParams(), spasticity=spasticity,
-                   encoder=Encoder(noise_std=noise_std), disturbances=tuple(disturbances), brakes=HoldingBrakes())
+        return cls(
+            patient=patient,
+            motor=MotorParams(),
+            friction=FrictionParams(),
+            spasticity=spasticity,
+            encoder=Encoder(noise_std=noise_std),
+            disturbances=tuple(disturbances),
+            brakes=HoldingBrakes(),
+        )
 
     @property
     def rigid_body(self) -> LegParams:
@@ -225,21 +245,21 @@ class Plant:
     def pack(self) -> np.ndarray:
         """Flat vector read by :func:`core.kernels.plant_derivative` (layout ``P_*``)."""
         pp = np.zeros(kernels.PLANT_SIZE)
-        pp[kernels.P_BODY:kernels.P_BODY + 16] = self.rigid_body.pack()
+        pp[kernels.P_BODY : kernels.P_BODY + 16] = self.rigid_body.pack()
         if self.friction is not None:
             pp[kernels.P_HAS_FRICTION] = 1.0
-            pp[kernels.P_FRICTION:kernels.P_FRICTION + 15] = self.friction.pack()
+            pp[kernels.P_FRICTION : kernels.P_FRICTION + 15] = self.friction.pack()
         if self.motor is not None:
             pp[kernels.P_HAS_MOTOR] = 1.0
-            pp[kernels.P_MOTOR:kernels.P_MOTOR + 24] = self.motor.pack()
+            pp[kernels.P_MOTOR : kernels.P_MOTOR + 24] = self.motor.pack()
         if self.spasticity is not None:
-            pp[kernels.P_SPASTIC:kernels.P_SPASTIC + 3] = self.spasticity.gain
-            pp[kernels.P_SPASTIC + 3:kernels.P_SPASTIC + 6] = self.spasticity.threshold
+            pp[kernels.P_SPASTIC : kernels.P_SPASTIC + 3] = self.spasticity.gain
+            pp[kernels.P_SPASTIC + 3 : kernels.P_SPASTIC + 6] = self.spasticity.threshold
         if self.encoder is not None:
-            pp[kernels.P_ENC_RES:kernels.P_ENC_RES + 3] = self.encoder.resolution
+            pp[kernels.P_ENC_RES : kernels.P_ENC_RES + 3] = self.encoder.resolution
             pp[kernels.P_VEL_TAU] = self.encoder.velocity_filter
         if self.stiction is not None:
-            pp[kernels.P_LUGRE:kernels.P_LUGRE + 6] = self.stiction.pack()
+            pp[kernels.P_LUGRE : kernels.P_LUGRE + 6] = self.stiction.pack()
         return pp
 
     def flags(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -249,9 +269,12 @@ class Plant:
         away), so the ideal plant pays nothing for the parts it does not model.
         """
         on = np.ones(1)
-        return (on if self.motor is not None else None, on if self.friction is not None else None,
-                on if self.spasticity is not None and np.any(np.asarray(self.spasticity.gain) > 0) else None,
-                on if self.stiction is not None else None)
+        return (
+            on if self.motor is not None else None,
+            on if self.friction is not None else None,
+            on if self.spasticity is not None and np.any(np.asarray(self.spasticity.gain) > 0) else None,
+            on if self.stiction is not None else None,
+        )
 
     @property
     def n_friction_states(self) -> int:

@@ -118,9 +118,9 @@ class PopulationResult:
     exercise: str
     seed: int
     patients: list[SampledPatient]
-    outcomes: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)   #: controller -> outcome -> (n,)
-    refused: dict[str, np.ndarray] = field(default_factory=dict)               #: controller -> (n,) bool
-    diverged: dict[str, np.ndarray] = field(default_factory=dict)              #: controller -> (n,) bool
+    outcomes: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  #: controller -> outcome -> (n,)
+    refused: dict[str, np.ndarray] = field(default_factory=dict)  #: controller -> (n,) bool
+    diverged: dict[str, np.ndarray] = field(default_factory=dict)  #: controller -> (n,) bool
     infeasible: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     drive_limit_nm: float = float(MotorParams().torque_limit[0])
 
@@ -154,10 +154,19 @@ def population_piece(job: PopulationPiece) -> tuple[dict[str, np.ndarray], np.nd
     live = list(range(n))
     dt_rec = job.record_every * job.dt
     while live:
-        batch = simulate_batch([job.controllers[r] for r in live], job.reference, job.duration,
-                               plants=[job.plants[r] for r in live], dt=job.dt, control_rate=job.control_rate,
-                               q0=job.q0, seed=job.seed, record_every=job.record_every, keep_results=False,
-                               engine=job.engine)
+        batch = simulate_batch(
+            [job.controllers[r] for r in live],
+            job.reference,
+            job.duration,
+            plants=[job.plants[r] for r in live],
+            dt=job.dt,
+            control_rate=job.control_rate,
+            q0=job.q0,
+            seed=job.seed,
+            record_every=job.record_every,
+            keep_results=False,
+            engine=job.engine,
+        )
         full = np.abs(batch.counts) == np.abs(batch.counts).max()
         if not full.all():
             bad[[r for row, r in enumerate(live) if not full[row]]] = True
@@ -176,9 +185,15 @@ def population_piece(job: PopulationPiece) -> tuple[dict[str, np.ndarray], np.nd
     return out, bad
 
 
-def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip-rom", *, seed: int = 0,
-                   progress: Callable[[int, int, str], None] | None = None,
-                   runner: LocalRunner | DaskRunner | None = None) -> PopulationResult:
+def run_population(
+    controllers: Sequence[str],
+    n: int,
+    exercise_name: str = "hip-rom",
+    *,
+    seed: int = 0,
+    progress: Callable[[int, int, str], None] | None = None,
+    runner: LocalRunner | DaskRunner | None = None,
+) -> PopulationResult:
     """Every controller on ``n`` sampled patients doing ``exercise_name`` (see the module docstring).
 
     ``progress(done, total, label)`` is called as work completes (patients checked, simulated).
@@ -188,10 +203,14 @@ def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip
     """
     runner = runner if runner is not None else LocalRunner()
     controllers = list(controllers)
-    if (not controllers or any(c not in CONTROLLER_NAMES for c in controllers)
-            or len(set(controllers)) != len(controllers)):
-        raise ValueError(f"controllers: give one or more of {list(CONTROLLER_NAMES)} without repeats, "
-                         f"got {controllers}")
+    if (
+        not controllers
+        or any(c not in CONTROLLER_NAMES for c in controllers)
+        or len(set(controllers)) != len(controllers)
+    ):
+        raise ValueError(
+            f"controllers: give one or more of {list(CONTROLLER_NAMES)} without repeats, got {controllers}"
+        )
     if exercise_name not in EXERCISES:
         raise ValueError(f"exercise: expected one of {list(EXERCISES)}, got {exercise_name!r}")
     patients = sample_patients(n, seed)
@@ -209,7 +228,7 @@ def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip
     scenarios, infeasible = [], np.zeros(n, dtype=bool)
     drive = MotorParams()
     for i, sp in enumerate(patients):
-        sc = scenario("patient", sp.nominal)                       # nominal model = Winter's estimate
+        sc = scenario("patient", sp.nominal)  # nominal model = Winter's estimate
         sc = replace(sc, plant=replace(sc.plant, patient=sp.patient, spasticity=sp.spasticity))
         scenarios.append(sc)
         infeasible[i] = not check_feasibility(replace(sc.plant, motor=drive), ex.reference, ex.duration).feasible
@@ -227,35 +246,54 @@ def run_population(controllers: Sequence[str], n: int, exercise_name: str = "hip
         refused = np.zeros(n, dtype=bool)
         for idx in by_parts.values():
             for chunk in pieces(idx, CHECK_CHUNK):
-                reports = check_stability_many([ctrls[i] for i in chunk], [scenarios[i].plant for i in chunk],
-                                               dt=sc0.dt, control_rate=sc0.control_rate, reference=ex.reference)
+                reports = check_stability_many(
+                    [ctrls[i] for i in chunk],
+                    [scenarios[i].plant for i in chunk],
+                    dt=sc0.dt,
+                    control_rate=sc0.control_rate,
+                    reference=ex.reference,
+                )
                 refused[chunk] = [not r.stable for r in reports]
                 tick(len(chunk), f"{name}: stability")
         out = {k: np.full(n, np.nan) for k in OUTCOMES}
         bad = np.zeros(n, dtype=bool)
         groups = {key: [i for i in idx if not refused[i]] for key, idx in by_parts.items()}
-        every = max(1, int(round(1.0 / (sc0.control_rate * sc0.dt))))     # every control sample
+        every = max(1, int(round(1.0 / (sc0.control_rate * sc0.dt))))  # every control sample
         n_rec = int(round(ex.duration / sc0.dt)) // every + 2
         size = max(1, int(BATCH_MEMORY // (n_rec * (12 + ctrls[0].theta.size) * 8)))
         jobs = []
         for idx in groups.values():
             if not idx:
                 continue
-            engine = batch_engine(ctrls[0].kind, len(idx))      # one engine per group, however it is cut
+            engine = batch_engine(ctrls[0].kind, len(idx))  # one engine per group, however it is cut
             cut = size if isinstance(runner, LocalRunner) else min(size, piece_size(len(idx), runner.n_workers))
             for chunk in pieces(idx, cut):
-                jobs.append(PopulationPiece(list(chunk), [ctrls[i] for i in chunk], [scenarios[i].plant for i in chunk],
-                                            ex.reference, ex.duration, sc0.dt, sc0.control_rate, ex.q0, seed, every,
-                                            limit, engine))
+                jobs.append(
+                    PopulationPiece(
+                        list(chunk),
+                        [ctrls[i] for i in chunk],
+                        [scenarios[i].plant for i in chunk],
+                        ex.reference,
+                        ex.duration,
+                        sc0.dt,
+                        sc0.control_rate,
+                        ex.q0,
+                        seed,
+                        every,
+                        limit,
+                        engine,
+                    )
+                )
 
-        seen = [0]      # rows simulated so far (the runner reports a running total)
+        seen = [0]  # rows simulated so far (the runner reports a running total)
 
         def progress_of(done_rows: int, total_rows: int, label: str) -> None:
             tick(done_rows - seen[0], label)
             seen[0] = done_rows
 
-        for job, (values, diverged) in zip(jobs, runner.map(population_piece, jobs, progress_of, f"{name}: simulation",
-                                                           [len(j.rows) for j in jobs])):
+        for job, (values, diverged) in zip(
+            jobs, runner.map(population_piece, jobs, progress_of, f"{name}: simulation", [len(j.rows) for j in jobs])
+        ):
             for k in OUTCOMES:
                 out[k][job.rows] = values[k]
             bad[job.rows] = diverged
@@ -268,16 +306,24 @@ def summarise(res: PopulationResult) -> dict:
     """Median and 5-95 % band of each outcome per controller (over the patients it ran on), the shares
     refused and diverged, and the share of patients Table 1's drive cannot carry."""
     per_controller: dict[str, dict] = {}
-    out = {"exercise": res.exercise, "seed": res.seed, "n": len(res.patients),
-           "drive_limit_nm": res.drive_limit_nm, "infeasible_share": float(res.infeasible.mean()),
-           "sexes": {s: sum(p.sex == s for p in res.patients) for s in ANTHROPOMETRY_BY_SEX},
-           "body_mass_kg": _band(np.array([p.patient.body_mass_kg for p in res.patients])),
-           "height_m": _band(np.array([p.patient.height_m for p in res.patients])),
-           "mas": {g: sum(p.mas == g for p in res.patients) for g in MAS_GRADES}, "controllers": per_controller}
+    out = {
+        "exercise": res.exercise,
+        "seed": res.seed,
+        "n": len(res.patients),
+        "drive_limit_nm": res.drive_limit_nm,
+        "infeasible_share": float(res.infeasible.mean()),
+        "sexes": {s: sum(p.sex == s for p in res.patients) for s in ANTHROPOMETRY_BY_SEX},
+        "body_mass_kg": _band(np.array([p.patient.body_mass_kg for p in res.patients])),
+        "height_m": _band(np.array([p.patient.height_m for p in res.patients])),
+        "mas": {g: sum(p.mas == g for p in res.patients) for g in MAS_GRADES},
+        "controllers": per_controller,
+    }
     for name, o in res.outcomes.items():
         per_controller[name] = {
-            "refused_share": float(res.refused[name].mean()), "diverged_share": float(res.diverged[name].mean()),
-            **{k: _band(v) for k, v in o.items()}}
+            "refused_share": float(res.refused[name].mean()),
+            "diverged_share": float(res.diverged[name].mean()),
+            **{k: _band(v) for k, v in o.items()},
+        }
     return out
 
 

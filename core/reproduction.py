@@ -81,15 +81,26 @@ def run_reproduction(progress: Callable[[str], None] | None = None, dt: float = 
         rep.results[(ctrl, exp)] = simulate(_controller(ctrl), ex.reference, ex.duration, q0=ex.q0, dt=dt)
     m = {key: evaluate(res) for key, res in rep.results.items()}
     for (key, exp), paper in PAPER_TABLE2.items():
-        rep.rows.append({"spec": key, "exercise": exp, "paper": dict(paper),
-                         "ours": {c: _value(m[(c, exp)], key) for c in CONTROLLERS}})
-    rep.extra["per_controller"] = {c: {
-        "sine_max_error_after_2s":
-            float(np.abs(rep.results[(c, "sine")].error[rep.results[(c, "sine")].t >= 2.0, 0]).max()),
-        "sine_final_error": float(abs(rep.results[(c, "sine")].error[-1, 0])),
-        "sine_max_error": float(np.abs(rep.results[(c, "sine")].error[:, 0]).max()),
-        "step_rise_time_s": float(m[(c, "step")].rise_time[0]),
-        "step_peak_torque": m[(c, "step")].peak_torque.tolist()} for c in CONTROLLERS}
+        rep.rows.append(
+            {
+                "spec": key,
+                "exercise": exp,
+                "paper": dict(paper),
+                "ours": {c: _value(m[(c, exp)], key) for c in CONTROLLERS},
+            }
+        )
+    rep.extra["per_controller"] = {
+        c: {
+            "sine_max_error_after_2s": float(
+                np.abs(rep.results[(c, "sine")].error[rep.results[(c, "sine")].t >= 2.0, 0]).max()
+            ),
+            "sine_final_error": float(abs(rep.results[(c, "sine")].error[-1, 0])),
+            "sine_max_error": float(np.abs(rep.results[(c, "sine")].error[:, 0]).max()),
+            "step_rise_time_s": float(m[(c, "step")].rise_time[0]),
+            "step_peak_torque": m[(c, "step")].peak_torque.tolist(),
+        }
+        for c in CONTROLLERS
+    }
     # One hypothesis for the paper's ISE values: a sum of squared samples without dt.
     for ctrl in ("CGPD", "IDPD"):
         r = rep.results[(ctrl, "step")]
@@ -103,14 +114,20 @@ def run_reproduction(progress: Callable[[str], None] | None = None, dt: float = 
     ex_step = exercise("step")
     rep.extra["cgpd_overshoot_at_low_kd"] = {
         str(kd): float(evaluate(simulate(CGPD(Kp=450.0, Kd=kd), ex_step.reference, 5.0, dt=dt)).overshoot[0])
-        for kd in (15.0, 20.0)}
+        for kd in (15.0, 20.0)
+    }
     rep.extra["design_ise"] = {c: m[(c, "design")].ise.tolist() for c in CONTROLLERS}
     rep.extra["design_overshoot"] = {c: m[(c, "design")].overshoot.tolist() for c in CONTROLLERS}
     # The hand-chosen fuzzy gains (the defaults before they were tuned on gait), on the same two exercises.
     from core.tuning import START
+
     rep.extra["fuzzy_hand_chosen"] = {
-        e: {k: _value(evaluate(simulate(AdaptiveFuzzy(**START), exercise(e).reference, 10.0, dt=dt)), k)
-            for k in ("transient_time_s", "ise")} for e in ("step", "sine")}
+        e: {
+            k: _value(evaluate(simulate(AdaptiveFuzzy(**START), exercise(e).reference, 10.0, dt=dt)), k)
+            for k in ("transient_time_s", "ise")
+        }
+        for e in ("step", "sine")
+    }
     return rep
 
 
@@ -145,7 +162,8 @@ def explain(rep: Reproduction) -> dict[str, str]:
         f"Transient on the sine: {t(ours[('transient_time_s', 'sine')]['CGPD'])} vs 0.6 s — CGPD has no "
         f"feed-forward, so it lags the moving reference by {ex['per_controller']['CGPD']['sine_final_error']:.3f} rad "
         f"for ever, outside the 2 % band (0.04 rad); the paper's 0.6 s holds only for a looser band. On the "
-        f"step it settles in {t(ours[('transient_time_s', 'step')]['CGPD'])}.")
+        f"step it settles in {t(ours[('transient_time_s', 'step')]['CGPD'])}."
+    )
     out["IDPD"] = (
         f"ISE {ours[('ise', 'step')]['IDPD']:.3f} rad² s equals the analytic value 5/(4·12.5) = 0.1 for the "
         f"critically damped error (1 + 12.5 t) e^(-12.5 t); the paper's 10.12 is 100× larger. A sum of squared "
@@ -153,7 +171,8 @@ def explain(rep: Reproduction) -> dict[str, str]:
         f"does not fit the paper's CGPD entry. "
         f"Transient on the sine {t(ours[('transient_time_s', 'sine')]['IDPD'], 'IDPD')} "
         f"vs 0.5 s (the error is t e^(-12.5 t)); on the step "
-        f"{t(ours[('transient_time_s', 'step')]['IDPD'])}.")
+        f"{t(ours[('transient_time_s', 'step')]['IDPD'])}."
+    )
     hc = ex["fuzzy_hand_chosen"]
     out["Fuzzy"] = (
         f"Reference [13] is unavailable; this is the standard adaptive fuzzy sliding controller, its Λ, K_D "
@@ -161,7 +180,8 @@ def explain(rep: Reproduction) -> dict[str, str]:
         f"out. Sine transient {t(ours[('transient_time_s', 'sine')]['Fuzzy'], 'Fuzzy')} (paper: about 2 s), step "
         f"{t(ours[('transient_time_s', 'step')]['Fuzzy'])}. The hand-chosen gains used before (chosen on the "
         f"sine) gave {t(hc['sine']['transient_time_s'])} on the sine and {t(hc['step']['transient_time_s'])} "
-        f"on the step. Not tuned to match.")
+        f"on the step. Not tuned to match."
+    )
     return out
 
 
@@ -172,4 +192,5 @@ ROBOT_ONLY_POSES = (
     "[1.5, 1, 1.2] rad has θ2 = +1 rad, a knee hyperextended by 57° (clinical knee flexion = −θ2; the norm "
     "starts at 0°). Neither pose is reachable by a human leg: the paper's experiments are of the robot "
     "alone, as they are reproduced here; the clinical exercises (core.exercises) start from the neutral "
-    "supine pose q = [0, 0, π/2] and stay inside the patient's limits.")
+    "supine pose q = [0, 0, π/2] and stay inside the patient's limits."
+)

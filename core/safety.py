@@ -81,9 +81,13 @@ def _limits_array(value: Any, name: str) -> np.ndarray:
     return arr
 
 
-def combine_rom(prescription_deg: Any, patient_deg: Any, hardware_deg: Any = HARDWARE_LIMITS_DEG,
-                margin_deg: float = DEFAULT_ROM_MARGIN_DEG,
-                patient_tolerance_deg: float = DEFAULT_PATIENT_TOLERANCE_DEG) -> np.ndarray:
+def combine_rom(
+    prescription_deg: Any,
+    patient_deg: Any,
+    hardware_deg: Any = HARDWARE_LIMITS_DEG,
+    margin_deg: float = DEFAULT_ROM_MARGIN_DEG,
+    patient_tolerance_deg: float = DEFAULT_PATIENT_TOLERANCE_DEG,
+) -> np.ndarray:
     """Software ROM limits in clinical degrees, shape (3, 2).
 
     ``(prescription widened by margin_deg) ∩ (patient widened by
@@ -107,8 +111,10 @@ def combine_rom(prescription_deg: Any, patient_deg: Any, hardware_deg: Any = HAR
     hi = np.minimum.reduce([pres[:, 1] + margin_deg, pat[:, 1] + patient_tolerance_deg, hw[:, 1]])
     for i in range(3):
         if lo[i] > hi[i]:
-            raise SafetyError(f"{CLINICAL_NAMES[i]}: empty range of motion: prescription {pres[i].tolist()}, "
-                              f"patient {pat[i].tolist()}, hardware {hw[i].tolist()}")
+            raise SafetyError(
+                f"{CLINICAL_NAMES[i]}: empty range of motion: prescription {pres[i].tolist()}, "
+                f"patient {pat[i].tolist()}, hardware {hw[i].tolist()}"
+            )
     return np.stack([lo, hi], axis=1)
 
 
@@ -143,8 +149,9 @@ class SafetyLimits:
                 raise SafetyError(f"{name}: limits must be positive")
 
     @classmethod
-    def from_clinical(cls, rom_deg: Any, *, qd_max: Any = np.inf, tau_max: Any = np.inf,
-                      e_max: Any = np.inf) -> "SafetyLimits":
+    def from_clinical(
+        cls, rom_deg: Any, *, qd_max: Any = np.inf, tau_max: Any = np.inf, e_max: Any = np.inf
+    ) -> "SafetyLimits":
         """Limits from a clinical-degree ROM (3, 2) and SI velocity/torque/error limits."""
         rom = _limits_array(rom_deg, "rom_deg")
         qlim = clinical_limits_to_joint(rom)
@@ -162,22 +169,36 @@ class SafetyLimits:
         Used during a controlled stop, which must be allowed to brake harder
         than the exercise ran while position and the non-finite guard still hold.
         """
-        return SafetyLimits(self.q_min, self.q_max, self.qd_max * factor, self.tau_max * factor,
-                            self.e_max * factor, rom_deg=self.rom_deg)
+        return SafetyLimits(
+            self.q_min,
+            self.q_max,
+            self.qd_max * factor,
+            self.tau_max * factor,
+            self.e_max * factor,
+            rom_deg=self.rom_deg,
+        )
 
     def to_kernel(self) -> Any:
         """``core.simulate.Limits`` for the compiled per-step check."""
         from core.simulate import Limits  # imported lazily: safety itself needs no simulator
 
-        return Limits(q_min=self.q_min.copy(), q_max=self.q_max.copy(), qd_max=self.qd_max.copy(),
-                      tau_max=self.tau_max.copy(), e_max=self.e_max.copy())
+        return Limits(
+            q_min=self.q_min.copy(),
+            q_max=self.q_max.copy(),
+            qd_max=self.qd_max.copy(),
+            tau_max=self.tau_max.copy(),
+            e_max=self.e_max.copy(),
+        )
 
     def as_dict(self) -> dict[str, list[float | None] | list[list[float]]]:
         """JSON-friendly form (``None`` for unchecked; ``rom_deg`` as (min, max) pairs)."""
+
         def clean(a: np.ndarray) -> list[float | None]:
             return [float(x) if np.isfinite(x) else None for x in a]
+
         out: dict[str, list[float | None] | list[list[float]]] = {
-            k: clean(getattr(self, k)) for k in ("q_min", "q_max", "qd_max", "tau_max", "e_max")}
+            k: clean(getattr(self, k)) for k in ("q_min", "q_max", "qd_max", "tau_max", "e_max")
+        }
         if self.rom_deg is not None:
             out["rom_deg"] = [[float(a), float(b)] for a, b in self.rom_deg]
         return out
@@ -213,10 +234,18 @@ class Trip:
 
     def as_event(self) -> dict[str, Any]:
         """Payload stored as the session event."""
+
         def fin(x: float | None) -> float | None:
             return float(x) if x is not None and math.isfinite(x) else None
-        return {"cause": self.cause, "t": float(self.t), "joint": self.joint_name, "value": fin(self.value),
-                "limit": fin(self.limit), "message": self.message}
+
+        return {
+            "cause": self.cause,
+            "t": float(self.t),
+            "joint": self.joint_name,
+            "value": fin(self.value),
+            "limit": fin(self.limit),
+            "message": self.message,
+        }
 
 
 @dataclass
@@ -273,8 +302,14 @@ class Supervisor:
             return Trip(VELOCITY, float(t[k]), j, float(qd[k, j]), float(L.qd_max[j]), "joint velocity [rad/s]")
         if trq[k, j]:
             return Trip(TORQUE, float(t[k]), j, float(tau[k, j]), float(L.tau_max[j]), "commanded torque [N m]")
-        return Trip(TRACKING_ERROR, float(t[k]), j, float(err[k, j]), float(L.e_max[j]),
-                    "tracking error [rad]: patient resisting or spasm")
+        return Trip(
+            TRACKING_ERROR,
+            float(t[k]),
+            j,
+            float(err[k, j]),
+            float(L.e_max[j]),
+            "tracking error [rad]: patient resisting or spasm",
+        )
 
     def from_kernel(self, trip: Any, state: dict[str, np.ndarray] | None = None) -> Trip:
         """Translate a kernel trip (``cause``/``joint``/``t``/``value`` attributes) into a :class:`Trip`."""
@@ -282,10 +317,21 @@ class Supervisor:
         if isinstance(cause, (int, np.integer)):
             cause = KERNEL_CODES.get(int(cause), NON_FINITE)
         cause = str(cause).lower().replace("-", "_").replace(" ", "_") if cause is not None else NON_FINITE
-        aliases = {"nonfinite": NON_FINITE, "non_finite": NON_FINITE, "nan": NON_FINITE, "tracking": TRACKING_ERROR,
-                   "error": TRACKING_ERROR, "tracking_error": TRACKING_ERROR, "position": POSITION,
-                   "velocity": VELOCITY, "torque": TORQUE, "position_limit": POSITION, "velocity_limit": VELOCITY,
-                   "torque_limit": TORQUE, "tracking_error_limit": TRACKING_ERROR}
+        aliases = {
+            "nonfinite": NON_FINITE,
+            "non_finite": NON_FINITE,
+            "nan": NON_FINITE,
+            "tracking": TRACKING_ERROR,
+            "error": TRACKING_ERROR,
+            "tracking_error": TRACKING_ERROR,
+            "position": POSITION,
+            "velocity": VELOCITY,
+            "torque": TORQUE,
+            "position_limit": POSITION,
+            "velocity_limit": VELOCITY,
+            "torque_limit": TORQUE,
+            "tracking_error_limit": TRACKING_ERROR,
+        }
         cause = aliases.get(cause, cause if cause in CAUSES else NON_FINITE)
         joint = getattr(trip, "joint", None)
         joint = int(joint) if joint is not None and int(joint) >= 0 else None
@@ -310,11 +356,23 @@ class Supervisor:
     def watchdog(self, t: float, wall_lag_s: float, since_heartbeat_s: float) -> Trip | None:
         """Watchdog: trips when the loop has been silent or behind the wall clock too long."""
         if since_heartbeat_s > self.watchdog_s:
-            return Trip(WATCHDOG, float(t), None, float(since_heartbeat_s), float(self.watchdog_s),
-                        "control loop stalled [s since last heartbeat]")
+            return Trip(
+                WATCHDOG,
+                float(t),
+                None,
+                float(since_heartbeat_s),
+                float(self.watchdog_s),
+                "control loop stalled [s since last heartbeat]",
+            )
         if wall_lag_s > self.watchdog_s:
-            return Trip(WATCHDOG, float(t), None, float(wall_lag_s), float(self.watchdog_s),
-                        "simulation behind the wall clock [s]")
+            return Trip(
+                WATCHDOG,
+                float(t),
+                None,
+                float(wall_lag_s),
+                float(self.watchdog_s),
+                "simulation behind the wall clock [s]",
+            )
         return None
 
     # ------------------------------------------------------------------ state

@@ -112,7 +112,7 @@ def _describe(name: str) -> str:
     for line in lines:
         if line.startswith(name + " ") or line.startswith(name + "\t"):
             on = True
-            out.append(line[len(name):].strip())
+            out.append(line[len(name) :].strip())
         elif on and line.startswith("            "):
             out.append(line.strip())
         elif on:

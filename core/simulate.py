@@ -86,11 +86,11 @@ class SimulationResult:
     q_ref: np.ndarray
     qd_ref: np.ndarray
     qdd_ref: np.ndarray
-    tau: np.ndarray          #: commanded torque [N m]
-    tau_joint: np.ndarray    #: torque delivered at the joint (motor) [N m]
-    current: np.ndarray      #: motor current [A] (0 without motors)
-    voltage: np.ndarray      #: motor voltage [V] (0 without motors)
-    theta: np.ndarray        #: adaptive parameters (n, 0 for the PD laws)
+    tau: np.ndarray  #: commanded torque [N m]
+    tau_joint: np.ndarray  #: torque delivered at the joint (motor) [N m]
+    current: np.ndarray  #: motor current [A] (0 without motors)
+    voltage: np.ndarray  #: motor voltage [V] (0 without motors)
+    theta: np.ndarray  #: adaptive parameters (n, 0 for the PD laws)
     controller: str = ""
     dt: float = DEFAULT_DT
     control_rate: float | None = None
@@ -122,8 +122,9 @@ def _ctrl_every(dt: float, control_rate: float | None) -> int:
     ratio = 1.0 / (control_rate * dt)
     n = int(round(ratio))
     if n < 1 or abs(ratio - n) > 1e-6 * ratio:
-        raise ValueError(f"control_rate: the control period 1/{control_rate} s "
-                         f"must be a whole number of steps dt = {dt} s")
+        raise ValueError(
+            f"control_rate: the control period 1/{control_rate} s must be a whole number of steps dt = {dt} s"
+        )
     return n
 
 
@@ -137,7 +138,7 @@ def _initial_state(controller: Controller, plant: Plant, q0, qd0) -> np.ndarray:
     x = np.zeros(state_size(controller, plant))
     x[0:3] = np.broadcast_to(np.asarray(q0, dtype=float), (3,))
     x[3:6] = np.broadcast_to(np.asarray(qd0, dtype=float), (3,))
-    x[9:9 + controller.theta.size] = controller.theta
+    x[9 : 9 + controller.theta.size] = controller.theta
     if not np.all(np.isfinite(x)):
         raise ValueError("q0/qd0: initial state must be finite")
     return x
@@ -166,7 +167,7 @@ def encoder_noise(plant: Plant, seed: int, first_step: int, n: int) -> np.ndarra
     blocks = [_noise_block(seed, b) for b in range(b0, b1 + 1)]
     allnoise = np.concatenate(blocks)
     start = first_step - b0 * NOISE_BLOCK
-    return allnoise[start:start + n] * plant.encoder.noise_std
+    return allnoise[start : start + n] * plant.encoder.noise_std
 
 
 def _grids(reference: Trajectory, plant: Plant, step0: int, dt: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -224,15 +225,45 @@ def _aux_rows(plant: Plant, n_rec: int) -> int:
     return n_rec if plant.motor is not None else 0
 
 
-def _integrate_span(args: tuple, reference: Trajectory, plant: Plant, seed: int, step0: int, n: int, dt: float,
-                    ctrl_every: int, record_every: int, include_end: bool, limits: np.ndarray, out_x: np.ndarray,
-                    out_tau: np.ndarray, out_aux: np.ndarray, out_ref: np.ndarray, status: np.ndarray) -> np.ndarray:
+def _integrate_span(
+    args: tuple,
+    reference: Trajectory,
+    plant: Plant,
+    seed: int,
+    step0: int,
+    n: int,
+    dt: float,
+    ctrl_every: int,
+    record_every: int,
+    include_end: bool,
+    limits: np.ndarray,
+    out_x: np.ndarray,
+    out_tau: np.ndarray,
+    out_aux: np.ndarray,
+    out_ref: np.ndarray,
+    status: np.ndarray,
+) -> np.ndarray:
     """Steps ``step0 .. step0 + n`` in one kernel call (``args`` = flags, packed vectors, x, mem),
     records written from row 0 of the ``out_*`` buffers; returns the records' absolute steps."""
     ref, dist = _grids(reference, plant, step0, dt, n)
     noise = encoder_noise(plant, seed, step0, n + 1)
-    count = kernels.integrate(*args, ref, dist, noise, dt, n, ctrl_every, record_every, include_end, limits, out_x,
-                              out_tau, out_aux, out_ref, status)
+    count = kernels.integrate(
+        *args,
+        ref,
+        dist,
+        noise,
+        dt,
+        n,
+        ctrl_every,
+        record_every,
+        include_end,
+        limits,
+        out_x,
+        out_tau,
+        out_aux,
+        out_ref,
+        status,
+    )
     return step0 + _record_steps(count, record_every, status)
 
 
@@ -249,10 +280,23 @@ def _result(controller, steps, x, tau, aux, rows, dt, control_rate, status, limi
         tau_joint, voltage = tau[:n], np.zeros((n, 3))
     # Views into the run's own output buffers (no copies: nothing else holds them).
     return SimulationResult(
-        t=steps * dt, q=x[:n, 0:3], qd=x[:n, 3:6], q_ref=rows[:n, 0:3], qd_ref=rows[:n, 3:6], qdd_ref=rows[:n, 6:9],
-        tau=tau[:n], tau_joint=tau_joint, current=x[:n, 6:9], voltage=voltage,
-        theta=x[:n, 9:9 + controller.theta.size], bristle=x[:n, 9 + controller.theta.size:],
-        controller=controller.name, dt=dt, control_rate=control_rate, trip=trip)
+        t=steps * dt,
+        q=x[:n, 0:3],
+        qd=x[:n, 3:6],
+        q_ref=rows[:n, 0:3],
+        qd_ref=rows[:n, 3:6],
+        qdd_ref=rows[:n, 6:9],
+        tau=tau[:n],
+        tau_joint=tau_joint,
+        current=x[:n, 6:9],
+        voltage=voltage,
+        theta=x[:n, 9 : 9 + controller.theta.size],
+        bristle=x[:n, 9 + controller.theta.size :],
+        controller=controller.name,
+        dt=dt,
+        control_rate=control_rate,
+        trip=trip,
+    )
 
 
 def _trip(status, x, tau, ref, t, limits: np.ndarray) -> LoopTrip:
@@ -273,10 +317,21 @@ def _trip(status, x, tau, ref, t, limits: np.ndarray) -> LoopTrip:
     return LoopTrip(cause=cause, joint=j, t=float(t), value=float(value), limit=float(limit))
 
 
-def simulate(controller: Controller, reference: Trajectory, duration: float, *, plant: Plant | None = None,
-             dt: float = DEFAULT_DT, control_rate: float | None = None, q0: Sequence[float] | np.ndarray | float = 0.0,
-             qd0: Sequence[float] | np.ndarray | float = 0.0, seed: int = 0, record_every: int = 1,
-             limits: Limits | None = None, check: bool = True) -> SimulationResult:
+def simulate(
+    controller: Controller,
+    reference: Trajectory,
+    duration: float,
+    *,
+    plant: Plant | None = None,
+    dt: float = DEFAULT_DT,
+    control_rate: float | None = None,
+    q0: Sequence[float] | np.ndarray | float = 0.0,
+    qd0: Sequence[float] | np.ndarray | float = 0.0,
+    seed: int = 0,
+    record_every: int = 1,
+    limits: Limits | None = None,
+    check: bool = True,
+) -> SimulationResult:
     """Simulate ``controller`` tracking ``reference`` on ``plant`` for ``duration`` seconds.
 
     By default the combination is first passed through
@@ -319,6 +374,7 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
         raise ValueError(f"record_every: must be >= 1, got {record_every}")
     if check:
         from core.stability import refuse_unstable  # core.stability builds on this module
+
         refuse_unstable(controller, plant, dt=dt, control_rate=control_rate, reference=reference)
     n = int(round(duration / dt))
     x = _initial_state(controller, plant, q0, qd0)
@@ -337,9 +393,25 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
     while True:
         m = min(chunk, n - step)
         last = step + m == n
-        done = _integrate_span(args, reference, plant, seed, step, m, dt, ce, record_every, last, lim, out_x[rec:],
-                               out_tau[rec:], out_aux[rec:], out_ref[rec:], status)
-        steps[rec:rec + done.size] = done
+        done = _integrate_span(
+            args,
+            reference,
+            plant,
+            seed,
+            step,
+            m,
+            dt,
+            ce,
+            record_every,
+            last,
+            lim,
+            out_x[rec:],
+            out_tau[rec:],
+            out_aux[rec:],
+            out_ref[rec:],
+            status,
+        )
+        steps[rec : rec + done.size] = done
         rec += done.size
         if last or status[0] != kernels.TRIP_NONE:
             break
@@ -348,9 +420,13 @@ def simulate(controller: Controller, reference: Trajectory, duration: float, *, 
     if check and res.trip is not None and res.trip.cause == "non_finite":
         # The check linearises about the rest pose and the planned motion; a transient far faster than
         # planned (a stiff step into LuGre stiction's sliding regime, say) can still leave RK4's range.
-        warnings.warn(f"simulate: the run diverged (non-finite state at t = {res.trip.t:.4g} s) although the "
-                      f"stability check accepted it about the planned motion: the transient left the linearised "
-                      f"range; use a smaller dt or lower gains", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"simulate: the run diverged (non-finite state at t = {res.trip.t:.4g} s) although the "
+            f"stability check accepted it about the planned motion: the transient left the linearised "
+            f"range; use a smaller dt or lower gains",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return res
 
 
@@ -371,11 +447,22 @@ class BatchResult:
         return self.q_ref[None] - self.q
 
 
-def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, duration: float, *,
-                   plants: Sequence[Plant] | Plant | None = None, dt: float = DEFAULT_DT,
-                   control_rate: float | None = None, q0: np.ndarray | float = 0.0, qd0: np.ndarray | float = 0.0,
-                   seed: int = 0, record_every: int = 1, limits: Limits | None = None,
-                   keep_results: bool = True, engine: str = "auto") -> BatchResult:
+def simulate_batch(
+    controllers: Sequence[Controller],
+    reference: Trajectory,
+    duration: float,
+    *,
+    plants: Sequence[Plant] | Plant | None = None,
+    dt: float = DEFAULT_DT,
+    control_rate: float | None = None,
+    q0: np.ndarray | float = 0.0,
+    qd0: np.ndarray | float = 0.0,
+    seed: int = 0,
+    record_every: int = 1,
+    limits: Limits | None = None,
+    keep_results: bool = True,
+    engine: str = "auto",
+) -> BatchResult:
     """Many parameter sets at once, in parallel (numba ``prange``) on the same reference.
 
     Row b uses ``controllers[b]``, ``plants[b]`` (or one shared plant) and initial
@@ -430,29 +517,73 @@ def simulate_batch(controllers: Sequence[Controller], reference: Trajectory, dur
     counts = np.zeros(B, dtype=np.int64)
     if engine == "auto":
         from core.lanes import LANES
+
         engine = "simd" if B >= LANES and controllers[0].kind != kernels.FUZZY_KIND else "scalar"
     run = _BATCH_ENGINES.get(engine)
     if run is None:
         raise ValueError(f"engine: expected one of {sorted(_BATCH_ENGINES)}, got {engine!r}")
-    run()(*controllers[0].flags(), C, PP, *plants[0].flags(), X, MEM, ref, dist, noise, dt, n, ce, record_every, True,
-          lim, out_x, out_tau, out_aux, out_ref, status, counts)
+    run()(
+        *controllers[0].flags(),
+        C,
+        PP,
+        *plants[0].flags(),
+        X,
+        MEM,
+        ref,
+        dist,
+        noise,
+        dt,
+        n,
+        ce,
+        record_every,
+        True,
+        lim,
+        out_x,
+        out_tau,
+        out_aux,
+        out_ref,
+        status,
+        counts,
+    )
     results = []
     if keep_results:
-        results = [_result(controllers[b], _record_steps(counts[b], record_every, status[b]), out_x[b], out_tau[b],
-                           out_aux[b], out_ref[b], dt, control_rate, status[b], lim) for b in range(B)]
+        results = [
+            _result(
+                controllers[b],
+                _record_steps(counts[b], record_every, status[b]),
+                out_x[b],
+                out_tau[b],
+                out_aux[b],
+                out_ref[b],
+                dt,
+                control_rate,
+                status[b],
+                lim,
+            )
+            for b in range(B)
+        ]
     m = int(np.abs(counts).min())
     idx = np.arange(m) * record_every
-    return BatchResult(t=idx * dt, q=out_x[:, :m, 0:3], qd=out_x[:, :m, 3:6], tau=out_tau[:, :m],
-                       q_ref=ref[2 * idx, 0:3], counts=counts, results=results)
+    return BatchResult(
+        t=idx * dt,
+        q=out_x[:, :m, 0:3],
+        qd=out_x[:, :m, 3:6],
+        tau=out_tau[:, :m],
+        q_ref=ref[2 * idx, 0:3],
+        counts=counts,
+        results=results,
+    )
 
 
 def _simd_engine():
     from core import lanes
+
     return lanes.integrate_lanes
 
 
 def _cuda_engine():
     from core import gpu
+
     return gpu.integrate_cuda
 
 
@@ -471,10 +602,20 @@ class LiveSimulation:
     supervisor, which decides what happens next.
     """
 
-    def __init__(self, controller: Controller, reference: Trajectory, *, plant: Plant | None = None,
-                 dt: float = DEFAULT_DT, control_rate: float | None = None, q0: Sequence[float] | float = 0.0,
-                 qd0: Sequence[float] | float = 0.0, seed: int = 0, record_every: int | None = None,
-                 limits: Limits | None = None) -> None:
+    def __init__(
+        self,
+        controller: Controller,
+        reference: Trajectory,
+        *,
+        plant: Plant | None = None,
+        dt: float = DEFAULT_DT,
+        control_rate: float | None = None,
+        q0: Sequence[float] | float = 0.0,
+        qd0: Sequence[float] | float = 0.0,
+        seed: int = 0,
+        record_every: int | None = None,
+        limits: Limits | None = None,
+    ) -> None:
         self.controller = controller
         self.reference = reference
         self.plant = plant if plant is not None else Plant()
@@ -493,7 +634,7 @@ class LiveSimulation:
         self.mem = np.zeros(kernels.MEM_SIZE)
         self.step = 0
         self.trip: LoopTrip | None = None
-        self.drive_cut = False           #: after :meth:`coast`: the drive is off for good
+        self.drive_cut = False  #: after :meth:`coast`: the drive is off for good
         self._packed = (controller.pack(), self.plant.pack())
 
     @property
@@ -540,17 +681,34 @@ class LiveSimulation:
         out_x, out_tau, out_aux, out_ref = _record_buffers(n // self.record_every + 2, self.x.size, self.plant)
         status = np.zeros(3, dtype=np.int64)
         args = (*self.controller.flags(), self._packed[0], self._packed[1], *self.plant.flags(), self.x, self.mem)
-        steps = _integrate_span(args, self.reference, self.plant, self.seed, self.step, n, self.dt, self.ctrl_every,
-                                self.record_every, False, self._lim, out_x, out_tau, out_aux, out_ref, status)
-        res = _result(self.controller, steps, out_x, out_tau, out_aux, out_ref, self.dt, self.control_rate, status,
-                      self._lim)
+        steps = _integrate_span(
+            args,
+            self.reference,
+            self.plant,
+            self.seed,
+            self.step,
+            n,
+            self.dt,
+            self.ctrl_every,
+            self.record_every,
+            False,
+            self._lim,
+            out_x,
+            out_tau,
+            out_aux,
+            out_ref,
+            status,
+        )
+        res = _result(
+            self.controller, steps, out_x, out_tau, out_aux, out_ref, self.dt, self.control_rate, status, self._lim
+        )
         if res.trip is not None:
             self.trip = res.trip
             self.step += int(status[2])
             # x already holds the state at the trip step (the loop stopped there).
         else:
             self.step += n
-        self.controller.theta = self.x[9:9 + self.controller.theta.size].copy()
+        self.controller.theta = self.x[9 : 9 + self.controller.theta.size].copy()
         return res
 
     def coast(self, seconds: float, cut_at: float | None = None) -> "CoastResult":
@@ -560,10 +718,10 @@ class LiveSimulation:
         from core.brakes import coast
 
         th = self.controller.theta.size
-        xs = np.concatenate([self.x[0:9], self.x[9 + th:]])
+        xs = np.concatenate([self.x[0:9], self.x[9 + th :]])
         res = coast(self.plant, xs, self.t, seconds, self.dt, self.record_every, cut_at=cut_at)
         self.x[0:9] = res.x[0:9]
-        self.x[9 + th:] = res.x[9:]
+        self.x[9 + th :] = res.x[9:]
         self.step += int(round(seconds / self.dt))
         self.drive_cut = True
         return res

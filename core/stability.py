@@ -44,7 +44,7 @@ class StabilityReport:
 
     stable: bool
     spectral_radius: float  #: of the one-period map's Jacobian
-    growth_rate: float      #: ln(radius) / period [1/s]; stable when <= MAX_GROWTH_RATE
+    growth_rate: float  #: ln(radius) / period [1/s]; stable when <= MAX_GROWTH_RATE
     worst_pose: np.ndarray
     mode: str
     message: str
@@ -58,8 +58,15 @@ class UnstableConfiguration(ValueError):
     """Raised by :func:`assert_stable` for a combination that would diverge."""
 
 
-def _one_period(items: list[tuple[Controller, Plant]], dt: float, ce: int, Z: np.ndarray, rows: np.ndarray,
-                q_ref: np.ndarray, qd_ref: np.ndarray) -> np.ndarray:
+def _one_period(
+    items: list[tuple[Controller, Plant]],
+    dt: float,
+    ce: int,
+    Z: np.ndarray,
+    rows: np.ndarray,
+    q_ref: np.ndarray,
+    qd_ref: np.ndarray,
+) -> np.ndarray:
     """Apply the discrete map once to every row z = [x, mem] of ``Z``, row r with the configuration
     ``items[rows[r]]`` (one call of the compiled loop over the rows), and return the new rows."""
     controller, plant = items[0]
@@ -69,8 +76,8 @@ def _one_period(items: list[tuple[Controller, Plant]], dt: float, ce: int, Z: np
     MEM = np.zeros((B, kernels.MEM_SIZE))
     steps = ce if ce else 1
     if ce:
-        MEM[:, 3:6] = Z[:, n_x:n_x + 3]      # previous encoder reading
-        MEM[:, 6:9] = Z[:, n_x + 3:n_x + 6]  # velocity estimate
+        MEM[:, 3:6] = Z[:, n_x : n_x + 3]  # previous encoder reading
+        MEM[:, 6:9] = Z[:, n_x + 3 : n_x + 6]  # velocity estimate
         MEM[:, 9] = 1.0
     ref = np.zeros((2 * steps + 1, 9))
     ref[:, 0:3] = q_ref
@@ -86,11 +93,36 @@ def _one_period(items: list[tuple[Controller, Plant]], dt: float, ce: int, Z: np
         # One configuration (what simulate() checks): the compiled loop the run itself uses, row by row,
         # so a first simulate() on a fresh machine compiles nothing more for its check.
         for b in range(B):
-            kernels.integrate(*controller.flags(), C[b], PP[b], *plant.flags(), X[b], MEM[b], *args, out_x[b],
-                              out_tau[b], out_aux[b], np.empty((0, 9)), status[b])
+            kernels.integrate(
+                *controller.flags(),
+                C[b],
+                PP[b],
+                *plant.flags(),
+                X[b],
+                MEM[b],
+                *args,
+                out_x[b],
+                out_tau[b],
+                out_aux[b],
+                np.empty((0, 9)),
+                status[b],
+            )
     else:
-        kernels.integrate_rows(*controller.flags(), C, PP, *plant.flags(), X, MEM, *args, out_x, out_tau, out_aux,
-                               np.empty((B, 0, 9)), status, np.zeros(B, dtype=np.int64))
+        kernels.integrate_rows(
+            *controller.flags(),
+            C,
+            PP,
+            *plant.flags(),
+            X,
+            MEM,
+            *args,
+            out_x,
+            out_tau,
+            out_aux,
+            np.empty((B, 0, 9)),
+            status,
+            np.zeros(B, dtype=np.int64),
+        )
     return np.concatenate([X, MEM[:, 3:9]], axis=1) if ce else X
 
 
@@ -100,13 +132,13 @@ def _start(controller: Controller, plant: Plant, ce: int, pose: np.ndarray, vel:
     z0 = np.zeros(n_x + (6 if ce else 0))
     z0[0:3] = pose
     z0[3:6] = vel
-    z0[9:9 + controller.theta.size] = controller.theta
+    z0[9 : 9 + controller.theta.size] = controller.theta
     if plant.stiction is not None:
         # The bristles at their steady deflection for this velocity (relaxed at rest): g(v) sgn(v) / sigma0.
         f = plant.friction
         assert f is not None  # Plant refuses stiction without friction (its __post_init__)
-        g = f.Fc + (f.Fs - f.Fc) * np.exp(-(vel / f.stribeck_velocity) ** 2)
-        z0[n_x - 3:n_x] = g * np.sign(vel) / plant.stiction.sigma0
+        g = f.Fc + (f.Fs - f.Fc) * np.exp(-((vel / f.stribeck_velocity) ** 2))
+        z0[n_x - 3 : n_x] = g * np.sign(vel) / plant.stiction.sigma0
     if plant.motor is not None:
         # Start the currents at the static holding value so the drive is not saturated by the start.
         body = plant.rigid_body
@@ -114,13 +146,14 @@ def _start(controller: Controller, plant: Plant, ce: int, pose: np.ndarray, vel:
         kernels.gravity_vector(body.pack(), np.ascontiguousarray(pose), G)
         z0[6:9] = G / (plant.motor.Kg * plant.motor.Km)
     if ce:
-        z0[n_x:n_x + 3] = pose
-        z0[n_x + 3:n_x + 6] = vel
+        z0[n_x : n_x + 3] = pose
+        z0[n_x + 3 : n_x + 6] = vel
     return z0
 
 
-def _radii_at(items: list[tuple[Controller, Plant]], dt: float, ce: int, pose: np.ndarray,
-              vel: np.ndarray) -> list[float]:
+def _radii_at(
+    items: list[tuple[Controller, Plant]], dt: float, ce: int, pose: np.ndarray, vel: np.ndarray
+) -> list[float]:
     """Spectral radius of each configuration's one-period map at (pose, vel): central differences of
     every configuration in one batch call (the configurations must model the same parts)."""
     Z0 = np.stack([_start(c, p, ce, pose, vel) for c, p in items])
@@ -137,7 +170,7 @@ def _radii_at(items: list[tuple[Controller, Plant]], dt: float, ce: int, pose: n
     out = _one_period(items, dt, ce, Z, np.repeat(np.arange(len(items)), 2 * n_z), pose, vel)
     radii = []
     for i in range(len(items)):
-        block = out[i * 2 * n_z:(i + 1) * 2 * n_z]
+        block = out[i * 2 * n_z : (i + 1) * 2 * n_z]
         J = ((block[0::2] - block[1::2]) / (2 * H[i])[:, None]).T[np.ix_(active, active)]
         radii.append(float(np.max(np.abs(np.linalg.eigvals(J)))) if np.all(np.isfinite(J)) else float("inf"))
     return radii
@@ -175,11 +208,19 @@ _RADII: OrderedDict[tuple, list[float]] = OrderedDict()
 _RADII_SIZE = 512
 
 
-def _radii(controller: Controller, plant: Plant, dt: float, ce: int,
-           points: list[tuple[np.ndarray, np.ndarray]]) -> list[float]:
-    key = (controller.kind, controller.pack().tobytes(), np.asarray(controller.theta).tobytes(),
-           plant.pack().tobytes(), tuple(f is None for f in plant.flags()), float(dt), ce,
-           np.array(points).tobytes())
+def _radii(
+    controller: Controller, plant: Plant, dt: float, ce: int, points: list[tuple[np.ndarray, np.ndarray]]
+) -> list[float]:
+    key = (
+        controller.kind,
+        controller.pack().tobytes(),
+        np.asarray(controller.theta).tobytes(),
+        plant.pack().tobytes(),
+        tuple(f is None for f in plant.flags()),
+        float(dt),
+        ce,
+        np.array(points).tobytes(),
+    )
     radii = _RADII.get(key)
     if radii is None:
         radii = [_radii_at([(controller, plant)], dt, ce, q, v)[0] for q, v in points]
@@ -191,8 +232,9 @@ def _radii(controller: Controller, plant: Plant, dt: float, ce: int,
     return list(radii)
 
 
-def _report(controller: Controller, radii: list[float], points: list, dt: float, ce: int,
-            control_rate: float | None) -> StabilityReport:
+def _report(
+    controller: Controller, radii: list[float], points: list, dt: float, ce: int, control_rate: float | None
+) -> StabilityReport:
     """The verdict and its message from the radii at the operating points."""
     poses = [q for q, _ in points]
     worst = int(np.argmax(radii))
@@ -204,21 +246,38 @@ def _report(controller: Controller, radii: list[float], points: list, dt: float,
     if stable:
         msg = f"stable: spectral radius {rho:.6f} ({mode}, dt = {dt * 1e3:g} ms)"
     elif ce == 0:
-        msg = (f"unstable: the RK4 step dt = {dt * 1e3:g} ms is too large for {controller.name} with these gains "
-               f"on this plant (spectral radius {rho:.6g} per step: growth {growth:.3g}/s > {MAX_GROWTH_RATE:g}/s "
-               f"at pose {np.round(poses[worst], 3).tolist()} rad); use a smaller dt or lower derivative gains")
+        msg = (
+            f"unstable: the RK4 step dt = {dt * 1e3:g} ms is too large for {controller.name} with these gains "
+            f"on this plant (spectral radius {rho:.6g} per step: growth {growth:.3g}/s > {MAX_GROWTH_RATE:g}/s "
+            f"at pose {np.round(poses[worst], 3).tolist()} rad); use a smaller dt or lower derivative gains"
+        )
     else:
-        msg = (f"unstable: {controller.name} with these gains sampled at {control_rate:g} Hz diverges on this plant "
-               f"(spectral radius {rho:.6g} per {period * 1e3:g} ms: growth {growth:.3g}/s > {MAX_GROWTH_RATE:g}/s at "
-               f"pose {np.round(poses[worst], 3).tolist()} rad); raise the control rate or "
-               f"{controller.sampled_remedy}")
-    return StabilityReport(stable=stable, spectral_radius=rho, growth_rate=float(growth), worst_pose=poses[worst],
-                           mode=mode, message=msg, radii=list(radii))
+        msg = (
+            f"unstable: {controller.name} with these gains sampled at {control_rate:g} Hz diverges on this plant "
+            f"(spectral radius {rho:.6g} per {period * 1e3:g} ms: growth {growth:.3g}/s > {MAX_GROWTH_RATE:g}/s at "
+            f"pose {np.round(poses[worst], 3).tolist()} rad); raise the control rate or "
+            f"{controller.sampled_remedy}"
+        )
+    return StabilityReport(
+        stable=stable,
+        spectral_radius=rho,
+        growth_rate=float(growth),
+        worst_pose=poses[worst],
+        mode=mode,
+        message=msg,
+        radii=list(radii),
+    )
 
 
-def check_stability(controller: Controller, plant: Plant | None = None, *, dt: float = DEFAULT_DT,
-                    control_rate: float | None = None, poses: Sequence[Sequence[float]] | None = None,
-                    reference: Trajectory | None = None) -> StabilityReport:
+def check_stability(
+    controller: Controller,
+    plant: Plant | None = None,
+    *,
+    dt: float = DEFAULT_DT,
+    control_rate: float | None = None,
+    poses: Sequence[Sequence[float]] | None = None,
+    reference: Trajectory | None = None,
+) -> StabilityReport:
     """Linearised discrete closed-loop stability at a few operating poses.
 
     Parameters
@@ -234,9 +293,14 @@ def check_stability(controller: Controller, plant: Plant | None = None, *, dt: f
     return _report(controller, _radii(controller, plant, dt, ce, points), points, dt, ce, control_rate)
 
 
-def check_stability_many(controllers: Sequence[Controller], plants: Sequence[Plant], *, dt: float = DEFAULT_DT,
-                         control_rate: float | None = None, reference: Trajectory | None = None
-                         ) -> list[StabilityReport]:
+def check_stability_many(
+    controllers: Sequence[Controller],
+    plants: Sequence[Plant],
+    *,
+    dt: float = DEFAULT_DT,
+    control_rate: float | None = None,
+    reference: Trajectory | None = None,
+) -> list[StabilityReport]:
     """:func:`check_stability` of each (controller, plant) pair, linearised together (one batch call per
     operating point: a population of patients is checked at the cost of a few single checks). The
     controllers must be of one class and the plants model the same parts with the same friction."""
@@ -250,7 +314,7 @@ def check_stability_many(controllers: Sequence[Controller], plants: Sequence[Pla
     if any(_operating_points(p, None, reference)[-1][1].tobytes() != points[-1][1].tobytes() for p in plants):
         raise ValueError("plants: the friction's smoothing (where the check linearises at speed) must be shared")
     items = list(zip(controllers, plants))
-    radii = np.array([_radii_at(items, dt, ce, q, v) for q, v in points]).T     # (configurations, points)
+    radii = np.array([_radii_at(items, dt, ce, q, v) for q, v in points]).T  # (configurations, points)
     return [_report(c, list(r), points, dt, ce, control_rate) for c, r in zip(controllers, radii)]
 
 

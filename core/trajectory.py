@@ -46,8 +46,9 @@ def _times(t: Array | float) -> Array:
     return np.atleast_1d(np.asarray(t, dtype=float))
 
 
-def _check_scalar(value: float, name: str, *, finite: bool = True, positive: bool = False,
-                  non_negative: bool = False) -> float:
+def _check_scalar(
+    value: float, name: str, *, finite: bool = True, positive: bool = False, non_negative: bool = False
+) -> float:
     """``value`` as a float, or ValueError naming ``name`` (NaN is never accepted; inf only if not ``finite``)."""
     try:
         v = float(value)
@@ -195,10 +196,19 @@ def MinimumJerk(start: Sequence[float], end: Sequence[float], duration: float, t
     return Waypoints(np.array([t0, t0 + duration]), np.stack([a, b]))
 
 
-def RomCycle(low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarray, period: float, *, cycles: int,
-             hold: float = 0.0, warmup_cycles: int = 0, start: Sequence[float] | np.ndarray | None = None,
-             lead_in: float | None = None, hold_high: float | None = None,
-             hold_low: float | None = None) -> Waypoints:
+def RomCycle(
+    low: Sequence[float] | np.ndarray,
+    high: Sequence[float] | np.ndarray,
+    period: float,
+    *,
+    cycles: int,
+    hold: float = 0.0,
+    warmup_cycles: int = 0,
+    start: Sequence[float] | np.ndarray | None = None,
+    lead_in: float | None = None,
+    hold_high: float | None = None,
+    hold_low: float | None = None,
+) -> Waypoints:
     """Range-of-motion cycles between joint poses ``low`` and ``high`` (rad).
 
     Each cycle: minimum-jerk move low -> high, hold ``hold_high`` s, move back,
@@ -220,10 +230,12 @@ def RomCycle(low: Sequence[float] | np.ndarray, high: Sequence[float] | np.ndarr
     if lead_in is not None:
         lead_in = _check_scalar(lead_in, "lead_in", non_negative=True)
     if hold < 0 or hold_high + hold_low >= period:
-        raise ValueError(f"hold: must be in [0, period/2), got {hold} for period {period}"
-                         if hold_high == hold_low == hold else
-                         f"hold_high, hold_low: together must be shorter than the period, got {hold_high} + "
-                         f"{hold_low} for period {period}")
+        raise ValueError(
+            f"hold: must be in [0, period/2), got {hold} for period {period}"
+            if hold_high == hold_low == hold
+            else f"hold_high, hold_low: together must be shorter than the period, got {hold_high} + "
+            f"{hold_low} for period {period}"
+        )
     if cycles < 1:
         raise ValueError(f"cycles: must be at least 1, got {cycles}")
     if warmup_cycles < 0:

@@ -72,9 +72,15 @@ def _scaled(value, factor: float):
     return float(value) * factor if np.ndim(value) == 0 else [float(v) * factor for v in value]
 
 
-def tune_fuzzy(approximator: str = "joint", *, exercise_name: str = TUNING_EXERCISE,
-               scenario_name: str = TUNING_SCENARIO, factors: Sequence[float] = FACTORS,
-               start: FuzzyGains | None = None, record_every: int = 20) -> Tuning:
+def tune_fuzzy(
+    approximator: str = "joint",
+    *,
+    exercise_name: str = TUNING_EXERCISE,
+    scenario_name: str = TUNING_SCENARIO,
+    factors: Sequence[float] = FACTORS,
+    start: FuzzyGains | None = None,
+    record_every: int = 20,
+) -> Tuning:
     """Grid search of Λ, K_D, Γ scale factors for :class:`~core.control.AdaptiveFuzzy` on one exercise.
 
     The cost is :func:`tracking_cost` after the first third of the run; every candidate is first
@@ -86,8 +92,12 @@ def tune_fuzzy(approximator: str = "joint", *, exercise_name: str = TUNING_EXERC
     out = Tuning(exercise_name, scenario_name, approximator)
     run = []
     for fl, fk, fg in product(factors, repeat=3):
-        gains = {"Lambda": _scaled(start["Lambda"], fl), "K_D": _scaled(start["K_D"], fk),
-                 "gamma": _scaled(start["gamma"], fg), "approximator": approximator}
+        gains = {
+            "Lambda": _scaled(start["Lambda"], fl),
+            "K_D": _scaled(start["K_D"], fk),
+            "gamma": _scaled(start["gamma"], fg),
+            "approximator": approximator,
+        }
         ctrl = sc.controller("fuzzy", gains)
         rep = check_stability(ctrl, sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=ex.reference)
         cand = Candidate(gains, rep.stable, rep.growth_rate)
@@ -95,8 +105,16 @@ def tune_fuzzy(approximator: str = "joint", *, exercise_name: str = TUNING_EXERC
         if rep.stable:
             run.append((cand, ctrl))
     if run:
-        batch = simulate_batch([c for _, c in run], ex.reference, ex.duration, plants=sc.plant, dt=sc.dt,
-                               control_rate=sc.control_rate, q0=ex.q0, record_every=record_every)
+        batch = simulate_batch(
+            [c for _, c in run],
+            ex.reference,
+            ex.duration,
+            plants=sc.plant,
+            dt=sc.dt,
+            control_rate=sc.control_rate,
+            q0=ex.q0,
+            record_every=record_every,
+        )
         for (cand, _), res in zip(run, batch.results):
             cand.cost = float("nan") if diverged(res) else tracking_cost(res, ex.duration / 3)
     return out
@@ -104,8 +122,14 @@ def tune_fuzzy(approximator: str = "joint", *, exercise_name: str = TUNING_EXERC
 
 #: The exercises a tuning is reported on besides its own (the paper's step and sine, the clinical ones),
 #: each on the scenario it is used with: the paper's on the ideal plant, the clinical ones on the patient.
-HELD_OUT = (("step", "ideal"), ("sine", "ideal"), ("hip-rom", "patient"), ("knee-rom", "patient"),
-            ("ankle-rom", "patient"), ("gait", "patient"))
+HELD_OUT = (
+    ("step", "ideal"),
+    ("sine", "ideal"),
+    ("hip-rom", "patient"),
+    ("knee-rom", "patient"),
+    ("ankle-rom", "patient"),
+    ("gait", "patient"),
+)
 
 
 @dataclass
@@ -117,8 +141,7 @@ class HeldOut:
     refused: dict[tuple[str, str], dict[str, bool]]
 
 
-def held_out(variants: dict[str, dict], cases: Sequence[tuple[str, str]] = HELD_OUT,
-             record_every: int = 8) -> HeldOut:
+def held_out(variants: dict[str, dict], cases: Sequence[tuple[str, str]] = HELD_OUT, record_every: int = 8) -> HeldOut:
     """:func:`tracking_cost` (after the first third of each run) of the fuzzy controller with each of
     ``variants`` ({label: gains}) on each (exercise, scenario) of ``cases``; each is checked first."""
     cost: dict = {}
@@ -128,13 +151,20 @@ def held_out(variants: dict[str, dict], cases: Sequence[tuple[str, str]] = HELD_
         cost[(ex_name, sc_name)], refused[(ex_name, sc_name)] = {}, {}
         for label, gains in variants.items():
             ctrl = sc.controller("fuzzy", gains)
-            ok = check_stability(ctrl, sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                                 reference=ex.reference).stable
+            ok = check_stability(ctrl, sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=ex.reference).stable
             refused[(ex_name, sc_name)][label] = not ok
             c = float("nan")
             if ok:
-                res = simulate_batch([ctrl], ex.reference, ex.duration, plants=sc.plant, dt=sc.dt,
-                                     control_rate=sc.control_rate, q0=ex.q0, record_every=record_every).results[0]
+                res = simulate_batch(
+                    [ctrl],
+                    ex.reference,
+                    ex.duration,
+                    plants=sc.plant,
+                    dt=sc.dt,
+                    control_rate=sc.control_rate,
+                    q0=ex.q0,
+                    record_every=record_every,
+                ).results[0]
                 c = float("nan") if diverged(res) else tracking_cost(res, ex.duration / 3)
             cost[(ex_name, sc_name)][label] = c
     return HeldOut(dict(variants), cost, refused)

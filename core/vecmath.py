@@ -32,7 +32,7 @@ import math
 from numba import njit, types
 from numba.extending import intrinsic
 
-FM = {'contract'}
+FM = {"contract"}
 
 
 @intrinsic
@@ -47,12 +47,12 @@ def _bitcast_float(typingctx, bits):
 
 
 _LOG2E = 1.4426950408889634
-_LN2_HI = 6.93147180369123816490e-01     # ln 2, upper 32 bits (k * _LN2_HI is exact)
+_LN2_HI = 6.93147180369123816490e-01  # ln 2, upper 32 bits (k * _LN2_HI is exact)
 _LN2_LO = 1.90821492927058770002e-10
 _EXP_C = tuple(1.0 / math.factorial(n) for n in range(14))
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FM)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
 def exp(x):
     """e^x (see the module docstring)."""
     xc = min(max(x, -708.0), 709.7)
@@ -84,15 +84,15 @@ def exp(x):
     return y
 
 
-_PIO2_1 = 1.57079632673412561417e+00     # pi/2 in three parts (fdlibm), the first two exact in k * part
+_PIO2_1 = 1.57079632673412561417e00  # pi/2 in three parts (fdlibm), the first two exact in k * part
 _PIO2_2 = 6.07710050630396597660e-11
 _PIO2_3 = 2.02226624879595063154e-21
 _TWO_OVER_PI = 0.6366197723675814
-_SIN_C = tuple((-1.0) ** n / math.factorial(2 * n + 1) for n in range(9))     # r, r^3 .. r^17
-_COS_C = tuple((-1.0) ** n / math.factorial(2 * n) for n in range(10))        # 1, r^2 .. r^18
+_SIN_C = tuple((-1.0) ** n / math.factorial(2 * n + 1) for n in range(9))  # r, r^3 .. r^17
+_COS_C = tuple((-1.0) ** n / math.factorial(2 * n) for n in range(10))  # 1, r^2 .. r^18
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FM)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
 def sincos(x):
     """(sin x, cos x) (see the module docstring)."""
     k = math.floor(x * _TWO_OVER_PI + 0.5)
@@ -133,7 +133,7 @@ _TANH_P = (-9.64399179425052238628e-1, -9.92877231001918586564e1, -1.61468768441
 _TANH_Q = (1.12811678491632931402e2, 2.23548839060100448583e3, 4.84406305325125486048e3)
 
 
-@njit(cache=True, inline='always', error_model='numpy', fastmath=FM)
+@njit(cache=True, inline="always", error_model="numpy", fastmath=FM)
 def tanh(x):
     """tanh x (see the module docstring)."""
     a = abs(x)

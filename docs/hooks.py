@@ -24,8 +24,14 @@ SKIP = (".migrations",)
 def _constraints(info) -> str:
     out = []
     for m in info.metadata:
-        for attr, sym in (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"), ("min_length", "len ≥"),
-                          ("max_length", "len ≤")):
+        for attr, sym in (
+            ("gt", ">"),
+            ("ge", "≥"),
+            ("lt", "<"),
+            ("le", "≤"),
+            ("min_length", "len ≥"),
+            ("max_length", "len ≤"),
+        ):
             v = getattr(m, attr, None)
             if v is not None:
                 out.append(f"{sym} {v}")
@@ -65,11 +71,17 @@ def _modules(package: str) -> list[str]:
 
 
 def reference_page(package: str) -> str:
-    lines = [f"# {PACKAGES[package]}", "",
-             "Generated from the docstrings (mkdocstrings); one section per module.", ""]
+    lines = [f"# {PACKAGES[package]}", "", "Generated from the docstrings (mkdocstrings); one section per module.", ""]
     for name in _modules(package):
-        lines += [f"## `{name}`", "", f"::: {name}", "    options:", "      show_root_heading: false",
-                  "      heading_level: 3", ""]
+        lines += [
+            f"## `{name}`",
+            "",
+            f"::: {name}",
+            "    options:",
+            "      show_root_heading: false",
+            "      heading_level: 3",
+            "",
+        ]
     return "\n".join(lines)
 
 

@@ -31,10 +31,18 @@ def shoot(url: str, out: str, wait_s: float = 8.0, size: tuple[int, int] = (1600
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=os.environ.get("CHROMIUM", "/usr/bin/chromium"),
-                                    args=["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-                                          "--disable-background-networking", "--use-gl=swiftshader",
-                                          "--enable-unsafe-swiftshader"])
+        browser = p.chromium.launch(
+            executable_path=os.environ.get("CHROMIUM", "/usr/bin/chromium"),
+            args=[
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--use-gl=swiftshader",
+                "--enable-unsafe-swiftshader",
+            ],
+        )
         page = browser.new_page(viewport={"width": size[0], "height": size[1]})
         page.goto(url)
         time.sleep(wait_s)
@@ -61,7 +69,7 @@ def main() -> int:
         while engine.t < 7.0:
             time.sleep(0.05)
         engine.disturb(0, 40.0, 0.3)
-        while engine.t < 12.6:            # the picture lands ~1.5 s later: hip flexion near its peak at 4.5 pi
+        while engine.t < 12.6:  # the picture lands ~1.5 s later: hip flexion near its peak at 4.5 pi
             time.sleep(0.05)
 
     try:

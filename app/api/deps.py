@@ -48,17 +48,18 @@ def token_from(request: Request, bearer: str | None) -> tuple[str | None, bool]:
     return (cookie, True) if cookie else (None, False)
 
 
-def current_user(request: Request, bearer: Annotated[str | None, Depends(oauth2_scheme)],
-                 db: Annotated[DB, Depends(get_db)]) -> User:
+def current_user(
+    request: Request, bearer: Annotated[str | None, Depends(oauth2_scheme)], db: Annotated[DB, Depends(get_db)]
+) -> User:
     """The authenticated therapist, else 401."""
     token, from_cookie = token_from(request, bearer)
     user = crud.user_for_token(db, token) if token and len(token) < 512 else None
     if user is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated", headers={"WWW-Authenticate": "Bearer"})
     if from_cookie and request.method in UNSAFE and "x-requested-with" not in request.headers:
-        raise HTTPException(status.HTTP_403_FORBIDDEN,
-                            "cookie-authenticated requests that change data need the X-Requested-With header")
+        raise HTTPException(
+            status.HTTP_403_FORBIDDEN, "cookie-authenticated requests that change data need the X-Requested-With header"
+        )
     request.state.user = user
     request.state.via_cookie = from_cookie
     return user

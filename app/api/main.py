@@ -35,8 +35,21 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.store import crud
 from app.viewer import hook
-from app.api.routes import (auth, clinical, comparisons, dashboard, health, patients, protocols, records, sessions,
-                            stations, studies, supervision, telemetry)
+from app.api.routes import (
+    auth,
+    clinical,
+    comparisons,
+    dashboard,
+    health,
+    patients,
+    protocols,
+    records,
+    sessions,
+    stations,
+    studies,
+    supervision,
+    telemetry,
+)
 from app.store.audit import ReadAudit
 from app.store.db import make_engine, make_sessionmaker, migrate
 from app.store.guard import EstopJournal, StoreGuard, store_error_text
@@ -63,8 +76,12 @@ def bootstrap_admin(sessionmaker: Any, out: Any = None) -> str | None:
         password = random_password()
         crud.create_user(db, "admin", password, is_admin=True)
     stream = out or sys.stdout
-    print(f"Created the first administrator: username 'admin', password '{password}' "
-          "(shown only this once; add accounts with `rehab user add`)", file=stream, flush=True)
+    print(
+        f"Created the first administrator: username 'admin', password '{password}' "
+        "(shown only this once; add accounts with `rehab user add`)",
+        file=stream,
+        flush=True,
+    )
     return password
 
 
@@ -83,11 +100,11 @@ def open_store(settings: Settings, *, first: bool) -> tuple[Engine, Any, StoreGu
     if first:
         migrate(engine)
     sm = make_sessionmaker(engine)
-    guard = StoreGuard(engine)          # the SQLite file deleted or replaced: no writes, no new empty file
+    guard = StoreGuard(engine)  # the SQLite file deleted or replaced: no writes, no new empty file
     guard.install(sm)
     journal = EstopJournal(engine, settings.data_dir)
     if first:
-        journal.replay(sm)              # stops the store could not take last time: latch them now
+        journal.replay(sm)  # stops the store could not take last time: latch them now
     journal.reserve()
     return engine, sm, guard, journal
 
@@ -149,8 +166,13 @@ class BodyLimitMiddleware:
 
     async def _reject(self, send: Any) -> None:
         body = b'{"detail":"request body too large"}'
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 
@@ -176,10 +198,21 @@ async def warm_routes(app: FastAPI) -> None:
     request for a path that matches nothing walks every router, so one such request, sent through the ASGI
     app before the server accepts traffic, builds them all.
     """
-    scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "GET", "scheme": "http",
-             "path": f"{API}/__warm-up__", "raw_path": f"{API}/__warm-up__".encode(), "query_string": b"",
-             "root_path": "", "headers": [], "client": ("127.0.0.1", 0), "server": ("127.0.0.1", 0),
-             "state": {}}
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "GET",
+        "scheme": "http",
+        "path": f"{API}/__warm-up__",
+        "raw_path": f"{API}/__warm-up__".encode(),
+        "query_string": b"",
+        "root_path": "",
+        "headers": [],
+        "client": ("127.0.0.1", 0),
+        "server": ("127.0.0.1", 0),
+        "state": {},
+    }
 
     async def receive() -> dict:
         return {"type": "http.request", "body": b"", "more_body": False}
@@ -219,18 +252,29 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
         app.state.initial_admin_password = None if worker else bootstrap_admin(sm)
         app.state.engine = engine
         app.state.sessionmaker = sm
-        app.state.limiter = LoginRateLimiter(settings.login_max_failures, settings.login_window_s,
-                                             settings.login_max_failures_per_address, clock=time.time,
-                                             counts=StoreCounts(sm))
+        app.state.limiter = LoginRateLimiter(
+            settings.login_max_failures,
+            settings.login_window_s,
+            settings.login_max_failures_per_address,
+            clock=time.time,
+            counts=StoreCounts(sm),
+        )
         app.state.read_audit = ReadAudit(sm)
         app.state.read_audit.start()
-        hub = LiveHub.for_process(settings, engine, sm, api=True, station=settings.role == "all" and not worker,
-                                  worker=worker, store_identity=app.state.store_guard.identity)
+        hub = LiveHub.for_process(
+            settings,
+            engine,
+            sm,
+            api=True,
+            station=settings.role == "all" and not worker,
+            worker=worker,
+            store_identity=app.state.store_guard.identity,
+        )
         hub.start()
         app.state.live = hub
         app.state.viewer = None if worker else hook.start_viewer(settings, hub.bus, hub)
         await warm_routes(app)
-        freeze_startup_objects()   # after everything long-lived exists (viewer included)
+        freeze_startup_objects()  # after everything long-lived exists (viewer included)
         try:
             yield
         finally:
@@ -239,13 +283,17 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
             app.state.read_audit.stop()
             engine.dispose()
 
-    app = FastAPI(title="Rehabilitation robot service", version="0.1.0", lifespan=lifespan,
-                  description="Passive-exercise sessions on a simulated 3-DOF lower-limb rehabilitation robot: "
-                              "patients, prescriptions, live sessions with a safety supervisor, session logs, "
-                              "controller comparisons. Every route except health and login needs a therapist's "
-                              "bearer token (or the dashboard's session cookie).")
+    app = FastAPI(
+        title="Rehabilitation robot service",
+        version="0.1.0",
+        lifespan=lifespan,
+        description="Passive-exercise sessions on a simulated 3-DOF lower-limb rehabilitation robot: "
+        "patients, prescriptions, live sessions with a safety supervisor, session logs, "
+        "controller comparisons. Every route except health and login needs a therapist's "
+        "bearer token (or the dashboard's session cookie).",
+    )
     app.state.settings = settings
-    app.state.limiter = None          # the lifespan counts failed logins in the store, shared by every API process
+    app.state.limiter = None  # the lifespan counts failed logins in the store, shared by every API process
     app.state.live = None
     # the rest of what the lifespan sets (the routes get them through app.api.deps): none before it has run
     app.state.store_guard = app.state.estop_journal = app.state.sessionmaker = app.state.read_audit = None
@@ -272,7 +320,7 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
 
     @app.exception_handler(SQLAlchemyError)
     async def _store_failed(request: Request, exc: SQLAlchemyError) -> JSONResponse:
-        if isinstance(exc, IntegrityError):       # a constraint no route expected: a conflict with stored data
+        if isinstance(exc, IntegrityError):  # a constraint no route expected: a conflict with stored data
             log.warning("integrity error on %s", request.url.path, exc_info=exc)
             return JSONResponse({"detail": "the request conflicts with stored data"}, status_code=409)
         # a full disk, a read-only or lost file, a database that does not answer: nothing was stored
@@ -284,8 +332,11 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
         errs = []
         for e in exc.errors()[:50]:
             # msg in the reader's words (app.api.messages); the pattern, the limit and the field stay in ctx/loc
-            d = {"type": e.get("type"), "loc": [str(x)[:64] for x in e.get("loc", ())],
-                 "msg": clinical_message(e)[:500]}
+            d = {
+                "type": e.get("type"),
+                "loc": [str(x)[:64] for x in e.get("loc", ())],
+                "msg": clinical_message(e)[:500],
+            }
             if "ctx" in e:
                 d["ctx"] = _safe(e["ctx"])
             if "input" in e:
@@ -297,8 +348,10 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
             # FastAPI's answer to a body it cannot decode (e.g. not UTF-8): bad input, so 422 like the rest
-            return JSONResponse({"detail": [{"type": "json_invalid", "loc": ["body"],
-                                             "msg": "the body could not be decoded"}]}, status_code=422)
+            return JSONResponse(
+                {"detail": [{"type": "json_invalid", "loc": ["body"], "msg": "the body could not be decoded"}]},
+                status_code=422,
+            )
         return JSONResponse({"detail": exc.detail}, status_code=exc.status_code, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(Exception)
@@ -307,9 +360,20 @@ def create_app(settings: Settings | None = None, *, worker: bool = False) -> Fas
         return JSONResponse({"detail": "internal error"}, status_code=500)
 
     app.include_router(health.router, prefix=API)
-    for r in (auth.router, patients.router, protocols.router, sessions.router, records.router, clinical.router,
-              telemetry.router, stations.router, comparisons.router, dashboard.router, studies.router,
-              supervision.router):
+    for r in (
+        auth.router,
+        patients.router,
+        protocols.router,
+        sessions.router,
+        records.router,
+        clinical.router,
+        telemetry.router,
+        stations.router,
+        comparisons.router,
+        dashboard.router,
+        studies.router,
+        supervision.router,
+    ):
         app.include_router(r, prefix=API, responses=error_responses(401, 403, 404, 409, 413))
 
     if STATIC_DIR.is_dir():

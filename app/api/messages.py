@@ -17,33 +17,58 @@ from app.vocabulary import CLINICAL_LABELS
 
 #: field -> (what it is, unit)
 FIELDS: dict[str, tuple[str, str]] = {
-    "code": ("The patient code", ""), "leg_side": ("The treated leg", ""), "treated_joint": ("The treated joint", ""),
-    "body_mass_kg": ("Body mass", "kg"), "height_m": ("Height", "m"), "notes": ("The notes", ""),
-    "patient_id": ("The patient", ""), "exercise_type": ("The exercise", ""),
-    "period_s": ("The cycle time", "s"), "speed_deg_s": ("The peak speed", "°/s"),
-    "speed_percent": ("The speed as a share of the limit", "%"), "repetitions": ("The number of repetitions", ""),
-    "duration_s": ("The duration", "s"), "hold_s": ("The pause at each end", "s"),
+    "code": ("The patient code", ""),
+    "leg_side": ("The treated leg", ""),
+    "treated_joint": ("The treated joint", ""),
+    "body_mass_kg": ("Body mass", "kg"),
+    "height_m": ("Height", "m"),
+    "notes": ("The notes", ""),
+    "patient_id": ("The patient", ""),
+    "exercise_type": ("The exercise", ""),
+    "period_s": ("The cycle time", "s"),
+    "speed_deg_s": ("The peak speed", "°/s"),
+    "speed_percent": ("The speed as a share of the limit", "%"),
+    "repetitions": ("The number of repetitions", ""),
+    "duration_s": ("The duration", "s"),
+    "hold_s": ("The pause at each end", "s"),
     "hold_flexion_s": ("The pause at the flexion end", "s"),
     "hold_extension_s": ("The pause at the extension end", "s"),
-    "warmup_cycles": ("The number of warm-up cycles", ""), "gait_scale": ("The gait scale", ""),
-    "controller": ("The controller", ""), "plant": ("The simulated plant", ""), "gains": ("The gains", ""),
-    "control_rate_hz": ("The control rate", "Hz"), "max_speed_deg_s": ("The prescription's speed limit", "°/s"),
-    "spec_version": ("The prescription format", ""), "prescription_id": ("The prescription", ""),
-    "username": ("The user name", ""), "password": ("The password", ""), "reason": ("The reason", ""),
-    "joint": ("The joint", ""), "magnitude_nm": ("The torque", "N·m"), "name": ("The name", ""),
-    "progression_deg": ("The progression per session", "°"), "progression_end": ("The end that progresses", ""),
-    "therapist": ("The therapist's name", ""), "comments": ("The comments", ""),
-    "station": ("The station", ""), "scenario": ("The scenario", ""), "max_points": ("The number of points", ""),
-    "mode": ("The therapy mode", ""), "guidance_pct": ("The guidance", "%"),
-    "resistance_nm": ("The resistance", "N·m"), "patient_strength_pct": ("The simulated patient's effort", "%"),
+    "warmup_cycles": ("The number of warm-up cycles", ""),
+    "gait_scale": ("The gait scale", ""),
+    "controller": ("The controller", ""),
+    "plant": ("The simulated plant", ""),
+    "gains": ("The gains", ""),
+    "control_rate_hz": ("The control rate", "Hz"),
+    "max_speed_deg_s": ("The prescription's speed limit", "°/s"),
+    "spec_version": ("The prescription format", ""),
+    "prescription_id": ("The prescription", ""),
+    "username": ("The user name", ""),
+    "password": ("The password", ""),
+    "reason": ("The reason", ""),
+    "joint": ("The joint", ""),
+    "magnitude_nm": ("The torque", "N·m"),
+    "name": ("The name", ""),
+    "progression_deg": ("The progression per session", "°"),
+    "progression_end": ("The end that progresses", ""),
+    "therapist": ("The therapist's name", ""),
+    "comments": ("The comments", ""),
+    "station": ("The station", ""),
+    "scenario": ("The scenario", ""),
+    "max_points": ("The number of points", ""),
+    "mode": ("The therapy mode", ""),
+    "guidance_pct": ("The guidance", "%"),
+    "resistance_nm": ("The resistance", "N·m"),
+    "patient_strength_pct": ("The simulated patient's effort", "%"),
     "patient_fatigue": ("The simulated patient's fatigue", ""),
 }
 for _j, _label in CLINICAL_LABELS.items():
     FIELDS[f"{_j}_min_deg"] = (f"{_label} from", "°")
     FIELDS[f"{_j}_max_deg"] = (f"{_label} to", "°")
 #: What a value of a patterned field may contain (instead of the pattern itself).
-PATTERNS = {"code": "letters, digits and . _ - only (a pseudonymous code: no spaces, no names)",
-            "username": "letters, digits and . _ @ - only"}
+PATTERNS = {
+    "code": "letters, digits and . _ - only (a pseudonymous code: no spaces, no names)",
+    "username": "letters, digits and . _ @ - only",
+}
 #: A height above this is not in metres.
 HEIGHT_CM_ABOVE = 3.0
 
@@ -79,15 +104,20 @@ def clinical_message(err: dict[str, Any]) -> str:
         key = {"greater_than_equal": "ge", "greater_than": "gt", "less_than_equal": "le", "less_than": "lt"}[typ]
         bound = _num(ctx.get(key))
         if name == "height_m" and key in ("le", "lt") and isinstance(given, (int, float)) and given > HEIGHT_CM_ABOVE:
-            return (f"Height is given in metres, at most {bound} m: {given:g} looks like centimetres — did you "
-                    f"mean {given / 100:.2f} m?")
+            return (
+                f"Height is given in metres, at most {bound} m: {given:g} looks like centimetres — did you "
+                f"mean {given / 100:.2f} m?"
+            )
         words = {"ge": "at least", "gt": "more than", "le": "at most", "lt": "less than"}[key]
         return f"{what} must be {words} {bound}{u}"
     if typ == "string_pattern_mismatch":
         return f"{what} may contain {PATTERNS.get(name, 'only letters, digits and simple punctuation')}"
     if typ == "string_too_short":
-        return f"{what} is required" if ctx.get("min_length", 1) <= 1 else \
-            f"{what} needs at least {ctx.get('min_length')} characters"
+        return (
+            f"{what} is required"
+            if ctx.get("min_length", 1) <= 1
+            else f"{what} needs at least {ctx.get('min_length')} characters"
+        )
     if typ == "string_too_long":
         return f"{what} is too long: at most {ctx.get('max_length')} characters"
     if typ == "missing":

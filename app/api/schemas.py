@@ -34,18 +34,23 @@ def utc_naive(d: datetime) -> datetime:
     except OverflowError:
         utc = None
     if utc is None or not DATETIME_MIN <= utc <= DATETIME_MAX:
-        raise PydanticCustomError("datetime_range", "must lie between {ge} and {le} (UTC)",
-                                  {"ge": DATETIME_MIN.isoformat(), "le": DATETIME_MAX.isoformat()})
+        raise PydanticCustomError(
+            "datetime_range",
+            "must lie between {ge} and {le} (UTC)",
+            {"ge": DATETIME_MIN.isoformat(), "le": DATETIME_MAX.isoformat()},
+        )
     return utc
 
 
 #: A datetime query parameter or field: ISO 8601, with or without an offset (none: UTC), in range.
 UtcDateTime = Annotated[datetime, AfterValidator(utc_naive)]
 Deg = Annotated[float, Field(allow_inf_nan=False, ge=-360.0, le=360.0)]
-Code = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64,
-                                        pattern=r"^[A-Za-z0-9_.\-]+$")]
-Username = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64,
-                                            pattern=r"^[A-Za-z0-9_.@\-]+$")]
+Code = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
+]
+Username = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@\-]+$")
+]
 
 ExerciseType = Literal["hip_rom", "knee_rom", "ankle_rom", "combined", "gait"]
 #: The vocabularies' keys from their one home (their labels in app.vocabulary)
@@ -57,8 +62,14 @@ TherapyMode = Literal[MODES]  # type: ignore[valid-type]
 Percent = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=100.0)]
 SessionState = Literal[SESSION_STATES]  # type: ignore[valid-type]
 
-ROM_FIELDS = ("hip_flexion_min_deg", "hip_flexion_max_deg", "knee_flexion_min_deg", "knee_flexion_max_deg",
-              "ankle_dorsiflexion_min_deg", "ankle_dorsiflexion_max_deg")
+ROM_FIELDS = (
+    "hip_flexion_min_deg",
+    "hip_flexion_max_deg",
+    "knee_flexion_min_deg",
+    "knee_flexion_max_deg",
+    "ankle_dorsiflexion_min_deg",
+    "ankle_dorsiflexion_max_deg",
+)
 
 
 def iso(dt: datetime | None) -> str | None:
@@ -210,38 +221,68 @@ class PrescriptionCreate(Strict):
     ankle_dorsiflexion_max_deg: Deg | None = None
     period_s: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=600.0)] | None = None
     speed_deg_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1000.0)] | None = None
-    speed_percent: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0,
-                                          description="version 2: peak speed as % of the speed limit")] | None = None
+    speed_percent: (
+        Annotated[
+            float,
+            Field(allow_inf_nan=False, gt=0.0, le=100.0, description="version 2: peak speed as % of the speed limit"),
+        ]
+        | None
+    ) = None
     repetitions: Annotated[int, Field(ge=1, le=10000)] | None = None
     duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=86400.0)] | None = None
-    hold_flexion_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=60.0,
-                                           description="version 2: pause at the flexion end of the range "
-                                                       "(dorsiflexion for the ankle), added to the cycle")] = 0.0
-    hold_extension_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=60.0,
-                                             description="version 2: pause at the extension end of the range "
-                                                         "(plantarflexion for the ankle), added to the cycle")] = 0.0
-    hold_s: Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=60.0,
-                                   description="version 1 only: pause at both ends, within period_s")] = 0.0
+    hold_flexion_s: Annotated[
+        float,
+        Field(
+            allow_inf_nan=False,
+            ge=0.0,
+            le=60.0,
+            description="version 2: pause at the flexion end of the range "
+            "(dorsiflexion for the ankle), added to the cycle",
+        ),
+    ] = 0.0
+    hold_extension_s: Annotated[
+        float,
+        Field(
+            allow_inf_nan=False,
+            ge=0.0,
+            le=60.0,
+            description="version 2: pause at the extension end of the range "
+            "(plantarflexion for the ankle), added to the cycle",
+        ),
+    ] = 0.0
+    hold_s: Annotated[
+        float,
+        Field(allow_inf_nan=False, ge=0.0, le=60.0, description="version 1 only: pause at both ends, within period_s"),
+    ] = 0.0
     warmup_cycles: Annotated[int, Field(ge=0, le=100)] = 0
     gait_scale: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 1.0
     controller: ControllerName = "cgpd"
-    gains: dict[Annotated[str, StringConstraints(max_length=32)], Finite | list[Finite] | list[list[Finite]]] | None = \
+    gains: dict[Annotated[str, StringConstraints(max_length=32)], Finite | list[Finite] | list[list[Finite]]] | None = (
         Field(None, max_length=16)
+    )
     plant: PlantName = "patient"
     control_rate_hz: Annotated[float, Field(allow_inf_nan=False, ge=100.0, le=20000.0)] | None = None
     max_speed_deg_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1000.0)] | None = None
     notes: Annotated[str, StringConstraints(max_length=2000)] = ""
     protocol_id: int | None = Field(None, ge=1, le=2**31 - 1, description="the patient's protocol it is made from")
     # ---- therapy modes (issue 13, docs/modes.md); the defaults are the passive motion of before
-    mode: TherapyMode = Field("passive", description="passive (the robot moves the leg) | assist_as_needed | "
-                                                     "active_assist | resistive | transparent")
-    guidance_pct: Percent | None = Field(None, description="assist-as-needed and active assist: the (starting) "
-                                                           "guidance, 0-100 %; default 100")
+    mode: TherapyMode = Field(
+        "passive",
+        description="passive (the robot moves the leg) | assist_as_needed | active_assist | resistive | transparent",
+    )
+    guidance_pct: Percent | None = Field(
+        None, description="assist-as-needed and active assist: the (starting) guidance, 0-100 %; default 100"
+    )
     resistance_nm: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0)] | None = Field(
-        None, description="resistive mode: the load the patient should meet, as the RMS torque he feels [N m]; "
-                          "default a fixed damper")
-    patient_strength_pct: Percent = Field(0.0, description="the simulated patient's effort: strength as % of "
-                                                           "normative maximal joint torques; 0 = a passive leg")
+        None,
+        description="resistive mode: the load the patient should meet, as the RMS torque he feels [N m]; "
+        "default a fixed damper",
+    )
+    patient_strength_pct: Percent = Field(
+        0.0,
+        description="the simulated patient's effort: strength as % of "
+        "normative maximal joint torques; 0 = a passive leg",
+    )
     patient_fatigue: bool = Field(False, description="the simulated patient tires with the work he does")
 
 
@@ -260,8 +301,10 @@ class PrescriptionOut(Out):
 
 # ---------------------------------------------------------------- protocols
 ProgressionEnd = Literal["flexion", "extension", "both"]
-Progression = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=30.0,
-                                     description="degrees added per completed session of the protocol")]
+Progression = Annotated[
+    float,
+    Field(allow_inf_nan=False, ge=0.0, le=30.0, description="degrees added per completed session of the protocol"),
+]
 
 
 class ProtocolCreate(Strict):
@@ -270,9 +313,12 @@ class ProtocolCreate(Strict):
     name: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=120)]
     prescription: PrescriptionCreate
     progression_deg: Progression = 0.0
-    progression_end: ProgressionEnd = Field("flexion", description="the end of each range that progresses "
-                                            "(flexion: the maximum, dorsiflexion for the ankle; extension: the "
-                                            "minimum) or both")
+    progression_end: ProgressionEnd = Field(
+        "flexion",
+        description="the end of each range that progresses "
+        "(flexion: the maximum, dorsiflexion for the ankle; extension: the "
+        "minimum) or both",
+    )
 
 
 class ProtocolUpdate(Strict):
@@ -355,17 +401,21 @@ class StationOut(Out):
     live_sessions: int | None = None
     #: a station's runner processes: "preparing" (a start is refused until they are ready), "ready" or "failed"
     runners: str | None = None
-    runners_detail: str | None = None     #: why they could not be prepared
+    runners_detail: str | None = None  #: why they could not be prepared
 
 
 class StartRequest(Strict):
     """Which station (robot) runs the session; default: this service's own, or the only one running."""
 
     station: Annotated[str, StringConstraints(min_length=1, max_length=128)] | None = None
-    supervised: bool | None = Field(None, description=(
-        "whether a supervising page must be heard from (a heartbeat, POST /supervision) or the session pauses. "
-        "A session started from the dashboard is always supervised; an API client's is supervised unless it "
-        "asks for false, which the service allows only with REHAB_ALLOW_UNSUPERVISED"))
+    supervised: bool | None = Field(
+        None,
+        description=(
+            "whether a supervising page must be heard from (a heartbeat, POST /supervision) or the session pauses. "
+            "A session started from the dashboard is always supervised; an API client's is supervised unless it "
+            "asks for false, which the service allows only with REHAB_ALLOW_UNSUPERVISED"
+        ),
+    )
 
 
 class SupervisionIn(Strict):
@@ -454,12 +504,18 @@ class ComparisonCreate(Strict):
     scenario: PlantName = "ideal"
     duration_s: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=120.0)] = 20.0
     max_points: Annotated[int, Field(ge=10, le=20000)] = 2000
-    gains: dict[ControllerName, dict[Annotated[str, StringConstraints(max_length=32)],
-                                     Finite | list[Finite] | list[list[Finite]]]] | None = None
+    gains: (
+        dict[
+            ControllerName,
+            dict[Annotated[str, StringConstraints(max_length=32)], Finite | list[Finite] | list[list[Finite]]],
+        ]
+        | None
+    ) = None
     compare: Literal["controllers", "modes"] = "controllers"
     modes: Annotated[list[ComparedMode], Field(min_length=2, max_length=4)] | None = None
     patient_strength_pct: Annotated[float, Field(allow_inf_nan=False, ge=1.0, le=100.0)] = Field(
-        60.0, description="mode comparison: the simulated patient's strength [% of normative maximal torques]")
+        60.0, description="mode comparison: the simulated patient's strength [% of normative maximal torques]"
+    )
 
 
 class ComparisonOut(Out):
@@ -495,8 +551,12 @@ class ErrorOut(BaseModel):
 
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries for the error statuses a route can answer with."""
-    text = {401: "Not authenticated (no, an expired or a revoked token)",
-            403: "Not allowed (administrators only, or a cookie-authenticated change without X-Requested-With)",
-            404: "Unknown id", 409: "The current state does not allow this", 413: "Request body too large",
-            429: "Too many failed logins (see Retry-After)"}
+    text = {
+        401: "Not authenticated (no, an expired or a revoked token)",
+        403: "Not allowed (administrators only, or a cookie-authenticated change without X-Requested-With)",
+        404: "Unknown id",
+        409: "The current state does not allow this",
+        413: "Request body too large",
+        429: "Too many failed logins (see Retry-After)",
+    }
     return {c: {"model": ErrorOut, "description": text[c]} for c in codes}

@@ -32,19 +32,21 @@ def content_security_policy(hostname: str | None, https: bool, viewer_ports: lis
     viewer = ""
     if hostname:
         viewer = " ".join(f"{'https' if https else 'http'}://{hostname}:{p}" for p in viewer_ports)
-    return "; ".join([
-        "default-src 'self'",
-        "script-src 'self'",
-        "style-src 'self' 'unsafe-inline'",                 # style attributes only; no script runs inline
-        "img-src 'self' data: blob:",
-        "font-src 'self' data:",
-        f"connect-src 'self' {viewer}".rstrip(),            # the dashboard checks that the viewer answers
-        f"frame-src {viewer}" if viewer else "frame-src 'none'",
-        "frame-ancestors 'self'",
-        "object-src 'none'",
-        "base-uri 'self'",
-        "form-action 'self'",
-    ])
+    return "; ".join(
+        [
+            "default-src 'self'",
+            "script-src 'self'",
+            "style-src 'self' 'unsafe-inline'",  # style attributes only; no script runs inline
+            "img-src 'self' data: blob:",
+            "font-src 'self' data:",
+            f"connect-src 'self' {viewer}".rstrip(),  # the dashboard checks that the viewer answers
+            f"frame-src {viewer}" if viewer else "frame-src 'none'",
+            "frame-ancestors 'self'",
+            "object-src 'none'",
+            "base-uri 'self'",
+            "form-action 'self'",
+        ]
+    )
 
 
 class SecurityHeadersMiddleware:
@@ -58,14 +60,19 @@ class SecurityHeadersMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        csp = content_security_policy(_hostname(scope.get("headers", [])), scope.get("scheme") == "https",
-                                      self.viewer_ports()).encode()
+        csp = content_security_policy(
+            _hostname(scope.get("headers", [])), scope.get("scheme") == "https", self.viewer_ports()
+        ).encode()
 
         async def snd(msg: dict) -> None:
             if msg["type"] == "http.response.start":
                 have = {k.lower() for k, _ in msg.get("headers", [])}
-                extra = [(b"content-security-policy", csp), (b"x-content-type-options", b"nosniff"),
-                         (b"referrer-policy", b"same-origin"), (b"x-frame-options", b"SAMEORIGIN")]
+                extra = [
+                    (b"content-security-policy", csp),
+                    (b"x-content-type-options", b"nosniff"),
+                    (b"referrer-policy", b"same-origin"),
+                    (b"x-frame-options", b"SAMEORIGIN"),
+                ]
                 msg = {**msg, "headers": list(msg.get("headers", [])) + [(k, v) for k, v in extra if k not in have]}
             await send(msg)
 

@@ -120,11 +120,18 @@ class StoreCounts:
     def edit(self, keys: list[str]) -> Iterator[dict[str, KeyCount]]:
         from app.store.models import LoginThrottle
 
-        keys = sorted(set(keys))                 # one lock order for every process: no deadlock
+        keys = sorted(set(keys))  # one lock order for every process: no deadlock
         with self.sm() as db:
             _insert_missing(db, keys)
-            rows = {r.key: r for r in db.scalars(select(LoginThrottle).where(LoginThrottle.key.in_(keys))
-                                                  .order_by(LoginThrottle.key).with_for_update())}
+            rows = {
+                r.key: r
+                for r in db.scalars(
+                    select(LoginThrottle)
+                    .where(LoginThrottle.key.in_(keys))
+                    .order_by(LoginThrottle.key)
+                    .with_for_update()
+                )
+            }
             records = {k: _from_row(rows.get(k)) for k in keys}
             yield records
             for k, rec in records.items():
@@ -132,8 +139,12 @@ class StoreCounts:
                 if rec.empty():
                     db.execute(delete(LoginThrottle).where(LoginThrottle.key == k))
                 elif row is not None:
-                    row.failures, row.locked_until, row.lockouts, row.last = \
-                        list(rec.failures), rec.locked_until, rec.lockouts, rec.last
+                    row.failures, row.locked_until, row.lockouts, row.last = (
+                        list(rec.failures),
+                        rec.locked_until,
+                        rec.lockouts,
+                        rec.last,
+                    )
             db.commit()
 
     def forget(self, key: str) -> None:
@@ -158,8 +169,7 @@ def _copy(rec: KeyCount | None) -> KeyCount:
 def _from_row(row: Any) -> KeyCount:
     if row is None:
         return KeyCount()
-    return KeyCount([float(x) for x in row.failures or []], float(row.locked_until), int(row.lockouts),
-                    float(row.last))
+    return KeyCount([float(x) for x in row.failures or []], float(row.locked_until), int(row.lockouts), float(row.last))
 
 
 def _insert_missing(db: Any, keys: list[str]) -> None:
@@ -190,8 +200,14 @@ class LoginRateLimiter:
     #: How often the records nobody needs any more are dropped [s].
     TRIM_EVERY_S = 60.0
 
-    def __init__(self, user_max: int = 5, window_s: float = 300.0, address_max: int = 50,
-                 clock: Callable[[], float] = time.monotonic, counts: Counts | None = None) -> None:
+    def __init__(
+        self,
+        user_max: int = 5,
+        window_s: float = 300.0,
+        address_max: int = 50,
+        clock: Callable[[], float] = time.monotonic,
+        counts: Counts | None = None,
+    ) -> None:
         self.user_max, self.address_max, self.window_s = user_max, address_max, window_s
         self.clock = clock
         self.counts: Counts = counts if counts is not None else MemoryCounts()
@@ -202,9 +218,9 @@ class LoginRateLimiter:
         return "user:" + username.lower()[:100], "ip:" + address[:100]
 
     def _prune(self, k: KeyCount, now: float) -> None:
-        k.failures = [t for t in k.failures if now - t < self.window_s][-max(self.user_max, self.address_max):]
+        k.failures = [t for t in k.failures if now - t < self.window_s][-max(self.user_max, self.address_max) :]
         if k.lockouts and now - k.last > self.window_s * self.MAX_LOCK_FACTOR:
-            k.lockouts = 0                       # a long quiet spell: the back-off starts over
+            k.lockouts = 0  # a long quiet spell: the back-off starts over
 
     def retry_after(self, username: str, address: str) -> float:
         """Seconds until ``username`` may try from ``address`` (0: now)."""
@@ -229,7 +245,7 @@ class LoginRateLimiter:
             u.failures.append(now)
             u.last = now
             if len(u.failures) >= self.user_max:
-                u.locked_until = now + self.window_s * min(2 ** u.lockouts, self.MAX_LOCK_FACTOR)
+                u.locked_until = now + self.window_s * min(2**u.lockouts, self.MAX_LOCK_FACTOR)
                 u.lockouts += 1
                 u.failures.clear()
             self._prune(a, now)

@@ -16,7 +16,6 @@ import sys
 from typing import Sequence
 
 
-
 class OneLineErrorParser(argparse.ArgumentParser):
     """Bad arguments give one line on stderr ("rehab sweep: --kp: ...") and exit status 2."""
 
@@ -26,8 +25,10 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser with every subcommand of this package (modules that define ``add_parser``)."""
-    parser = OneLineErrorParser(prog="rehab", description="3-DOF lower-limb rehabilitation robot: simulate, "
-                                     "serve the clinic service, reproduce the paper.")
+    parser = OneLineErrorParser(
+        prog="rehab",
+        description="3-DOF lower-limb rehabilitation robot: simulate, serve the clinic service, reproduce the paper.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):

@@ -8,11 +8,19 @@ import sys
 
 def add_engine_options(p: argparse.ArgumentParser) -> None:
     """Add ``--engine local|dask`` and ``--scheduler ADDR`` to ``p``."""
-    p.add_argument("--engine", default="local", choices=("local", "dask"),
-                   help="where the batches run: here (default) or on a dask.distributed cluster "
-                        "(pip install 'rehab-robot[cluster]')")
-    p.add_argument("--scheduler", default=None, metavar="ADDR",
-                   help="the dask scheduler's address, e.g. tcp://10.0.0.5:8786 (with --engine dask)")
+    p.add_argument(
+        "--engine",
+        default="local",
+        choices=("local", "dask"),
+        help="where the batches run: here (default) or on a dask.distributed cluster "
+        "(pip install 'rehab-robot[cluster]')",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDR",
+        help="the dask scheduler's address, e.g. tcp://10.0.0.5:8786 (with --engine dask)",
+    )
 
 
 def open_runner(args: argparse.Namespace, prog: str):

@@ -41,8 +41,11 @@ def _time(text: str) -> float:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``export``."""
-    p = sub.add_parser("export", help="write a session's record as Parquet, CSV, JSON, C3D or a FHIR Bundle",
-                       description=__doc__.split("\n\n")[1])
+    p = sub.add_parser(
+        "export",
+        help="write a session's record as Parquet, CSV, JSON, C3D or a FHIR Bundle",
+        description=__doc__.split("\n\n")[1],
+    )
     p.add_argument("session", type=_positive, help="session id")
     p.add_argument("--format", required=True, choices=FORMATS)
     p.add_argument("--out", required=True, help="output file ('-' for standard output)")
@@ -78,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
     from app.store.db import make_engine, make_sessionmaker, migrate
 
     settings = get_settings(data_dir=args.data_dir)
-    if settings.db_url.startswith("sqlite:///") and not Path(settings.db_url[len("sqlite:///"):]).exists():
-        print(f"{prog}: no store at {settings.db_url[len('sqlite:///'):]}", file=sys.stderr)
+    if settings.db_url.startswith("sqlite:///") and not Path(settings.db_url[len("sqlite:///") :]).exists():
+        print(f"{prog}: no store at {settings.db_url[len('sqlite:///') :]}", file=sys.stderr)
         return 1
     engine = make_engine(settings.db_url)
     tmp = None
@@ -94,9 +97,16 @@ def run(args: argparse.Namespace) -> int:
                 pieces = c3d.stream(rec, args.decimate, args.t_from, args.t_to)
             else:
                 pieces = {"parquet": parquet.stream, "csv": text.csv_stream, "json": text.json_stream}[args.format](
-                    rec, args.decimate)
-            crud.audit(db, None, f"export_{args.format}", "session", args.session,
-                       {"via": "cli", "os_user": getpass.getuser(), "decimate": args.decimate, "out": args.out})
+                    rec, args.decimate
+                )
+            crud.audit(
+                db,
+                None,
+                f"export_{args.format}",
+                "session",
+                args.session,
+                {"via": "cli", "os_user": getpass.getuser(), "decimate": args.decimate, "out": args.out},
+            )
         if out is None:
             for piece in pieces:
                 sys.stdout.buffer.write(piece)
@@ -112,8 +122,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 1
     except c3d.TooManyFrames as exc:
-        print(f"{prog}: the C3D file would hold {exc.frames} frames; C3D counts at most {c3d.MAX_FRAMES}: "
-              f"choose --decimate >= {exc.limit} or a shorter --t-from/--t-to window", file=sys.stderr)
+        print(
+            f"{prog}: the C3D file would hold {exc.frames} frames; C3D counts at most {c3d.MAX_FRAMES}: "
+            f"choose --decimate >= {exc.limit} or a shorter --t-from/--t-to window",
+            file=sys.stderr,
+        )
         return 2
     except (SQLAlchemyError, OSError, ValueError) as exc:
         print(f"{prog}: export failed: {exc}", file=sys.stderr)

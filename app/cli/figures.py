@@ -56,8 +56,9 @@ def error_torque(r: SimulationResult, title: str, path: Path, t_max: float | Non
     return _save(fig, path)
 
 
-def error_overlay(results: Sequence[SimulationResult], title: str, path: Path, joint: int = 0,
-                  t_max: float | None = None) -> Path:
+def error_overlay(
+    results: Sequence[SimulationResult], title: str, path: Path, joint: int = 0, t_max: float | None = None
+) -> Path:
     """Tracking error of several controllers on one joint (the paper's Fig. 8)."""
     fig, ax = plt.subplots(figsize=(8, 3.8))
     for r in results:
@@ -93,8 +94,16 @@ def comparison(results: Sequence[SimulationResult], title: str, path: Path) -> P
     return _save(fig, path)
 
 
-def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios: Sequence[str], title: str,
-                      path: Path, fmt: str = "{:.2f}", unit: str = "", notes: np.ndarray | None = None) -> Path:
+def robustness_matrix(
+    values: np.ndarray,
+    controllers: Sequence[str],
+    scenarios: Sequence[str],
+    title: str,
+    path: Path,
+    fmt: str = "{:.2f}",
+    unit: str = "",
+    notes: np.ndarray | None = None,
+) -> Path:
     """Controllers x scenarios heat map with the value in each cell (log colour scale);
     ``notes`` (same shape, strings) replaces the value where non-empty (e.g. "refused (unstable)")."""
     fig, ax = plt.subplots(figsize=(1.8 * len(scenarios) + 2, 1.0 * len(controllers) + 1.6))
@@ -102,8 +111,10 @@ def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios:
     positive = finite[np.isfinite(finite) & (finite > 0)]
     vmin, vmax = (positive.min(), positive.max()) if positive.size else (1e-3, 1)
     from matplotlib.colors import LogNorm
-    im = ax.imshow(np.where(finite > 0, finite, np.nan), cmap="RdYlGn_r",
-                   norm=LogNorm(vmin=vmin, vmax=max(vmax, vmin * 1.01)))
+
+    im = ax.imshow(
+        np.where(finite > 0, finite, np.nan), cmap="RdYlGn_r", norm=LogNorm(vmin=vmin, vmax=max(vmax, vmin * 1.01))
+    )
     for i in range(len(controllers)):
         for k in range(len(scenarios)):
             v = values[i, k]
@@ -117,14 +128,18 @@ def robustness_matrix(values: np.ndarray, controllers: Sequence[str], scenarios:
     return _save(fig, path)
 
 
-def sweep_heatmaps(kp: np.ndarray, kd: np.ndarray, ise: np.ndarray, overshoot: np.ndarray, unstable: np.ndarray,
-                   title: str, path: Path) -> Path:
+def sweep_heatmaps(
+    kp: np.ndarray, kd: np.ndarray, ise: np.ndarray, overshoot: np.ndarray, unstable: np.ndarray, title: str, path: Path
+) -> Path:
     """ISE and overshoot over a Kp x Kd grid; cells the stability check rejects are hatched."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
     from matplotlib.colors import LogNorm
+
     extent = [-0.5, kd.size - 0.5, -0.5, kp.size - 0.5]
-    for ax, data, label, log in ((axes[0], ise, "hip ISE [rad² s]", True),
-                                 (axes[1], overshoot, "hip overshoot [%]", False)):
+    for ax, data, label, log in (
+        (axes[0], ise, "hip ISE [rad² s]", True),
+        (axes[1], overshoot, "hip overshoot [%]", False),
+    ):
         shown = np.where(unstable | ~np.isfinite(data), np.nan, data)
         pos = shown[np.isfinite(shown) & (shown > 0)]
         norm = LogNorm(vmin=pos.min(), vmax=max(pos.max(), pos.min() * 1.01)) if log and pos.size else None
@@ -132,8 +147,18 @@ def sweep_heatmaps(kp: np.ndarray, kd: np.ndarray, ise: np.ndarray, overshoot: n
         for i in range(kp.size):
             for k in range(kd.size):
                 if unstable[i, k]:
-                    ax.add_patch(plt.Rectangle((k - 0.5, i - 0.5), 1, 1, fill=True, facecolor="#eeeeee",
-                                               hatch="xx", edgecolor="#c0392b", lw=0))
+                    ax.add_patch(
+                        plt.Rectangle(
+                            (k - 0.5, i - 0.5),
+                            1,
+                            1,
+                            fill=True,
+                            facecolor="#eeeeee",
+                            hatch="xx",
+                            edgecolor="#c0392b",
+                            lw=0,
+                        )
+                    )
         ax.set_xticks(range(kd.size), [f"{v:g}" for v in kd], rotation=45)
         ax.set_yticks(range(kp.size), [f"{v:g}" for v in kp])
         ax.set_xlabel("Kd [N m s/rad]")
@@ -151,14 +176,21 @@ def population(res, title: str, path: Path) -> Path:
     names = list(res.outcomes)
     labels = [CONTROLLER_SHORT.get(n, n) for n in names]
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
-    for ax, key, label in zip(axes[:3], ("rms_error_deg", "peak_torque_nm", "time_over_limit_s"),
-                              ("RMS tracking error [deg]", "peak commanded torque [N m]",
-                               "time over the drive's limit [s]")):
+    for ax, key, label in zip(
+        axes[:3],
+        ("rms_error_deg", "peak_torque_nm", "time_over_limit_s"),
+        ("RMS tracking error [deg]", "peak commanded torque [N m]", "time over the drive's limit [s]"),
+    ):
         data = [v[np.isfinite(v)] for v in (res.outcomes[n][key] for n in names)]
         ax.boxplot(data, tick_labels=labels, whis=(5, 95), showfliers=True, flierprops={"markersize": 2})
         for k, n in enumerate(labels):
-            ax.scatter(np.full(data[k].size, k + 1) + np.random.default_rng(k).uniform(-0.15, 0.15, data[k].size),
-                       data[k], s=3, alpha=0.3, color=controller_colour(n))
+            ax.scatter(
+                np.full(data[k].size, k + 1) + np.random.default_rng(k).uniform(-0.15, 0.15, data[k].size),
+                data[k],
+                s=3,
+                alpha=0.3,
+                color=controller_colour(n),
+            )
         if key == "peak_torque_nm":
             ax.axhline(res.drive_limit_nm, color="k", ls="--", lw=1, label="drive limit")
             ax.legend(fontsize=8)

@@ -29,20 +29,29 @@ if TYPE_CHECKING:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``serve``."""
-    p = sub.add_parser("serve", help="run the clinic service (API on 127.0.0.1:8000, viewer on :8080)",
-                       description="Run the API, the dashboard, the viser viewer and a station (the runner "
-                                   "processes of live sessions). Flags override the environment variables "
-                                   "REHAB_HOST, REHAB_PORT, REHAB_VIEWER_PORT, REHAB_DATA_DIR, REHAB_ROLE, "
-                                   "REHAB_STATION, REHAB_WORKERS (DATABASE_URL selects another database).")
+    p = sub.add_parser(
+        "serve",
+        help="run the clinic service (API on 127.0.0.1:8000, viewer on :8080)",
+        description="Run the API, the dashboard, the viser viewer and a station (the runner "
+        "processes of live sessions). Flags override the environment variables "
+        "REHAB_HOST, REHAB_PORT, REHAB_VIEWER_PORT, REHAB_DATA_DIR, REHAB_ROLE, "
+        "REHAB_STATION, REHAB_WORKERS (DATABASE_URL selects another database).",
+    )
     p.add_argument("--host", help="bind address (REHAB_HOST, default 127.0.0.1)")
     p.add_argument("--port", type=int, help="API port (REHAB_PORT, default 8000)")
     p.add_argument("--viewer-port", type=int, help="viser port (REHAB_VIEWER_PORT, default 8080)")
     p.add_argument("--data-dir", help="data directory (REHAB_DATA_DIR, default ./sessions)")
     p.add_argument("--no-viewer", action="store_true", help="do not start the 3D viewer")
-    p.add_argument("--role", choices=["all", "api", "station"],
-                   help="what this process runs (REHAB_ROLE, default all: API, viewer and station)")
-    p.add_argument("--station", help="this process's name in the store, the owner of the sessions it runs "
-                                     "(REHAB_STATION, default <host name>:<port>)")
+    p.add_argument(
+        "--role",
+        choices=["all", "api", "station"],
+        help="what this process runs (REHAB_ROLE, default all: API, viewer and station)",
+    )
+    p.add_argument(
+        "--station",
+        help="this process's name in the store, the owner of the sessions it runs "
+        "(REHAB_STATION, default <host name>:<port>)",
+    )
     p.add_argument("--workers", type=int, help="API worker processes (REHAB_WORKERS, default 1)")
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=run)
@@ -60,8 +69,15 @@ def run(args: argparse.Namespace) -> int:
     from app.errors import Conflict
     from app.settings import get_settings
 
-    overrides = {"host": args.host, "port": args.port, "viewer_port": args.viewer_port, "data_dir": args.data_dir,
-                 "role": args.role, "station": args.station, "workers": args.workers}
+    overrides = {
+        "host": args.host,
+        "port": args.port,
+        "viewer_port": args.viewer_port,
+        "data_dir": args.data_dir,
+        "role": args.role,
+        "station": args.station,
+        "workers": args.workers,
+    }
     if args.no_viewer:
         overrides["viewer"] = False
     try:
@@ -100,8 +116,10 @@ def preflight(settings: Settings) -> str | None:
             pass
     except OSError as exc:
         why = "is read-only" if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM) else "cannot be used"
-        return (f"the data directory {d.resolve()} {why} ({exc.strerror}): make it writable by this user, or "
-                "choose another with --data-dir / REHAB_DATA_DIR")
+        return (
+            f"the data directory {d.resolve()} {why} ({exc.strerror}): make it writable by this user, or "
+            "choose another with --data-dir / REHAB_DATA_DIR"
+        )
     if sqlite_path(settings.db_url) is None:
         where = settings.db_url.split("@")[-1]
         try:
@@ -113,7 +131,7 @@ def preflight(settings: Settings) -> str | None:
                 engine.dispose()
         except (SQLAlchemyError, OSError) as exc:
             cause = " ".join(str(getattr(exc, "orig", None) or exc).split())[:200]
-            return (f"the database {where} does not answer ({cause}): start it, or fix DATABASE_URL")
+            return f"the database {where} does not answer ({cause}): start it, or fix DATABASE_URL"
     if settings.role != "station":
         ports = [("API", settings.port, "--port / REHAB_PORT")]
         if settings.viewer:
@@ -127,8 +145,10 @@ def preflight(settings: Settings) -> str | None:
                 try:
                     sock.bind((host, port))
                 except OSError as exc:
-                    return (f"the {what} port {port} on {host} is in use ({exc.strerror}; another rehab serve?): "
-                            f"stop that process, or choose another port with {flag}")
+                    return (
+                        f"the {what} port {port} on {host} is in use ({exc.strerror}; another rehab serve?): "
+                        f"stop that process, or choose another port with {flag}"
+                    )
     return None
 
 
@@ -147,8 +167,15 @@ def _single(settings: Settings, log_level: str) -> int:
     from app.logs import uvicorn_log_config
 
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level,
-                ws="websockets-sansio", log_config=uvicorn_log_config(), **proxy_options(settings))
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=log_level,
+        ws="websockets-sansio",
+        log_config=uvicorn_log_config(),
+        **proxy_options(settings),
+    )
     return 0
 
 
@@ -168,11 +195,10 @@ def _station(settings: Settings) -> int:
     engine = make_engine(settings.db_url)
     migrate(engine)
     sm = make_sessionmaker(engine)
-    guard = StoreGuard(engine)          # the SQLite file deleted or replaced: no writes, no new empty file
+    guard = StoreGuard(engine)  # the SQLite file deleted or replaced: no writes, no new empty file
     guard.install(sm)
     hub = LiveHub.for_process(settings, engine, sm, api=False, station=True, store_identity=guard.identity).start()
-    print(f"station {hub.name!r} is running on {settings.db_url.split('@')[-1]}; stop it with Ctrl-C",
-          flush=True)
+    print(f"station {hub.name!r} is running on {settings.db_url.split('@')[-1]}; stop it with Ctrl-C", flush=True)
     try:
         _wait_for_signal()
     finally:
@@ -206,14 +232,23 @@ def _workers(settings: Settings, log_level: str) -> int:
     # serves (the workers only journal)
     engine, sm, guard, _journal = open_store(s, first=True)
     bootstrap_admin(sm)
-    hub = LiveHub.for_process(s, engine, sm, api=False, station=s.role == "all", viewer=s.viewer,
-                              store_identity=guard.identity).start()
+    hub = LiveHub.for_process(
+        s, engine, sm, api=False, station=s.role == "all", viewer=s.viewer, store_identity=guard.identity
+    ).start()
     viewer = hook.start_viewer(s, hub.bus, hub)
     freeze_startup_objects()
     try:
-        uvicorn.run("app.api.main:create_worker_app", factory=True, workers=s.workers, host=s.host,
-                    port=s.port, log_level=log_level, ws="websockets-sansio",
-                    log_config=uvicorn_log_config(), **proxy_options(s))
+        uvicorn.run(
+            "app.api.main:create_worker_app",
+            factory=True,
+            workers=s.workers,
+            host=s.host,
+            port=s.port,
+            log_level=log_level,
+            ws="websockets-sansio",
+            log_config=uvicorn_log_config(),
+            **proxy_options(s),
+        )
     finally:
         hook.stop_viewer(viewer)
         hub.stop()

@@ -11,6 +11,7 @@ from app.cli.engine_opts import add_engine_options, open_runner
 
 def _grid(text: str, name: str):
     import numpy as np
+
     try:
         lo, hi, n = text.split(":")
         lo, hi, n = float(lo), float(hi), int(n)
@@ -28,8 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("sweep", help="Kp x Kd gain grid as one batch: ISE and overshoot heat maps")
     p.add_argument("--controller", default="cgpd", choices=("cgpd", "idpd"))
-    p.add_argument("--kp", type=lambda s: _grid(s, "--kp"), default="100:800:8",
-                   help="LOW:HIGH:COUNT (default 100:800:8)")
+    p.add_argument(
+        "--kp", type=lambda s: _grid(s, "--kp"), default="100:800:8", help="LOW:HIGH:COUNT (default 100:800:8)"
+    )
     p.add_argument("--kd", type=lambda s: _grid(s, "--kd"), default="10:80:8", help="LOW:HIGH:COUNT (default 10:80:8)")
     p.add_argument("--exercise", default="step", choices=EXERCISES)
     p.add_argument("--scenario", default="ideal", choices=SCENARIOS)
@@ -55,8 +57,11 @@ def run(args: argparse.Namespace) -> int:
     out = _out_dir(args.out, "sweep")
     if out is None:
         return 2
-    print(f"sweeping {args.controller.upper()} over {args.kp.size} x {args.kd.size} gains "
-          f"({args.exercise}, {args.scenario}, {args.duration:g} s each) ...", flush=True)
+    print(
+        f"sweeping {args.controller.upper()} over {args.kp.size} x {args.kd.size} gains "
+        f"({args.exercise}, {args.scenario}, {args.duration:g} s each) ...",
+        flush=True,
+    )
     from tqdm import tqdm
 
     run_on = open_runner(args, "rehab sweep")
@@ -64,29 +69,54 @@ def run(args: argparse.Namespace) -> int:
         return 2
     bar = tqdm(total=args.kp.size * args.kd.size, desc="sweep", unit="run")
     try:
-        sw = sweep_gains(args.controller, args.kp, args.kd, exercise(args.exercise), scenario(args.scenario),
-                         duration=args.duration, runner=run_on,
-                         progress=lambda done, total, label: bar.update(done - bar.n))
+        sw = sweep_gains(
+            args.controller,
+            args.kp,
+            args.kd,
+            exercise(args.exercise),
+            scenario(args.scenario),
+            duration=args.duration,
+            runner=run_on,
+            progress=lambda done, total, label: bar.update(done - bar.n),
+        )
     finally:
         bar.close()
         if hasattr(run_on, "close"):
             run_on.close()
     stem = f"sweep_{args.controller}_{args.exercise}_{args.scenario}"
-    figures.sweep_heatmaps(sw.kp, sw.kd, sw.ise[..., 0], sw.overshoot[..., 0], sw.unstable | sw.diverged,
-                           f"{args.controller.upper()} gain sweep — {args.exercise}, {args.scenario}",
-                           out / f"{stem}.png")
-    (out / f"{stem}.json").write_text(json.dumps({
-        "kp": sw.kp.tolist(), "kd": sw.kd.tolist(),
-        "hip_ise": np.where(np.isfinite(sw.ise[..., 0]), sw.ise[..., 0], None).tolist(),
-        "hip_overshoot_pct": np.where(np.isfinite(sw.overshoot[..., 0]), sw.overshoot[..., 0], None).tolist(),
-        "unstable_by_check": sw.unstable.tolist(), "diverged_in_simulation": sw.diverged.tolist()}, indent=2))
+    figures.sweep_heatmaps(
+        sw.kp,
+        sw.kd,
+        sw.ise[..., 0],
+        sw.overshoot[..., 0],
+        sw.unstable | sw.diverged,
+        f"{args.controller.upper()} gain sweep — {args.exercise}, {args.scenario}",
+        out / f"{stem}.png",
+    )
+    (out / f"{stem}.json").write_text(
+        json.dumps(
+            {
+                "kp": sw.kp.tolist(),
+                "kd": sw.kd.tolist(),
+                "hip_ise": np.where(np.isfinite(sw.ise[..., 0]), sw.ise[..., 0], None).tolist(),
+                "hip_overshoot_pct": np.where(np.isfinite(sw.overshoot[..., 0]), sw.overshoot[..., 0], None).tolist(),
+                "unstable_by_check": sw.unstable.tolist(),
+                "diverged_in_simulation": sw.diverged.tolist(),
+            },
+            indent=2,
+        )
+    )
     agree = int(np.sum(sw.unstable == sw.diverged))
-    print(f"{int(sw.unstable.sum())} of {sw.unstable.size} cells rejected by the stability check, "
-          f"{int(sw.diverged.sum())} diverged in simulation; the check and the simulation agree on {agree} cells")
+    print(
+        f"{int(sw.unstable.sum())} of {sw.unstable.size} cells rejected by the stability check, "
+        f"{int(sw.diverged.sum())} diverged in simulation; the check and the simulation agree on {agree} cells"
+    )
     ok = ~(sw.unstable | sw.diverged)
     if ok.any():
         i, k = np.unravel_index(np.nanargmin(np.where(ok, sw.ise[..., 0], np.nan)), ok.shape)
-        print(f"lowest hip ISE {sw.ise[i, k, 0]:.4f} rad² s at Kp = {sw.kp[i]:g}, Kd = {sw.kd[k]:g} "
-              f"(overshoot {sw.overshoot[i, k, 0]:.1f} %)")
+        print(
+            f"lowest hip ISE {sw.ise[i, k, 0]:.4f} rad² s at Kp = {sw.kp[i]:g}, Kd = {sw.kd[k]:g} "
+            f"(overshoot {sw.overshoot[i, k, 0]:.1f} %)"
+        )
     print(f"wrote {out}/{stem}.png and {stem}.json")
     return 0

@@ -28,8 +28,8 @@ ENDS = ("flexion", "extension", "both")
 class Progressed:
     """The next prescription of a protocol and how the progression made it."""
 
-    spec: dict[str, Any]                       #: a prescription body (with ``patient_id`` and ``protocol_id``)
-    completed_sessions: int                    #: completed sessions of the protocol so far
+    spec: dict[str, Any]  #: a prescription body (with ``patient_id`` and ``protocol_id``)
+    completed_sessions: int  #: completed sessions of the protocol so far
     step_deg: float
     end: str
     #: per joint that moves: base and progressed range, and whether a limit capped it
@@ -45,12 +45,14 @@ def check_progression(spec: dict[str, Any], step_deg: float, end: str) -> None:
     if end not in ENDS:
         raise FieldError("progression_end", f"The end that progresses must be one of {', '.join(ENDS)}")
     if step_deg > 0 and spec.get("exercise_type") == "gait":
-        raise FieldError("progression_deg", "The gait pattern has no range to progress: set the progression to 0°",
-                         limit=0)
+        raise FieldError(
+            "progression_deg", "The gait pattern has no range to progress: set the progression to 0°", limit=0
+        )
 
 
-def next_prescription(spec: dict[str, Any], patient: Any, protocol_id: int, step_deg: float, end: str,
-                      completed: int) -> Progressed:
+def next_prescription(
+    spec: dict[str, Any], patient: Any, protocol_id: int, step_deg: float, end: str, completed: int
+) -> Progressed:
     """The prescription for the next session of a protocol after ``completed`` completed sessions."""
     allowed = allowed_range_deg(patient)
     out = {**spec, "patient_id": int(patient.id), "protocol_id": int(protocol_id)}
@@ -68,9 +70,12 @@ def next_prescription(spec: dict[str, Any], patient: Any, protocol_id: int, step
             capped = capped or bool(float(lo) - gain < allowed[i, 0])
             new_lo = max(float(lo) - gain, float(allowed[i, 0]))
         out[f"{j}_min_deg"], out[f"{j}_max_deg"] = _round(new_lo), _round(new_hi)
-        prog.joints[j] = {"base_deg": [float(lo), float(hi)], "next_deg": [out[f"{j}_min_deg"],
-                                                                          out[f"{j}_max_deg"]],
-                          "allowed_deg": [float(allowed[i, 0]), float(allowed[i, 1])], "capped": capped}
+        prog.joints[j] = {
+            "base_deg": [float(lo), float(hi)],
+            "next_deg": [out[f"{j}_min_deg"], out[f"{j}_max_deg"]],
+            "allowed_deg": [float(allowed[i, 0]), float(allowed[i, 1])],
+            "capped": capped,
+        }
     return prog
 
 

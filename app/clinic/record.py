@@ -79,9 +79,18 @@ def rom_from_samples(db: Any, sid: int, t_from: float) -> dict[str, dict[str, fl
 def _rom(lo: np.ndarray, hi: np.ndarray) -> dict[str, dict[str, float] | None]:
     """Per clinical joint: min, max and range in degrees (rounded to 3 decimals), ``None`` without a finite
     sample (``lo`` infinite)."""
-    return {n: ({"min_deg": round(float(lo[i]), 3), "max_deg": round(float(hi[i]), 3),
-                 "range_deg": round(float(hi[i] - lo[i]), 3)} if np.isfinite(lo[i]) else None)
-            for i, n in enumerate(CLINICAL_NAMES)}
+    return {
+        n: (
+            {
+                "min_deg": round(float(lo[i]), 3),
+                "max_deg": round(float(hi[i]), 3),
+                "range_deg": round(float(hi[i] - lo[i]), 3),
+            }
+            if np.isfinite(lo[i])
+            else None
+        )
+        for i, n in enumerate(CLINICAL_NAMES)
+    }
 
 
 def beyond_assessed(summary: dict[str, Any], patient: Any) -> list[dict[str, Any]]:
@@ -110,19 +119,35 @@ def prescribed_rom(spec: dict[str, Any], derived: dict[str, Any]) -> dict[str, l
 
 def _event(e: Any, names: dict[int, str]) -> dict[str, Any]:
     data = e.data or {}
-    return {"t": e.t, "ts": iso(e.ts), "kind": e.kind, "cause": e.cause, "message": e.message,
-            "clinical_message": data.get("clinical_message"), "state": data.get("state"),
-            "by": names.get(e.user_id) if e.user_id is not None else None}
+    return {
+        "t": e.t,
+        "ts": iso(e.ts),
+        "kind": e.kind,
+        "cause": e.cause,
+        "message": e.message,
+        "clinical_message": data.get("clinical_message"),
+        "state": data.get("state"),
+        "by": names.get(e.user_id) if e.user_id is not None else None,
+    }
 
 
 def interruptions(events: list[dict[str, Any]]) -> dict[str, Any]:
     """Pauses, therapist's stops, emergency stops and safety trips of a session, each with its reason."""
     pauses = [e for e in events if e["kind"] == "state" and e["state"] == states.PAUSED]
-    stops = [e for e in events if (e["kind"] == "state" and e["state"] == states.STOPPED)
-             or e["cause"] == "emergency_stop" and e["kind"] == "state"]
+    stops = [
+        e
+        for e in events
+        if (e["kind"] == "state" and e["state"] == states.STOPPED)
+        or e["cause"] == "emergency_stop"
+        and e["kind"] == "state"
+    ]
     trips = [e for e in events if e["kind"] == "safety" and e["cause"] not in ("reset", "emergency_stop")]
-    return {"pauses": len(pauses), "stops": len(stops), "safety_trips": len(trips),
-            "items": [e for e in events if e in pauses or e in stops or e in trips]}
+    return {
+        "pauses": len(pauses),
+        "stops": len(stops),
+        "safety_trips": len(trips),
+        "items": [e for e in events if e in pauses or e in stops or e in trips],
+    }
 
 
 def session_record(db: Any, sid: int) -> dict[str, Any]:
@@ -143,26 +168,47 @@ def session_record(db: Any, sid: int) -> dict[str, Any]:
         rom = rom_from(db, sid, t0)
         if s.state in states.FINAL and summary.get("final"):
             crud.set_session_fields(db, sid, summary={**summary, "rom_exercise": {"t_from": t0, "joints": rom}})
-    started_by = next((e["by"] for e in events if e["kind"] == "state" and e["state"] == states.RUNNING
-                       and e["by"]), None)
+    started_by = next(
+        (e["by"] for e in events if e["kind"] == "state" and e["state"] == states.RUNNING and e["by"]), None
+    )
     note = crud.get_note(db, sid)
     spec, derived = rx.spec, rx.derived
     return {
-        "session_id": s.id, "state": s.state, "end_reason": s.end_reason, "estop_latched": s.estop_latched,
-        "created_at": iso(s.created_at), "started_at": iso(s.started_at), "ended_at": iso(s.ended_at),
-        "patient": {"id": p.id, "code": p.code, "leg_side": p.leg_side, "notes": p.notes,
-                    "treated_joint": p.treated_joint},
+        "session_id": s.id,
+        "state": s.state,
+        "end_reason": s.end_reason,
+        "estop_latched": s.estop_latched,
+        "created_at": iso(s.created_at),
+        "started_at": iso(s.started_at),
+        "ended_at": iso(s.ended_at),
+        "patient": {
+            "id": p.id,
+            "code": p.code,
+            "leg_side": p.leg_side,
+            "notes": p.notes,
+            "treated_joint": p.treated_joint,
+        },
         "therapist": (note.therapist if note and note.therapist else None) or started_by,
         "started_by": started_by,
-        "note": {"therapist": note.therapist, "comments": note.comments, "updated_at": iso(note.updated_at),
-                 "updated_by": crud.user_name(db, note.updated_by)} if note else None,
-        "prescription_id": rx.id, "protocol_id": rx.protocol_id, "exercise_type": rx.exercise_type,
+        "note": {
+            "therapist": note.therapist,
+            "comments": note.comments,
+            "updated_at": iso(note.updated_at),
+            "updated_by": crud.user_name(db, note.updated_by),
+        }
+        if note
+        else None,
+        "prescription_id": rx.id,
+        "protocol_id": rx.protocol_id,
+        "exercise_type": rx.exercise_type,
         "exercise": EXERCISE_LABELS.get(rx.exercise_type, rx.exercise_type),
         "spec_version": spec.get("spec_version", 1),
         "prescribed_deg": prescribed_rom(spec, derived),
         "achieved_deg": rom,
-        "repetitions": summary.get("repetitions"), "repetitions_prescribed": derived.get("cycles"),
-        "warmup_cycles": derived.get("warmup_cycles", 0), "duration_s": summary.get("duration_s"),
+        "repetitions": summary.get("repetitions"),
+        "repetitions_prescribed": derived.get("cycles"),
+        "warmup_cycles": derived.get("warmup_cycles", 0),
+        "duration_s": summary.get("duration_s"),
         "planned_duration_s": derived.get("duration_s"),
         "interruptions": interruptions(events),
         "beyond_assessed": beyond_assessed(summary, p),
@@ -176,16 +222,44 @@ def progress(db: Any, patient_id: int) -> dict[str, Any]:
     joint, repetitions, interruptions and events; with the patient's assessed limits."""
     p = crud.get_patient(db, patient_id)
     _, rows = crud.list_sessions(db, patient_id, None, None, None, 0, 100000)
-    ran = sorted((s for s in rows if s.started_at is not None or crud.sample_count(db, s.id) > 0),
-                 key=lambda s: (s.started_at or s.created_at, s.id))
+    ran = sorted(
+        (s for s in rows if s.started_at is not None or crud.sample_count(db, s.id) > 0),
+        key=lambda s: (s.started_at or s.created_at, s.id),
+    )
     sessions = []
     for s in ran:
         r = session_record(db, s.id)
-        sessions.append({k: r[k] for k in ("session_id", "state", "end_reason", "started_at", "ended_at",
-                                           "exercise_type", "exercise", "prescription_id", "protocol_id",
-                                           "prescribed_deg", "achieved_deg", "repetitions",
-                                           "repetitions_prescribed", "interruptions", "events", "therapist")})
-    limits = {n: {"min_deg": float(getattr(p, f"{n}_min_deg")), "max_deg": float(getattr(p, f"{n}_max_deg"))}
-              for n in CLINICAL_NAMES}
-    return {"patient_id": p.id, "code": p.code, "leg_side": p.leg_side, "assessed_limits_deg": limits,
-            "sessions": sessions}
+        sessions.append(
+            {
+                k: r[k]
+                for k in (
+                    "session_id",
+                    "state",
+                    "end_reason",
+                    "started_at",
+                    "ended_at",
+                    "exercise_type",
+                    "exercise",
+                    "prescription_id",
+                    "protocol_id",
+                    "prescribed_deg",
+                    "achieved_deg",
+                    "repetitions",
+                    "repetitions_prescribed",
+                    "interruptions",
+                    "events",
+                    "therapist",
+                )
+            }
+        )
+    limits = {
+        n: {"min_deg": float(getattr(p, f"{n}_min_deg")), "max_deg": float(getattr(p, f"{n}_max_deg"))}
+        for n in CLINICAL_NAMES
+    }
+    return {
+        "patient_id": p.id,
+        "code": p.code,
+        "leg_side": p.leg_side,
+        "assessed_limits_deg": limits,
+        "sessions": sessions,
+    }

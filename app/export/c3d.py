@@ -54,8 +54,10 @@ class TooManyFrames(ValueError):
         self.frames = frames
         self.limit = math.ceil(frames * decimate / MAX_FRAMES)
         span = f" ({MAX_FRAMES / rate_hz * decimate:.1f} s at {rate_hz / decimate:g} Hz)" if rate_hz else ""
-        super().__init__(f"the C3D file would hold {frames} frames; C3D counts at most {MAX_FRAMES}{span}: "
-                         f"choose decimate >= {self.limit} or a shorter t_from/t_to window")
+        super().__init__(
+            f"the C3D file would hold {frames} frames; C3D counts at most {MAX_FRAMES}{span}: "
+            f"choose decimate >= {self.limit} or a shorter t_from/t_to window"
+        )
 
 
 def point_labels(leg_side: str) -> list[str]:
@@ -88,7 +90,7 @@ def _group(name: str, gid: int, desc: str) -> bytes:
 
 
 def _chunks(text: str, width: int = 255) -> list[str]:
-    return [text[i:i + width] for i in range(0, len(text), width)] or [""]
+    return [text[i : i + width] for i in range(0, len(text), width)] or [""]
 
 
 def _parameters(record: SessionRecord, frames: int, rate: float, decimate: int, data_start: int) -> bytes:
@@ -97,79 +99,128 @@ def _parameters(record: SessionRecord, frames: int, rate: float, decimate: int, 
     reps = record.repetition_starts()
     trips = [e for e in record.safety_events() if e.get("t") is not None]
     ev_labels = ["Repetition start"] * len(reps) + ["Safety trip"] * len(trips)
-    ev_desc = [f"repetition {k + 1}" for k in range(len(reps))] + \
-              [f"{e.get('cause') or 'safety'}: {e['message']}"[:120] for e in trips]
+    ev_desc = [f"repetition {k + 1}" for k in range(len(reps))] + [
+        f"{e.get('cause') or 'safety'}: {e['message']}"[:120] for e in trips
+    ]
     ev_t = list(reps) + [float(e["t"]) for e in trips]
     n_ev = len(ev_t)
     groups: list[tuple[str, str, list[tuple[str, str, Any, str]]]] = [
-        ("POINT", "3-D point parameters", [
-            ("USED", "int", 6, "number of points"),
-            ("FRAMES", "int", np.uint16(frames).view("<i2"), "number of frames (read as unsigned)"),
-            ("DATA_START", "int", data_start, "first block of data"),
-            ("SCALE", "float", -1.0, "negative: float data"),
-            ("RATE", "float", rate, "frames per second"),
-            ("LABELS", "char", labels, ""),
-            ("DESCRIPTIONS", "char", ["hip flexion (X)", "knee flexion (X)", "ankle dorsiflexion (X)",
-                                      "reference hip flexion (X)", "reference knee flexion (X)",
-                                      "reference ankle dorsiflexion (X)"], ""),
-            ("UNITS", "char", "mm", "marker units (there are no markers)"),
-            ("ANGLES", "char", labels, "points that are joint angles"),
-            ("ANGLE_UNITS", "char", "deg", ""),
-            ("TYPE_GROUPS", "char", ["ANGLES"], ""),
-        ]),
-        ("ANALOG", "analog data parameters", [
-            ("USED", "int", len(ANALOG_LABELS), "number of channels"),
-            ("LABELS", "char", list(ANALOG_LABELS), ""),
-            ("DESCRIPTIONS", "char", ["commanded hip torque", "commanded knee torque", "commanded ankle torque",
-                                      "hip tracking error q_ref - q", "knee tracking error q_ref - q",
-                                      "ankle tracking error q_ref - q"], ""),
-            ("GEN_SCALE", "float", 1.0, ""),
-            ("SCALE", "float", [1.0] * 6, ""),
-            ("OFFSET", "int", [0] * 6, ""),
-            ("UNITS", "char", list(ANALOG_UNITS), ""),
-            ("RATE", "float", rate, "samples per second"),
-            ("FORMAT", "char", "SIGNED", ""),
-            ("BITS", "int", 16, ""),
-        ]),
-        ("EVENT", "events", [
-            ("USED", "int", n_ev, "number of events"),
-            ("CONTEXTS", "char", ["General"] * n_ev or [""], ""),
-            ("LABELS", "char", ev_labels or [""], ""),
-            ("DESCRIPTIONS", "char", ev_desc or [""], ""),
-            ("SUBJECTS", "char", [record.patient["code"]] * n_ev or [""], ""),
-            ("TIMES", "float", np.array([[0.0, t] for t in ev_t] or [[0.0, 0.0]]), "minutes, seconds"),
-            ("ICON_IDS", "int", [1] * n_ev or [0], ""),
-            ("GENERIC_FLAGS", "int", [0] * n_ev or [0], ""),
-        ]),
-        ("SUBJECTS", "subjects", [
-            ("USED", "int", 1, ""),
-            ("NAMES", "char", [record.patient["code"]], "pseudonymous patient code"),
-            ("MARKER_SETS", "char", [""], ""),
-            ("IS_STATIC", "int", 0, ""),
-        ]),
-        ("PROCESSING", "subject measurements", [
-            ("Bodymass", "float", float(record.patient["body_mass_kg"]), "kg"),
-            ("Height", "float", float(record.patient["height_m"]) * 1000.0, "mm"),
-        ]),
-        ("TRIAL", "trial", [
-            ("ACTUAL_START_FIELD", "int", [1, 0], ""),
-            ("ACTUAL_END_FIELD", "int", np.array([frames & 0xFFFF, frames >> 16], dtype=np.uint16).view("<i2"), ""),
-            ("CAMERA_RATE", "float", rate, ""),
-        ]),
+        (
+            "POINT",
+            "3-D point parameters",
+            [
+                ("USED", "int", 6, "number of points"),
+                ("FRAMES", "int", np.uint16(frames).view("<i2"), "number of frames (read as unsigned)"),
+                ("DATA_START", "int", data_start, "first block of data"),
+                ("SCALE", "float", -1.0, "negative: float data"),
+                ("RATE", "float", rate, "frames per second"),
+                ("LABELS", "char", labels, ""),
+                (
+                    "DESCRIPTIONS",
+                    "char",
+                    [
+                        "hip flexion (X)",
+                        "knee flexion (X)",
+                        "ankle dorsiflexion (X)",
+                        "reference hip flexion (X)",
+                        "reference knee flexion (X)",
+                        "reference ankle dorsiflexion (X)",
+                    ],
+                    "",
+                ),
+                ("UNITS", "char", "mm", "marker units (there are no markers)"),
+                ("ANGLES", "char", labels, "points that are joint angles"),
+                ("ANGLE_UNITS", "char", "deg", ""),
+                ("TYPE_GROUPS", "char", ["ANGLES"], ""),
+            ],
+        ),
+        (
+            "ANALOG",
+            "analog data parameters",
+            [
+                ("USED", "int", len(ANALOG_LABELS), "number of channels"),
+                ("LABELS", "char", list(ANALOG_LABELS), ""),
+                (
+                    "DESCRIPTIONS",
+                    "char",
+                    [
+                        "commanded hip torque",
+                        "commanded knee torque",
+                        "commanded ankle torque",
+                        "hip tracking error q_ref - q",
+                        "knee tracking error q_ref - q",
+                        "ankle tracking error q_ref - q",
+                    ],
+                    "",
+                ),
+                ("GEN_SCALE", "float", 1.0, ""),
+                ("SCALE", "float", [1.0] * 6, ""),
+                ("OFFSET", "int", [0] * 6, ""),
+                ("UNITS", "char", list(ANALOG_UNITS), ""),
+                ("RATE", "float", rate, "samples per second"),
+                ("FORMAT", "char", "SIGNED", ""),
+                ("BITS", "int", 16, ""),
+            ],
+        ),
+        (
+            "EVENT",
+            "events",
+            [
+                ("USED", "int", n_ev, "number of events"),
+                ("CONTEXTS", "char", ["General"] * n_ev or [""], ""),
+                ("LABELS", "char", ev_labels or [""], ""),
+                ("DESCRIPTIONS", "char", ev_desc or [""], ""),
+                ("SUBJECTS", "char", [record.patient["code"]] * n_ev or [""], ""),
+                ("TIMES", "float", np.array([[0.0, t] for t in ev_t] or [[0.0, 0.0]]), "minutes, seconds"),
+                ("ICON_IDS", "int", [1] * n_ev or [0], ""),
+                ("GENERIC_FLAGS", "int", [0] * n_ev or [0], ""),
+            ],
+        ),
+        (
+            "SUBJECTS",
+            "subjects",
+            [
+                ("USED", "int", 1, ""),
+                ("NAMES", "char", [record.patient["code"]], "pseudonymous patient code"),
+                ("MARKER_SETS", "char", [""], ""),
+                ("IS_STATIC", "int", 0, ""),
+            ],
+        ),
+        (
+            "PROCESSING",
+            "subject measurements",
+            [
+                ("Bodymass", "float", float(record.patient["body_mass_kg"]), "kg"),
+                ("Height", "float", float(record.patient["height_m"]) * 1000.0, "mm"),
+            ],
+        ),
+        (
+            "TRIAL",
+            "trial",
+            [
+                ("ACTUAL_START_FIELD", "int", [1, 0], ""),
+                ("ACTUAL_END_FIELD", "int", np.array([frames & 0xFFFF, frames >> 16], dtype=np.uint16).view("<i2"), ""),
+                ("CAMERA_RATE", "float", rate, ""),
+            ],
+        ),
         ("FORCE_PLATFORM", "force platforms", [("USED", "int", 0, "")]),
-        ("REHAB", "rehabilitation robot session", [
-            ("SESSION_ID", "char", str(record.id), ""),
-            ("SOFTWARE", "char", f"{meta['software']} {meta['software_version']}", ""),
-            ("STATE", "char", str(meta["state"]), ""),
-            ("STARTED_AT", "char", str(meta["started_at"] or ""), "UTC"),
-            ("EXERCISE", "char", str(meta["exercise_type"]), ""),
-            ("CONTROLLER", "char", str(meta["controller"]), ""),
-            ("PLANT", "char", str(meta["plant"]), ""),
-            ("LEG_SIDE", "char", str(meta["leg_side"]), ""),
-            ("SAMPLE_RATE", "float", float(meta["sample_rate_hz"] or rate), "stored samples per second"),
-            ("DECIMATE", "int", decimate, "every n-th stored sample"),
-            ("PRESCRIPTION", "char", _chunks(json.dumps(meta["prescription"], default=str)), "JSON, in pieces"),
-        ]),
+        (
+            "REHAB",
+            "rehabilitation robot session",
+            [
+                ("SESSION_ID", "char", str(record.id), ""),
+                ("SOFTWARE", "char", f"{meta['software']} {meta['software_version']}", ""),
+                ("STATE", "char", str(meta["state"]), ""),
+                ("STARTED_AT", "char", str(meta["started_at"] or ""), "UTC"),
+                ("EXERCISE", "char", str(meta["exercise_type"]), ""),
+                ("CONTROLLER", "char", str(meta["controller"]), ""),
+                ("PLANT", "char", str(meta["plant"]), ""),
+                ("LEG_SIDE", "char", str(meta["leg_side"]), ""),
+                ("SAMPLE_RATE", "float", float(meta["sample_rate_hz"] or rate), "stored samples per second"),
+                ("DECIMATE", "int", decimate, "every n-th stored sample"),
+                ("PRESCRIPTION", "char", _chunks(json.dumps(meta["prescription"], default=str)), "JSON, in pieces"),
+            ],
+        ),
     ]
     records = []
     for gid, (gname, gdesc, params) in enumerate(groups, start=1):
@@ -177,7 +228,7 @@ def _parameters(record: SessionRecord, frames: int, rate: float, decimate: int, 
         records += [_param(name, gid, kind, value, desc) for name, kind, value, desc in params]
     last = records[-1]
     at = 2 + abs(struct.unpack_from("<b", last)[0])
-    records[-1] = last[:at] + b"\x00\x00" + last[at + 2:]  # "offset to next" 0: the end of the section
+    records[-1] = last[:at] + b"\x00\x00" + last[at + 2 :]  # "offset to next" 0: the end of the section
     return b"".join(records)
 
 
@@ -213,8 +264,9 @@ def _invalid(n: int) -> np.ndarray:
     return f
 
 
-def stream(record: SessionRecord, decimate: int = 1, t_from: float | None = None,
-           t_to: float | None = None) -> Iterator[bytes]:
+def stream(
+    record: SessionRecord, decimate: int = 1, t_from: float | None = None, t_to: float | None = None
+) -> Iterator[bytes]:
     """The C3D file in pieces; raises :class:`TooManyFrames` before the first piece if it would not fit."""
     i0, i1 = record.index_range(t_from, t_to)
     first = -(-i0 // decimate) * decimate

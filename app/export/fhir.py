@@ -67,8 +67,15 @@ LOCAL_CODES = {
     "interaction-torque-peak": "Largest interaction torque between robot and limb",
     "safety-trip": "Robot safety trip",
 }
-_STATUS = {"scheduled": "preparation", "running": "in-progress", "paused": "on-hold", "completed": "completed",
-           "stopped": "stopped", "aborted": "stopped", "interrupted": "stopped"}
+_STATUS = {
+    "scheduled": "preparation",
+    "running": "in-progress",
+    "paused": "on-hold",
+    "completed": "completed",
+    "stopped": "stopped",
+    "aborted": "stopped",
+    "interrupted": "stopped",
+}
 _NS = uuid.UUID("6f1d3c9e-5f0e-4d8e-9a59-3a8a3f0e2b61")
 
 
@@ -122,63 +129,128 @@ def _bundle(record: SessionRecord) -> dict[str, Any]:
         return {"coding": [JOINT_SITES[joint]], "text": f"{side} {joint} joint"}
 
     def observation(key: str, code: str, text: str, **value: Any) -> dict[str, Any]:
-        return {"fullUrl": _urn(sid, "observation", key), "resource": {
-            "resourceType": "Observation", "status": "final", "category": [{"coding": [THERAPY]}],
-            "code": {"coding": [local(code)], "text": text}, "subject": subject,
-            "partOf": [{"reference": procedure_url}], "effectivePeriod": period, **value}}
+        return {
+            "fullUrl": _urn(sid, "observation", key),
+            "resource": {
+                "resourceType": "Observation",
+                "status": "final",
+                "category": [{"coding": [THERAPY]}],
+                "code": {"coding": [local(code)], "text": text},
+                "subject": subject,
+                "partOf": [{"reference": procedure_url}],
+                "effectivePeriod": period,
+                **value,
+            },
+        }
 
     # a therapy mode's law moves the leg with the patient, not the passive motion's controller
-    who_moves = (f"controller {meta['controller']}" if mode == "passive"
-                 else f"{MODE_LABELS.get(mode, mode).lower()} mode")
+    who_moves = (
+        f"controller {meta['controller']}" if mode == "passive" else f"{MODE_LABELS.get(mode, mode).lower()} mode"
+    )
     entries: list[dict[str, Any]] = [
-        {"fullUrl": patient_url, "resource": {"resourceType": "Patient", "identifier": [
-            {"system": PATIENT_CODE, "value": record.patient["code"]}]}},
-        {"fullUrl": procedure_url, "resource": {
-            "resourceType": "Procedure", "identifier": [{"system": SESSION_ID, "value": str(sid)}],
-            "status": _STATUS.get(s["state"], "unknown"),
-            **({"statusReason": {"text": s["end_reason"]}} if s.get("end_reason") else {}),
-            "code": {"coding": [EXERCISE_THERAPY],
-                     "text": f"Robot-assisted exercise ({MODE_LABELS.get(mode, mode).lower()}): "
-                             f"{spec.get('exercise_type')}"},
-            "subject": subject, "performedPeriod": period,
-            **({"bodySite": [site(j) for j in joints]} if joints else {}),
-            "note": [{"text": f"{who_moves}, plant {meta['plant']}, "
-                              f"{meta['software']} {meta['software_version']}"}]}},
+        {
+            "fullUrl": patient_url,
+            "resource": {
+                "resourceType": "Patient",
+                "identifier": [{"system": PATIENT_CODE, "value": record.patient["code"]}],
+            },
+        },
+        {
+            "fullUrl": procedure_url,
+            "resource": {
+                "resourceType": "Procedure",
+                "identifier": [{"system": SESSION_ID, "value": str(sid)}],
+                "status": _STATUS.get(s["state"], "unknown"),
+                **({"statusReason": {"text": s["end_reason"]}} if s.get("end_reason") else {}),
+                "code": {
+                    "coding": [EXERCISE_THERAPY],
+                    "text": f"Robot-assisted exercise ({MODE_LABELS.get(mode, mode).lower()}): "
+                    f"{spec.get('exercise_type')}",
+                },
+                "subject": subject,
+                "performedPeriod": period,
+                **({"bodySite": [site(j) for j in joints]} if joints else {}),
+                "note": [
+                    {"text": f"{who_moves}, plant {meta['plant']}, {meta['software']} {meta['software_version']}"}
+                ],
+            },
+        },
     ]
     for name, rom in (summ.get("rom_achieved") or {}).items():
         if not rom:
             continue
         joint = CLINICAL_JOINT[name]
-        entries.append(observation(f"rom-{joint}", "rom-achieved", f"{side} {name.replace('_', ' ')} range achieved",
-                                   bodySite=site(joint), valueQuantity=_deg(rom["range_deg"]), component=[
-                                       {"code": {"coding": [local("rom-min")]},
-                                        "valueQuantity": _deg(rom["min_deg"])},
-                                       {"code": {"coding": [local("rom-max")]},
-                                        "valueQuantity": _deg(rom["max_deg"])}]))
+        entries.append(
+            observation(
+                f"rom-{joint}",
+                "rom-achieved",
+                f"{side} {name.replace('_', ' ')} range achieved",
+                bodySite=site(joint),
+                valueQuantity=_deg(rom["range_deg"]),
+                component=[
+                    {"code": {"coding": [local("rom-min")]}, "valueQuantity": _deg(rom["min_deg"])},
+                    {"code": {"coding": [local("rom-max")]}, "valueQuantity": _deg(rom["max_deg"])},
+                ],
+            )
+        )
     if summ.get("repetitions") is not None:
-        entries.append(observation("repetitions", "repetitions", "repetitions completed",
-                                   valueInteger=int(summ["repetitions"]), component=[
-                                       {"code": {"coding": [local("repetitions-planned")]},
-                                        "valueInteger": int(record.prescription["derived"]["cycles"])}]))
+        entries.append(
+            observation(
+                "repetitions",
+                "repetitions",
+                "repetitions completed",
+                valueInteger=int(summ["repetitions"]),
+                component=[
+                    {
+                        "code": {"coding": [local("repetitions-planned")]},
+                        "valueInteger": int(record.prescription["derived"]["cycles"]),
+                    }
+                ],
+            )
+        )
     for joint, v in (summ.get("rms_error_deg") or {}).items():
         if v is None:
             continue
         peak = (summ.get("max_error_deg") or {}).get(joint)
-        entries.append(observation(f"rms-error-{joint}", "rms-tracking-error", f"{joint} RMS tracking error",
-                                   bodySite=site(joint), valueQuantity=_deg(v), **({"component": [
-                                       {"code": {"coding": [local("max-tracking-error")]},
-                                        "valueQuantity": _deg(peak)}]} if peak is not None else {})))
+        entries.append(
+            observation(
+                f"rms-error-{joint}",
+                "rms-tracking-error",
+                f"{joint} RMS tracking error",
+                bodySite=site(joint),
+                valueQuantity=_deg(v),
+                **(
+                    {"component": [{"code": {"coding": [local("max-tracking-error")]}, "valueQuantity": _deg(peak)}]}
+                    if peak is not None
+                    else {}
+                ),
+            )
+        )
     entries += _participation(summ.get("participation"), observation)
     entries += _therapy(summ, observation, site)
     for k, e in enumerate(record.safety_events()):
-        entries.append({"fullUrl": _urn(sid, "issue", k), "resource": {
-            "resourceType": "DetectedIssue", "status": "final",
-            "code": {"coding": [local("safety-trip")], "text": f"safety trip: {e.get('cause') or 'safety'}"},
-            "severity": "high", "patient": subject, "identifiedDateTime": _instant(start, e.get("t")),
-            "implicated": [{"reference": procedure_url}], "detail": e["message"]}})
-    return {"resourceType": "Bundle", "type": "collection",
-            "identifier": {"system": SESSION_ID, "value": str(sid)},
-            "timestamp": datetime.now().astimezone().isoformat(), "entry": entries}
+        entries.append(
+            {
+                "fullUrl": _urn(sid, "issue", k),
+                "resource": {
+                    "resourceType": "DetectedIssue",
+                    "status": "final",
+                    "code": {"coding": [local("safety-trip")], "text": f"safety trip: {e.get('cause') or 'safety'}"},
+                    "severity": "high",
+                    "patient": subject,
+                    "identifiedDateTime": _instant(start, e.get("t")),
+                    "implicated": [{"reference": procedure_url}],
+                    "detail": e["message"],
+                },
+            }
+        )
+    return {
+        "resourceType": "Bundle",
+        "type": "collection",
+        "identifier": {"system": SESSION_ID, "value": str(sid)},
+        "timestamp": datetime.now().astimezone().isoformat(),
+        "entry": entries,
+    }
 
 
 def _therapy(summ: dict[str, Any], observation: Any, site: Any) -> list[dict[str, Any]]:
@@ -193,37 +265,79 @@ def _therapy(summ: dict[str, Any], observation: Any, site: Any) -> list[dict[str
     reps = summ.get("per_repetition") or []
 
     def per_rep(key: str, code: str) -> list[dict[str, Any]]:
-        return [{"code": {"coding": [local(code)], "text": f"repetition {r['repetition'] + 1}"},
-                 "valueQuantity": _quantity(r[key], "%")} for r in reps if r.get(key) is not None]
+        return [
+            {
+                "code": {"coding": [local(code)], "text": f"repetition {r['repetition'] + 1}"},
+                "valueQuantity": _quantity(r[key], "%"),
+            }
+            for r in reps
+            if r.get(key) is not None
+        ]
 
     if summ.get("participation_pct") is not None:
-        out.append(observation("participation-share", "participation",
-                               "patient participation (share of the positive work)",
-                               valueQuantity=_quantity(summ["participation_pct"], "%"),
-                               **({"component": c} if (c := per_rep("participation_pct", "participation")) else {})))
+        out.append(
+            observation(
+                "participation-share",
+                "participation",
+                "patient participation (share of the positive work)",
+                valueQuantity=_quantity(summ["participation_pct"], "%"),
+                **({"component": c} if (c := per_rep("participation_pct", "participation")) else {}),
+            )
+        )
     guided = [r for r in reps if r.get("guidance_pct") is not None]
     if guided:
-        out.append(observation("guidance", "guidance", "robot guidance at the last repetition",
-                               valueQuantity=_quantity(guided[-1]["guidance_pct"], "%"),
-                               component=per_rep("guidance_pct", "guidance")))
+        out.append(
+            observation(
+                "guidance",
+                "guidance",
+                "robot guidance at the last repetition",
+                valueQuantity=_quantity(guided[-1]["guidance_pct"], "%"),
+                component=per_rep("guidance_pct", "guidance"),
+            )
+        )
     for joint, v in (summ.get("active_rom_deg") or {}).items():
         if v is not None:
-            out.append(observation(f"active-rom-{joint}", "active-rom", f"{joint} active range of motion",
-                                   bodySite=site(joint), valueQuantity=_deg(v)))
-    work = [{"code": {"coding": [local(code)]}, "valueQuantity": _quantity(summ[key], "J")}
-            for key, code in (("patient_work_j", "patient-work"), ("robot_work_j", "robot-work"))
-            if summ.get(key) is not None]
+            out.append(
+                observation(
+                    f"active-rom-{joint}",
+                    "active-rom",
+                    f"{joint} active range of motion",
+                    bodySite=site(joint),
+                    valueQuantity=_deg(v),
+                )
+            )
+    work = [
+        {"code": {"coding": [local(code)]}, "valueQuantity": _quantity(summ[key], "J")}
+        for key, code in (("patient_work_j", "patient-work"), ("robot_work_j", "robot-work"))
+        if summ.get(key) is not None
+    ]
     if work:
         out.append(observation("work", "work", "work of the patient and of the robot", component=work))
     for joint, v in (summ.get("interaction_torque_rms_nm") or {}).items():
         if v is None:
             continue
         peak = (summ.get("interaction_torque_peak_nm") or {}).get(joint)
-        out.append(observation(f"interaction-torque-{joint}", "interaction-torque-rms",
-                               f"{joint} interaction torque (RMS)", bodySite=site(joint),
-                               valueQuantity=_quantity(v, "N.m"), **({"component": [
-                                   {"code": {"coding": [local("interaction-torque-peak")]},
-                                    "valueQuantity": _quantity(peak, "N.m")}]} if peak is not None else {})))
+        out.append(
+            observation(
+                f"interaction-torque-{joint}",
+                "interaction-torque-rms",
+                f"{joint} interaction torque (RMS)",
+                bodySite=site(joint),
+                valueQuantity=_quantity(v, "N.m"),
+                **(
+                    {
+                        "component": [
+                            {
+                                "code": {"coding": [local("interaction-torque-peak")]},
+                                "valueQuantity": _quantity(peak, "N.m"),
+                            }
+                        ]
+                    }
+                    if peak is not None
+                    else {}
+                ),
+            )
+        )
     return out
 
 
@@ -240,6 +354,14 @@ def _participation(value: Any, observation: Any) -> list[dict[str, Any]]:
     items = {k: v for k, v in value.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     if not items:
         return []
-    return [observation("participation", "participation", "patient participation", component=[
-        {"code": {"coding": [local("participation")], "text": name}, "valueQuantity": _quantity(v, unit)}
-        for name, v in items.items()])]
+    return [
+        observation(
+            "participation",
+            "participation",
+            "patient participation",
+            component=[
+                {"code": {"coding": [local("participation")], "text": name}, "valueQuantity": _quantity(v, unit)}
+                for name, v in items.items()
+            ],
+        )
+    ]

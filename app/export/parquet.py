@@ -30,14 +30,17 @@ def schema(record: SessionRecord):  # -> pyarrow.Schema
     import pyarrow as pa
 
     def field(name: str, typ) -> "pa.Field":
-        return pa.field(name, typ, nullable=False,
-                        metadata={"unit": table.unit(name), "description": table.description(name)})
+        return pa.field(
+            name, typ, nullable=False, metadata={"unit": table.unit(name), "description": table.description(name)}
+        )
 
     fields = [field("index", pa.int64()), field("t", pa.float64())]
     fields += [field(c, pa.float32()) for c in table.VALUE_COLUMNS]
-    meta = {"rehab.session": json.dumps(record.metadata(), default=str),
-            "rehab.summary": json.dumps(record.summary, default=str),
-            "rehab.events": json.dumps(record.events, default=str)}
+    meta = {
+        "rehab.session": json.dumps(record.metadata(), default=str),
+        "rehab.summary": json.dumps(record.summary, default=str),
+        "rehab.events": json.dumps(record.events, default=str),
+    }
     return pa.schema(fields, metadata=meta)
 
 
@@ -45,8 +48,9 @@ def _batch(sch, block: Block):
     import pyarrow as pa
 
     vals = table.values(block)
-    cols = [pa.array(block.index.astype(np.int64)), pa.array(block.t)] + [pa.array(vals[:, k])
-                                                                         for k in range(vals.shape[1])]
+    cols = [pa.array(block.index.astype(np.int64)), pa.array(block.t)] + [
+        pa.array(vals[:, k]) for k in range(vals.shape[1])
+    ]
     return pa.RecordBatch.from_arrays(cols, schema=sch)
 
 

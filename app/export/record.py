@@ -48,8 +48,11 @@ def join(blocks: list[Block]) -> Block:
     """Consecutive blocks as one."""
     if len(blocks) == 1:
         return blocks[0]
-    return Block(np.concatenate([b.index for b in blocks]), np.concatenate([b.t for b in blocks]),
-                 {f: np.concatenate([b.arrays[f] for b in blocks]) for f in blocks[0].arrays})
+    return Block(
+        np.concatenate([b.index for b in blocks]),
+        np.concatenate([b.t for b in blocks]),
+        {f: np.concatenate([b.arrays[f] for b in blocks]) for f in blocks[0].arrays},
+    )
 
 
 @dataclass
@@ -96,8 +99,9 @@ class SessionRecord:
                 elif keep.any():
                     yield Block(idx[keep], t[keep], {f: a[keep] for f, a in arrs.items()})
 
-    def batches(self, rows: int, decimate: int = 1, t_from: float | None = None,
-                t_to: float | None = None) -> Iterator[Block]:
+    def batches(
+        self, rows: int, decimate: int = 1, t_from: float | None = None, t_to: float | None = None
+    ) -> Iterator[Block]:
         """:meth:`blocks` joined into blocks of at least ``rows`` samples (the last may be shorter)."""
         pending: list[Block] = []
         count = 0
@@ -114,16 +118,25 @@ class SessionRecord:
         """Who, what and how, for the formats' headers (JSON-friendly)."""
         rx = self.prescription
         return {
-            "software": SOFTWARE, "software_version": software_version(),
+            "software": SOFTWARE,
+            "software_version": software_version(),
             "sample_format_version": samples.FORMAT_VERSION,
-            "session_id": self.id, "state": self.session["state"],
-            "started_at": self.session.get("started_at"), "ended_at": self.session.get("ended_at"),
-            "patient_code": self.patient["code"], "leg_side": self.patient["leg_side"],
-            "body_mass_kg": self.patient["body_mass_kg"], "height_m": self.patient["height_m"],
-            "prescription_id": rx["id"], "exercise_type": rx["spec"].get("exercise_type"),
-            "controller": rx["spec"].get("controller"), "gains": rx["spec"].get("gains"),
-            "plant": rx["spec"].get("plant", "patient"), "prescription": rx["spec"],
-            "control_rate_hz": rx["derived"].get("control_rate_hz"), "sample_rate_hz": self.sample_rate_hz,
+            "session_id": self.id,
+            "state": self.session["state"],
+            "started_at": self.session.get("started_at"),
+            "ended_at": self.session.get("ended_at"),
+            "patient_code": self.patient["code"],
+            "leg_side": self.patient["leg_side"],
+            "body_mass_kg": self.patient["body_mass_kg"],
+            "height_m": self.patient["height_m"],
+            "prescription_id": rx["id"],
+            "exercise_type": rx["spec"].get("exercise_type"),
+            "controller": rx["spec"].get("controller"),
+            "gains": rx["spec"].get("gains"),
+            "plant": rx["spec"].get("plant", "patient"),
+            "prescription": rx["spec"],
+            "control_rate_hz": rx["derived"].get("control_rate_hz"),
+            "sample_rate_hz": self.sample_rate_hz,
             "samples": self.sample_count,
         }
 
@@ -167,8 +180,11 @@ def summary(db: Any, sid: int) -> dict[str, Any]:
             crud.set_session_fields(db, sid, summary=data)
         except SQLAlchemyError as exc:
             db.rollback()
-            log.warning("session %s: its final summary was computed but not stored (%s); it is computed again "
-                        "at the next read", sid, store_error_text(exc))
+            log.warning(
+                "session %s: its final summary was computed but not stored (%s); it is computed again at the next read",
+                sid,
+                store_error_text(exc),
+            )
     return data
 
 
@@ -185,11 +201,17 @@ def load(db: Any, sid: int, sessionmaker: Callable[[], Any]) -> SessionRecord:
     interval = st.sample_interval_s if st is not None else None
     return SessionRecord(
         session=SessionOut.model_validate(s).model_dump(mode="json"),
-        patient={"id": p.id, "code": p.code, "leg_side": p.leg_side, "body_mass_kg": p.body_mass_kg,
-                 "height_m": p.height_m},
+        patient={
+            "id": p.id,
+            "code": p.code,
+            "leg_side": p.leg_side,
+            "body_mass_kg": p.body_mass_kg,
+            "height_m": p.height_m,
+        },
         prescription={"id": rx.id, "spec": rx.spec, "derived": rx.derived},
         summary=summary(db, sid),
         events=[EventOut.model_validate(e).model_dump(mode="json") for e in evs],
         sample_count=st.samples if st is not None else crud.sample_count(db, sid),
         sample_rate_hz=round(1.0 / interval, 6) if interval else None,
-        sessionmaker=sessionmaker)
+        sessionmaker=sessionmaker,
+    )

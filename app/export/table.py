@@ -17,9 +17,14 @@ from core.clinical import joint_to_clinical_deg
 
 #: Unit of each stored field (UCUM spelling).
 UNITS = {"q": "rad", "qd": "rad/s", "q_ref": "rad", "qd_ref": "rad/s", "tau": "N.m", "error": "rad"}
-DESCRIPTIONS = {"q": "joint angle (relative, robot coordinates)", "qd": "joint velocity",
-                "q_ref": "reference joint angle", "qd_ref": "reference joint velocity",
-                "tau": "commanded joint torque", "error": "tracking error e = q_ref - q"}
+DESCRIPTIONS = {
+    "q": "joint angle (relative, robot coordinates)",
+    "qd": "joint velocity",
+    "q_ref": "reference joint angle",
+    "qd_ref": "reference joint velocity",
+    "tau": "commanded joint torque",
+    "error": "tracking error e = q_ref - q",
+}
 CLINICAL = ("hip_flexion_deg", "knee_flexion_deg", "ankle_dorsiflexion_deg")
 CLINICAL_REF = tuple(c.replace("_deg", "_ref_deg") for c in CLINICAL)
 #: Value columns after ``t``, in order.
@@ -57,11 +62,10 @@ def values(block: Block) -> np.ndarray:
     n = block.t.size
     out = np.empty((n, len(VALUE_COLUMNS)), dtype=np.float32)
     for k, f in enumerate(FIELDS):
-        out[:, 3 * k:3 * k + 3] = block.arrays[f]
+        out[:, 3 * k : 3 * k + 3] = block.arrays[f]
     q = out[:, 0:3].astype(float)
     qr = out[:, 6:9].astype(float)
     with np.errstate(invalid="ignore"):
         out[:, 18:21] = joint_to_clinical_deg(q)
         out[:, 21:24] = joint_to_clinical_deg(qr)
     return out
-

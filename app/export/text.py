@@ -56,8 +56,8 @@ def _beyond(v: float, p: int, y: float, pow10: np.ndarray) -> float:
     ``|p| <= 22`` (``10**|p|`` is exact in float64); Dekker's exact products, so no rounding decides it."""
     if p >= 0:
         hi, lo = _split(pow10[60 + p])  # v (a float32: 24 bits) times 26 or 27 bits: both products exact
-        return (v * hi - y) + v * lo    # v * hi - y exact (Sterbenz): the sign survives the last rounding
-    d = pow10[60 - p]                   # y = v / d rounded: the sign of v - y * d, with y * d = h + t exactly
+        return (v * hi - y) + v * lo  # v * hi - y exact (Sterbenz): the sign survives the last rounding
+    d = pow10[60 - p]  # y = v / d rounded: the sign of v - y * d, with y * d = h + t exactly
     h = y * d
     yh, yl = _split(y)
     dh, dl = _split(d)
@@ -171,9 +171,22 @@ def _g9(v: float, out: np.ndarray, pos: int, pow10: np.ndarray, digits: np.ndarr
 
 # allocates nothing: no reference counting in the loop
 @numba.njit(cache=True, nogil=True, _nrt=False, error_model="numpy")
-def _rows(t: np.ndarray, t_chars: np.ndarray, t_offsets: np.ndarray, vals: np.ndarray, prefix: np.ndarray,
-          sep: np.ndarray, suffix: np.ndarray, nan_tok: np.ndarray, pinf_tok: np.ndarray, ninf_tok: np.ndarray,
-          out: np.ndarray, pow10: np.ndarray, digits: np.ndarray, lead: bool) -> int:
+def _rows(
+    t: np.ndarray,
+    t_chars: np.ndarray,
+    t_offsets: np.ndarray,
+    vals: np.ndarray,
+    prefix: np.ndarray,
+    sep: np.ndarray,
+    suffix: np.ndarray,
+    nan_tok: np.ndarray,
+    pinf_tok: np.ndarray,
+    ninf_tok: np.ndarray,
+    out: np.ndarray,
+    pow10: np.ndarray,
+    digits: np.ndarray,
+    lead: bool,
+) -> int:
     pos = 0
     for i in range(vals.shape[0]):
         pos = _put(out, pos, prefix)
@@ -237,8 +250,17 @@ def json_matrix(vals: np.ndarray) -> bytes:
     vals = np.ascontiguousarray(np.reshape(vals, (-1, 1)) if flat else vals, dtype=np.float32)
     style = (_b(","), _b(","), _b(""), *_PLOT_STYLE[3:]) if flat else _PLOT_STYLE
     out = np.empty(vals.shape[0] * (4 + vals.shape[1] * 16) + 2, dtype=np.uint8)
-    n = _rows(np.zeros(0), np.zeros(0, np.uint8), np.zeros(1, np.int32), vals, *style, out, _POW10,
-              np.empty(9, dtype=np.uint8), False)
+    n = _rows(
+        np.zeros(0),
+        np.zeros(0, np.uint8),
+        np.zeros(1, np.int32),
+        vals,
+        *style,
+        out,
+        _POW10,
+        np.empty(9, dtype=np.uint8),
+        False,
+    )
     return b"[" + out[1:n].tobytes() + b"]"
 
 
@@ -316,12 +338,25 @@ def json_stream(record: SessionRecord, decimate: int = 1) -> Iterator[bytes]:
 
     The head is serialised before the first byte is sent, so a problem with it is an error, not a broken file.
     """
-    head: dict[str, Any] = {"session": record.session, "patient": record.patient,
-                            "prescription": record.prescription, "summary": record.summary, "events": record.events,
-                            "metadata": record.metadata()}
+    head: dict[str, Any] = {
+        "session": record.session,
+        "patient": record.patient,
+        "prescription": record.prescription,
+        "summary": record.summary,
+        "events": record.events,
+        "metadata": record.metadata(),
+    }
     text = json.dumps(head, allow_nan=False, default=str)
-    opening = (text[:-1] + ', "samples": {"decimate": ' + str(decimate) + ', "columns": ' + json.dumps(table.COLUMNS)
-               + ', "units": ' + json.dumps([table.unit(c) for c in table.COLUMNS]) + ', "rows": [').encode()
+    opening = (
+        text[:-1]
+        + ', "samples": {"decimate": '
+        + str(decimate)
+        + ', "columns": '
+        + json.dumps(table.COLUMNS)
+        + ', "units": '
+        + json.dumps([table.unit(c) for c in table.COLUMNS])
+        + ', "rows": ['
+    ).encode()
 
     def rows() -> Iterator[bytes]:
         yield opening

@@ -93,8 +93,17 @@ class StationLink:
 class StorePublisher(threading.Thread):
     """Forwards a bus's messages to other service processes through the store (see the module docstring)."""
 
-    def __init__(self, bus: StateBus, engine: Engine, sessionmaker: Callable[[], Any], *, own_process: str,
-                 rate_hz: float, stale_s: float, name: str = "rehab-store-publisher") -> None:
+    def __init__(
+        self,
+        bus: StateBus,
+        engine: Engine,
+        sessionmaker: Callable[[], Any],
+        *,
+        own_process: str,
+        rate_hz: float,
+        stale_s: float,
+        name: str = "rehab-store-publisher",
+    ) -> None:
         super().__init__(name=name, daemon=True)
         self.sub = bus.subscribe(None)
         self.engine = engine
@@ -139,8 +148,10 @@ class StorePublisher(threading.Thread):
         else:
             wall = time.time()
             with self.engine.begin() as conn:
-                conn.execute(insert(LiveMessage), [{"session_id": int(m["session_id"]), "wall": wall,
-                                                    "payload": encode(m)} for m in msgs])
+                conn.execute(
+                    insert(LiveMessage),
+                    [{"session_id": int(m["session_id"]), "wall": wall, "payload": encode(m)} for m in msgs],
+                )
                 if time.monotonic() - self._purged_at > 2.0:
                     self._purged_at = time.monotonic()
                     conn.execute(delete(LiveMessage).where(LiveMessage.wall < wall - OUTBOX_KEEP_S))
@@ -151,8 +162,8 @@ class StorePublisher(threading.Thread):
         try:
             while not self._halt.is_set():
                 if not self._has_audience():
-                    self._halt.wait(1.0)           # nobody else listens: look again in a second
-                    self.sub.events()              # (the store has every event; the newest state will go)
+                    self._halt.wait(1.0)  # nobody else listens: look again in a second
+                    self.sub.events()  # (the store has every event; the newest state will go)
                     continue
                 seq = self.sub.wait(self.period, seq)
                 events = self.sub.events()
@@ -182,8 +193,15 @@ class StorePublisher(threading.Thread):
 class StoreSubscriber(threading.Thread):
     """Republishes live messages from other processes on this process's bus (see the module docstring)."""
 
-    def __init__(self, bus: StateBus, engine: Engine, *, skip: Callable[[int], bool] = lambda sid: False,
-                 poll_s: float = 0.05, name: str = "rehab-store-subscriber") -> None:
+    def __init__(
+        self,
+        bus: StateBus,
+        engine: Engine,
+        *,
+        skip: Callable[[int], bool] = lambda sid: False,
+        poll_s: float = 0.05,
+        name: str = "rehab-store-subscriber",
+    ) -> None:
         super().__init__(name=name, daemon=True)
         self.bus = bus
         self.engine = engine
@@ -223,8 +241,12 @@ class StoreSubscriber(threading.Thread):
                     if last is None:
                         last = int(conn.execute(select(func.coalesce(func.max(LiveMessage.id), 0))).scalar() or 0)
                         continue
-                    rows = conn.execute(select(LiveMessage.id, LiveMessage.payload)
-                                        .where(LiveMessage.id > last).order_by(LiveMessage.id).limit(2000)).all()
+                    rows = conn.execute(
+                        select(LiveMessage.id, LiveMessage.payload)
+                        .where(LiveMessage.id > last)
+                        .order_by(LiveMessage.id)
+                        .limit(2000)
+                    ).all()
             except Exception:  # noqa: BLE001 - the store is busy: try again next poll
                 log.debug("outbox poll failed", exc_info=True)
                 continue

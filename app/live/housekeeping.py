@@ -34,9 +34,15 @@ OUTBOX_MAX_AGE_S = 60.0
 class Housekeeper(threading.Thread):
     """Registers this process, renews its heartbeat and reaps expired leases (see the module docstring)."""
 
-    def __init__(self, settings: Any, sessionmaker: Callable[[], Any], name: str, roles: str,
-                 on_reaped: Callable[[list[int]], None] | None = None,
-                 runners: Callable[[], tuple[str, str | None]] | None = None) -> None:
+    def __init__(
+        self,
+        settings: Any,
+        sessionmaker: Callable[[], Any],
+        name: str,
+        roles: str,
+        on_reaped: Callable[[list[int]], None] | None = None,
+        runners: Callable[[], tuple[str, str | None]] | None = None,
+    ) -> None:
         super().__init__(name="rehab-housekeeper", daemon=True)
         self.settings = settings
         self.sm = sessionmaker
@@ -44,7 +50,7 @@ class Housekeeper(threading.Thread):
         self.roles = roles
         self.pid = os.getpid()
         self.on_reaped = on_reaped
-        self.runners = runners          # a station's runners' state and why it failed, stored with each heartbeat
+        self.runners = runners  # a station's runners' state and why it failed, stored with each heartbeat
         self._halt = threading.Event()
         self.reaped: list[int] = []
 
@@ -53,9 +59,16 @@ class Housekeeper(threading.Thread):
         from app import __version__
 
         with self.sm() as db:
-            leases.register_process(db, self.process_name, self.roles, socket.gethostname(), self.pid,
-                                    stale_s=self.settings.lease_s, version=__version__,
-                                    runners=self.runners()[0] if self.runners is not None else None)
+            leases.register_process(
+                db,
+                self.process_name,
+                self.roles,
+                socket.gethostname(),
+                self.pid,
+                stale_s=self.settings.lease_s,
+                version=__version__,
+                runners=self.runners()[0] if self.runners is not None else None,
+            )
 
     def reap(self) -> list[int]:
         """Interrupt the sessions whose lease expired now."""

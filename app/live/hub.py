@@ -42,9 +42,18 @@ FRESH_S = 2.0
 class LiveHub:
     """Bus, station, subscriber and housekeeper of one service process (see the module docstring)."""
 
-    def __init__(self, settings: Any, engine: Engine, sessionmaker: Any, *, name: str, roles: tuple[str, ...],
-                 subscribe: bool = True, home_station: str | None = None,
-                 store_identity: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        settings: Any,
+        engine: Engine,
+        sessionmaker: Any,
+        *,
+        name: str,
+        roles: tuple[str, ...],
+        subscribe: bool = True,
+        home_station: str | None = None,
+        store_identity: tuple[int, int] | None = None,
+    ) -> None:
         self.settings = settings
         #: the station of the ``rehab serve`` this process belongs to, when it is not this process's own (an API
         #: worker of ``--workers N``: its parent's)
@@ -54,20 +63,43 @@ class LiveHub:
         self.name = name
         self.roles = roles
         self.bus = StateBus()
-        self.station: Station | None = Station(settings, engine, sessionmaker, self.bus, name,
-                                               store_identity=store_identity) if "station" in roles else None
-        self.subscriber: StoreSubscriber | None = StoreSubscriber(
-            self.bus, engine, skip=self.station.owns if self.station else (lambda sid: False),
-            poll_s=settings.outbox_poll_s) if subscribe else None
+        self.station: Station | None = (
+            Station(settings, engine, sessionmaker, self.bus, name, store_identity=store_identity)
+            if "station" in roles
+            else None
+        )
+        self.subscriber: StoreSubscriber | None = (
+            StoreSubscriber(
+                self.bus,
+                engine,
+                skip=self.station.owns if self.station else (lambda sid: False),
+                poll_s=settings.outbox_poll_s,
+            )
+            if subscribe
+            else None
+        )
         station = self.station
-        self.housekeeper = Housekeeper(settings, sessionmaker, name, ",".join(roles),
-                                       runners=(lambda: (station.runners, station.runners_detail))
-                                       if station is not None else None)
+        self.housekeeper = Housekeeper(
+            settings,
+            sessionmaker,
+            name,
+            ",".join(roles),
+            runners=(lambda: (station.runners, station.runners_detail)) if station is not None else None,
+        )
 
     @classmethod
-    def for_process(cls, settings: Any, engine: Engine, sessionmaker: Any, *, api: bool, station: bool,
-                    worker: bool = False, viewer: bool = False,
-                    store_identity: tuple[int, int] | None = None) -> "LiveHub":
+    def for_process(
+        cls,
+        settings: Any,
+        engine: Engine,
+        sessionmaker: Any,
+        *,
+        api: bool,
+        station: bool,
+        worker: bool = False,
+        viewer: bool = False,
+        store_identity: tuple[int, int] | None = None,
+    ) -> "LiveHub":
         """The hub of this process (not started). An API worker of several gets a name of its own; the bus
         hears other processes' sessions when this process serves the API or a viewer. ``store_identity``: the
         SQLite file's as this process opened it (``app.store.guard.StoreGuard``), handed to its runners."""
@@ -75,8 +107,16 @@ class LiveHub:
         if worker:
             name = f"{name}/api-{os.getpid()}"
         roles = tuple(r for r, on in (("api", api), ("station", station)) if on)
-        return cls(settings, engine, sessionmaker, name=name, roles=roles, subscribe=api or viewer,
-                   home_station=home if worker and settings.role == "all" else None, store_identity=store_identity)
+        return cls(
+            settings,
+            engine,
+            sessionmaker,
+            name=name,
+            roles=roles,
+            subscribe=api or viewer,
+            home_station=home if worker and settings.role == "all" else None,
+            store_identity=store_identity,
+        )
 
     def start(self) -> "LiveHub":
         """Register this process (:class:`app.errors.Conflict` if its name is live elsewhere), interrupt
@@ -96,7 +136,7 @@ class LiveHub:
         """Web traffic must never delay a control loop, on a machine it shares with them: once this process's
         runner forkserver runs (the runners are forked from it, at its priority), serve at a lower one."""
         if self.station is not None:
-            self.station.spawned.wait()      # set once the forkserver exists (or could not be started)
+            self.station.spawned.wait()  # set once the forkserver exists (or could not be started)
         lower_priority(self.settings.api_nice)
 
     def stop(self) -> None:
@@ -149,8 +189,11 @@ class LiveHub:
             return None
         for_s = (utcnow() - row.started_at).total_seconds() if row.runners == "preparing" else None
         refusal = runners_refusal(row.name, row.runners, for_s, row.runners_detail)
-        return {"state": row.runners, "for_s": None if for_s is None else round(for_s, 1),
-                "message": str(refusal) if refusal else None}
+        return {
+            "state": row.runners,
+            "for_s": None if for_s is None else round(for_s, 1),
+            "message": str(refusal) if refusal else None,
+        }
 
     def live_count(self) -> int:
         """Runner processes of this process's station."""

@@ -34,17 +34,27 @@ from app.store import commands
 
 log = logging.getLogger("rehab.mailbox")
 
-_COMMANDS_SQL = ("SELECT id, kind, args, user_id, wall FROM session_commands "
-                 "WHERE session_id = {p} AND id > {p} AND station IS NULL ORDER BY id")
+_COMMANDS_SQL = (
+    "SELECT id, kind, args, user_id, wall FROM session_commands "
+    "WHERE session_id = {p} AND id > {p} AND station IS NULL ORDER BY id"
+)
 _STATE_SQL = "SELECT state, estop_latched, end_reason, supervised, supervision_wall FROM sessions WHERE id = {p}"
 
 
 class Mailbox(threading.Thread):
     """Delivers a session's commands and store state to its runner (see the module docstring)."""
 
-    def __init__(self, sid: int, engine: Engine, *, after_id: int, control: Any | None,
-                 deliver: Callable[[list[dict[str, Any]], dict[str, Any] | None], None],
-                 station_gone: Callable[[], None], poll_s: float) -> None:
+    def __init__(
+        self,
+        sid: int,
+        engine: Engine,
+        *,
+        after_id: int,
+        control: Any | None,
+        deliver: Callable[[list[dict[str, Any]], dict[str, Any] | None], None],
+        station_gone: Callable[[], None],
+        poll_s: float,
+    ) -> None:
         super().__init__(name=f"rehab-mailbox-{sid}", daemon=True)
         self.sid = sid
         self.engine = engine
@@ -84,7 +94,7 @@ class Mailbox(threading.Thread):
             finally:
                 cur.close()
             if not self.pg:
-                self._raw.rollback()     # end the read (SQLite keeps no snapshot open between polls)
+                self._raw.rollback()  # end the read (SQLite keeps no snapshot open between polls)
         except Exception:
             if self._raw is not None:
                 try:
@@ -97,13 +107,22 @@ class Mailbox(threading.Thread):
         for cid, kind, args, user_id, wall in rows:
             if isinstance(args, str):
                 args = json.loads(args) if args else {}
-            cmds.append({"id": int(cid), "kind": kind, "args": dict(args or {}), "user_id": user_id,
-                         "wall": float(wall)})
+            cmds.append(
+                {"id": int(cid), "kind": kind, "args": dict(args or {}), "user_id": user_id, "wall": float(wall)}
+            )
         if cmds:
             self.after_id = cmds[-1]["id"]
-        state = None if row is None else {"state": row[0], "estop_latched": bool(row[1]), "end_reason": row[2],
-                                          "supervised": bool(row[3]),
-                                          "supervision_wall": None if row[4] is None else float(row[4])}
+        state = (
+            None
+            if row is None
+            else {
+                "state": row[0],
+                "estop_latched": bool(row[1]),
+                "end_reason": row[2],
+                "supervised": bool(row[3]),
+                "supervision_wall": None if row[4] is None else float(row[4]),
+            }
+        )
         self.deliver(cmds, state)
 
     # ------------------------------------------------------------------ the pipe
@@ -147,8 +166,8 @@ class Mailbox(threading.Thread):
                 if self.control is not None and self.control in ready:
                     self._read_pipe()
                 if fd is not None and fd in ready:
-                    listener.wait(0.0)       # take the notification(s) off the connection ...
-                    next_poll = 0.0          # ... and look in the store now (a command for some session)
+                    listener.wait(0.0)  # take the notification(s) off the connection ...
+                    next_poll = 0.0  # ... and look in the store now (a command for some session)
         finally:
             if listener is not None:
                 listener.close()

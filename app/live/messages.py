@@ -41,17 +41,17 @@ class SessionInfo(TypedDict, total=False):
 
     patient: PatientInfo
     plant: str
-    controller: str                  #: the passive motion's controller (not used in a therapy mode)
-    mode: str                        #: the therapy mode (``passive``: the controller moves the leg)
+    controller: str  #: the passive motion's controller (not used in a therapy mode)
+    mode: str  #: the therapy mode (``passive``: the controller moves the leg)
     exercise_type: str
     station: str
-    lengths_m: list[float]           #: the robot's link lengths (the drawn leg)
+    lengths_m: list[float]  #: the robot's link lengths (the drawn leg)
 
 
 class RunnerStatus(TypedDict, total=False):
     """The runner's own view: served as ``live`` by ``GET /sessions/{id}``."""
 
-    mode: str              #: running | paused | stopping | halted | done
+    mode: str  #: running | paused | stopping | halted | done
     sim_t: float
     exercise_t: float
     repetitions: int
@@ -64,11 +64,11 @@ class RunnerStatus(TypedDict, total=False):
     trip: dict[str, Any] | None
     station: str
     pid: int
-    started_wall: float    #: time.time() when the loop started (wall - started_wall - sim_t is the drift)
-    drive_cut_t: float | None    #: simulated time of the drive cut (None: the drive was not cut)
-    supervised: bool             #: a supervising page must keep being heard from (else the session pauses)
-    therapy_mode: str      #: core.interaction.MODES (passive: the robot moves the leg)
-    guidance_pct: float | None   #: assist-as-needed and active assist: the guidance now [%]
+    started_wall: float  #: time.time() when the loop started (wall - started_wall - sim_t is the drift)
+    drive_cut_t: float | None  #: simulated time of the drive cut (None: the drive was not cut)
+    supervised: bool  #: a supervising page must keep being heard from (else the session pauses)
+    therapy_mode: str  #: core.interaction.MODES (passive: the robot moves the leg)
+    guidance_pct: float | None  #: assist-as-needed and active assist: the guidance now [%]
 
 
 class StateMessage(TypedDict, total=False):
@@ -76,9 +76,9 @@ class StateMessage(TypedDict, total=False):
 
     type: Literal["state"]
     session_id: int
-    t: float                          #: simulated time [s]
-    wall: float                       #: publisher's time.time() [s]
-    state: str                        #: the runner's mode
+    t: float  #: simulated time [s]
+    wall: float  #: publisher's time.time() [s]
+    state: str  #: the runner's mode
     q: list[float | None]
     qd: list[float | None]
     q_ref: list[float | None]
@@ -95,11 +95,11 @@ class StateMessage(TypedDict, total=False):
     status: RunnerStatus
     info: SessionInfo
     # a therapy mode only:
-    interaction_nm: list[float | None]        #: the torque sensor's reading per joint [N m]
-    patient_nm: list[float | None]            #: the simulated patient's voluntary torque per joint [N m]
-    patient_capacity_nm: list[float | None]   #: the torque he could give now (strength x fatigue) [N m]
-    guidance_pct: float                       #: the guidance now [%]
-    participation_pct: float | None           #: his share of the positive work so far [%]
+    interaction_nm: list[float | None]  #: the torque sensor's reading per joint [N m]
+    patient_nm: list[float | None]  #: the simulated patient's voluntary torque per joint [N m]
+    patient_capacity_nm: list[float | None]  #: the torque he could give now (strength x fatigue) [N m]
+    guidance_pct: float  #: the guidance now [%]
+    participation_pct: float | None  #: his share of the positive work so far [%]
 
 
 class EventMessage(TypedDict, total=False):
@@ -107,7 +107,7 @@ class EventMessage(TypedDict, total=False):
 
     type: Literal["event"]
     session_id: int
-    kind: str                         #: state | safety | info
+    kind: str  #: state | safety | info
     cause: str | None
     message: str
     t: float
@@ -135,8 +135,12 @@ class SessionMessage(SessionInfo, total=False):
 
 Message = StateMessage | EventMessage | StatusMessage | SessionMessage
 #: Each message's schema by its ``type``.
-SCHEMAS: dict[str, type] = {"state": StateMessage, "event": EventMessage, "status": StatusMessage,
-                            "session": SessionMessage}
+SCHEMAS: dict[str, type] = {
+    "state": StateMessage,
+    "event": EventMessage,
+    "status": StatusMessage,
+    "session": SessionMessage,
+}
 
 
 def problems(msg: Any) -> list[str]:
@@ -180,7 +184,6 @@ def encode(msg: dict[str, Any]) -> str:
 def decode(text: str) -> dict[str, Any]:
     """Inverse of :func:`encode`; ``ValueError`` for anything that is not a message."""
     msg = json.loads(text)
-    if not isinstance(msg, dict) or msg.get("type") not in SCHEMAS \
-            or not isinstance(msg.get("session_id"), int):
+    if not isinstance(msg, dict) or msg.get("type") not in SCHEMAS or not isinstance(msg.get("session_id"), int):
         raise ValueError("not a live message")
     return msg

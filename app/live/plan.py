@@ -50,8 +50,14 @@ from app.api.schemas import PrescriptionCreate
 from app.settings import Settings
 from app.vocabulary import CLINICAL_LABELS, CONTROLLER_LABELS, EXERCISE_LABELS, MODE_LABELS, MOTIONS
 from core.brakes import HoldingBrakes
-from core.clinical import CLINICAL_NAMES, CLINICAL_NORMS_DEG, HARDWARE_LIMITS_DEG, JOINTS, clinical_deg_to_joint, \
-    joint_to_clinical_deg
+from core.clinical import (
+    CLINICAL_NAMES,
+    CLINICAL_NORMS_DEG,
+    HARDWARE_LIMITS_DEG,
+    JOINTS,
+    clinical_deg_to_joint,
+    joint_to_clinical_deg,
+)
 from core.feasibility import check_feasibility
 from core.interaction import GUIDED_MODES, PATIENT_MOVES
 from core.safety import VELOCITY_TRIP_FACTOR, SafetyError, SafetyLimits, combine_rom
@@ -77,8 +83,9 @@ MODE_CONTROL_RATE_HZ = 1000.0
 
 def patient_rom_deg(patient: Any) -> np.ndarray:
     """A patient's assessed limits as (3, 2) clinical degrees."""
-    return np.array([[getattr(patient, f"{j}_min_deg"), getattr(patient, f"{j}_max_deg")] for j in JOINT_FIELDS],
-                    dtype=float)
+    return np.array(
+        [[getattr(patient, f"{j}_min_deg"), getattr(patient, f"{j}_max_deg")] for j in JOINT_FIELDS], dtype=float
+    )
 
 
 def default_patient_limits() -> dict[str, float]:
@@ -96,8 +103,11 @@ def check_patient_limits(values: dict[str, float]) -> None:
     for j in JOINT_FIELDS:
         lo, hi = values[f"{j}_min_deg"], values[f"{j}_max_deg"]
         if not lo < hi:
-            errors.add(f"{j}_max_deg", f"{CLINICAL_LABELS[j]}: the assessed maximum ({hi:g}°) must be above the "
-                       f"assessed minimum ({lo:g}°)", limit=lo)
+            errors.add(
+                f"{j}_max_deg",
+                f"{CLINICAL_LABELS[j]}: the assessed maximum ({hi:g}°) must be above the assessed minimum ({lo:g}°)",
+                limit=lo,
+            )
     errors.raise_any()
 
 
@@ -106,28 +116,28 @@ class SessionPlan:
     """Everything a session run needs, built from a validated prescription."""
 
     trajectory: Trajectory
-    duration: float                  #: end of the planned motion [s]
-    period: float                    #: one cycle, pauses included [s]
-    lead_in: float                   #: time before the first cycle (warm-up or repetition) starts [s]
-    cycles: int                      #: the prescribed repetitions (warm-up cycles of version 2 excluded)
-    q0: np.ndarray                   #: start pose (rad)
+    duration: float  #: end of the planned motion [s]
+    period: float  #: one cycle, pauses included [s]
+    lead_in: float  #: time before the first cycle (warm-up or repetition) starts [s]
+    cycles: int  #: the prescribed repetitions (warm-up cycles of version 2 excluded)
+    q0: np.ndarray  #: start pose (rad)
     plant: Any
     make_controller: Callable[[], Any]
     controller_name: str
-    control_rate: float | None      #: None = continuous-time control
+    control_rate: float | None  #: None = continuous-time control
     dt: float
     limits: SafetyLimits
-    visited_deg: np.ndarray          #: (3, 2) range the plan visits
+    visited_deg: np.ndarray  #: (3, 2) range the plan visits
     peak_speed_deg_s: np.ndarray
     derived: dict[str, Any] = field(default_factory=dict)
-    warmup: float = 0.0              #: time of the warm-up cycles before the repetitions (version 2) [s]
+    warmup: float = 0.0  #: time of the warm-up cycles before the repetitions (version 2) [s]
     #: the patient's assessed limits, (3, 2) clinical degrees: the summary flags any motion beyond them
     assessed_deg: np.ndarray | None = None
-    mode: str = "passive"            #: the therapy mode (core.interaction.MODES)
+    mode: str = "passive"  #: the therapy mode (core.interaction.MODES)
     #: the therapy mode's law (``None`` in passive mode)
     make_mode: Callable[[], Any] | None = None
-    active_patient: Any = None       #: core.active_patient.ActivePatient (a therapy mode)
-    sensor: Any = None               #: core.active_patient.TorqueSensor with the interaction-torque limit
+    active_patient: Any = None  #: core.active_patient.ActivePatient (a therapy mode)
+    sensor: Any = None  #: core.active_patient.TorqueSensor with the interaction-torque limit
 
     @property
     def exercise_start(self) -> float:
@@ -140,14 +150,32 @@ class SessionPlan:
         if self.make_mode is None:
             from core.simulate import LiveSimulation
 
-            return LiveSimulation(self.make_controller(), self.trajectory, plant=self.plant, dt=self.dt,
-                                  control_rate=self.control_rate, q0=self.q0, seed=seed, record_every=record_every,
-                                  limits=self.limits.to_kernel())
+            return LiveSimulation(
+                self.make_controller(),
+                self.trajectory,
+                plant=self.plant,
+                dt=self.dt,
+                control_rate=self.control_rate,
+                q0=self.q0,
+                seed=seed,
+                record_every=record_every,
+                limits=self.limits.to_kernel(),
+            )
         from core.interaction import LiveInteraction
 
-        return LiveInteraction(self.make_mode(), self.trajectory, replace(self.active_patient, seed=seed),
-                               plant=self.plant, sensor=self.sensor, dt=self.dt, control_rate=self.control_rate,
-                               q0=self.q0, seed=seed, record_every=record_every, limits=self.limits.to_kernel())
+        return LiveInteraction(
+            self.make_mode(),
+            self.trajectory,
+            replace(self.active_patient, seed=seed),
+            plant=self.plant,
+            sensor=self.sensor,
+            dt=self.dt,
+            control_rate=self.control_rate,
+            q0=self.q0,
+            seed=seed,
+            record_every=record_every,
+            limits=self.limits.to_kernel(),
+        )
 
     def repetitions_done(self, t_traj: float) -> int:
         """Completed prescribed repetitions after ``t_traj`` seconds of exercise time."""
@@ -159,8 +187,11 @@ class SessionPlan:
 
 def _allowed(patient_rom: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[list[str]], list[list[str]]]:
     """Tightest (lo, hi) per joint over patient, norms, hardware, and which source set it."""
-    sources = [("the patient's assessed limit", patient_rom), ("the clinical norm", CLINICAL_NORMS_DEG),
-               ("the hardware limit", HARDWARE_LIMITS_DEG)]
+    sources = [
+        ("the patient's assessed limit", patient_rom),
+        ("the clinical norm", CLINICAL_NORMS_DEG),
+        ("the hardware limit", HARDWARE_LIMITS_DEG),
+    ]
     lo = np.max([s[:, 0] for _, s in sources], axis=0)
     hi = np.min([s[:, 1] for _, s in sources], axis=0)
     lo_src = [[n for n, s in sources if s[i, 0] == lo[i]] for i in range(3)]
@@ -204,12 +235,12 @@ class _Box:
     """The clinical range a prescription may use (the patient's assessed limits ∩ the clinical norms ∩ the
     hardware stops), per joint, which of them sets each bound, and the rest pose [clinical deg]."""
 
-    assessed: np.ndarray             #: (3, 2) the patient's assessed limits
+    assessed: np.ndarray  #: (3, 2) the patient's assessed limits
     lo: np.ndarray
     hi: np.ndarray
     lo_src: list[list[str]]
     hi_src: list[list[str]]
-    rest: np.ndarray                 #: where a session starts: clinical zero, within the range
+    rest: np.ndarray  #: where a session starts: clinical zero, within the range
 
     @classmethod
     def of(cls, patient: Any) -> "_Box":
@@ -224,28 +255,28 @@ class _Ranges:
 
     low: np.ndarray
     high: np.ndarray
-    given: list[int]                 #: the joints whose range the prescription gives
+    given: list[int]  #: the joints whose range the prescription gives
 
 
 @dataclass
 class _Timing:
     """The pace of one cycle [s], and where the cycle starts [clinical deg]."""
 
-    period: float                    #: one cycle, pauses included
-    motion: float                    #: the motion of one cycle, out and back
-    hold_high: float                 #: the pause at the flexion end
-    hold_low: float                  #: the pause at the extension end
+    period: float  #: one cycle, pauses included
+    motion: float  #: the motion of one cycle, out and back
+    hold_high: float  #: the pause at the flexion end
+    hold_low: float  #: the pause at the extension end
     start: np.ndarray
-    pace_field: str                  #: the field that gave the pace (named by a pace or speed error)
+    pace_field: str  #: the field that gave the pace (named by a pace or speed error)
 
 
 @dataclass
 class _Length:
     """How long the session runs [s] and how many prescribed repetitions it holds."""
 
-    lead: float                      #: the move from the rest pose to the start of the first cycle
+    lead: float  #: the move from the rest pose to the start of the first cycle
     cycles: int
-    warmup: float                    #: the warm-up cycles before the repetitions (version 2)
+    warmup: float  #: the warm-up cycles before the repetitions (version 2)
     total: float
 
 
@@ -259,12 +290,13 @@ class _Control:
     control_rate: float | None
     make_controller: Callable[[], Any]
     controller: Any
-    label: str                       #: the controller's name in words
+    label: str  #: the controller's name in words
     feasibility: dict[str, Any]
 
 
-def build_plan(spec: PrescriptionCreate, patient: Any, settings: Settings, *,
-               check_stability: bool = True) -> SessionPlan:
+def build_plan(
+    spec: PrescriptionCreate, patient: Any, settings: Settings, *, check_stability: bool = True
+) -> SessionPlan:
     """Validate ``spec`` for ``patient`` and build the core objects; raises :class:`FieldError`.
 
     The phases, in the order their errors are raised: the ranges and the fields that must go together (all
@@ -277,8 +309,11 @@ def build_plan(spec: PrescriptionCreate, patient: Any, settings: Settings, *,
     errors.raise_any()
 
     kind, v2 = spec.exercise_type, spec.spec_version >= 2
-    speed_limit = settings.max_speed_deg_s if spec.max_speed_deg_s is None else min(settings.max_speed_deg_s,
-                                                                                    spec.max_speed_deg_s)
+    speed_limit = (
+        settings.max_speed_deg_s
+        if spec.max_speed_deg_s is None
+        else min(settings.max_speed_deg_s, spec.max_speed_deg_s)
+    )
     timing = _pace(spec, ranges, box, speed_limit)
     length = _length(spec, timing, box, speed_limit, settings)
     q_rest = clinical_deg_to_joint(box.rest)
@@ -286,34 +321,61 @@ def build_plan(spec: PrescriptionCreate, patient: Any, settings: Settings, *,
     period, warmup_s, total = timing.period, length.warmup, length.total
     peak, visited = _check_speed(spec, traj, total, box, speed_limit, timing.pace_field, settings)
 
-    control = _control(spec, patient, settings, traj,
-                       min(total, lead + warmup_s + (spec.warmup_cycles + 2) * period))
+    control = _control(spec, patient, settings, traj, min(total, lead + warmup_s + (spec.warmup_cycles + 2) * period))
     #: the joints the exercise does not move (a therapy mode's law holds them at the plan)
     held = [False] * 3 if kind == "gait" else [i not in ranges.given for i in range(3)]
-    stability, mode_parts = _stability(spec, control, traj, lead + warmup_s, period, box, held, settings,
-                                       check_stability)
+    stability, mode_parts = _stability(
+        spec, control, traj, lead + warmup_s, period, box, held, settings, check_stability
+    )
     limits = _limits(spec, visited, box, held, speed_limit, settings)
 
     therapy = spec.mode != "passive"
     derived = {
         "spec_version": spec.spec_version,
-        "period_s": period, "motion_period_s": timing.motion, "hold_flexion_s": timing.hold_high,
+        "period_s": period,
+        "motion_period_s": timing.motion,
+        "hold_flexion_s": timing.hold_high,
         "hold_extension_s": timing.hold_low,
-        "cycles": length.cycles, "warmup_cycles": int(spec.warmup_cycles) if (v2 and kind != "gait") else 0,
-        "warmup_s": warmup_s, "lead_in_s": lead, "exercise_start_s": lead + warmup_s, "duration_s": total,
+        "cycles": length.cycles,
+        "warmup_cycles": int(spec.warmup_cycles) if (v2 and kind != "gait") else 0,
+        "warmup_s": warmup_s,
+        "lead_in_s": lead,
+        "exercise_start_s": lead + warmup_s,
+        "duration_s": total,
         "start_pose_deg": [float(x) for x in box.rest],
-        "visited_deg": visited.round(3).tolist(), "peak_speed_deg_s": peak.round(3).tolist(),
-        "speed_limit_deg_s": speed_limit, "control_rate_hz": control.control_rate, "dt_s": control.dt,
-        "safety": limits.as_dict(), "stability": stability, "feasibility": control.feasibility,
+        "visited_deg": visited.round(3).tolist(),
+        "peak_speed_deg_s": peak.round(3).tolist(),
+        "speed_limit_deg_s": speed_limit,
+        "control_rate_hz": control.control_rate,
+        "dt_s": control.dt,
+        "safety": limits.as_dict(),
+        "stability": stability,
+        "feasibility": control.feasibility,
         "scenario": {"name": control.scenario.name, "description": control.scenario.description},
         "mode": spec.mode,
         **({"therapy": mode_parts.pop("derived")} if therapy else {}),
     }
-    return SessionPlan(trajectory=traj, duration=total, period=period, lead_in=lead, cycles=length.cycles, q0=q_rest,
-                       plant=control.plant, make_controller=control.make_controller,
-                       controller_name=spec.controller, control_rate=control.control_rate, dt=control.dt,
-                       limits=limits, visited_deg=visited, peak_speed_deg_s=peak, derived=derived, warmup=warmup_s,
-                       assessed_deg=box.assessed, mode=spec.mode, **mode_parts)
+    return SessionPlan(
+        trajectory=traj,
+        duration=total,
+        period=period,
+        lead_in=lead,
+        cycles=length.cycles,
+        q0=q_rest,
+        plant=control.plant,
+        make_controller=control.make_controller,
+        controller_name=spec.controller,
+        control_rate=control.control_rate,
+        dt=control.dt,
+        limits=limits,
+        visited_deg=visited,
+        peak_speed_deg_s=peak,
+        derived=derived,
+        warmup=warmup_s,
+        assessed_deg=box.assessed,
+        mode=spec.mode,
+        **mode_parts,
+    )
 
 
 def _ranges(spec: PrescriptionCreate, box: _Box, errors: FieldErrors) -> _Ranges:
@@ -330,22 +392,35 @@ def _ranges(spec: PrescriptionCreate, box: _Box, errors: FieldErrors) -> _Ranges
         if a is None and b is None and kind == "combined":
             continue
         if a is None or b is None:
-            errors.add(f"{j}_min_deg" if a is None else f"{j}_max_deg",
-                       f"{EXERCISE_LABELS[kind]} needs where the {label.lower()} range starts and where it ends")
+            errors.add(
+                f"{j}_min_deg" if a is None else f"{j}_max_deg",
+                f"{EXERCISE_LABELS[kind]} needs where the {label.lower()} range starts and where it ends",
+            )
             continue
         given.append(i)
         if not a < b:
-            errors.add(f"{j}_max_deg",
-                       f"{label}: the range must end above where it starts (from {a:g}° to {b:g}° given)", limit=a)
+            errors.add(
+                f"{j}_max_deg",
+                f"{label}: the range must end above where it starts (from {a:g}° to {b:g}° given)",
+                limit=a,
+            )
             continue
         lo, hi = box.lo[i], box.hi[i]
         if a < lo:
-            errors.add(f"{j}_min_deg", f"{label} from {a:g}° is below {' and '.join(box.lo_src[i])} of {lo:g}° "
-                       f"({JOINTS[i]} {MOTIONS[JOINTS[i]][0]}): start at {lo:g}° or more",
-                       limit=float(lo), source=box.lo_src[i][0])
+            errors.add(
+                f"{j}_min_deg",
+                f"{label} from {a:g}° is below {' and '.join(box.lo_src[i])} of {lo:g}° "
+                f"({JOINTS[i]} {MOTIONS[JOINTS[i]][0]}): start at {lo:g}° or more",
+                limit=float(lo),
+                source=box.lo_src[i][0],
+            )
         if b > hi:
-            errors.add(f"{j}_max_deg", f"{label} to {b:g}° is above {' and '.join(box.hi_src[i])} of {hi:g}°: "
-                       f"end at {hi:g}° or less", limit=float(hi), source=box.hi_src[i][0])
+            errors.add(
+                f"{j}_max_deg",
+                f"{label} to {b:g}° is above {' and '.join(box.hi_src[i])} of {hi:g}°: end at {hi:g}° or less",
+                limit=float(hi),
+                source=box.hi_src[i][0],
+            )
         low[i], high[i] = a, b
     if kind == "combined" and not given and not errors:
         errors.add("hip_flexion_min_deg", "The combined cycle needs at least one joint's range")
@@ -364,21 +439,30 @@ def _check_fields(spec: PrescriptionCreate, errors: FieldErrors) -> None:
         for j in JOINT_FIELDS:
             for s in ("min", "max"):
                 if getattr(spec, f"{j}_{s}_deg") is not None:
-                    errors.add(f"{j}_{s}_deg",
-                               "The gait pattern takes no joint ranges: set its size with the gait scale")
+                    errors.add(
+                        f"{j}_{s}_deg", "The gait pattern takes no joint ranges: set its size with the gait scale"
+                    )
     paces = _pace_fields(spec)
     if len(paces) > 1:
         errors.add(paces[-1], "Give one pace only: the cycle time, the peak speed or the speed as % of the limit")
     if spec.repetitions is not None and spec.duration_s is not None:
         errors.add("duration_s", "Give either the number of repetitions or the duration, not both")
     if v2 and spec.hold_s:
-        errors.add("hold_s", "This prescription format sets a pause at each end, added to the cycle: use the pause "
-                             "at the flexion end and the pause at the extension end instead", limit=0)
+        errors.add(
+            "hold_s",
+            "This prescription format sets a pause at each end, added to the cycle: use the pause "
+            "at the flexion end and the pause at the extension end instead",
+            limit=0,
+        )
     if not v2:
         for f in ("hold_flexion_s", "hold_extension_s", "speed_percent"):
             if getattr(spec, f):
-                errors.add(f, "Pauses at each end and the speed as % of the limit belong to the current "
-                              "prescription format (version 2), not to version 1", limit=0)
+                errors.add(
+                    f,
+                    "Pauses at each end and the speed as % of the limit belong to the current "
+                    "prescription format (version 2), not to version 1",
+                    limit=0,
+                )
 
 
 def _pace(spec: PrescriptionCreate, ranges: _Ranges, box: _Box, speed_limit: float) -> _Timing:
@@ -396,8 +480,11 @@ def _pace(spec: PrescriptionCreate, ranges: _Ranges, box: _Box, speed_limit: flo
     one = timing.motion if v2 else timing.period
     if not (lo_p <= one <= hi_p):
         what = "the motion of one cycle (out and back)" if v2 else "one cycle"
-        raise FieldError(pace_field, f"At this pace {what} would take {one:.3g} s: it must "
-                         f"take between {lo_p:g} and {hi_p:g} s", limit=[lo_p, hi_p])
+        raise FieldError(
+            pace_field,
+            f"At this pace {what} would take {one:.3g} s: it must take between {lo_p:g} and {hi_p:g} s",
+            limit=[lo_p, hi_p],
+        )
     return timing
 
 
@@ -416,8 +503,7 @@ def _gait_pace(spec: PrescriptionCreate, box: _Box, pct_speed: float | None, pac
         period = DEFAULT_PERIOD_S["gait"]
     if spec.hold_s or spec.hold_flexion_s or spec.hold_extension_s:
         bad = next(f for f in ("hold_s", "hold_flexion_s", "hold_extension_s") if getattr(spec, f))
-        raise FieldError(bad, "The gait pattern has no pauses at the ends of a range: set the pauses to 0 s",
-                         limit=0)
+        raise FieldError(bad, "The gait pattern has no pauses at the ends of a range: set the pauses to 0 s", limit=0)
     if spec.spec_version >= 2 and spec.warmup_cycles:
         raise FieldError("warmup_cycles", "The gait pattern has no warm-up cycles: set them to 0", limit=0)
     errors = FieldErrors()
@@ -428,12 +514,16 @@ def _gait_pace(spec: PrescriptionCreate, box: _Box, pct_speed: float | None, pac
             lim = box.lo[i] if below else box.hi[i]
             src = box.lo_src[i][0] if below else box.hi_src[i][0]
             reach = vis[i, 0] if below else vis[i, 1]
-            errors.add("gait_scale", f"At scale {spec.gait_scale:g} the gait pattern takes "
-                       f"{CLINICAL_LABELS[CLINICAL_NAMES[i]].lower()} to {reach:.1f}°, beyond {src} of {lim:g}°: "
-                       "choose a smaller gait scale", limit=float(lim), source=src)
+            errors.add(
+                "gait_scale",
+                f"At scale {spec.gait_scale:g} the gait pattern takes "
+                f"{CLINICAL_LABELS[CLINICAL_NAMES[i]].lower()} to {reach:.1f}°, beyond {src} of {lim:g}°: "
+                "choose a smaller gait scale",
+                limit=float(lim),
+                source=src,
+            )
     errors.raise_any()
-    return _Timing(period=period, motion=period, hold_high=0.0, hold_low=0.0, start=clin_g[0],
-                   pace_field=pace_field)
+    return _Timing(period=period, motion=period, hold_high=0.0, hold_low=0.0, start=clin_g[0], pace_field=pace_field)
 
 
 def _rom_pace(spec: PrescriptionCreate, ranges: _Ranges, pct_speed: float | None, pace_field: str) -> _Timing:
@@ -451,15 +541,22 @@ def _rom_pace(spec: PrescriptionCreate, ranges: _Ranges, pct_speed: float | None
         move = DEFAULT_PERIOD_S["rom"] / 2.0 - (0.0 if v2 else float(spec.hold_s))
     period = 2.0 * move + hold_high + hold_low
     if not v2 and move <= 0:
-        raise FieldError("hold_s", f"The pause at each end ({spec.hold_s:g} s) must be shorter than half the "
-                         f"cycle ({period / 2:g} s)",
-                         limit=period / 2)
-    return _Timing(period=period, motion=2.0 * move, hold_high=hold_high, hold_low=hold_low, start=ranges.low,
-                   pace_field=pace_field)
+        raise FieldError(
+            "hold_s",
+            f"The pause at each end ({spec.hold_s:g} s) must be shorter than half the cycle ({period / 2:g} s)",
+            limit=period / 2,
+        )
+    return _Timing(
+        period=period,
+        motion=2.0 * move,
+        hold_high=hold_high,
+        hold_low=hold_low,
+        start=ranges.low,
+        pace_field=pace_field,
+    )
 
 
-def _length(spec: PrescriptionCreate, timing: _Timing, box: _Box, speed_limit: float,
-            settings: Settings) -> _Length:
+def _length(spec: PrescriptionCreate, timing: _Timing, box: _Box, speed_limit: float, settings: Settings) -> _Length:
     """The lead-in from rest, the repetitions (given, or as many as fit the duration), the warm-up, and the
     whole session's length (at most ``REHAB_MAX_SESSION_S``)."""
     v2 = spec.spec_version >= 2
@@ -480,15 +577,18 @@ def _length(spec: PrescriptionCreate, timing: _Timing, box: _Box, speed_limit: f
     warmup_s = spec.warmup_cycles * period if v2 and spec.exercise_type != "gait" else 0.0
     total = lead + warmup_s + cycles * period
     if total > settings.max_session_s:
-        raise FieldError("duration_s" if spec.duration_s is not None else "repetitions",
-                         f"The session would last {_minsec(total)}, above the longest session allowed "
-                         f"({_minsec(settings.max_session_s)}): prescribe fewer repetitions or a shorter duration",
-                         limit=settings.max_session_s)
+        raise FieldError(
+            "duration_s" if spec.duration_s is not None else "repetitions",
+            f"The session would last {_minsec(total)}, above the longest session allowed "
+            f"({_minsec(settings.max_session_s)}): prescribe fewer repetitions or a shorter duration",
+            limit=settings.max_session_s,
+        )
     return _Length(lead=lead, cycles=cycles, warmup=warmup_s, total=total)
 
 
-def _trajectory(spec: PrescriptionCreate, ranges: _Ranges, timing: _Timing, length: _Length,
-                q_rest: np.ndarray) -> tuple[Trajectory, float]:
+def _trajectory(
+    spec: PrescriptionCreate, ranges: _Ranges, timing: _Timing, length: _Length, q_rest: np.ndarray
+) -> tuple[Trajectory, float]:
     """The reference and its lead-in [s] (a version-1 cycle that starts at rest has none)."""
     lead, total, period = length.lead, length.total, timing.period
     if spec.exercise_type == "gait":
@@ -501,17 +601,40 @@ def _trajectory(spec: PrescriptionCreate, ranges: _Ranges, timing: _Timing, leng
     low, high = clinical_deg_to_joint(ranges.low), clinical_deg_to_joint(ranges.high)
     if spec.spec_version >= 2:
         # the warm-up cycles come first, then the prescribed repetitions at the full range
-        return RomCycle(low, high, period, cycles=spec.warmup_cycles + length.cycles,
-                        warmup_cycles=spec.warmup_cycles, start=q_rest, lead_in=lead, hold_high=timing.hold_high,
-                        hold_low=timing.hold_low), lead
-    traj = RomCycle(low, high, period, cycles=length.cycles, hold=float(spec.hold_s),
-                    warmup_cycles=spec.warmup_cycles, start=q_rest, lead_in=lead)
+        return RomCycle(
+            low,
+            high,
+            period,
+            cycles=spec.warmup_cycles + length.cycles,
+            warmup_cycles=spec.warmup_cycles,
+            start=q_rest,
+            lead_in=lead,
+            hold_high=timing.hold_high,
+            hold_low=timing.hold_low,
+        ), lead
+    traj = RomCycle(
+        low,
+        high,
+        period,
+        cycles=length.cycles,
+        hold=float(spec.hold_s),
+        warmup_cycles=spec.warmup_cycles,
+        start=q_rest,
+        lead_in=lead,
+    )
     # RomCycle only adds the lead-in when the start differs from the low pose.
     return traj, (0.0 if np.allclose(q_rest, low) else lead)
 
 
-def _check_speed(spec: PrescriptionCreate, traj: Trajectory, total: float, box: _Box, speed_limit: float,
-                 pace_field: str, settings: Settings) -> tuple[np.ndarray, np.ndarray]:
+def _check_speed(
+    spec: PrescriptionCreate,
+    traj: Trajectory,
+    total: float,
+    box: _Box,
+    speed_limit: float,
+    pace_field: str,
+    settings: Settings,
+) -> tuple[np.ndarray, np.ndarray]:
     """The plan's peak joint speeds [deg/s] (at most ``speed_limit``) and the (3, 2) clinical range it
     visits, rest pose included."""
     n = int(min(200_000, max(2000, total * 200)))
@@ -522,18 +645,25 @@ def _check_speed(spec: PrescriptionCreate, traj: Trajectory, total: float, box: 
     visited = np.stack([np.minimum(clin.min(axis=0), box.rest), np.maximum(clin.max(axis=0), box.rest)], axis=1)
     if peak.max() > speed_limit + 1e-9:
         i = int(np.argmax(peak))
-        src = "the prescription's own speed limit" if (spec.max_speed_deg_s is not None and
-                                                        spec.max_speed_deg_s < settings.max_speed_deg_s) \
+        src = (
+            "the prescription's own speed limit"
+            if (spec.max_speed_deg_s is not None and spec.max_speed_deg_s < settings.max_speed_deg_s)
             else "the speed limit"
+        )
         remedy = "lower the peak speed" if pace_field != "period_s" else "lengthen the cycle time"
-        raise FieldError(pace_field, f"The planned peak {CLINICAL_LABELS[CLINICAL_NAMES[i]].lower()} speed is "
-                         f"{peak[i]:.1f} °/s, which exceeds {src} of {speed_limit:g} °/s: {remedy}",
-                         limit=float(speed_limit), source=src)
+        raise FieldError(
+            pace_field,
+            f"The planned peak {CLINICAL_LABELS[CLINICAL_NAMES[i]].lower()} speed is "
+            f"{peak[i]:.1f} °/s, which exceeds {src} of {speed_limit:g} °/s: {remedy}",
+            limit=float(speed_limit),
+            source=src,
+        )
     return peak, visited
 
 
-def _control(spec: PrescriptionCreate, patient: Any, settings: Settings, traj: Trajectory,
-             feasibility_s: float) -> _Control:
+def _control(
+    spec: PrescriptionCreate, patient: Any, settings: Settings, traj: Trajectory, feasibility_s: float
+) -> _Control:
     """The simulated plant (with the device's holding brakes), the control rate, the therapy-mode fields,
     the motion's feasibility over its first ``feasibility_s`` seconds and the passive motion's controller."""
     scen = make_scenario(spec.plant, patient)
@@ -545,8 +675,11 @@ def _control(spec: PrescriptionCreate, patient: Any, settings: Settings, traj: T
     _check_mode_fields(spec)
     feas = feasibility_report(plant, traj, feasibility_s)
     if feas.get("feasible") is False:
-        raise FieldError("plant", f"The simulated {spec.plant} robot cannot carry this motion: {feas['message']}",
-                         source="core.feasibility")
+        raise FieldError(
+            "plant",
+            f"The simulated {spec.plant} robot cannot carry this motion: {feas['message']}",
+            source="core.feasibility",
+        )
     from core.control import make_controller
 
     gains = spec.gains or None
@@ -560,8 +693,16 @@ def _control(spec: PrescriptionCreate, patient: Any, settings: Settings, traj: T
         ctrl = factory()
     except (TypeError, ValueError) as exc:
         raise FieldError("gains", f"These gains do not fit the {name} controller: {exc}") from None
-    return _Control(scenario=scen, plant=plant, dt=dt, control_rate=control_rate, make_controller=factory,
-                    controller=ctrl, label=name, feasibility=feas)
+    return _Control(
+        scenario=scen,
+        plant=plant,
+        dt=dt,
+        control_rate=control_rate,
+        make_controller=factory,
+        controller=ctrl,
+        label=name,
+        feasibility=feas,
+    )
 
 
 def _control_rate(spec: PrescriptionCreate, scenario_rate: float | None, plant: Any, dt: float) -> float | None:
@@ -571,37 +712,55 @@ def _control_rate(spec: PrescriptionCreate, scenario_rate: float | None, plant: 
     if control_rate is not None:
         ratio = 1.0 / (control_rate * dt)
         if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
-            raise FieldError("control_rate_hz", f"The control period 1/{control_rate:g} s must be a whole number "
-                             f"of integration steps of {dt * 1000:g} ms (e.g. {1 / dt:g}, {1 / (2 * dt):g} or "
-                             f"{1 / (4 * dt):g} Hz)", limit=1 / dt)
+            raise FieldError(
+                "control_rate_hz",
+                f"The control period 1/{control_rate:g} s must be a whole number "
+                f"of integration steps of {dt * 1000:g} ms (e.g. {1 / dt:g}, {1 / (2 * dt):g} or "
+                f"{1 / (4 * dt):g} Hz)",
+                limit=1 / dt,
+            )
     elif plant.encoder is not None:
         raise FieldError("control_rate_hz", f"The simulated {spec.plant} plant reads encoders: give a control rate")
     if spec.mode != "passive" and control_rate is None:
-        control_rate = MODE_CONTROL_RATE_HZ          # the therapy modes read a torque sensor: a sampled law
+        control_rate = MODE_CONTROL_RATE_HZ  # the therapy modes read a torque sensor: a sampled law
     return control_rate
 
 
-def _stability(spec: PrescriptionCreate, control: _Control, traj: Trajectory, first_rep: float, period: float,
-               box: _Box, held: list[bool], settings: Settings, check: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+def _stability(
+    spec: PrescriptionCreate,
+    control: _Control,
+    traj: Trajectory,
+    first_rep: float,
+    period: float,
+    box: _Box,
+    held: list[bool],
+    settings: Settings,
+    check: bool,
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """The stability check (``check``), and a therapy mode's parts for :class:`SessionPlan` (:func:`_mode_parts`;
     empty in passive mode): the passive controller's check rejects naming the gains or the control rate."""
     if spec.mode != "passive":
-        mode_parts = _mode_parts(spec, control.plant, traj, first_rep, period, control.control_rate, box.rest,
-                                 held, settings, check)
+        mode_parts = _mode_parts(
+            spec, control.plant, traj, first_rep, period, control.control_rate, box.rest, held, settings, check
+        )
         return mode_parts.pop("stability"), mode_parts
     stability: dict[str, Any] = {"checked": False}
     if check:
         stability = stability_report(control.controller, control.plant, control.dt, control.control_rate, traj)
         if stability.get("stable") is False:
             rate = "in continuous time" if control.control_rate is None else f"at {control.control_rate:g} Hz"
-            raise FieldError("gains" if spec.gains else "control_rate_hz",
-                             f"The stability check rejects the {control.label} controller with these gains {rate}: "
-                             f"{stability.get('message', '')}", source="core.stability")
+            raise FieldError(
+                "gains" if spec.gains else "control_rate_hz",
+                f"The stability check rejects the {control.label} controller with these gains {rate}: "
+                f"{stability.get('message', '')}",
+                source="core.stability",
+            )
     return stability, {}
 
 
-def _limits(spec: PrescriptionCreate, visited: np.ndarray, box: _Box, held: list[bool], speed_limit: float,
-            settings: Settings) -> SafetyLimits:
+def _limits(
+    spec: PrescriptionCreate, visited: np.ndarray, box: _Box, held: list[bool], speed_limit: float, settings: Settings
+) -> SafetyLimits:
     """The safety supervisor's limits: the range the plan visits with a margin, within the assessed limits and
     the hardware stops; the velocity trip above the speed limit; the torque and tracking-error limits."""
     span = visited.copy()
@@ -609,11 +768,14 @@ def _limits(spec: PrescriptionCreate, visited: np.ndarray, box: _Box, held: list
         # where the patient moves the leg himself the plan is his cue, not the robot's path: he may go past
         # it, as far as his assessed limits (the ROM trip is then at those, within the assessment tolerance)
         free = ~np.array(held)
-        span[free] = np.stack([np.minimum(visited[free, 0], box.assessed[free, 0]),
-                               np.maximum(visited[free, 1], box.assessed[free, 1])], axis=1)
+        span[free] = np.stack(
+            [np.minimum(visited[free, 0], box.assessed[free, 0]), np.maximum(visited[free, 1], box.assessed[free, 1])],
+            axis=1,
+        )
     try:
-        rom = combine_rom(span, box.assessed, HARDWARE_LIMITS_DEG, settings.rom_margin_deg,
-                          settings.patient_tolerance_deg)
+        rom = combine_rom(
+            span, box.assessed, HARDWARE_LIMITS_DEG, settings.rom_margin_deg, settings.patient_tolerance_deg
+        )
     except SafetyError as exc:  # pragma: no cover - ranges were validated above
         raise FieldError("exercise_type", str(exc)) from None
     e_max = np.full(3, np.radians(settings.max_tracking_error_deg))
@@ -622,7 +784,8 @@ def _limits(spec: PrescriptionCreate, visited: np.ndarray, box: _Box, held: list
         # distance from the plan is the measure, not a fault (the ROM, speed and interaction limits guard)
         e_max[~np.array(held)] = np.inf
     return SafetyLimits.from_clinical(
-        rom, qd_max=np.radians(speed_limit * VELOCITY_TRIP_FACTOR), tau_max=settings.max_torque_nm, e_max=e_max)
+        rom, qd_max=np.radians(speed_limit * VELOCITY_TRIP_FACTOR), tau_max=settings.max_torque_nm, e_max=e_max
+    )
 
 
 def _check_mode_fields(spec: PrescriptionCreate) -> None:
@@ -631,29 +794,48 @@ def _check_mode_fields(spec: PrescriptionCreate) -> None:
     mode, label = spec.mode, MODE_LABELS[spec.mode]
     if mode == "passive":
         if spec.patient_strength_pct > 0:
-            errors.add("patient_strength_pct", "In passive mode the robot moves the leg for the patient, who does "
-                       "not take part: set the patient's effort to 0 %, or choose a mode in which the patient takes "
-                       "part", limit=0)
+            errors.add(
+                "patient_strength_pct",
+                "In passive mode the robot moves the leg for the patient, who does "
+                "not take part: set the patient's effort to 0 %, or choose a mode in which the patient takes "
+                "part",
+                limit=0,
+            )
     elif spec.gains:
-        errors.add("gains",
-                   f"The gains belong to the passive motion's controller; {label.lower()} mode sets its own")
+        errors.add("gains", f"The gains belong to the passive motion's controller; {label.lower()} mode sets its own")
     if spec.guidance_pct is not None and mode not in GUIDED_MODES:
-        errors.add("guidance_pct", f"{label} gives no guidance to set: guidance is for assist as needed and active "
-                   "assist")
+        errors.add(
+            "guidance_pct", f"{label} gives no guidance to set: guidance is for assist as needed and active assist"
+        )
     if spec.resistance_nm is not None and mode != "resistive":
         errors.add("resistance_nm", f"{label} has no resistance to set: the resistance is for resistive mode")
     if mode in PATIENT_MOVES and spec.patient_strength_pct <= 0:
-        errors.add("patient_strength_pct", f"In {label.lower()} mode the robot does not move the leg along the "
-                   "plan: the simulated patient needs some effort (above 0 %)", limit=0)
+        errors.add(
+            "patient_strength_pct",
+            f"In {label.lower()} mode the robot does not move the leg along the "
+            "plan: the simulated patient needs some effort (above 0 %)",
+            limit=0,
+        )
     if spec.patient_fatigue and spec.patient_strength_pct <= 0:
-        errors.add("patient_fatigue", "A passive leg (effort 0 %) cannot tire: give the simulated patient some "
-                   "effort or switch fatigue off")
+        errors.add(
+            "patient_fatigue",
+            "A passive leg (effort 0 %) cannot tire: give the simulated patient some effort or switch fatigue off",
+        )
     errors.raise_any()
 
 
-def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_rep: float, period: float,
-                control_rate: float, rest_clin: np.ndarray, held: list[bool], settings: Settings,
-                check: bool) -> dict[str, Any]:
+def _mode_parts(
+    spec: PrescriptionCreate,
+    plant: Any,
+    traj: Trajectory,
+    first_rep: float,
+    period: float,
+    control_rate: float,
+    rest_clin: np.ndarray,
+    held: list[bool],
+    settings: Settings,
+    check: bool,
+) -> dict[str, Any]:
     """The therapy mode's law factory, simulated patient and sensor for :class:`SessionPlan`, its coupled
     stability (``check``: refused naming the field and the remedy) and what the prescription shows of it.
 
@@ -672,8 +854,11 @@ def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_re
 
     mode, label = spec.mode, MODE_LABELS[spec.mode]
     if plant.stiction is not None:
-        raise FieldError("plant", f"The simulated {spec.plant} plant models stiction, which {label.lower()} does "
-                         "not simulate: choose another plant")
+        raise FieldError(
+            "plant",
+            f"The simulated {spec.plant} plant models stiction, which {label.lower()} does "
+            "not simulate: choose another plant",
+        )
     if plant.patient is None:
         raise FieldError("plant", f"{label} needs the patient's leg on the simulated plant: choose another plant")
     guidance = (100.0 if spec.guidance_pct is None else float(spec.guidance_pct)) / 100.0
@@ -692,27 +877,53 @@ def _mode_parts(spec: PrescriptionCreate, plant: Any, traj: Trajectory, first_re
     ctrl = factory()
     stability: dict[str, Any] = {"checked": False}
     if check and patient.strength > 0:
-        rep = check_coupled_stability(ctrl, plant, patient, control_rate=control_rate,
-                                      q0=clinical_deg_to_joint(rest_clin), reference=traj, sensor=sensor)
-        stability = {"checked": True, "stable": bool(rep), "growth_rate": float(rep.growth_rate),
-                     "message": "" if rep else f"remedy: {rep.remedy}", "source": "core.coupled_stability"}
+        rep = check_coupled_stability(
+            ctrl,
+            plant,
+            patient,
+            control_rate=control_rate,
+            q0=clinical_deg_to_joint(rest_clin),
+            reference=traj,
+            sensor=sensor,
+        )
+        stability = {
+            "checked": True,
+            "stable": bool(rep),
+            "growth_rate": float(rep.growth_rate),
+            "message": "" if rep else f"remedy: {rep.remedy}",
+            "source": "core.coupled_stability",
+        }
         if not rep:
             field_ = "guidance_pct" if mode in GUIDED_MODES else "patient_strength_pct"
-            raise FieldError(field_, f"With the simulated patient at {spec.patient_strength_pct:g} % effort, the "
-                             f"robot and the leg would oscillate together in {label.lower()} mode (the coupled check "
-                             f"finds a growth of {rep.growth_rate:.2g} per second); remedy: {rep.remedy}",
-                             source="core.coupled_stability")
-    derived = {"mode": mode, "guidance_pct": guidance * 100.0 if mode in GUIDED_MODES else None,
-               "resistance_nm": spec.resistance_nm if mode == "resistive" else None,
-               "patient_strength_pct": float(spec.patient_strength_pct), "patient_fatigue": bool(spec.patient_fatigue),
-               "interaction_limit_nm": {j: round(float(v), 2) for j, v in zip(JOINTS, limit)},
-               "held_joints": [j for j, h in zip(JOINTS, held) if h], "law": ctrl.describe()}
-    return {"make_mode": factory, "active_patient": patient, "sensor": sensor, "stability": stability,
-            "derived": derived}
+            raise FieldError(
+                field_,
+                f"With the simulated patient at {spec.patient_strength_pct:g} % effort, the "
+                f"robot and the leg would oscillate together in {label.lower()} mode (the coupled check "
+                f"finds a growth of {rep.growth_rate:.2g} per second); remedy: {rep.remedy}",
+                source="core.coupled_stability",
+            )
+    derived = {
+        "mode": mode,
+        "guidance_pct": guidance * 100.0 if mode in GUIDED_MODES else None,
+        "resistance_nm": spec.resistance_nm if mode == "resistive" else None,
+        "patient_strength_pct": float(spec.patient_strength_pct),
+        "patient_fatigue": bool(spec.patient_fatigue),
+        "interaction_limit_nm": {j: round(float(v), 2) for j, v in zip(JOINTS, limit)},
+        "held_joints": [j for j, h in zip(JOINTS, held) if h],
+        "law": ctrl.describe(),
+    }
+    return {
+        "make_mode": factory,
+        "active_patient": patient,
+        "sensor": sensor,
+        "stability": stability,
+        "derived": derived,
+    }
 
 
-def stability_report(controller: Any, plant: Any, dt: float, control_rate: float | None,
-                     reference: Trajectory | None = None) -> dict[str, Any]:
+def stability_report(
+    controller: Any, plant: Any, dt: float, control_rate: float | None, reference: Trajectory | None = None
+) -> dict[str, Any]:
     """``core.stability.check_stability`` as a JSON-friendly dict."""
     try:
         rep = check_stability(controller, plant, dt=dt, control_rate=control_rate, reference=reference)
@@ -727,5 +938,9 @@ def stability_report(controller: Any, plant: Any, dt: float, control_rate: float
 def feasibility_report(plant: Any, reference: Trajectory, duration: float) -> dict[str, Any]:
     """``core.feasibility.check_feasibility`` as a JSON-friendly dict."""
     rep = check_feasibility(plant, reference, duration)
-    return {"checked": True, "feasible": bool(rep.feasible), "message": str(rep.message),
-            "required_peak_nm": [round(float(x), 3) for x in rep.required_peak]}
+    return {
+        "checked": True,
+        "feasible": bool(rep.feasible),
+        "message": str(rep.message),
+        "required_peak_nm": [round(float(x), 3) for x in rep.required_peak],
+    }

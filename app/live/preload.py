@@ -46,20 +46,37 @@ def warm() -> None:
 def _warm(settings: Settings, patient: types.SimpleNamespace) -> None:
     for plant in get_args(PlantName):
         for controller in get_args(ControllerName):
-            spec = PrescriptionCreate(patient_id=1, exercise_type="ankle_rom", ankle_dorsiflexion_min_deg=0.0,
-                                      ankle_dorsiflexion_max_deg=10.0, period_s=8.0, repetitions=1, plant=plant,
-                                      controller=controller, control_rate_hz=1000.0 if plant == "ideal" else None)
+            spec = PrescriptionCreate(
+                patient_id=1,
+                exercise_type="ankle_rom",
+                ankle_dorsiflexion_min_deg=0.0,
+                ankle_dorsiflexion_max_deg=10.0,
+                period_s=8.0,
+                repetitions=1,
+                plant=plant,
+                controller=controller,
+                control_rate_hz=1000.0 if plant == "ideal" else None,
+            )
             try:
                 plan = build_plan(spec, patient, settings, check_stability=False)
             except FieldError:
-                continue          # e.g. a drive that cannot carry a leg: no session can run it
+                continue  # e.g. a drive that cannot carry a leg: no session can run it
             sim = plan.make_sim(record_every=4)
             sim.advance(0.004)
-            sim.coast(0.004)      # the leg on its brakes after a drive cut (core.brakes)
+            sim.coast(0.004)  # the leg on its brakes after a drive cut (core.brakes)
         # the therapy modes' loop (core.hri_kernels), once per plant part it is compiled for
-        spec = PrescriptionCreate(patient_id=1, exercise_type="ankle_rom", ankle_dorsiflexion_min_deg=0.0,
-                                  ankle_dorsiflexion_max_deg=10.0, period_s=8.0, repetitions=1, plant=plant,
-                                  mode="assist_as_needed", patient_strength_pct=50.0, control_rate_hz=1000.0)
+        spec = PrescriptionCreate(
+            patient_id=1,
+            exercise_type="ankle_rom",
+            ankle_dorsiflexion_min_deg=0.0,
+            ankle_dorsiflexion_max_deg=10.0,
+            period_s=8.0,
+            repetitions=1,
+            plant=plant,
+            mode="assist_as_needed",
+            patient_strength_pct=50.0,
+            control_rate_hz=1000.0,
+        )
         try:
             plan = build_plan(spec, patient, settings, check_stability=False)
         except FieldError:
@@ -75,8 +92,15 @@ def warm_checks(settings: Settings, patient: types.SimpleNamespace) -> None:
     specs: list[dict] = [dict(controller=c, plant="patient") for c in get_args(ControllerName)]
     specs.append(dict(plant="patient", mode="assist_as_needed", patient_strength_pct=50.0))
     for extra in specs:
-        spec = PrescriptionCreate(patient_id=1, exercise_type="hip_rom", hip_flexion_min_deg=0.0,
-                                  hip_flexion_max_deg=30.0, period_s=8.0, repetitions=1, **extra)
+        spec = PrescriptionCreate(
+            patient_id=1,
+            exercise_type="hip_rom",
+            hip_flexion_min_deg=0.0,
+            hip_flexion_max_deg=30.0,
+            period_s=8.0,
+            repetitions=1,
+            **extra,
+        )
         try:
             build_plan(spec, patient, settings, check_stability=True)
         except FieldError:

@@ -75,7 +75,7 @@ class Record:
     """Samples recorded in one integration call, up to a trip if there was one."""
 
     t: np.ndarray
-    arrays: dict[str, np.ndarray]   #: q, qd, q_ref, qd_ref, tau, error: (n, 3)
+    arrays: dict[str, np.ndarray]  #: q, qd, q_ref, qd_ref, tau, error: (n, 3)
     #: a therapy mode's interaction records (``INTERACTION_FIELDS`` of ``core.interaction.InteractionResult``)
     interaction: dict[str, np.ndarray] | None = None
 
@@ -87,8 +87,14 @@ INTERACTION_FIELDS = ("tau_patient", "tau_interaction", "tau_sensor", "guidance"
 class SessionControl:
     """A live session's mode and reactions (see the module docstring)."""
 
-    def __init__(self, plan: SessionPlan, sim: Any, supervisor: Supervisor, clock: Callable[[], float],
-                 emit: Callable[[Event], None]) -> None:
+    def __init__(
+        self,
+        plan: SessionPlan,
+        sim: Any,
+        supervisor: Supervisor,
+        clock: Callable[[], float],
+        emit: Callable[[Event], None],
+    ) -> None:
         self.plan = plan
         self.sim = sim
         self.supervisor = supervisor
@@ -104,7 +110,7 @@ class SessionControl:
         self.lag = 0.0
         self.max_lag = 0.0
         self.ticks = 0
-        self.cut_t: float | None = None       #: simulated time when the drive was cut
+        self.cut_t: float | None = None  #: simulated time when the drive was cut
         self.coasted = False
 
     # ------------------------------------------------------------------ what it reports
@@ -126,10 +132,26 @@ class SessionControl:
         """Whether the drive is still on (anything but halted or done)."""
         return self.mode in ("running", "paused", "stopping")
 
-    def _event(self, kind: str, message: str, *, cause: str | None = None, data: dict | None = None,
-               t: float | None = None, user_id: int | None = None) -> None:
-        self.emit({"kind": kind, "cause": cause, "message": message, "t": self.sim.t if t is None else t,
-                   "data": data, "user_id": user_id})
+    def _event(
+        self,
+        kind: str,
+        message: str,
+        *,
+        cause: str | None = None,
+        data: dict | None = None,
+        t: float | None = None,
+        user_id: int | None = None,
+    ) -> None:
+        self.emit(
+            {
+                "kind": kind,
+                "cause": cause,
+                "message": message,
+                "t": self.sim.t if t is None else t,
+                "data": data,
+                "user_id": user_id,
+            }
+        )
 
     # ------------------------------------------------------------------ the clock
     def tick(self) -> list[Record]:
@@ -171,8 +193,11 @@ class SessionControl:
             k = int(np.searchsorted(res.t, second.t, side="right"))
             t = res.t[:k]
             arrays = {key: v[:k] for key, v in arrays.items()}
-        inter = ({k: np.array(getattr(res, k)[:len(t)]) for k in INTERACTION_FIELDS}
-                 if hasattr(res, "tau_interaction") else None)
+        inter = (
+            {k: np.array(getattr(res, k)[: len(t)]) for k in INTERACTION_FIELDS}
+            if hasattr(res, "tau_interaction")
+            else None
+        )
         rec = Record(np.array(t), {k: np.array(v) for k, v in arrays.items()}, inter)
         if kernel_trip is not None:
             trip = self.supervisor.from_kernel(kernel_trip)
@@ -188,14 +213,20 @@ class SessionControl:
         if self.mode == "running" and self.traj_time >= self.plan.duration + SETTLE_S:
             self.final_action = self.final_action or "complete"
             self.final_reason = f"completed {self.plan.cycles} repetitions"
-            self._event("state", f"session completed: {self.plan.cycles} of {self.plan.cycles} repetitions",
-                        data={"state": "completed"})
+            self._event(
+                "state",
+                f"session completed: {self.plan.cycles} of {self.plan.cycles} repetitions",
+                data={"state": "completed"},
+            )
             self.mode = "done"
         elif self.mode == "stopping" and self.stop_until is not None and self.sim.t >= self.stop_until:
             self._event("info", AT_REST)
             if self.final_action == "interrupt":
-                self._event("state", f"session interrupted: {self.final_reason}; the leg was brought to rest",
-                            data={"state": "interrupted"})
+                self._event(
+                    "state",
+                    f"session interrupted: {self.final_reason}; the leg was brought to rest",
+                    data={"state": "interrupted"},
+                )
             self.mode = "done"
 
     # ------------------------------------------------------------------ reactions
@@ -204,8 +235,11 @@ class SessionControl:
         self.sim.set_reference(Hold(self.supervisor.hold_pose(self.sim.q)))
         relaxed = self.plan.limits.relaxed(STOP_RELAX_FACTOR)
         widen = np.radians(STOP_ROM_WIDENING_DEG)
-        self.sim.set_limits(SafetyLimits(relaxed.q_min - widen, relaxed.q_max + widen, relaxed.qd_max,
-                                         relaxed.tau_max, np.full(3, np.inf)).to_kernel())
+        self.sim.set_limits(
+            SafetyLimits(
+                relaxed.q_min - widen, relaxed.q_max + widen, relaxed.qd_max, relaxed.tau_max, np.full(3, np.inf)
+            ).to_kernel()
+        )
         if hasattr(self.sim, "take_over"):
             # a therapy mode: the robot takes the leg (full guidance, no load, the adaptation held) and the
             # interaction limit is relaxed like the others (the leg may push while it is brought to rest)
@@ -239,12 +273,17 @@ class SessionControl:
             self.final_reason = self._words(trip, cut)
         if cut:
             self._halt()
-            self._event("info", "The drive was switched off by the emergency stop." if trip.cause == EMERGENCY_STOP
-                        else "The drive was switched off: after this stop the robot could not safely bring the leg "
-                        "to rest itself. The joint brakes hold the leg.")
+            self._event(
+                "info",
+                "The drive was switched off by the emergency stop."
+                if trip.cause == EMERGENCY_STOP
+                else "The drive was switched off: after this stop the robot could not safely bring the leg "
+                "to rest itself. The joint brakes hold the leg.",
+            )
             return
-        self._event("info", "The robot is bringing the leg to rest and holds it where it is, within this session's "
-                    "range.")
+        self._event(
+            "info", "The robot is bringing the leg to rest and holds it where it is, within this session's range."
+        )
         self._controlled_stop()
 
     # ------------------------------------------------------------------ requests
@@ -255,7 +294,7 @@ class SessionControl:
         self.pause_start = self.sim.t
         self.sim.set_reference(Hold(self.plan.trajectory(self.traj_time)[0]))
         if hasattr(self.sim, "set_repetition_start"):
-            self.sim.set_repetition_start(np.inf)      # no repetition ends while the leg is held
+            self.sim.set_repetition_start(np.inf)  # no repetition ends while the leg is held
         self.mode = "paused"
         return True
 
@@ -281,8 +320,12 @@ class SessionControl:
             return False
         before = self.sim.guidance * 100.0
         self.sim.set_guidance(pct / 100.0)
-        self._event("info", f"Guidance set to {pct:.0f} % (was {before:.0f} %)",
-                    data={"guidance_pct": round(float(pct), 2), "before_pct": round(before, 2)}, user_id=user_id)
+        self._event(
+            "info",
+            f"Guidance set to {pct:.0f} % (was {before:.0f} %)",
+            data={"guidance_pct": round(float(pct), 2), "before_pct": round(before, 2)},
+            user_id=user_id,
+        )
         return True
 
     def stop(self) -> bool:
@@ -309,8 +352,11 @@ class SessionControl:
             return False
         trip = self.supervisor.emergency_stop(self.sim.t, reason or "operator")
         self._safety_event(trip, cut=True, user_id=user_id)
-        self._event("info", "Emergency stop: the drive is switched off and the joint brakes hold the leg. The stop "
-                    "stays latched until it is reset.")
+        self._event(
+            "info",
+            "Emergency stop: the drive is switched off and the joint brakes hold the leg. The stop "
+            "stays latched until it is reset.",
+        )
         self._halt()
         return True
 
@@ -328,9 +374,13 @@ class SessionControl:
         resumes)."""
         if not self.pause():
             return False
-        self._event("state", f"Paused: no dashboard supervising this session has been heard from for "
-                    f"{silent_s:.0f} s. The robot holds the leg. Resume when you are with the patient.",
-                    cause="supervision_lost", data={"state": "paused", "silent_s": round(silent_s, 2)})
+        self._event(
+            "state",
+            f"Paused: no dashboard supervising this session has been heard from for "
+            f"{silent_s:.0f} s. The robot holds the leg. Resume when you are with the patient.",
+            cause="supervision_lost",
+            data={"state": "paused", "silent_s": round(silent_s, 2)},
+        )
         return True
 
     def after_cut(self) -> Record | None:
@@ -341,16 +391,24 @@ class SessionControl:
         self.coasted = True
         res = self.sim.coast(BRAKE_COAST_S, cut_at=self.cut_t)
         none = np.full_like(res.q, np.nan)
-        arrays = {"q": res.q, "qd": res.qd, "q_ref": none, "qd_ref": none, "tau": np.zeros_like(res.q),
-                  "error": none}
+        arrays = {"q": res.q, "qd": res.qd, "q_ref": none, "qd_ref": none, "tau": np.zeros_like(res.q), "error": none}
         rest = joint_to_clinical_deg(res.q[-1]) if len(res.t) else joint_to_clinical_deg(self.sim.q)
         pose = ", ".join(f"{CLINICAL_LABELS[n].lower()} {v:.0f}°" for n, v in zip(CLINICAL_NAMES, rest))
         brakes = getattr(self.sim.plant, "brakes", None)
-        how = (f"the holding brakes engaged {brakes.engage_delay_s * 1000:.0f} ms after the cut" if brakes is not None
-               else "the robot has no brakes: the leg moved freely")
-        self._event("info", f"After the drive cut {how}; the leg came to rest at {pose}.",
-                    data={"brakes": brakes is not None, "rest_pose_deg": [round(float(v), 2) for v in rest],
-                          "engaged_at": res.engaged_at})
+        how = (
+            f"the holding brakes engaged {brakes.engage_delay_s * 1000:.0f} ms after the cut"
+            if brakes is not None
+            else "the robot has no brakes: the leg moved freely"
+        )
+        self._event(
+            "info",
+            f"After the drive cut {how}; the leg came to rest at {pose}.",
+            data={
+                "brakes": brakes is not None,
+                "rest_pose_deg": [round(float(v), 2) for v in rest],
+                "engaged_at": res.engaged_at,
+            },
+        )
         return Record(np.array(res.t), arrays) if len(res.t) else None
 
     def disturb(self, joint: int, magnitude: float, duration: float) -> bool:
@@ -360,6 +418,9 @@ class SessionControl:
         pulse = TorquePulse(joint=int(joint), magnitude=float(magnitude), start=self.sim.t, duration=float(duration))
         self.sim.set_plant(self.sim.plant.with_disturbances(pulse))
         where = JOINT_LABELS[JOINTS[pulse.joint]].lower()
-        self._event("info", f"Test push on the {where}: {pulse.magnitude:g} N·m for {pulse.duration:g} s",
-                    data={"joint": pulse.joint, "magnitude_nm": pulse.magnitude, "duration_s": pulse.duration})
+        self._event(
+            "info",
+            f"Test push on the {where}: {pulse.magnitude:g} N·m for {pulse.duration:g} s",
+            data={"joint": pulse.joint, "magnitude_nm": pulse.magnitude, "duration_s": pulse.duration},
+        )
         return True

@@ -92,9 +92,22 @@ ACK_WAIT_S = 5.0
 class SessionRunner:
     """The live loop of one session and its threads (see the module docstring)."""
 
-    def __init__(self, sid: int, plan: SessionPlan, settings: Any, *, engine: Any, sessionmaker: Callable[[], Any],
-                 station: str, info: SessionInfo, seed: int = 0, heartbeat: Any = None,
-                 link: StationLink | None = None, station_live: Any = None, guard: StoreGuard | None = None) -> None:
+    def __init__(
+        self,
+        sid: int,
+        plan: SessionPlan,
+        settings: Any,
+        *,
+        engine: Any,
+        sessionmaker: Callable[[], Any],
+        station: str,
+        info: SessionInfo,
+        seed: int = 0,
+        heartbeat: Any = None,
+        link: StationLink | None = None,
+        station_live: Any = None,
+        guard: StoreGuard | None = None,
+    ) -> None:
         self.sid = sid
         self.plan = plan
         self.settings = settings
@@ -103,11 +116,11 @@ class SessionRunner:
         self.station = station
         self.pid = os.getpid()
         self.info = info
-        self.shared_heartbeat = heartbeat        # a multiprocessing.Value the station reads (its hard watchdog)
-        self.link = link                         # the telemetry pipe to the station
-        self.station_live = station_live         # how many runners the station has now (shared memory)
-        self.guard = guard                       # the SQLite file is the service's (app.store.guard)
-        self.bus = StateBus()                    # for the store publisher
+        self.shared_heartbeat = heartbeat  # a multiprocessing.Value the station reads (its hard watchdog)
+        self.link = link  # the telemetry pipe to the station
+        self.station_live = station_live  # how many runners the station has now (shared memory)
+        self.guard = guard  # the SQLite file is the service's (app.store.guard)
+        self.bus = StateBus()  # for the store publisher
         self.writer = StoreWriter(sessionmaker, name=f"rehab-writer-{sid}", turn=lambda: write_turn(engine))
         self.supervisor = Supervisor(plan.limits, watchdog_s=settings.watchdog_s)
         ce = 1 if plan.control_rate is None else max(1, int(round(1.0 / (plan.control_rate * plan.dt))))
@@ -116,8 +129,9 @@ class SessionRunner:
         self.sim = plan.make_sim(seed=seed, record_every=self.record_every)
         self.wall0 = time.monotonic()
         self.started_wall = time.time()
-        self.control = SessionControl(plan, self.sim, self.supervisor, clock=lambda: time.monotonic() - self.wall0,
-                                      emit=self._emit)
+        self.control = SessionControl(
+            plan, self.sim, self.supervisor, clock=lambda: time.monotonic() - self.wall0, emit=self._emit
+        )
         self.acc = SummaryAccumulator()
         self.iacc = InteractionAccumulator() if plan.mode != "passive" else None
         self._last_interaction: dict[str, np.ndarray] | None = None
@@ -127,16 +141,16 @@ class SessionRunner:
         self.kill = threading.Event()
         self.finished = threading.Event()
         self.heartbeat = time.monotonic()
-        self.requests: deque[tuple[str, str]] = deque()   # ("interrupt", reason) from signal handlers and threads
-        self._applied: dict[str, dict[str, Any]] = {}   # command token -> what it did (pipe and store copies)
-        self.pending_acks: list[threading.Thread] = []    # acknowledgements of pipe copies still being written
-        self.cut_wall: float | None = None                 # time.time() when the drive was cut
+        self.requests: deque[tuple[str, str]] = deque()  # ("interrupt", reason) from signal handlers and threads
+        self._applied: dict[str, dict[str, Any]] = {}  # command token -> what it did (pipe and store copies)
+        self.pending_acks: list[threading.Thread] = []  # acknowledgements of pipe copies still being written
+        self.cut_wall: float | None = None  # time.time() when the drive was cut
         self.station_gone = False
-        self.supervised = False                           # as the store says (the mailbox's news)
-        self._pause_unwritten = False                     # the runner paused the session; the store may lag
-        self.resumed_wall = 0.0                           # time.time() of the last resume a person sent
+        self.supervised = False  # as the store says (the mailbox's news)
+        self._pause_unwritten = False  # the runner paused the session; the store may lag
+        self.resumed_wall = 0.0  # time.time() of the last resume a person sent
         self._buf: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
-        self._pyramid = pyramid.PyramidIndexer()        # the session's chunks start here: nothing to resume
+        self._pyramid = pyramid.PyramidIndexer()  # the session's chunks start here: nothing to resume
         self._stats = stats.StatsFolder()
         self._seq = 0
         self._index = 0
@@ -170,22 +184,39 @@ class SessionRunner:
     def status(self) -> RunnerStatus:
         """The runner's live status (``live`` in the API)."""
         c = self.control
-        return {"mode": c.mode, "sim_t": round(self.sim.t, 4), "exercise_t": round(c.traj_time, 4),
-                "repetitions": c.repetitions, "cycles": self.plan.cycles, "planned_duration_s": self.plan.duration,
-                "lag_s": round(c.lag, 4), "max_lag_s": round(c.max_lag, 4), "ticks": c.ticks,
-                "estop_latched": self.supervisor.latched,
-                "trip": self.supervisor.tripped.as_event() if self.supervisor.tripped else None,
-                "station": self.station, "pid": self.pid, "started_wall": self.started_wall,
-                "drive_cut_t": c.cut_t, "supervised": self.supervised, "therapy_mode": self.plan.mode,
-                "guidance_pct": (round(self.sim.guidance * 100.0, 2) if self.plan.mode in GUIDED_MODES else None)}
+        return {
+            "mode": c.mode,
+            "sim_t": round(self.sim.t, 4),
+            "exercise_t": round(c.traj_time, 4),
+            "repetitions": c.repetitions,
+            "cycles": self.plan.cycles,
+            "planned_duration_s": self.plan.duration,
+            "lag_s": round(c.lag, 4),
+            "max_lag_s": round(c.max_lag, 4),
+            "ticks": c.ticks,
+            "estop_latched": self.supervisor.latched,
+            "trip": self.supervisor.tripped.as_event() if self.supervisor.tripped else None,
+            "station": self.station,
+            "pid": self.pid,
+            "started_wall": self.started_wall,
+            "drive_cut_t": c.cut_t,
+            "supervised": self.supervised,
+            "therapy_mode": self.plan.mode,
+            "guidance_pct": (round(self.sim.guidance * 100.0, 2) if self.plan.mode in GUIDED_MODES else None),
+        }
 
     def summary(self, final: bool = False) -> dict[str, Any]:
         """Summary so far (``final``: the one written when the session ended, complete)."""
         c = self.control
         pace = {"max_lag_s": round(c.max_lag, 4), "ticks": c.ticks, "station": self.station}
-        return {**self.acc.result(c.repetitions, self.events, assessed_deg=self.plan.assessed_deg), "pace": pace,
-                "final": final, "drive_cut_t": c.cut_t, "mode": self.plan.mode,
-                **(interaction_summary(self.iacc.result()) if self.iacc is not None else {})}
+        return {
+            **self.acc.result(c.repetitions, self.events, assessed_deg=self.plan.assessed_deg),
+            "pace": pace,
+            "final": final,
+            "drive_cut_t": c.cut_t,
+            "mode": self.plan.mode,
+            **(interaction_summary(self.iacc.result()) if self.iacc is not None else {}),
+        }
 
     # ------------------------------------------------------------------ outputs (through the writer and the bus)
     def _emit(self, ev: dict[str, Any]) -> None:
@@ -193,8 +224,11 @@ class SessionRunner:
         self.events.append(ev)
         sid = self.sid
         kind, message, t, cause, data = ev["kind"], ev["message"], ev["t"], ev.get("cause"), ev.get("data")
-        self.writer.submit(lambda db: crud.add_event(db, sid, kind, message, t=t, cause=cause, data=data,
-                                                     user_id=user_id, commit=False))
+        self.writer.submit(
+            lambda db: crud.add_event(
+                db, sid, kind, message, t=t, cause=cause, data=data, user_id=user_id, commit=False
+            )
+        )
         self._publish({"type": "event", "session_id": sid, **ev})
 
     def _publish(self, msg: dict[str, Any]) -> None:
@@ -208,8 +242,16 @@ class SessionRunner:
         self.acc.update(rec.t, a["q"], a["tau"], a["error"])
         i = rec.interaction
         if self.iacc is not None and i is not None and rec.t.size:
-            self.iacc.update(rec.t, a["q"], a["qd"], i["tau_patient"], i["tau_interaction"], i["tau_sensor"],
-                             i["guidance"], i["repetition"])
+            self.iacc.update(
+                rec.t,
+                a["q"],
+                a["qd"],
+                i["tau_patient"],
+                i["tau_interaction"],
+                i["tau_sensor"],
+                i["guidance"],
+                i["repetition"],
+            )
             self._last_interaction = {k: v[-1] for k, v in i.items()}
 
     def flush_interval(self) -> float:
@@ -229,8 +271,12 @@ class SessionRunner:
         # the session's simulated time is the time under control: the leg's motion after a drive cut is recorded
         # too (times after the cut) but does not extend it
         cut = self.control.cut_t
-        sid, seq, first, sim_t = (self.sid, self._seq, self._index,
-                                  float(t[-1]) if cut is None else min(float(t[-1]), cut))
+        sid, seq, first, sim_t = (
+            self.sid,
+            self._seq,
+            self._index,
+            float(t[-1]) if cut is None else min(float(t[-1]), cut),
+        )
         self._seq += 1
         self._index += t.size
 
@@ -240,7 +286,8 @@ class SessionRunner:
 
         # encoded by the writer thread before its transaction (the pyramid and the statistics continue in memory)
         self.writer.submit_prepared(
-            lambda: crud.prepare_chunk(sid, seq, first, t, arrs, self._pyramid, self._stats), write)
+            lambda: crud.prepare_chunk(sid, seq, first, t, arrs, self._pyramid, self._stats), write
+        )
 
     def _publish_state(self, rec: Record | None) -> None:
         c = self.control
@@ -253,13 +300,27 @@ class SessionRunner:
             qd, tau, t = self.sim.qd, np.zeros(3), float(self.sim.t)
         with np.errstate(invalid="ignore"):
             msg: StateMessage = {
-                "type": "state", "session_id": self.sid, "t": t, "wall": time.time(), "state": c.mode,
-                "q": finite_list(q), "qd": finite_list(qd), "q_ref": finite_list(qr), "tau": finite_list(tau),
-                "error": finite_list(qr - q), "clinical_deg": finite_list(joint_to_clinical_deg(q)),
-                "clinical_ref_deg": finite_list(joint_to_clinical_deg(qr)), "repetitions": c.repetitions,
-                "cycles": self.plan.cycles, "exercise_t": c.traj_time, "lag_s": c.lag,
-                "tripped": self.supervisor.tripped is not None, "estop": self.supervisor.latched,
-                "status": self.status(), "info": self.info}
+                "type": "state",
+                "session_id": self.sid,
+                "t": t,
+                "wall": time.time(),
+                "state": c.mode,
+                "q": finite_list(q),
+                "qd": finite_list(qd),
+                "q_ref": finite_list(qr),
+                "tau": finite_list(tau),
+                "error": finite_list(qr - q),
+                "clinical_deg": finite_list(joint_to_clinical_deg(q)),
+                "clinical_ref_deg": finite_list(joint_to_clinical_deg(qr)),
+                "repetitions": c.repetitions,
+                "cycles": self.plan.cycles,
+                "exercise_t": c.traj_time,
+                "lag_s": c.lag,
+                "tripped": self.supervisor.tripped is not None,
+                "estop": self.supervisor.latched,
+                "status": self.status(),
+                "info": self.info,
+            }
             li = self._last_interaction
             if li is not None:
                 # a therapy mode: what the live page and the viewer show of the interaction
@@ -273,10 +334,15 @@ class SessionRunner:
 
     def _ack(self, cmd: dict[str, Any], applied: bool, **extra: Any) -> None:
         now = time.time()
-        acted = extra.get("drive_cut_wall", now)         # an emergency stop: when the drive was cut
-        result = {"applied": applied, "mode": self.control.mode, "wall": now,
-                  "latency_ms": round((acted - float(cmd["wall"])) * 1000.0, 3), "status": dict(self.status()),
-                  **extra}
+        acted = extra.get("drive_cut_wall", now)  # an emergency stop: when the drive was cut
+        result = {
+            "applied": applied,
+            "mode": self.control.mode,
+            "wall": now,
+            "latency_ms": round((acted - float(cmd["wall"])) * 1000.0, 3),
+            "status": dict(self.status()),
+            **extra,
+        }
         cid, token, sid = cmd.get("id"), (cmd.get("args") or {}).get("token"), self.sid
         if cid is not None:
             self.writer.submit(lambda db: commands.take(db, cid, result, commit=False))
@@ -307,12 +373,13 @@ class SessionRunner:
         except Exception as exc:  # noqa: BLE001 - a crash of the loop is a safety event, not a silent death
             log.exception("session %s runner crashed", self.sid)
             if self.control.live:
-                self.control._trip(Trip("non_finite", self.sim.t, None, None, None,
-                                        f"runner error: {exc!r}"[:300]), cut=True)
+                self.control._trip(
+                    Trip("non_finite", self.sim.t, None, None, None, f"runner error: {exc!r}"[:300]), cut=True
+                )
             return EXIT_CRASHED
         finally:
             if self.shared_heartbeat is not None:
-                self.shared_heartbeat.value = 0.0      # the loop has ended: nothing for the station to watch
+                self.shared_heartbeat.value = 0.0  # the loop has ended: nothing for the station to watch
             self._after_cut()
             self._finish()
             self.finished.set()
@@ -339,7 +406,7 @@ class SessionRunner:
         self._publish({"type": "session", "action": "created", "session_id": self.sid, **self.info})
         while True:
             if self.kill.is_set():
-                return          # the monitor found the loop stuck and cut the drive (and recorded it)
+                return  # the monitor found the loop stuck and cut the drive (and recorded it)
             self._apply_inbox()
             if not self.control.live:
                 return
@@ -374,7 +441,7 @@ class SessionRunner:
             kind, reason = self.requests.popleft()
             c.interrupt(reason)
         store_state = None
-        moved = False           # a pause or resume applied in this pass
+        moved = False  # a pause or resume applied in this pass
         while self.inbox:
             cmds, st = self.inbox.popleft()
             store_state = st or store_state
@@ -412,13 +479,14 @@ class SessionRunner:
         # a person's resume is supervision (the API records it in the store too, but the store state at hand
         # may have been read before that commit, while the resume came over the pipe)
         heard = max(heard, self.resumed_wall)
-        silent = min(time.time() - heard, time.time() - self.started_wall)     # the loop's start is the first heard
+        silent = min(time.time() - heard, time.time() - self.started_wall)  # the loop's start is the first heard
         if silent > self.settings.supervision_timeout_s and self.control.supervision_lost(silent):
             sid = self.sid
 
             def op(db: Any) -> None:
                 transition_unless_ended(db, sid, "pause")
-            self._pause_unwritten = True       # until the store shows it, its "running" is older than the pause
+
+            self._pause_unwritten = True  # until the store shows it, its "running" is older than the pause
             self.writer.submit(op)
 
     def _note_cut(self) -> None:
@@ -496,7 +564,7 @@ class SessionRunner:
         def op(db: Any) -> None:
             transition_unless_ended(db, sid, "abort", ended_at=utcnow(), end_reason=msg[:256])
 
-        self.writer.submit(op)      # now, not when (if ever) the loop wakes up
+        self.writer.submit(op)  # now, not when (if ever) the loop wakes up
         self.wake.set()
 
     # ------------------------------------------------------------------ the end
@@ -517,12 +585,24 @@ class SessionRunner:
             db.execute(update(Session).where(Session.id == sid).values(summary=summary, sim_t=sim_t, live=None))
             # commands that reached the store after the loop ended (an emergency stop that came through the store's
             # state first, say) are answered with the runner's end: nothing drives the leg any more
-            for token, done in applied.items():      # what the pipe copies did, if their own answers are late
-                commands.take_by_token(db, sid, token, {**done, "mode": mode, "wall": time.time(), "status": status},
-                                       commit=False)
-            commands.take_open(db, sid, {"applied": False, "drive_cut": True, "drive_cut_wall": cut_wall,
-                                         "mode": mode, "wall": time.time(), "status": status, "runner_ended": True},
-                               commit=False)
+            for token, done in applied.items():  # what the pipe copies did, if their own answers are late
+                commands.take_by_token(
+                    db, sid, token, {**done, "mode": mode, "wall": time.time(), "status": status}, commit=False
+                )
+            commands.take_open(
+                db,
+                sid,
+                {
+                    "applied": False,
+                    "drive_cut": True,
+                    "drive_cut_wall": cut_wall,
+                    "mode": mode,
+                    "wall": time.time(),
+                    "status": status,
+                    "runner_ended": True,
+                },
+                commit=False,
+            )
             leases.release_lease(db, sid, pid, commit=False)
 
         self.writer.submit(op)
@@ -562,8 +642,9 @@ class LeaseHolder(threading.Thread):
 
     def _renew(self, db: Any) -> None:
         r, s = self.r, self.r.settings
-        if leases.renew_lease(db, r.sid, r.station, r.pid, s.lease_s, commit=False, live=dict(r.status()),
-                              summary=r.summary()):
+        if leases.renew_lease(
+            db, r.sid, r.station, r.pid, s.lease_s, commit=False, live=dict(r.status()), summary=r.summary()
+        ):
             self.last_ok = time.monotonic()
         else:
             self.lost = True
@@ -584,11 +665,12 @@ class LeaseHolder(threading.Thread):
                 r.request("interrupt", "this runner no longer holds the session's lease")
                 return
             if time.monotonic() - self.last_ok > s.lease_s:
-                r.request("interrupt", f"the store did not take a lease renewal for {s.lease_s:g} s, so the lease "
-                                       "has lapsed")
+                r.request(
+                    "interrupt", f"the store did not take a lease renewal for {s.lease_s:g} s, so the lease has lapsed"
+                )
                 return
             if time.monotonic() - r.heartbeat > s.watchdog_s:
-                continue        # a stuck loop does not renew: the watchdog has it, and the lease will lapse
+                continue  # a stuck loop does not renew: the watchdog has it, and the lease will lapse
             r.writer.submit(self._renew)
 
 
@@ -616,8 +698,10 @@ class Monitor(threading.Thread):
                 r.watchdog_abort(trip)
                 continue
             lost = r.link is not None and r.link.lost
-            if not self.parent_gone and (lost or (self.parent_sentinel is not None and
-                                                  multiprocessing.connection.wait([self.parent_sentinel], 0))):
+            if not self.parent_gone and (
+                lost
+                or (self.parent_sentinel is not None and multiprocessing.connection.wait([self.parent_sentinel], 0))
+            ):
                 self.parent_gone = True
                 r.lost_station()
 
@@ -632,17 +716,34 @@ def load_plan(db: Any, sid: int, settings: Any) -> tuple[SessionPlan, SessionInf
     patient = crud.get_patient(db, s.patient_id)
     spec = PrescriptionCreate(**rx.spec)
     plan = build_plan(spec, patient, settings, check_stability=False)
-    info: SessionInfo = {"patient": {"code": patient.code, "leg_side": patient.leg_side,
-                                     "body_mass_kg": patient.body_mass_kg, "height_m": patient.height_m},
-                         "plant": spec.plant, "controller": spec.controller, "mode": spec.mode,
-                         "exercise_type": spec.exercise_type,
-                         "station": s.station or "", "lengths_m": [float(x) for x in plan.plant.body.lengths]}
+    info: SessionInfo = {
+        "patient": {
+            "code": patient.code,
+            "leg_side": patient.leg_side,
+            "body_mass_kg": patient.body_mass_kg,
+            "height_m": patient.height_m,
+        },
+        "plant": spec.plant,
+        "controller": spec.controller,
+        "mode": spec.mode,
+        "exercise_type": spec.exercise_type,
+        "station": s.station or "",
+        "lengths_m": [float(x) for x in plan.plant.body.lengths],
+    }
     return plan, info, s
 
 
-def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], station: str, telemetry: Any,
-                control: Any, heartbeat: Any, station_live: Any = None,
-                store_identity: tuple[int, int] | None = None) -> None:
+def run_session(
+    sid: int,
+    start_command_id: int,
+    settings_data: dict[str, Any],
+    station: str,
+    telemetry: Any,
+    control: Any,
+    heartbeat: Any,
+    station_live: Any = None,
+    store_identity: tuple[int, int] | None = None,
+) -> None:
     """Entry point of a runner process (started by :class:`app.live.station.Station`): ``telemetry`` is the
     pipe to the station, ``control`` the pipe from it (commands), ``heartbeat`` shared memory it watches,
     ``station_live`` the station's number of live runners (shared memory, for the tick), ``store_identity``
@@ -650,7 +751,7 @@ def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], 
     from app.settings import Settings
     from app.store.db import make_engine, make_sessionmaker
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C reaches the whole group: the station decides
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the station decides
     logging.basicConfig(level=logging.WARNING, format=f"%(levelname)s session {sid}: %(message)s")
     raise_for_control_loop()
     settings = Settings(**settings_data)
@@ -666,25 +767,49 @@ def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], 
         with sm() as db:
             leases.interrupt(db, sid, f"the runner could not start: {exc}"[:250])
         os._exit(EXIT_NOT_STARTED)
-    runner = SessionRunner(sid, plan, settings, engine=engine, sessionmaker=sm, station=station, info=info,
-                           seed=sid, heartbeat=heartbeat, link=StationLink(telemetry) if telemetry else None,
-                           station_live=station_live, guard=guard)
+    runner = SessionRunner(
+        sid,
+        plan,
+        settings,
+        engine=engine,
+        sessionmaker=sm,
+        station=station,
+        info=info,
+        seed=sid,
+        heartbeat=heartbeat,
+        link=StationLink(telemetry) if telemetry else None,
+        station_live=station_live,
+        guard=guard,
+    )
     gc.collect()
-    gc.freeze()                      # what exists now lives as long as the process: the GC never scans it again
+    gc.freeze()  # what exists now lives as long as the process: the GC never scans it again
     with sm() as db:
         if not leases.take_lease(db, sid, station, runner.pid, settings.lease_s, live=dict(runner.status())):
             log.warning("session %s was no longer live when its runner was ready: not started", sid)
             leases.drop_unclaimed_lease(db, sid)
             db.commit()
             os._exit(EXIT_NOT_STARTED)
-    after = start_command_id            # every command written after the start reaches this runner
+    after = start_command_id  # every command written after the start reaches this runner
     signal.signal(signal.SIGTERM, lambda *_: runner.request("interrupt", "the station was shut down"))
     runner.writer.start()
-    publisher = StorePublisher(runner.bus, engine, sm, own_process=station, rate_hz=settings.store_telemetry_hz,
-                               stale_s=settings.lease_s, name=f"rehab-publish-{sid}")
-    mailbox = Mailbox(sid, engine, after_id=after, control=control, deliver=runner.deliver,
-                      station_gone=runner.lost_station,
-                      poll_s=settings.command_poll_s)
+    publisher = StorePublisher(
+        runner.bus,
+        engine,
+        sm,
+        own_process=station,
+        rate_hz=settings.store_telemetry_hz,
+        stale_s=settings.lease_s,
+        name=f"rehab-publish-{sid}",
+    )
+    mailbox = Mailbox(
+        sid,
+        engine,
+        after_id=after,
+        control=control,
+        deliver=runner.deliver,
+        station_gone=runner.lost_station,
+        poll_s=settings.command_poll_s,
+    )
     holder = LeaseHolder(runner)
     monitor = Monitor(runner)
     for th in (publisher, mailbox, holder, monitor):
@@ -693,7 +818,7 @@ def run_session(sid: int, start_command_id: int, settings_data: dict[str, Any], 
     for th in (mailbox, holder, monitor):
         th.stop()
     for th in runner.pending_acks:
-        th.join(ACK_WAIT_S)              # the API waits for them: the process does not end before they are written
+        th.join(ACK_WAIT_S)  # the API waits for them: the process does not end before they are written
     runner.writer.flush(30)
     publisher.stop()
     runner.writer.stop()

@@ -89,6 +89,8 @@ def hard_watchdog_s(settings: Any) -> float:
     wd = float(settings.watchdog_s)
     before_lease = float(settings.lease_s) - float(settings.lease_renew_s) - HARD_WATCHDOG_LEASE_MARGIN_S
     return max(wd, min(2.0 * wd + HARD_WATCHDOG_MARGIN_S, before_lease))
+
+
 #: Modules the forkserver imports (and kernels it compiles) before it forks any runner.
 PRELOAD = ["app.live.preload"]
 #: The relay drains the runners' pipes at most this often [s] (a batch per wake-up, not one per message).
@@ -111,22 +113,28 @@ def preloaded() -> None:
     sys.exit(0 if all(m in sys.modules for m in PRELOAD) else 1)
 
 
-def runners_refusal(station: str, state: str | None, for_s: float | None,
-                    detail: str | None = None) -> Unavailable | None:
+def runners_refusal(
+    station: str, state: str | None, for_s: float | None, detail: str | None = None
+) -> Unavailable | None:
     """Why ``station``'s runners cannot start a session now, in a therapist's words (HTTP 503, with
     ``Retry-After`` while they are being prepared); ``None`` when they can (``ready``, or a state unknown: a
     station of an older version). One text for the API's refusal of a start, the station's own and
     ``/health``."""
     if state == PREPARING:
         so_far = f"{for_s:.0f} s so far; " if for_s is not None else ""
-        return Unavailable(f"the robot is not ready yet: station {station!r} is still preparing its runner processes "
-                           f"({so_far}it loads the simulation kernels, which are compiled first after a fresh install "
-                           "or an upgrade: a few minutes). Nothing was started and the session is still scheduled: "
-                           "start it again in a minute", retry_after=RETRY_PREPARING_S)
+        return Unavailable(
+            f"the robot is not ready yet: station {station!r} is still preparing its runner processes "
+            f"({so_far}it loads the simulation kernels, which are compiled first after a fresh install "
+            "or an upgrade: a few minutes). Nothing was started and the session is still scheduled: "
+            "start it again in a minute",
+            retry_after=RETRY_PREPARING_S,
+        )
     if state == FAILED:
-        return Unavailable(f"station {station!r} cannot run sessions: its runner processes could not be prepared "
-                           f"({detail or 'no reason given'}). Nothing was started; restart the station once the "
-                           "cause is fixed")
+        return Unavailable(
+            f"station {station!r} cannot run sessions: its runner processes could not be prepared "
+            f"({detail or 'no reason given'}). Nothing was started; restart the station once the "
+            "cause is fixed"
+        )
     return None
 
 
@@ -148,18 +156,25 @@ class Child:
 
     sid: int
     process: Any
-    conn: Any | None                 #: our end of its telemetry pipe
-    control: Any | None              #: our end of its command pipe
-    heartbeat: Any                   #: its loop's last beat (time.monotonic, shared memory)
+    conn: Any | None  #: our end of its telemetry pipe
+    control: Any | None  #: our end of its command pipe
+    heartbeat: Any  #: its loop's last beat (time.monotonic, shared memory)
     started: float = field(default_factory=time.monotonic)
-    kill_reason: str | None = None   #: set when the station's own watchdog killed it
+    kill_reason: str | None = None  #: set when the station's own watchdog killed it
 
 
 class Station:
     """Launches and supervises the runner processes of the sessions this process owns (module docstring)."""
 
-    def __init__(self, settings: Any, engine: Engine, sessionmaker: Callable[[], Any], bus: StateBus,
-                 name: str, store_identity: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        settings: Any,
+        engine: Engine,
+        sessionmaker: Callable[[], Any],
+        bus: StateBus,
+        name: str,
+        store_identity: tuple[int, int] | None = None,
+    ) -> None:
         self.settings = settings
         #: the SQLite file's identity as this service opened it: each runner refuses any other file
         self.store_identity = store_identity
@@ -168,7 +183,7 @@ class Station:
         self.bus = bus
         self.name = name
         self.children: dict[int, Child] = {}
-        self._ended: set[int] = set()             # sessions whose runner process ended here
+        self._ended: set[int] = set()  # sessions whose runner process ended here
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -192,8 +207,11 @@ class Station:
     def start(self) -> "Station":
         """Start the forkserver (in the background: it compiles the kernels once) and the station's threads."""
         self._ctx.set_forkserver_preload(PRELOAD)
-        for target, name in ((self._warm, "rehab-forkserver-warm"), (self._dispatch, "rehab-station-dispatch"),
-                             (self._supervise, "rehab-station-supervise")):
+        for target, name in (
+            (self._warm, "rehab-forkserver-warm"),
+            (self._dispatch, "rehab-station-dispatch"),
+            (self._supervise, "rehab-station-supervise"),
+        ):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
@@ -204,30 +222,38 @@ class Station:
         from multiprocessing import forkserver
 
         self._prepare_t0 = time.monotonic()
-        announce(f"station {self.name!r}: preparing the runner processes (loading the simulation kernels; after a "
-                 "fresh install or an upgrade they are compiled first, which takes a few minutes); sessions can "
-                 "start when they are ready")
+        announce(
+            f"station {self.name!r}: preparing the runner processes (loading the simulation kernels; after a "
+            "fresh install or an upgrade they are compiled first, which takes a few minutes); sessions can "
+            "start when they are ready"
+        )
         try:
             try:
                 forkserver.ensure_running()
             finally:
                 self.spawned.set()
             probe = self._ctx.Process(target=preloaded, name="rehab-forkserver-probe")
-            probe.start()              # returns once the forkserver has imported the preload and forked
+            probe.start()  # returns once the forkserver has imported the preload and forked
             probe.join(60)
             if probe.exitcode != 0:
-                raise RuntimeError(f"its forkserver could not import {', '.join(PRELOAD)} (probe: "
-                                   f"{describe_exit(probe.exitcode)}); run `python -c 'import app.live.preload'` "
-                                   "to see why")
+                raise RuntimeError(
+                    f"its forkserver could not import {', '.join(PRELOAD)} (probe: "
+                    f"{describe_exit(probe.exitcode)}); run `python -c 'import app.live.preload'` "
+                    "to see why"
+                )
         except Exception as exc:  # noqa: BLE001 - reported: the station refuses starts and says why
             self.runners_detail = (str(exc) or type(exc).__name__)[:240]
             if isinstance(exc, (EOFError, ConnectionError)):
-                self.runners_detail = ("its forkserver ended while it loaded the kernels (its traceback is in this "
-                                       f"service's output): {self.runners_detail}")[:240]
+                self.runners_detail = (
+                    "its forkserver ended while it loaded the kernels (its traceback is in this "
+                    f"service's output): {self.runners_detail}"
+                )[:240]
             self.runners = FAILED
             log.error("station %s: the runner processes could not be prepared: %s", self.name, self.runners_detail)
-            announce(f"station {self.name!r}: the runner processes could not be prepared ({self.runners_detail}); "
-                     "no session can start: fix the cause and restart")
+            announce(
+                f"station {self.name!r}: the runner processes could not be prepared ({self.runners_detail}); "
+                "no session can start: fix the cause and restart"
+            )
             return
         self.prepare_s = time.monotonic() - self._prepare_t0
         self.runners = READY
@@ -333,10 +359,14 @@ class Station:
 
         with self.sm() as db:
             if not commands.take(db, cid, {"station": self.name, "wall": time.time()}):
-                return                               # another thread of ours took it
+                return  # another thread of ours took it
             if len(self.children) >= self.settings.max_live_sessions:
-                leases.interrupt(db, sid, f"station {self.name!r} already runs its maximum of "
-                                          f"{self.settings.max_live_sessions} live sessions")
+                leases.interrupt(
+                    db,
+                    sid,
+                    f"station {self.name!r} already runs its maximum of "
+                    f"{self.settings.max_live_sessions} live sessions",
+                )
                 return
             # the API refuses such a start before it writes it; this one came anyway (an older API): end it now,
             # rather than move the leg minutes after the therapist asked
@@ -348,9 +378,11 @@ class Station:
         control_in, control_out = self._ctx.Pipe(duplex=False)
         beat = self._ctx.Value("d", 0.0, lock=False)
         data = self.settings.model_dump()
-        p = self._ctx.Process(target=run_session, name=f"rehab-session-{sid}",
-                              args=(sid, cid, data, self.name, telemetry_out, control_in, beat, self.count,
-                                    self.store_identity))
+        p = self._ctx.Process(
+            target=run_session,
+            name=f"rehab-session-{sid}",
+            args=(sid, cid, data, self.name, telemetry_out, control_in, beat, self.count, self.store_identity),
+        )
         try:
             p.start()
         except Exception as exc:  # noqa: BLE001 - say so in the session instead of leaving it to the lease
@@ -390,7 +422,7 @@ class Station:
                     self._reap(c)
             self._hard_watchdog(kids)
             if ready and not self._stop.is_set():
-                time.sleep(RELAY_PERIOD_S)        # let the next messages gather: one wake-up drains them all
+                time.sleep(RELAY_PERIOD_S)  # let the next messages gather: one wake-up drains them all
 
     def _drain(self, c: Child) -> None:
         try:
@@ -406,8 +438,10 @@ class Station:
         for c in kids:
             beat = c.heartbeat.value
             if c.kill_reason is None and beat > 0 and now - beat > limit and c.process.is_alive():
-                c.kill_reason = (f"watchdog: the control loop of session {c.sid} did not beat for {now - beat:.1f} s; "
-                                 "the station cut the drive")
+                c.kill_reason = (
+                    f"watchdog: the control loop of session {c.sid} did not beat for {now - beat:.1f} s; "
+                    "the station cut the drive"
+                )
                 log.error("%s", c.kill_reason)
                 c.process.kill()
 
@@ -432,8 +466,9 @@ class Station:
                         except Conflict:
                             pass
                     else:
-                        leases.interrupt(db, c.sid, f"its runner process ended unexpectedly ({how}); its drive "
-                                                    "stopped with it")
+                        leases.interrupt(
+                            db, c.sid, f"its runner process ended unexpectedly ({how}); its drive stopped with it"
+                        )
                 if s.runner_pid == c.process.pid:
                     leases.release_lease(db, c.sid, c.process.pid)
         except Exception:  # noqa: BLE001 - the lease will expire and any process will interrupt it

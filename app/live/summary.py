@@ -78,6 +78,7 @@ class SummaryAccumulator:
 
     def state(self) -> dict[str, Any]:
         """Everything :meth:`update` has folded so far, JSON-friendly (see :meth:`from_state`)."""
+
         def vec(a: np.ndarray) -> list[float | None]:
             return [float(v) if np.isfinite(v) else None for v in a]
 
@@ -90,22 +91,35 @@ class SummaryAccumulator:
         acc.metrics = StreamingMetrics.from_state(state)
         for k in cls._STATE:
             default = getattr(acc, k)
-            stored = state.get(k, [None] * 3)         # states folded before the extent existed have none
+            stored = state.get(k, [None] * 3)  # states folded before the extent existed have none
             setattr(acc, k, np.array([d if v is None else v for v, d in zip(stored, default)], dtype=float))
         return acc
 
-    def result(self, repetitions: int | None = None, events: list[dict[str, Any]] | None = None,
-               assessed_deg: np.ndarray | None = None) -> dict[str, Any]:
+    def result(
+        self,
+        repetitions: int | None = None,
+        events: list[dict[str, Any]] | None = None,
+        assessed_deg: np.ndarray | None = None,
+    ) -> dict[str, Any]:
         """The summary as a JSON-friendly dict; with the patient's ``assessed_deg`` ((3, 2) clinical
         degrees), ``beyond_assessed`` lists the joints the leg went beyond them (:func:`beyond_limits`)."""
+
         def per_joint(a: np.ndarray, digits: int = 4) -> dict[str, float | None]:
             return {j: (round(float(v), digits) if np.isfinite(v) else None) for j, v in zip(JOINTS, a)}
 
         m = self.metrics
-        rom = {CLINICAL_NAMES[i]: ({"min_deg": round(float(self.rom_min[i]), 3),
-                                    "max_deg": round(float(self.rom_max[i]), 3),
-                                    "range_deg": round(float(self.rom_max[i] - self.rom_min[i]), 3)}
-                                   if self.n else None) for i in range(3)}
+        rom = {
+            CLINICAL_NAMES[i]: (
+                {
+                    "min_deg": round(float(self.rom_min[i]), 3),
+                    "max_deg": round(float(self.rom_max[i]), 3),
+                    "range_deg": round(float(self.rom_max[i] - self.rom_min[i]), 3),
+                }
+                if self.n
+                else None
+            )
+            for i in range(3)
+        }
         safety = [e for e in (events or []) if e.get("kind") == "safety"]
         return {
             "samples": self.n,
@@ -125,12 +139,19 @@ class SummaryAccumulator:
 
     def extent(self) -> dict[str, Any]:
         """Per clinical joint name: the smallest and largest angle the leg reached [deg] and when [s]."""
+
         def num(v: float, digits: int) -> float | None:
             return round(float(v), digits) if np.isfinite(v) else None
 
-        return {CLINICAL_NAMES[i]: {"min_deg": num(self.extent_min[i], 3), "min_t": num(self.extent_min_t[i], 4),
-                                    "max_deg": num(self.extent_max[i], 3), "max_t": num(self.extent_max_t[i], 4)}
-                for i in range(3)}
+        return {
+            CLINICAL_NAMES[i]: {
+                "min_deg": num(self.extent_min[i], 3),
+                "min_t": num(self.extent_min_t[i], 4),
+                "max_deg": num(self.extent_max[i], 3),
+                "max_t": num(self.extent_max_t[i], 4),
+            }
+            for i in range(3)
+        }
 
 
 #: Motion beyond an assessed limit by less than this is not flagged [deg] (the report's precision).
@@ -149,15 +170,25 @@ def beyond_limits(extent: dict[str, Any], limits_deg: Any) -> list[dict[str, Any
     for i, name in enumerate(CLINICAL_NAMES):
         e = extent.get(name) or {}
         joint = JOINTS[i]
-        for end, value, t, limit in (("min", e.get("min_deg"), e.get("min_t"), lim[i, 0]),
-                                     ("max", e.get("max_deg"), e.get("max_t"), lim[i, 1])):
+        for end, value, t, limit in (
+            ("min", e.get("min_deg"), e.get("min_t"), lim[i, 0]),
+            ("max", e.get("max_deg"), e.get("max_t"), lim[i, 1]),
+        ):
             if value is None:
                 continue
             beyond = (limit - value) if end == "min" else (value - limit)
             if beyond > BEYOND_FLAG_DEG:
-                out.append({"joint": joint, "clinical_name": name, "motion": MOTIONS[joint][1 if end == "max" else 0],
-                            "limit_deg": round(float(limit), 2), "reached_deg": round(float(value), 2),
-                            "beyond_deg": round(float(beyond), 2), "t": t})
+                out.append(
+                    {
+                        "joint": joint,
+                        "clinical_name": name,
+                        "motion": MOTIONS[joint][1 if end == "max" else 0],
+                        "limit_deg": round(float(limit), 2),
+                        "reached_deg": round(float(value), 2),
+                        "beyond_deg": round(float(beyond), 2),
+                        "t": t,
+                    }
+                )
     return out
 
 
@@ -166,6 +197,7 @@ def interaction_summary(metrics: dict[str, Any]) -> dict[str, Any]:
     accumulator): the work of the patient and of the robot [J], the participation [%], per joint the
     interaction torque's RMS and peak [N m] and the active range [deg], and per repetition its guidance
     and participation [%] (``None`` where there was no positive work)."""
+
     def num(v: float, digits: int = 3) -> float | None:
         return round(float(v), digits) if np.isfinite(v) else None
 
@@ -181,6 +213,12 @@ def interaction_summary(metrics: dict[str, Any]) -> dict[str, Any]:
         "active_rom_deg": per_joint(metrics["active_rom_deg"], 2),
         "guidance_pct": [num(g, 2) for g in metrics["guidance_pct"]],
         "reps_guidance_below_50": int(metrics["reps_guidance_below_50"]),
-        "per_repetition": [{"repetition": r["repetition"], "guidance_pct": num(r["guidance_pct"], 2),
-                            "participation_pct": num(r["participation_pct"], 2)} for r in metrics["per_repetition"]],
+        "per_repetition": [
+            {
+                "repetition": r["repetition"],
+                "guidance_pct": num(r["guidance_pct"], 2),
+                "participation_pct": num(r["participation_pct"], 2),
+            }
+            for r in metrics["per_repetition"]
+        ],
     }

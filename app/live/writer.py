@@ -25,8 +25,9 @@ class StoreWriter(threading.Thread):
     (the others of its batch are committed without it), then logged and counted in ``errors``.
     """
 
-    def __init__(self, sessionmaker: Callable[[], Any], name: str = "rehab-store-writer",
-                 turn: Callable[[], Any] | None = None) -> None:
+    def __init__(
+        self, sessionmaker: Callable[[], Any], name: str = "rehab-store-writer", turn: Callable[[], Any] | None = None
+    ) -> None:
         super().__init__(name=name, daemon=True)
         self._sm = sessionmaker
         self._turn = turn or contextlib.nullcontext
@@ -73,7 +74,7 @@ class StoreWriter(threading.Thread):
                 elif it is not None:
                     ops.append(it)
             if ops and not self._commit(ops):
-                for op in ops:              # one of them failed: the others still go, the failing one is reported
+                for op in ops:  # one of them failed: the others still go, the failing one is reported
                     self._commit([op], report=True)
 
     def _failed(self, exc: Exception) -> None:

@@ -51,14 +51,23 @@ class ReadAudit(threading.Thread):
         #: entries lost because the store refused them for so long that the queue overflowed
         self.dropped = 0
 
-    def read(self, user: Any, action: str, entity_type: str, entity_id: int | None,
-             detail: dict[str, Any] | None = None) -> None:
+    def read(
+        self, user: Any, action: str, entity_type: str, entity_id: int | None, detail: dict[str, Any] | None = None
+    ) -> None:
         """Queue who read what (never blocks, never fails)."""
         if len(self._q) == self._q.maxlen:
             self.dropped += 1
-        self._q.append({"ts": utcnow(), "user_id": getattr(user, "id", None),
-                        "username": getattr(user, "username", None),
-                        "action": action, "entity_type": entity_type, "entity_id": entity_id, "detail": detail})
+        self._q.append(
+            {
+                "ts": utcnow(),
+                "user_id": getattr(user, "id", None),
+                "username": getattr(user, "username", None),
+                "action": action,
+                "entity_type": entity_type,
+                "entity_id": entity_id,
+                "detail": detail,
+            }
+        )
 
     def pending(self) -> int:
         """Entries not yet written."""
@@ -88,8 +97,9 @@ class ReadAudit(threading.Thread):
             self._q.extendleft(reversed(batch))
             if self.failing_since is None:
                 self.failing_since = time.monotonic()
-                log.error("the store does not take the read audit trail (%s); %d entries wait in memory",
-                          exc, len(self._q))
+                log.error(
+                    "the store does not take the read audit trail (%s); %d entries wait in memory", exc, len(self._q)
+                )
             self.last_error = repr(exc)[:300]
             return False
         self.written += len(batch)

@@ -15,8 +15,20 @@ from sqlalchemy.orm import Session as DB
 from app.store import pyramid, samples, stats
 from app.live import states
 from app.errors import Conflict, NotFound
-from app.store.models import (AuditEntry, AuthToken, Prescription, Protocol, SampleChunk, Session, SessionEvent,
-                              SessionNote, StoredComparison, StoredPatient, User, utcnow)
+from app.store.models import (
+    AuditEntry,
+    AuthToken,
+    Prescription,
+    Protocol,
+    SampleChunk,
+    Session,
+    SessionEvent,
+    SessionNote,
+    StoredComparison,
+    StoredPatient,
+    User,
+    utcnow,
+)
 from app.store.credentials import hash_password, new_token, token_digest
 
 
@@ -53,9 +65,16 @@ def issue_token(db: DB, user: User, ttl_s: int) -> str:
 
 def user_for_token(db: DB, token: str) -> User | None:
     """The active user a live token belongs to, else ``None`` (one query)."""
-    return db.scalar(select(User).join(AuthToken, AuthToken.user_id == User.id)
-                     .where(AuthToken.token_hash == token_digest(token), AuthToken.revoked.is_(False),
-                            AuthToken.expires_at >= utcnow(), User.is_active.is_(True)))
+    return db.scalar(
+        select(User)
+        .join(AuthToken, AuthToken.user_id == User.id)
+        .where(
+            AuthToken.token_hash == token_digest(token),
+            AuthToken.revoked.is_(False),
+            AuthToken.expires_at >= utcnow(),
+            User.is_active.is_(True),
+        )
+    )
 
 
 def revoke_token(db: DB, token: str) -> None:
@@ -65,17 +84,33 @@ def revoke_token(db: DB, token: str) -> None:
 
 
 # ---------------------------------------------------------------- audit
-def audit(db: DB, user: User | None, action: str, entity_type: str, entity_id: int | None,
-          detail: dict[str, Any] | None = None, commit: bool = True) -> None:
+def audit(
+    db: DB,
+    user: User | None,
+    action: str,
+    entity_type: str,
+    entity_id: int | None,
+    detail: dict[str, Any] | None = None,
+    commit: bool = True,
+) -> None:
     """Record who did what to which entity."""
-    db.add(AuditEntry(user_id=user.id if user else None, username=user.username if user else None, action=action,
-                      entity_type=entity_type, entity_id=entity_id, detail=detail))
+    db.add(
+        AuditEntry(
+            user_id=user.id if user else None,
+            username=user.username if user else None,
+            action=action,
+            entity_type=entity_type,
+            entity_id=entity_id,
+            detail=detail,
+        )
+    )
     if commit:
         db.commit()
 
 
-def list_audit(db: DB, entity_type: str | None, entity_id: int | None, offset: int, limit: int
-               ) -> tuple[int, Sequence[AuditEntry]]:
+def list_audit(
+    db: DB, entity_type: str | None, entity_id: int | None, offset: int, limit: int
+) -> tuple[int, Sequence[AuditEntry]]:
     """Audit entries, newest first."""
     q = select(AuditEntry)
     if entity_type:
@@ -122,11 +157,24 @@ def list_patients(db: DB, q: str | None, offset: int, limit: int) -> tuple[int, 
 
 
 # ---------------------------------------------------------------- protocols
-def create_protocol(db: DB, patient: StoredPatient, name: str, spec: dict[str, Any], progression_deg: float,
-                    progression_end: str, user: User) -> Protocol:
+def create_protocol(
+    db: DB,
+    patient: StoredPatient,
+    name: str,
+    spec: dict[str, Any],
+    progression_deg: float,
+    progression_end: str,
+    user: User,
+) -> Protocol:
     """Store a patient's protocol (``spec``: a validated prescription body without ``patient_id``)."""
-    p = Protocol(patient_id=patient.id, name=name, spec=spec, progression_deg=progression_deg,
-                 progression_end=progression_end, created_by=user.id)
+    p = Protocol(
+        patient_id=patient.id,
+        name=name,
+        spec=spec,
+        progression_deg=progression_deg,
+        progression_end=progression_end,
+        created_by=user.id,
+    )
     db.add(p)
     db.flush()
     audit(db, user, "create", "protocol", p.id, {"patient_id": patient.id, "name": name}, commit=False)
@@ -152,20 +200,40 @@ def list_protocols(db: DB, patient_id: int, archived: bool = False) -> Sequence[
 
 def completed_sessions_of_protocol(db: DB, protocol_id: int) -> int:
     """How many sessions of prescriptions made from the protocol completed (what its progression counts)."""
-    return int(db.scalar(select(func.count(Session.id)).join(Prescription, Session.prescription_id == Prescription.id)
-                         .where(Prescription.protocol_id == protocol_id, Session.state == states.COMPLETED)) or 0)
+    return int(
+        db.scalar(
+            select(func.count(Session.id))
+            .join(Prescription, Session.prescription_id == Prescription.id)
+            .where(Prescription.protocol_id == protocol_id, Session.state == states.COMPLETED)
+        )
+        or 0
+    )
 
 
 # ---------------------------------------------------------------- prescriptions
-def create_prescription(db: DB, patient: StoredPatient, spec: dict[str, Any], derived: dict[str, Any], user: User,
-                        protocol_id: int | None = None) -> Prescription:
+def create_prescription(
+    db: DB,
+    patient: StoredPatient,
+    spec: dict[str, Any],
+    derived: dict[str, Any],
+    user: User,
+    protocol_id: int | None = None,
+) -> Prescription:
     """Store a validated prescription (made from ``protocol_id``, if given)."""
-    p = Prescription(patient_id=patient.id, exercise_type=spec["exercise_type"], controller=spec["controller"],
-                     spec=spec, derived=derived, created_by=user.id, protocol_id=protocol_id)
+    p = Prescription(
+        patient_id=patient.id,
+        exercise_type=spec["exercise_type"],
+        controller=spec["controller"],
+        spec=spec,
+        derived=derived,
+        created_by=user.id,
+        protocol_id=protocol_id,
+    )
     db.add(p)
     db.flush()
-    audit(db, user, "create", "prescription", p.id, {"patient_id": patient.id, "protocol_id": protocol_id},
-          commit=False)
+    audit(
+        db, user, "create", "prescription", p.id, {"patient_id": patient.id, "protocol_id": protocol_id}, commit=False
+    )
     db.commit()
     return p
 
@@ -190,12 +258,21 @@ def list_prescriptions(db: DB, patient_id: int | None, offset: int, limit: int) 
 # ---------------------------------------------------------------- sessions
 def create_session(db: DB, prescription: Prescription, user: User) -> Session:
     """A scheduled session of ``prescription``."""
-    s = Session(patient_id=prescription.patient_id, prescription_id=prescription.id, state=states.SCHEDULED,
-                created_by=user.id)
+    s = Session(
+        patient_id=prescription.patient_id, prescription_id=prescription.id, state=states.SCHEDULED, created_by=user.id
+    )
     db.add(s)
     db.flush()
-    add_event(db, s.id, "state", f"session scheduled by {user.username}", t=0.0, user_id=user.id,
-              data={"state": states.SCHEDULED}, commit=False)
+    add_event(
+        db,
+        s.id,
+        "state",
+        f"session scheduled by {user.username}",
+        t=0.0,
+        user_id=user.id,
+        data={"state": states.SCHEDULED},
+        commit=False,
+    )
     audit(db, user, "create", "session", s.id, {"prescription_id": prescription.id}, commit=False)
     db.commit()
     return s
@@ -210,10 +287,23 @@ def get_session(db: DB, sid: int) -> Session:
 
 
 #: The columns a session list shows (:class:`app.api.schemas.SessionOut`, and the lease to know if it is live).
-SESSION_LIST_COLUMNS = (Session.id, Session.patient_id, Session.prescription_id, Session.state, Session.created_at,
-                        Session.started_at, Session.ended_at, Session.estop_latched, Session.end_reason, Session.sim_t,
-                        Session.station, Session.live, Session.lease_expires_at, Session.runner_pid,
-                        Session.supervised)
+SESSION_LIST_COLUMNS = (
+    Session.id,
+    Session.patient_id,
+    Session.prescription_id,
+    Session.state,
+    Session.created_at,
+    Session.started_at,
+    Session.ended_at,
+    Session.estop_latched,
+    Session.end_reason,
+    Session.sim_t,
+    Session.station,
+    Session.live,
+    Session.lease_expires_at,
+    Session.runner_pid,
+    Session.supervised,
+)
 
 
 def hear_supervision(db: DB, ids: Sequence[int], wall: float) -> list[int]:
@@ -221,23 +311,48 @@ def hear_supervision(db: DB, ids: Sequence[int], wall: float) -> list[int]:
     becomes ``wall``; returns those it reached (committed)."""
     if not ids:
         return []
-    heard = db.execute(update(Session).where(Session.id.in_(list(ids)), Session.supervised.is_(True),
-                                             Session.state.in_(states.LIVE))
-                       .values(supervision_wall=wall).returning(Session.id)).scalars().all()
+    heard = (
+        db.execute(
+            update(Session)
+            .where(Session.id.in_(list(ids)), Session.supervised.is_(True), Session.state.in_(states.LIVE))
+            .values(supervision_wall=wall)
+            .returning(Session.id)
+        )
+        .scalars()
+        .all()
+    )
     db.commit()
     return sorted(int(i) for i in heard)
 
 
 def live_sessions(db: DB) -> list[Any]:
     """Every running or paused session with its patient's code, oldest first (the stop bars)."""
-    return list(db.execute(select(Session.id, Session.patient_id, StoredPatient.code.label("patient_code"),
-                                  Session.state, Session.station, Session.supervised)
-                           .join(StoredPatient, StoredPatient.id == Session.patient_id)
-                           .where(Session.state.in_(states.LIVE)).order_by(Session.id)).all())
+    return list(
+        db.execute(
+            select(
+                Session.id,
+                Session.patient_id,
+                StoredPatient.code.label("patient_code"),
+                Session.state,
+                Session.station,
+                Session.supervised,
+            )
+            .join(StoredPatient, StoredPatient.id == Session.patient_id)
+            .where(Session.state.in_(states.LIVE))
+            .order_by(Session.id)
+        ).all()
+    )
 
 
-def list_sessions(db: DB, patient_id: int | None, state: str | None, date_from: datetime | None,
-                  date_to: datetime | None, offset: int, limit: int) -> tuple[int, Sequence[Any]]:
+def list_sessions(
+    db: DB,
+    patient_id: int | None,
+    state: str | None,
+    date_from: datetime | None,
+    date_to: datetime | None,
+    offset: int,
+    limit: int,
+) -> tuple[int, Sequence[Any]]:
     """Sessions filtered by patient, state and creation date, newest first: rows of
     :data:`SESSION_LIST_COLUMNS` (attribute access like a :class:`Session`; no ORM objects: a page of 50 is
     what every history view asks for, and it must be cheap)."""
@@ -251,8 +366,9 @@ def list_sessions(db: DB, patient_id: int | None, state: str | None, date_from: 
     if date_to is not None:
         cond.append(Session.created_at <= date_to)
     total = db.scalar(select(func.count(Session.id)).where(*cond)) or 0
-    rows = db.execute(select(*SESSION_LIST_COLUMNS).where(*cond).order_by(Session.id.desc())
-                      .offset(offset).limit(limit)).all()
+    rows = db.execute(
+        select(*SESSION_LIST_COLUMNS).where(*cond).order_by(Session.id.desc()).offset(offset).limit(limit)
+    ).all()
     return int(total), rows
 
 
@@ -264,8 +380,9 @@ def transition(db: DB, sid: int, action: str, *, commit: bool = True, **values: 
     """
     sources, target = states.TRANSITIONS[action]
     s = get_session(db, sid)
-    res = db.execute(update(Session).where(Session.id == sid, Session.state.in_(sources))
-                     .values(state=target, **values))
+    res = db.execute(
+        update(Session).where(Session.id == sid, Session.state.in_(sources)).values(state=target, **values)
+    )
     if res.rowcount != 1:
         db.rollback()
         db.refresh(s)
@@ -285,10 +402,19 @@ def latch_emergency_stop(db: DB, sid: int, end_reason: str) -> tuple[Session, bo
     commits. :class:`NotFound` for an unknown id.
     """
     sources = states.TRANSITIONS["emergency_stop"][0]
-    stmt = (update(Session).where(Session.id == sid, Session.state.in_(sources), Session.estop_latched.is_(False))
-            .values(state=states.ABORTED, estop_latched=True, ended_at=utcnow(), end_reason=end_reason[:256],
-                    lease_expires_at=case((Session.runner_pid.is_(None), None), else_=Session.lease_expires_at))
-            .returning(Session).execution_options(synchronize_session="fetch"))
+    stmt = (
+        update(Session)
+        .where(Session.id == sid, Session.state.in_(sources), Session.estop_latched.is_(False))
+        .values(
+            state=states.ABORTED,
+            estop_latched=True,
+            ended_at=utcnow(),
+            end_reason=end_reason[:256],
+            lease_expires_at=case((Session.runner_pid.is_(None), None), else_=Session.lease_expires_at),
+        )
+        .returning(Session)
+        .execution_options(synchronize_session="fetch")
+    )
     s = db.scalars(stmt).first()
     if s is not None:
         return s, True
@@ -304,8 +430,7 @@ def latch_emergency_stop(db: DB, sid: int, end_reason: str) -> tuple[Session, bo
 
 def live_session_of_patient(db: DB, patient_id: int) -> Session | None:
     """The patient's running or paused session, if any (there is at most one)."""
-    return db.scalar(select(Session).where(Session.patient_id == patient_id, Session.state.in_(states.LIVE))
-                     .limit(1))
+    return db.scalar(select(Session).where(Session.patient_id == patient_id, Session.state.in_(states.LIVE)).limit(1))
 
 
 def set_session_fields(db: DB, sid: int, **values: Any) -> None:
@@ -316,13 +441,24 @@ def set_session_fields(db: DB, sid: int, **values: Any) -> None:
 
 def latched_sessions(db: DB, patient_id: int) -> list[int]:
     """Ids of the patient's sessions with an emergency stop still latched."""
-    return list(db.scalars(select(Session.id).where(Session.patient_id == patient_id,
-                                                    Session.estop_latched.is_(True))).all())
+    return list(
+        db.scalars(select(Session.id).where(Session.patient_id == patient_id, Session.estop_latched.is_(True))).all()
+    )
 
 
 # ---------------------------------------------------------------- events
-def add_event(db: DB, sid: int, kind: str, message: str, *, t: float | None = None, cause: str | None = None,
-              data: dict[str, Any] | None = None, user_id: int | None = None, commit: bool = True) -> SessionEvent:
+def add_event(
+    db: DB,
+    sid: int,
+    kind: str,
+    message: str,
+    *,
+    t: float | None = None,
+    cause: str | None = None,
+    data: dict[str, Any] | None = None,
+    user_id: int | None = None,
+    commit: bool = True,
+) -> SessionEvent:
     """Append a session event."""
     ev = SessionEvent(session_id=sid, kind=kind, message=message[:4000], t=t, cause=cause, data=data, user_id=user_id)
     db.add(ev)
@@ -369,8 +505,17 @@ def user_name(db: DB, user_id: int | None) -> str | None:
 # ---------------------------------------------------------------- samples
 def add_chunk(db: DB, sid: int, seq: int, first_index: int, t: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
     """Queue one sample chunk with its pyramid rows and the session's statistics (the caller commits)."""
-    db.add(SampleChunk(session_id=sid, seq=seq, t0=float(t[0]), t1=float(t[-1]), n=int(t.size),
-                       first_index=first_index, data=samples.encode(t, arrays)))
+    db.add(
+        SampleChunk(
+            session_id=sid,
+            seq=seq,
+            t0=float(t[0]),
+            t1=float(t[-1]),
+            n=int(t.size),
+            first_index=first_index,
+            data=samples.encode(t, arrays),
+        )
+    )
     pyramid.index_chunk(db, sid, seq, first_index, t, arrays)
     stats.fold_chunk(db, sid, seq, t, arrays)
 
@@ -383,14 +528,29 @@ class PreparedChunk:
     stats: dict[str, Any]
 
 
-def prepare_chunk(sid: int, seq: int, first_index: int, t: np.ndarray, arrays: dict[str, np.ndarray],
-                  indexer: pyramid.PyramidIndexer, folder: stats.StatsFolder) -> PreparedChunk:
+def prepare_chunk(
+    sid: int,
+    seq: int,
+    first_index: int,
+    t: np.ndarray,
+    arrays: dict[str, np.ndarray],
+    indexer: pyramid.PyramidIndexer,
+    folder: stats.StatsFolder,
+) -> PreparedChunk:
     """Everything :func:`add_chunk` writes, computed without the store from the session's ``indexer`` and
     ``folder`` (which keep the state of the chunks before): a writer that holds no lock while it encodes."""
-    chunk = SampleChunk(session_id=sid, seq=seq, t0=float(t[0]), t1=float(t[-1]), n=int(t.size),
-                        first_index=first_index, data=samples.encode(t, arrays))
-    return PreparedChunk([chunk, *indexer.rows(sid, seq, first_index, t, arrays)],
-                         folder.fold(seq, t, arrays).values(sid))
+    chunk = SampleChunk(
+        session_id=sid,
+        seq=seq,
+        t0=float(t[0]),
+        t1=float(t[-1]),
+        n=int(t.size),
+        first_index=first_index,
+        data=samples.encode(t, arrays),
+    )
+    return PreparedChunk(
+        [chunk, *indexer.rows(sid, seq, first_index, t, arrays)], folder.fold(seq, t, arrays).values(sid)
+    )
 
 
 def write_chunk(db: DB, prepared: PreparedChunk) -> None:
@@ -404,8 +564,9 @@ def ensure_indexed(db: DB, sid: int) -> None:
 
     Sessions stored by this release are indexed as their chunks arrive; this is a one-time pass for older stores.
     """
-    if stats.get(db, sid) is not None or not db.scalar(select(SampleChunk.id).where(SampleChunk.session_id == sid)
-                                                        .limit(1)):
+    if stats.get(db, sid) is not None or not db.scalar(
+        select(SampleChunk.id).where(SampleChunk.session_id == sid).limit(1)
+    ):
         return
     for row, t, arrs in iter_chunks(db, sid):
         pyramid.index_chunk(db, sid, row.seq, row.first_index, t, arrs)
@@ -421,8 +582,15 @@ def sample_count(db: DB, sid: int) -> int:
     return int(db.scalar(select(func.coalesce(func.sum(SampleChunk.n), 0)).where(SampleChunk.session_id == sid)) or 0)
 
 
-def iter_chunks(db: DB, sid: int, first: int = 0, last: int | None = None, t_from: float | None = None,
-                t_to: float | None = None, batch: int = 64) -> Iterable[tuple[SampleChunk, np.ndarray, dict]]:
+def iter_chunks(
+    db: DB,
+    sid: int,
+    first: int = 0,
+    last: int | None = None,
+    t_from: float | None = None,
+    t_to: float | None = None,
+    batch: int = 64,
+) -> Iterable[tuple[SampleChunk, np.ndarray, dict]]:
     """Decoded chunks overlapping sample indices ``[first, last)`` and times ``[t_from, t_to]``, in order.
 
     Pages by chunk ``seq`` (an index seek per page), starting at the chunk the pyramid locates for the window.
@@ -443,8 +611,9 @@ def iter_chunks(db: DB, sid: int, first: int = 0, last: int | None = None, t_fro
         after = rows[-1].seq
 
 
-def read_samples(db: DB, sid: int, offset: int, limit: int, decimate: int, t_from: float | None,
-                 t_to: float | None) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+def read_samples(
+    db: DB, sid: int, offset: int, limit: int, decimate: int, t_from: float | None, t_to: float | None
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """Samples with global index in ``offset + decimate * k`` (k < limit), optionally within [t_from, t_to].
 
     Returns ``(t, arrays, indices)``.
@@ -470,16 +639,28 @@ def read_samples(db: DB, sid: int, offset: int, limit: int, decimate: int, t_fro
             break
     if not ts:
         return np.zeros(0), {f: np.zeros((0, 3)) for f in samples.FIELDS}, np.zeros(0, dtype=int)
-    return (np.concatenate(ts), {f: np.concatenate(parts[f]) for f in samples.FIELDS},
-            np.concatenate(idxs))
+    return (np.concatenate(ts), {f: np.concatenate(parts[f]) for f in samples.FIELDS}, np.concatenate(idxs))
 
 
 # ---------------------------------------------------------------- comparisons
-def create_comparison(db: DB, user: User, prescription_id: int | None, scenario: str, request: dict[str, Any],
-                      metrics: dict[str, Any], curves: dict[str, Any]) -> StoredComparison:
+def create_comparison(
+    db: DB,
+    user: User,
+    prescription_id: int | None,
+    scenario: str,
+    request: dict[str, Any],
+    metrics: dict[str, Any],
+    curves: dict[str, Any],
+) -> StoredComparison:
     """Store a comparison run."""
-    c = StoredComparison(created_by=user.id, prescription_id=prescription_id, scenario=scenario, request=request,
-                   metrics=metrics, curves=curves)
+    c = StoredComparison(
+        created_by=user.id,
+        prescription_id=prescription_id,
+        scenario=scenario,
+        request=request,
+        metrics=metrics,
+        curves=curves,
+    )
     db.add(c)
     db.flush()
     audit(db, user, "create", "comparison", c.id, {"scenario": scenario}, commit=False)

@@ -32,7 +32,7 @@ MIGRATION_LOCK_KEY = 0x5EAB_0001
 def sqlite_path(url: str) -> Path | None:
     """The database file of a ``sqlite:///`` URL (``None`` for other URLs and in-memory databases)."""
     if url.startswith("sqlite:///") and ":memory:" not in url:
-        return Path(url[len("sqlite:///"):])
+        return Path(url[len("sqlite:///") :])
     return None
 
 
@@ -48,8 +48,9 @@ def make_engine(url: str, pool_size: int = 10, immediate: bool = False) -> Engin
         path = sqlite_path(url)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30},
-                               pool_size=pool_size, max_overflow=30)
+        engine = create_engine(
+            url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=pool_size, max_overflow=30
+        )
 
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_conn: Any, _record: Any) -> None:  # pragma: no cover - trivial
@@ -60,9 +61,10 @@ def make_engine(url: str, pool_size: int = 10, immediate: bool = False) -> Engin
             cur.execute("PRAGMA busy_timeout=30000")
             cur.close()
             if immediate:
-                dbapi_conn.isolation_level = None      # SQLAlchemy's "begin" event below issues the BEGIN
+                dbapi_conn.isolation_level = None  # SQLAlchemy's "begin" event below issues the BEGIN
 
         if immediate:
+
             @event.listens_for(engine, "begin")
             def _begin(conn: Any) -> None:  # pragma: no cover - trivial
                 conn.exec_driver_sql("BEGIN IMMEDIATE")

@@ -70,22 +70,25 @@ class StoreGuard:
         #: why the store was given up (sticky), or ``None``
         self.lost: str | None = None
         self._probe_lock = threading.Lock()
-        self._probed: tuple[float, str | None] | None = None     # (when the last probe began, its result)
+        self._probed: tuple[float, str | None] | None = None  # (when the last probe began, its result)
 
     def check(self) -> str | None:
         """``None`` while the file is the one opened at start; else (and from then on) the reason."""
         if self.lost is None and self.path is not None:
             now = _identity(self.path)
             if now != self.identity:
-                self.lost = (f"the database file {self.path} was {'deleted' if now is None else 'replaced'} "
-                             "while the service ran; it accepts no more writes: restart it (rehab serve) on the "
-                             "right file, or restore the file from a backup")
+                self.lost = (
+                    f"the database file {self.path} was {'deleted' if now is None else 'replaced'} "
+                    "while the service ran; it accepts no more writes: restart it (rehab serve) on the "
+                    "right file, or restore the file from a backup"
+                )
                 log.critical("%s", self.lost)
         return self.lost
 
     def install(self, sessionmaker: Any, engine: Engine | None = None) -> None:
         """Refuse every commit of ``sessionmaker``'s sessions, and every new connection of ``engine`` (default:
         the sessionmaker's), once :meth:`check` fails; open the file without ever creating it."""
+
         def _before_commit(_session: Any) -> None:
             reason = self.check()
             if reason is not None:
@@ -125,8 +128,11 @@ class StoreGuard:
         try:
             with sessionmaker() as db:
                 beat = utcnow()
-                db.execute(update(ServiceProcess).where(ServiceProcess.name == name, ServiceProcess.pid == pid)
-                           .values(heartbeat_at=beat))
+                db.execute(
+                    update(ServiceProcess)
+                    .where(ServiceProcess.name == name, ServiceProcess.pid == pid)
+                    .values(heartbeat_at=beat)
+                )
                 db.commit()
                 row = db.get(ServiceProcess, name, populate_existing=True)
                 # (a later beat is the housekeeper's, written in between: the store kept ours and then that)
@@ -193,7 +199,7 @@ class EstopJournal:
         try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
             try:
-                fcntl.flock(fd, fcntl.LOCK_EX)           # API workers share the file
+                fcntl.flock(fd, fcntl.LOCK_EX)  # API workers share the file
                 end = len(self._text().encode())
                 os.pwrite(fd, (line + "\n").encode(), end)
                 os.fsync(fd)
@@ -202,8 +208,7 @@ class EstopJournal:
             return f"journaled in {self.path}; it is stored at the service's next start"
         except OSError as exc:
             log.critical("EMERGENCY STOP NOT STORED AND NOT JOURNALED (%s): %s", exc, line)
-            print(f"rehab: EMERGENCY STOP NOT STORED AND NOT JOURNALED ({exc}): {line}", file=sys.stderr,
-                  flush=True)
+            print(f"rehab: EMERGENCY STOP NOT STORED AND NOT JOURNALED ({exc}): {line}", file=sys.stderr, flush=True)
             return f"could not be journaled either ({exc}): written to the service's log and stderr"
 
     def replay(self, sessionmaker: Callable[[], Any]) -> int:
@@ -231,11 +236,18 @@ class EstopJournal:
                 # whatever happened since (the session was interrupted when its lease lapsed): the latch holds
                 db.execute(update(Session).where(Session.id == sid).values(estop_latched=True))
                 when = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(e.get("wall", 0))))
-                crud.add_event(db, sid, "state", f"EMERGENCY STOP by {e.get('username', '?')}: "
-                               f"{e.get('user_reason') or reason} (at {when} UTC; the store could not take it "
-                               "then: stored from the journal at the next start)", cause="emergency_stop",
-                               user_id=e.get("user_id"), data={"journal": True, "wall": e.get("wall")},
-                               commit=False)
+                crud.add_event(
+                    db,
+                    sid,
+                    "state",
+                    f"EMERGENCY STOP by {e.get('username', '?')}: "
+                    f"{e.get('user_reason') or reason} (at {when} UTC; the store could not take it "
+                    "then: stored from the journal at the next start)",
+                    cause="emergency_stop",
+                    user_id=e.get("user_id"),
+                    data={"journal": True, "wall": e.get("wall")},
+                    commit=False,
+                )
                 done += 1
             db.commit()
         self.path.rename(self.path.with_name(f"{JOURNAL_NAME}.replayed-{int(time.time())}"))

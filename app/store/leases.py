@@ -27,31 +27,53 @@ from app.store.crud import add_event
 from app.store.models import SampleChunk, ServiceProcess, Session, utcnow
 
 
-def register_process(db: DB, name: str, roles: str, host: str, pid: int, stale_s: float, version: str = "",
-                     runners: str | None = None) -> None:
+def register_process(
+    db: DB, name: str, roles: str, host: str, pid: int, stale_s: float, version: str = "", runners: str | None = None
+) -> None:
     """Register this process as ``name``; :class:`Conflict` if a live process (fresh heartbeat) holds that name.
     ``runners``: a station's runner processes' state (``app.live.station``), ``None`` without a station."""
     now = utcnow()
     row = db.get(ServiceProcess, name)
     if row is not None:
         if row.heartbeat_at > now - timedelta(seconds=stale_s) and (row.host, row.pid) != (host, pid):
-            raise Conflict(f"station {name!r} is already running (pid {row.pid} on {row.host}, heartbeat "
-                           f"{(now - row.heartbeat_at).total_seconds():.1f} s ago); give this one another name "
-                           "with --station or REHAB_STATION")
-        row.roles, row.host, row.pid, row.started_at, row.heartbeat_at, row.version = \
-            roles, host, pid, now, now, version
+            raise Conflict(
+                f"station {name!r} is already running (pid {row.pid} on {row.host}, heartbeat "
+                f"{(now - row.heartbeat_at).total_seconds():.1f} s ago); give this one another name "
+                "with --station or REHAB_STATION"
+            )
+        row.roles, row.host, row.pid, row.started_at, row.heartbeat_at, row.version = (
+            roles,
+            host,
+            pid,
+            now,
+            now,
+            version,
+        )
         row.runners, row.runners_detail = runners, None
     else:
-        db.add(ServiceProcess(name=name, roles=roles, host=host, pid=pid, started_at=now, heartbeat_at=now,
-                              version=version, runners=runners))
+        db.add(
+            ServiceProcess(
+                name=name,
+                roles=roles,
+                host=host,
+                pid=pid,
+                started_at=now,
+                heartbeat_at=now,
+                version=version,
+                runners=runners,
+            )
+        )
     db.commit()
 
 
 def heartbeat_process(db: DB, name: str, pid: int, **values: Any) -> bool:
     """Renew this process's heartbeat (and store ``values``: its runners' state); False if its row was taken
     over or removed."""
-    res = db.execute(update(ServiceProcess).where(ServiceProcess.name == name, ServiceProcess.pid == pid)
-                     .values(heartbeat_at=utcnow(), **values))
+    res = db.execute(
+        update(ServiceProcess)
+        .where(ServiceProcess.name == name, ServiceProcess.pid == pid)
+        .values(heartbeat_at=utcnow(), **values)
+    )
     db.commit()
     return res.rowcount == 1
 
@@ -71,19 +93,28 @@ def live_processes(db: DB, stale_s: float, role: str | None = None) -> Sequence[
 
 def live_count(db: DB, station: str) -> int:
     """Number of running or paused sessions owned by ``station``."""
-    return int(db.scalar(select(func.count(Session.id)).where(Session.station == station,
-                                                               Session.state.in_(states.LIVE))) or 0)
+    return int(
+        db.scalar(select(func.count(Session.id)).where(Session.station == station, Session.state.in_(states.LIVE))) or 0
+    )
 
 
 def take_lease(db: DB, sid: int, station: str, pid: int, lease_s: float, live: dict[str, Any] | None = None) -> bool:
     """The runner's claim before its first tick: the session is still live and owned by ``station``.
     ``live`` is the runner's first status, stored with the claim so that a session with a runner always
     shows one (before its first renewal, and in processes its telemetry has not reached yet)."""
-    res = db.execute(update(Session).where(Session.id == sid, Session.station == station,
-                                           Session.state.in_(states.LIVE), Session.runner_pid.is_(None))
-                     .values(runner_pid=pid, lease_expires_at=utcnow() + timedelta(seconds=lease_s), live=live,
-                             # the supervision's clock starts when the leg starts to move (a start may take seconds)
-                             supervision_wall=time.time()))
+    res = db.execute(
+        update(Session)
+        .where(
+            Session.id == sid, Session.station == station, Session.state.in_(states.LIVE), Session.runner_pid.is_(None)
+        )
+        .values(
+            runner_pid=pid,
+            lease_expires_at=utcnow() + timedelta(seconds=lease_s),
+            live=live,
+            # the supervision's clock starts when the leg starts to move (a start may take seconds)
+            supervision_wall=time.time(),
+        )
+    )
     db.commit()
     return res.rowcount == 1
 
@@ -94,8 +125,11 @@ def renew_lease(db: DB, sid: int, station: str, pid: int, lease_s: float, commit
     False when the lease is no longer this runner's: the session ended, or was interrupted by another
     process after the lease expired. The runner must then stop its drive.
     """
-    res = db.execute(update(Session).where(Session.id == sid, Session.station == station, Session.runner_pid == pid)
-                     .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s), **values))
+    res = db.execute(
+        update(Session)
+        .where(Session.id == sid, Session.station == station, Session.runner_pid == pid)
+        .values(lease_expires_at=utcnow() + timedelta(seconds=lease_s), **values)
+    )
     if commit:
         db.commit()
     return res.rowcount == 1
@@ -111,8 +145,11 @@ def release_lease(db: DB, sid: int, pid: int, commit: bool = True) -> None:
 def drop_unclaimed_lease(db: DB, sid: int) -> None:
     """An ended session whose runner never took its lease (stopped while starting): no drive can come on
     (a runner only takes the lease of a live session), so the start's grace lease goes. The caller commits."""
-    db.execute(update(Session).where(Session.id == sid, Session.runner_pid.is_(None),
-                                     Session.state.in_(states.FINAL)).values(lease_expires_at=None))
+    db.execute(
+        update(Session)
+        .where(Session.id == sid, Session.runner_pid.is_(None), Session.state.in_(states.FINAL))
+        .values(lease_expires_at=None)
+    )
 
 
 def drive_may_be_on(s: Session, now: datetime | None = None) -> bool:
@@ -127,13 +164,23 @@ def interrupt(db: DB, sid: int, reason: str, *, only_expired: bool = False) -> b
     if only_expired:
         cond.append((Session.lease_expires_at.is_(None)) | (Session.lease_expires_at < now))
     last_t = float(db.scalar(select(func.max(SampleChunk.t1)).where(SampleChunk.session_id == sid)) or 0.0)
-    res = db.execute(update(Session).where(*cond).values(state=states.INTERRUPTED, ended_at=now, sim_t=last_t,
-                                                         end_reason=reason[:256]))
+    res = db.execute(
+        update(Session)
+        .where(*cond)
+        .values(state=states.INTERRUPTED, ended_at=now, sim_t=last_t, end_reason=reason[:256])
+    )
     if res.rowcount != 1:
         db.rollback()
         return False
-    add_event(db, sid, "state", f"session interrupted: {reason}; samples are kept up to t={last_t:.3f} s",
-              t=last_t, data={"state": states.INTERRUPTED}, commit=False)
+    add_event(
+        db,
+        sid,
+        "state",
+        f"session interrupted: {reason}; samples are kept up to t={last_t:.3f} s",
+        t=last_t,
+        data={"state": states.INTERRUPTED},
+        commit=False,
+    )
     db.commit()
     return True
 
@@ -141,9 +188,11 @@ def interrupt(db: DB, sid: int, reason: str, *, only_expired: bool = False) -> b
 def reap_expired(db: DB) -> list[int]:
     """Interrupt every live session whose lease has expired (or that has none: left by an older version)."""
     now = utcnow()
-    rows = db.execute(select(Session.id, Session.station).where(
-        Session.state.in_(states.LIVE),
-        (Session.lease_expires_at.is_(None)) | (Session.lease_expires_at < now))).all()
+    rows = db.execute(
+        select(Session.id, Session.station).where(
+            Session.state.in_(states.LIVE), (Session.lease_expires_at.is_(None)) | (Session.lease_expires_at < now)
+        )
+    ).all()
     done = []
     for sid, station in rows:
         who = f"station {station!r}" if station else "its station"

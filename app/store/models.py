@@ -21,8 +21,21 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String,
-                        Text, UniqueConstraint, false, text)
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+    false,
+    text,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 
@@ -167,9 +180,13 @@ class Session(Base):
     __table_args__ = (
         # one leg, one robot: a patient has at most one running or paused session (enforced by the store, so
         # two concurrent starts cannot both win)
-        Index("uq_live_session_per_patient", "patient_id", unique=True,
-              sqlite_where=text("state IN ('running', 'paused')"),
-              postgresql_where=text("state IN ('running', 'paused')")),
+        Index(
+            "uq_live_session_per_patient",
+            "patient_id",
+            unique=True,
+            sqlite_where=text("state IN ('running', 'paused')"),
+            postgresql_where=text("state IN ('running', 'paused')"),
+        ),
     )
 
 
@@ -212,8 +229,10 @@ class SampleChunk(Base):
     first_index: Mapped[int] = mapped_column(Integer, nullable=False)
     data: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
 
-    __table_args__ = (UniqueConstraint("session_id", "seq", name="uq_chunk_seq"),
-                      Index("ix_chunk_session_t", "session_id", "t0"))
+    __table_args__ = (
+        UniqueConstraint("session_id", "seq", name="uq_chunk_seq"),
+        Index("ix_chunk_session_t", "session_id", "t0"),
+    )
 
 
 class StoredComparison(Base):
@@ -223,8 +242,9 @@ class StoredComparison(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, nullable=False)
     created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
-    prescription_id: Mapped[int | None] = mapped_column(ForeignKey("prescriptions.id", ondelete="SET NULL"),
-                                                        nullable=True)
+    prescription_id: Mapped[int | None] = mapped_column(
+        ForeignKey("prescriptions.id", ondelete="SET NULL"), nullable=True
+    )
     scenario: Mapped[str] = mapped_column(String(16), nullable=False)
     request: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
     metrics: Mapped[dict[str, Any]] = mapped_column(JSON, nullable=False)
@@ -237,7 +257,7 @@ class ServiceProcess(Base):
 
     __tablename__ = "service_processes"
     name: Mapped[str] = mapped_column(String(128), primary_key=True)
-    roles: Mapped[str] = mapped_column(String(32), nullable=False)        #: "api", "station" or "api,station"
+    roles: Mapped[str] = mapped_column(String(32), nullable=False)  #: "api", "station" or "api,station"
     host: Mapped[str] = mapped_column(String(256), nullable=False)
     pid: Mapped[int] = mapped_column(Integer, nullable=False)
     started_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, nullable=False)
@@ -254,11 +274,11 @@ class LoginThrottle(Base):
     process on the store. Times are wall-clock Unix seconds."""
 
     __tablename__ = "login_throttle"
-    key: Mapped[str] = mapped_column(String(128), primary_key=True)      #: "user:<name>" or "ip:<address>"
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)  #: "user:<name>" or "ip:<address>"
     failures: Mapped[list[float]] = mapped_column(JSON, nullable=False)  #: the failures within the window
     locked_until: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)
-    lockouts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)   #: lock-outs so far (back-off)
-    last: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)     #: the latest failure
+    lockouts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)  #: lock-outs so far (back-off)
+    last: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)  #: the latest failure
 
     __table_args__ = (Index("ix_login_throttle_last", "last"),)
 
@@ -284,9 +304,11 @@ class SessionCommand(Base):
     #: one per request: the copy sent down a station's control pipe carries it too, so the runner acts once
     token: Mapped[str | None] = mapped_column(String(32), nullable=True)
 
-    __table_args__ = (Index("ix_command_session", "session_id", "id"),
-                      Index("ix_command_station_open", "station", "taken_at"),
-                      Index("ix_command_token", "session_id", "token"))
+    __table_args__ = (
+        Index("ix_command_session", "session_id", "id"),
+        Index("ix_command_station_open", "station", "taken_at"),
+        Index("ix_command_token", "session_id", "token"),
+    )
 
 
 class LiveMessage(Base):
@@ -313,9 +335,11 @@ class SampleEnvelope(Base):
     t1: Mapped[float] = mapped_column(Float, nullable=False)
     data: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
 
-    __table_args__ = (UniqueConstraint("session_id", "level", "seq", name="uq_envelope_seq"),
-                      Index("ix_envelope_t", "session_id", "level", "t0"),
-                      Index("ix_envelope_index", "session_id", "level", "first_index"))
+    __table_args__ = (
+        UniqueConstraint("session_id", "level", "seq", name="uq_envelope_seq"),
+        Index("ix_envelope_t", "session_id", "level", "t0"),
+        Index("ix_envelope_index", "session_id", "level", "first_index"),
+    )
 
 
 class SessionStats(Base):

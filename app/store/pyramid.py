@@ -64,25 +64,31 @@ class Envelope:
         return int(self.n.size)
 
     @classmethod
-    def of_samples(cls, seq: int, first_index: int, t: np.ndarray, arrays: dict[str, np.ndarray],
-                   size: int = BUCKET) -> "Envelope":
+    def of_samples(
+        cls, seq: int, first_index: int, t: np.ndarray, arrays: dict[str, np.ndarray], size: int = BUCKET
+    ) -> "Envelope":
         """Buckets of ``size`` consecutive samples of one chunk (the last may be shorter), of the values as
         stored (float32)."""
-        vals = np.concatenate([np.asarray(arrays[f], dtype=np.float32).reshape(-1, 3) for f in samples.FIELDS],
-                              axis=1).astype(float)
+        vals = np.concatenate(
+            [np.asarray(arrays[f], dtype=np.float32).reshape(-1, 3) for f in samples.FIELDS], axis=1
+        ).astype(float)
         n = t.size
         edges = np.arange(0, n, max(1, int(size)))
         if n == 0:
             return empty()
         ok = np.isfinite(vals)
         counts = np.diff(np.append(edges, n))
-        return cls(seq=np.full(edges.size, seq, dtype=np.int64), first=first_index + edges.astype(np.int64),
-                   n=counts.astype(np.int64), t0=np.asarray(t, float)[edges],
-                   t1=np.asarray(t, float)[edges + counts - 1],
-                   lo=np.fmin.reduceat(np.where(ok, vals, np.inf), edges, axis=0),
-                   hi=np.fmax.reduceat(np.where(ok, vals, -np.inf), edges, axis=0),
-                   sum=np.add.reduceat(np.where(ok, vals, 0.0), edges, axis=0),
-                   finite=np.add.reduceat(ok.astype(np.int64), edges, axis=0))
+        return cls(
+            seq=np.full(edges.size, seq, dtype=np.int64),
+            first=first_index + edges.astype(np.int64),
+            n=counts.astype(np.int64),
+            t0=np.asarray(t, float)[edges],
+            t1=np.asarray(t, float)[edges + counts - 1],
+            lo=np.fmin.reduceat(np.where(ok, vals, np.inf), edges, axis=0),
+            hi=np.fmax.reduceat(np.where(ok, vals, -np.inf), edges, axis=0),
+            sum=np.add.reduceat(np.where(ok, vals, 0.0), edges, axis=0),
+            finite=np.add.reduceat(ok.astype(np.int64), edges, axis=0),
+        )
 
     def merge(self, edges: np.ndarray) -> "Envelope":
         """Buckets ``edges[i]:edges[i+1]`` (the last to the end) merged into one each."""
@@ -90,10 +96,17 @@ class Envelope:
             return self
         edges = np.asarray(edges, dtype=np.int64)
         last = np.append(edges[1:], len(self)) - 1
-        return Envelope(seq=self.seq[edges], first=self.first[edges], n=np.add.reduceat(self.n, edges),
-                        t0=self.t0[edges], t1=self.t1[last], lo=np.fmin.reduceat(self.lo, edges, axis=0),
-                        hi=np.fmax.reduceat(self.hi, edges, axis=0), sum=np.add.reduceat(self.sum, edges, axis=0),
-                        finite=np.add.reduceat(self.finite, edges, axis=0))
+        return Envelope(
+            seq=self.seq[edges],
+            first=self.first[edges],
+            n=np.add.reduceat(self.n, edges),
+            t0=self.t0[edges],
+            t1=self.t1[last],
+            lo=np.fmin.reduceat(self.lo, edges, axis=0),
+            hi=np.fmax.reduceat(self.hi, edges, axis=0),
+            sum=np.add.reduceat(self.sum, edges, axis=0),
+            finite=np.add.reduceat(self.finite, edges, axis=0),
+        )
 
     def whole(self) -> "Envelope":
         """All buckets merged into one."""
@@ -136,8 +149,19 @@ class Envelope:
 
 _FIELDS = ("seq", "first", "n", "t0", "t1", "lo", "hi", "sum", "finite")
 #: One stored bucket.
-_RECORD = np.dtype([("seq", "<i8"), ("first", "<i8"), ("n", "<i8"), ("t0", "<f8"), ("t1", "<f8"),
-                    ("lo", "<f4", NCH), ("hi", "<f4", NCH), ("sum", "<f8", NCH), ("finite", "<u4", NCH)])
+_RECORD = np.dtype(
+    [
+        ("seq", "<i8"),
+        ("first", "<i8"),
+        ("n", "<i8"),
+        ("t0", "<f8"),
+        ("t1", "<f8"),
+        ("lo", "<f4", NCH),
+        ("hi", "<f4", NCH),
+        ("sum", "<f8", NCH),
+        ("finite", "<u4", NCH),
+    ]
+)
 _ZSTD = zstandard.ZstdDecompressor()
 
 
@@ -148,7 +172,7 @@ def decode_many(blobs: list[bytes]) -> Envelope:
         magic, m = _HEADER.unpack_from(blob)
         if magic != _MAGIC:
             raise ValueError("not an envelope block")
-        raw.append(_ZSTD.decompress(blob[_HEADER.size:], max_output_size=m * _RECORD.itemsize))
+        raw.append(_ZSTD.decompress(blob[_HEADER.size :], max_output_size=m * _RECORD.itemsize))
     rec = np.frombuffer(b"".join(raw), dtype=_RECORD)
     ints = ("seq", "first", "n", "finite")
     return Envelope(**{k: rec[k].astype(np.int64 if k in ints else float) for k in _FIELDS})
@@ -157,8 +181,17 @@ def decode_many(blobs: list[bytes]) -> Envelope:
 def empty() -> Envelope:
     """No buckets."""
     z, zc = np.zeros(0, dtype=np.int64), np.zeros((0, NCH))
-    return Envelope(seq=z, first=z, n=z, t0=np.zeros(0), t1=np.zeros(0), lo=zc, hi=zc, sum=zc,
-                    finite=np.zeros((0, NCH), dtype=np.int64))
+    return Envelope(
+        seq=z,
+        first=z,
+        n=z,
+        t0=np.zeros(0),
+        t1=np.zeros(0),
+        lo=zc,
+        hi=zc,
+        sum=zc,
+        finite=np.zeros((0, NCH), dtype=np.int64),
+    )
 
 
 def concat(parts: list[Envelope]) -> Envelope:
@@ -176,7 +209,7 @@ class PyramidIndexer:
     its write transaction is only writes); :meth:`resume` rebuilds one from the stored rows."""
 
     def __init__(self) -> None:
-        self._open: dict[int, list[Envelope]] = {}     # level -> whole() of its rows in the open group
+        self._open: dict[int, list[Envelope]] = {}  # level -> whole() of its rows in the open group
 
     @classmethod
     def resume(cls, db: DB, sid: int, next_seq: int) -> "PyramidIndexer":
@@ -186,15 +219,22 @@ class PyramidIndexer:
         while s > 0:
             start = (s // FANOUT) * FANOUT
             if start < s:
-                blobs = db.scalars(select(SampleEnvelope.data).where(
-                    SampleEnvelope.session_id == sid, SampleEnvelope.level == level,
-                    SampleEnvelope.seq.between(start, s - 1)).order_by(SampleEnvelope.seq)).all()
+                blobs = db.scalars(
+                    select(SampleEnvelope.data)
+                    .where(
+                        SampleEnvelope.session_id == sid,
+                        SampleEnvelope.level == level,
+                        SampleEnvelope.seq.between(start, s - 1),
+                    )
+                    .order_by(SampleEnvelope.seq)
+                ).all()
                 ix._open[level] = [Envelope.decode(b).whole() for b in blobs]
             level, s = level + 1, s // FANOUT
         return ix
 
-    def rows(self, sid: int, seq: int, first_index: int, t: np.ndarray,
-             arrays: dict[str, np.ndarray]) -> list[SampleEnvelope]:
+    def rows(
+        self, sid: int, seq: int, first_index: int, t: np.ndarray, arrays: dict[str, np.ndarray]
+    ) -> list[SampleEnvelope]:
         """The chunk's level-0 row and every higher-level row that this chunk completes."""
         env = Envelope.of_samples(seq, first_index, t, arrays)
         out = [_row(sid, 0, seq, env)]
@@ -215,13 +255,22 @@ def index_chunk(db: DB, sid: int, seq: int, first_index: int, t: np.ndarray, arr
 
 
 def _row(sid: int, level: int, seq: int, env: Envelope) -> SampleEnvelope:
-    return SampleEnvelope(session_id=sid, level=level, seq=seq, first_index=int(env.first[0]), n=int(env.n.sum()),
-                          t0=float(env.t0[0]), t1=float(env.t1[-1]), data=env.encode())
+    return SampleEnvelope(
+        session_id=sid,
+        level=level,
+        seq=seq,
+        first_index=int(env.first[0]),
+        n=int(env.n.sum()),
+        t0=float(env.t0[0]),
+        t1=float(env.t1[-1]),
+        data=env.encode(),
+    )
 
 
 # ---------------------------------------------------------------- reading
-def read(db: DB, sid: int, max_points: int, first: int = 0, t_from: float | None = None,
-         t_to: float | None = None) -> Envelope:
+def read(
+    db: DB, sid: int, max_points: int, first: int = 0, t_from: float | None = None, t_to: float | None = None
+) -> Envelope:
     """At most ``max_points`` buckets covering the samples with index >= ``first`` in [t_from, t_to]."""
     st = db.get(SessionStats, sid)
     if st is None or not st.chunks:
@@ -230,9 +279,14 @@ def read(db: DB, sid: int, max_points: int, first: int = 0, t_from: float | None
     hi_seq = st.last_seq if t_to is None else _seq_at(db, sid, SampleEnvelope.t0, t_to)
     if hi_seq is None or hi_seq < lo_seq:
         return empty()
-    edges = {seq: (a, n) for seq, a, n in db.execute(
-        select(SampleEnvelope.seq, SampleEnvelope.first_index, SampleEnvelope.n).where(
-            SampleEnvelope.session_id == sid, SampleEnvelope.level == 0, SampleEnvelope.seq.in_((lo_seq, hi_seq))))}
+    edges = {
+        seq: (a, n)
+        for seq, a, n in db.execute(
+            select(SampleEnvelope.seq, SampleEnvelope.first_index, SampleEnvelope.n).where(
+                SampleEnvelope.session_id == sid, SampleEnvelope.level == 0, SampleEnvelope.seq.in_((lo_seq, hi_seq))
+            )
+        )
+    }
     end_a, end_n = edges.get(hi_seq, (st.samples, 0))
     wanted = end_a + end_n - max(first, edges.get(lo_seq, (0, 0))[0])  # samples in the window's chunks
     per_point = wanted / max_points
@@ -295,8 +349,8 @@ def _tiles(db: DB, sid: int, a: int, b: int) -> list[Envelope]:
         level = 0
         while a % FANOUT ** (level + 1) == 0 and a + FANOUT ** (level + 1) <= b:
             level += 1
-        todo.append((level, a // FANOUT ** level))
-        a += FANOUT ** level
+        todo.append((level, a // FANOUT**level))
+        a += FANOUT**level
     out: list[Envelope] = []
     while todo:
         wanted: dict[int, list[int]] = {}
@@ -306,11 +360,15 @@ def _tiles(db: DB, sid: int, a: int, b: int) -> list[Envelope]:
         for level, groups in wanted.items():
             found: dict[int, bytes] = {}
             for k in range(0, len(groups), 500):  # bound the statement's parameters
-                rows = db.execute(select(SampleEnvelope.seq, SampleEnvelope.data).where(
-                    SampleEnvelope.session_id == sid, SampleEnvelope.level == level,
-                    SampleEnvelope.seq.in_(groups[k:k + 500])))
+                rows = db.execute(
+                    select(SampleEnvelope.seq, SampleEnvelope.data).where(
+                        SampleEnvelope.session_id == sid,
+                        SampleEnvelope.level == level,
+                        SampleEnvelope.seq.in_(groups[k : k + 500]),
+                    )
+                )
                 found.update({seq: data for seq, data in rows})
-            span = FANOUT ** level
+            span = FANOUT**level
             for g in groups:
                 env = Envelope.decode(found[g]) if g in found else None
                 if env is not None and len(env) and g * span <= env.seq.min() and env.seq.max() < (g + 1) * span:
@@ -322,15 +380,21 @@ def _tiles(db: DB, sid: int, a: int, b: int) -> list[Envelope]:
 
 def start_seq(db: DB, sid: int, first: int = 0, t_from: float | None = None) -> int:
     """The seq of the chunk holding sample ``first`` or time ``t_from``, whichever is later (0 if unknown)."""
-    seqs = [_seq_at(db, sid, SampleEnvelope.first_index, first) if first else None,
-            _seq_at(db, sid, SampleEnvelope.t0, t_from) if t_from is not None else None]
+    seqs = [
+        _seq_at(db, sid, SampleEnvelope.first_index, first) if first else None,
+        _seq_at(db, sid, SampleEnvelope.t0, t_from) if t_from is not None else None,
+    ]
     return max([s for s in seqs if s is not None], default=0)
 
 
 def _seq_at(db: DB, sid: int, column: Any, value: float) -> int | None:
     """Seq of the last level-0 row whose ``column`` is <= ``value`` (an index seek)."""
-    return db.scalar(select(SampleEnvelope.seq).where(SampleEnvelope.session_id == sid, SampleEnvelope.level == 0,
-                                                      column <= value).order_by(column.desc()).limit(1))
+    return db.scalar(
+        select(SampleEnvelope.seq)
+        .where(SampleEnvelope.session_id == sid, SampleEnvelope.level == 0, column <= value)
+        .order_by(column.desc())
+        .limit(1)
+    )
 
 
 def _from_samples(db: DB, sid: int, first: int, t_from: float | None, t_to: float | None, size: int) -> Envelope:
@@ -346,8 +410,9 @@ def _from_samples(db: DB, sid: int, first: int, t_from: float | None, t_to: floa
             sel &= t <= t_to
         if sel.any():
             idx = np.nonzero(sel)[0]
-            parts.append(Envelope.of_samples(row.seq, int(gi[idx[0]]), t[idx], {f: a[idx] for f, a in arrs.items()},
-                                             size))
+            parts.append(
+                Envelope.of_samples(row.seq, int(gi[idx[0]]), t[idx], {f: a[idx] for f, a in arrs.items()}, size)
+            )
     return concat(parts)
 
 
@@ -359,11 +424,16 @@ def _units(db: DB, sid: int, level: int, lo_seq: int, hi_seq: int) -> Envelope:
         left = np.flatnonzero(todo)
         if not left.size:
             break
-        span = FANOUT ** j
-        rows = db.execute(select(SampleEnvelope.seq, SampleEnvelope.data).where(
-            SampleEnvelope.session_id == sid, SampleEnvelope.level == j,
-            SampleEnvelope.seq.between(int(lo_seq + left[0]) // span, int(lo_seq + left[-1]) // span))
-            .order_by(SampleEnvelope.seq)).all()
+        span = FANOUT**j
+        rows = db.execute(
+            select(SampleEnvelope.seq, SampleEnvelope.data)
+            .where(
+                SampleEnvelope.session_id == sid,
+                SampleEnvelope.level == j,
+                SampleEnvelope.seq.between(int(lo_seq + left[0]) // span, int(lo_seq + left[-1]) // span),
+            )
+            .order_by(SampleEnvelope.seq)
+        ).all()
         if not rows:
             continue
         g = np.array([r[0] for r in rows], dtype=np.int64)

@@ -64,9 +64,9 @@ def decode(blob: bytes) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Inverse of :func:`encode`, for every version: ``t`` (n,) and the fields as float64 (n, 3)."""
     if blob[:4] == _V2:
         _, n = _HEADER.unpack_from(blob)
-        raw = zstandard.ZstdDecompressor().decompress(blob[_HEADER.size:], max_output_size=n * 80)
-        t = _unplanes(raw[:8 * n], 1, n, "<u8").view("<f8")[0]
-        body = _unplanes(raw[8 * n:], 18, n, "<u4").view("<f4").T.astype(float)
+        raw = zstandard.ZstdDecompressor().decompress(blob[_HEADER.size :], max_output_size=n * 80)
+        t = _unplanes(raw[: 8 * n], 1, n, "<u8").view("<f8")[0]
+        body = _unplanes(raw[8 * n :], 18, n, "<u4").view("<f4").T.astype(float)
     else:
         raw = zlib.decompress(blob)
         magic, n = _HEADER.unpack_from(raw)
@@ -75,7 +75,7 @@ def decode(blob: bytes) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         off = _HEADER.size
         t = np.frombuffer(raw, dtype="<f8", count=n, offset=off).astype(float)
         body = np.frombuffer(raw, dtype="<f4", count=n * 18, offset=off + 8 * n).reshape(n, 18).astype(float)
-    return t.astype(float), {f: body[:, 3 * k:3 * k + 3] for k, f in enumerate(FIELDS)}
+    return t.astype(float), {f: body[:, 3 * k : 3 * k + 3] for k, f in enumerate(FIELDS)}
 
 
 def version(blob: bytes) -> int:

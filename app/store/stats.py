@@ -51,9 +51,16 @@ class StatsFolder:
 
     def values(self, sid: int) -> dict:
         """The ``session_stats`` row."""
-        return {"session_id": sid, "chunks": self.chunks, "samples": self.samples, "last_seq": self.last_seq,
-                "t_first": self.t_first, "t_last": self.t_last, "sample_interval_s": self.sample_interval_s,
-                "summary_state": self.acc.state()}
+        return {
+            "session_id": sid,
+            "chunks": self.chunks,
+            "samples": self.samples,
+            "last_seq": self.last_seq,
+            "t_first": self.t_first,
+            "t_last": self.t_last,
+            "sample_interval_s": self.sample_interval_s,
+            "summary_state": self.acc.state(),
+        }
 
 
 def write(db: DB, values: dict) -> None:

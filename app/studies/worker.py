@@ -52,9 +52,13 @@ def ensure_worker(db_url: str) -> None:
 def mark_stale(db: Session) -> None:
     """Running studies whose worker stopped beating become *interrupted*."""
     cutoff = utcnow() - timedelta(seconds=STALE_S)
-    db.execute(update(Study).where(Study.state == "running", Study.heartbeat_at < cutoff)
-               .values(state="interrupted", message="the worker stopped (the service was stopped or killed)",
-                       finished_at=utcnow()))
+    db.execute(
+        update(Study)
+        .where(Study.state == "running", Study.heartbeat_at < cutoff)
+        .values(
+            state="interrupted", message="the worker stopped (the service was stopped or killed)", finished_at=utcnow()
+        )
+    )
     db.commit()
 
 
@@ -66,8 +70,11 @@ def _claim(db: Session) -> Study | None:
     """The oldest queued study, now running (compare-and-set: no two workers take the same one)."""
     for sid in db.scalars(select(Study.id).where(Study.state == "queued").order_by(Study.id)).all():
         now = utcnow()
-        done = db.execute(update(Study).where(Study.id == sid, Study.state == "queued")
-                          .values(state="running", started_at=now, heartbeat_at=now, progress=0.0))
+        done = db.execute(
+            update(Study)
+            .where(Study.id == sid, Study.state == "queued")
+            .values(state="running", started_at=now, heartbeat_at=now, progress=0.0)
+        )
         db.commit()
         if done.rowcount == 1:
             return db.get(Study, sid)
@@ -88,32 +95,46 @@ def run_one(db: Session, study: Study, parent_pid: int | None = None) -> None:
         last[0] = now
         if parent_pid is not None and os.getppid() != parent_pid:
             raise _ParentGone()
-        db.execute(update(Study).where(Study.id == study.id)
-                   .values(progress=done / total, message=label, heartbeat_at=utcnow()))
+        db.execute(
+            update(Study)
+            .where(Study.id == study.id)
+            .values(progress=done / total, message=label, heartbeat_at=utcnow())
+        )
         db.commit()
 
     try:
-        res = run_population(req["controllers"], int(req["n"]), req["exercise"], seed=int(req["seed"]),
-                             progress=progress)
+        res = run_population(
+            req["controllers"], int(req["n"]), req["exercise"], seed=int(req["seed"]), progress=progress
+        )
         summary = summarise(res)
-        db.execute(update(Study).where(Study.id == study.id)
-                   .values(state="done", progress=1.0, message="done", summary=summary, finished_at=utcnow(),
-                           heartbeat_at=utcnow()))
+        db.execute(
+            update(Study)
+            .where(Study.id == study.id)
+            .values(
+                state="done", progress=1.0, message="done", summary=summary, finished_at=utcnow(), heartbeat_at=utcnow()
+            )
+        )
     except _ParentGone:
         db.rollback()
-        db.execute(update(Study).where(Study.id == study.id)
-                   .values(state="interrupted", message="the service that started it stopped", finished_at=utcnow()))
+        db.execute(
+            update(Study)
+            .where(Study.id == study.id)
+            .values(state="interrupted", message="the service that started it stopped", finished_at=utcnow())
+        )
     except Exception as exc:  # a bug or bad stored request: say so on the study, keep the worker alive
         db.rollback()
-        db.execute(update(Study).where(Study.id == study.id)
-                   .values(state="failed", message=f"{type(exc).__name__}: {exc}"[:2000], finished_at=utcnow()))
+        db.execute(
+            update(Study)
+            .where(Study.id == study.id)
+            .values(state="failed", message=f"{type(exc).__name__}: {exc}"[:2000], finished_at=utcnow())
+        )
     db.commit()
 
 
 def work(db_url: str, parent_pid: int | None = None) -> None:
     """The worker process: lowest priority, then every queued study in turn."""
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, 19)   # the lowest priority, whatever the service's own
+        os.setpriority(os.PRIO_PROCESS, 0, 19)  # the lowest priority, whatever the service's own
     except OSError:  # pragma: no cover - not permitted: still a separate process
         pass
     from app.store.db import make_engine, make_sessionmaker
@@ -131,5 +152,3 @@ def work(db_url: str, parent_pid: int | None = None) -> None:
                     return
     finally:
         engine.dispose()
-
-

@@ -44,23 +44,32 @@ def start(*, settings: Any, bus: Any, hub: Any = None) -> ViewerHandle:
     import os
 
     host = getattr(settings, "viewer_host", None) or os.environ.get("REHAB_VIEWER_HOST") or "127.0.0.1"
-    viewer = Viewer(host=host, port=int(getattr(settings, "viewer_port", 8080)), bus=bus,
-                    comparison=True, default_view="auto")
+    viewer = Viewer(
+        host=host, port=int(getattr(settings, "viewer_port", 8080)), bus=bus, comparison=True, default_view="auto"
+    )
     viewer.start()
     log.info("viewer on %s", viewer.url)
     return ViewerHandle(viewer)
 
 
-def start_demo(*, host: str = "127.0.0.1", port: int = 8080, exercise: str = "sine", scenario: str = "ideal",
-               verbose: bool = False) -> ViewerHandle:
+def start_demo(
+    *, host: str = "127.0.0.1", port: int = 8080, exercise: str = "sine", scenario: str = "ideal", verbose: bool = False
+) -> ViewerHandle:
     """The stand-alone live comparison (no service, no database): ``rehab demo``."""
     from app.viewer.comparison import ComparisonEngine
     from app.viewer.server import Viewer
 
     engine = ComparisonEngine(exercise=exercise, scenario=scenario)
-    engine.warm()          # load the compiled kernels before anyone watches (seconds on a cold cache)
-    viewer = Viewer(host=host, port=port, comparison=True, default_view="comparison", engine=engine,
-                    verbose=verbose, label="Rehab robot: live comparison")
+    engine.warm()  # load the compiled kernels before anyone watches (seconds on a cold cache)
+    viewer = Viewer(
+        host=host,
+        port=port,
+        comparison=True,
+        default_view="comparison",
+        engine=engine,
+        verbose=verbose,
+        label="Rehab robot: live comparison",
+    )
     viewer.start()
     freeze_startup_objects()
     return ViewerHandle(viewer)

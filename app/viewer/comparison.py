@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from app.viewer.plots import RollingHistory
-from app.vocabulary import (CONTROLLER_COLOURS, CONTROLLER_SHORT, CONTROLLERS, MODE_COLOURS, MODE_LABELS, rgb)
+from app.vocabulary import CONTROLLER_COLOURS, CONTROLLER_SHORT, CONTROLLERS, MODE_COLOURS, MODE_LABELS, rgb
 from core.active_patient import ActivePatient
 from core.interaction import LiveInteraction, mode_controller
 from core.metrics import InteractionAccumulator
@@ -54,13 +54,15 @@ from core.metrics import StreamingMetrics
 from core.control.fuzzy import TUNED as FUZZY_TUNED
 
 LABELS = CONTROLLER_SHORT
-COLORS = {k: rgb(v) for k, v in CONTROLLER_COLOURS.items()}     #: viser takes (r, g, b)
+COLORS = {k: rgb(v) for k, v in CONTROLLER_COLOURS.items()}  #: viser takes (r, g, b)
 CSS = CONTROLLER_COLOURS
 #: The three therapy modes the mode comparison runs side by side (the patient's effort matters in each).
 MODE_LANES = ("active_assist", "assist_as_needed", "resistive")
 #: What a comparison compares: its lanes, their labels and colours (app.vocabulary).
-KINDS = {"controllers": (CONTROLLERS, CONTROLLER_SHORT, CONTROLLER_COLOURS),
-         "modes": (MODE_LANES, {m: MODE_LABELS[m] for m in MODE_LANES}, {m: MODE_COLOURS[m] for m in MODE_LANES})}
+KINDS = {
+    "controllers": (CONTROLLERS, CONTROLLER_SHORT, CONTROLLER_COLOURS),
+    "modes": (MODE_LANES, {m: MODE_LABELS[m] for m in MODE_LANES}, {m: MODE_COLOURS[m] for m in MODE_LANES}),
+}
 #: The scenario of the mode comparison: the one whose plant carries a patient's leg he can move.
 MODE_SCENARIO = "patient"
 DEFAULT_STRENGTH_PCT = 60.0
@@ -122,9 +124,11 @@ EXERCISES: dict[str, DemoExercise] = {
 def build_controller(sc: Any, name: str, gains: dict[str, float]) -> Any:
     """A controller from the GUI's gain entries (scalars; see :data:`DEFAULT_GAINS`)."""
     if name == "fuzzy":
-        g = {"Lambda": float(gains["Lambda"]),
-             "K_D": tuple(float(gains["K_D_scale"]) * np.array(FUZZY_TUNED["K_D"])),
-             "gamma": tuple(float(gains["gamma_scale"]) * np.array(FUZZY_TUNED["gamma"]))}
+        g = {
+            "Lambda": float(gains["Lambda"]),
+            "K_D": tuple(float(gains["K_D_scale"]) * np.array(FUZZY_TUNED["K_D"])),
+            "gamma": tuple(float(gains["gamma_scale"]) * np.array(FUZZY_TUNED["gamma"])),
+        }
     else:
         g = {"Kp": float(gains["Kp"]), "Kd": float(gains["Kd"])}
     return sc.controller(name, g)
@@ -146,9 +150,16 @@ class ComparisonEngine:
     #: history columns: q_ref (3) | q per lane (3 x 3) | tau (3 x 3) | error (3 x 3)
     WIDTH = 3 + 27
 
-    def __init__(self, exercise: str = "sine", scenario: str = "ideal", *, window_s: float = 10.0,
-                 history_hz: float = 60.0, compare: str = "controllers",
-                 strength_pct: float = DEFAULT_STRENGTH_PCT) -> None:
+    def __init__(
+        self,
+        exercise: str = "sine",
+        scenario: str = "ideal",
+        *,
+        window_s: float = 10.0,
+        history_hz: float = 60.0,
+        compare: str = "controllers",
+        strength_pct: float = DEFAULT_STRENGTH_PCT,
+    ) -> None:
         if compare not in KINDS:
             raise ValueError(f"compare: expected one of {sorted(KINDS)}, got {compare!r}")
         self.compare = compare
@@ -168,7 +179,7 @@ class ComparisonEngine:
         self.version = 0
         self.message = ""
         self.log: list[str] = []
-        self.active = threading.Event()     # set while someone watches (the thread steps only then)
+        self.active = threading.Event()  # set while someone watches (the thread steps only then)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_wall: float | None = None
@@ -196,7 +207,7 @@ class ComparisonEngine:
         next_t = time.monotonic()
         while not self._stop.is_set():
             if not self.active.is_set():
-                self._last_wall = None        # suspended: resume where it was, without a jump
+                self._last_wall = None  # suspended: resume where it was, without a jump
                 self.active.wait(0.5)
                 next_t = time.monotonic()
                 continue
@@ -226,8 +237,17 @@ class ComparisonEngine:
     def _mode_sim(self, sc: Any, mode: str, ex: DemoExercise, strength_pct: float) -> LiveInteraction:
         """One lane of the mode comparison: the mode's law for the plant, the seeded patient, the exercise."""
         ctrl = mode_controller(mode, sc.plant, repetition=(0.0, ex.period), held=ex.held)
-        return LiveInteraction(ctrl, ex.trajectory, ActivePatient(strength_pct=strength_pct, seed=1), plant=sc.plant,
-                               dt=sc.dt, control_rate=sc.control_rate or 1000.0, q0=ex.q0, seed=1, limits=DEMO_LIMITS)
+        return LiveInteraction(
+            ctrl,
+            ex.trajectory,
+            ActivePatient(strength_pct=strength_pct, seed=1),
+            plant=sc.plant,
+            dt=sc.dt,
+            control_rate=sc.control_rate or 1000.0,
+            q0=ex.q0,
+            seed=1,
+            limits=DEMO_LIMITS,
+        )
 
     def _build(self) -> None:
         ex = EXERCISES[self.exercise_key]
@@ -239,9 +259,16 @@ class ComparisonEngine:
                 self.sims[name] = self._mode_sim(self.sc, name, ex, self.strength_pct)
                 continue
             ctrl = build_controller(self.sc, name, self.gains[name])
-            self.sims[name] = LiveSimulation(ctrl, ex.trajectory, plant=self.sc.plant, dt=self.sc.dt,
-                                             control_rate=self.sc.control_rate, q0=ex.q0, seed=1,
-                                             limits=DEMO_LIMITS)
+            self.sims[name] = LiveSimulation(
+                ctrl,
+                ex.trajectory,
+                plant=self.sc.plant,
+                dt=self.sc.dt,
+                control_rate=self.sc.control_rate,
+                q0=ex.q0,
+                seed=1,
+                limits=DEMO_LIMITS,
+            )
         self.metrics = {name: StreamingMetrics() for name in self.lanes}
         self.iacc = {name: InteractionAccumulator() for name in self.lanes} if self.compare == "modes" else {}
         self.trips: dict[str, Any] = {name: None for name in self.lanes}
@@ -251,17 +278,29 @@ class ComparisonEngine:
         self.log = []
         q0 = np.asarray(ex.q0, dtype=float)
         L = self.lanes
-        self.state = {"q_ref": q0.copy(), "q": {n: q0.copy() for n in L}, "tau": {n: np.zeros(3) for n in L},
-                      "error": {n: np.zeros(3) for n in L}, "interaction": {n: np.zeros(3) for n in L},
-                      "patient": {n: np.zeros(3) for n in L}, "guidance": {n: float("nan") for n in L}}
+        self.state = {
+            "q_ref": q0.copy(),
+            "q": {n: q0.copy() for n in L},
+            "tau": {n: np.zeros(3) for n in L},
+            "error": {n: np.zeros(3) for n in L},
+            "interaction": {n: np.zeros(3) for n in L},
+            "patient": {n: np.zeros(3) for n in L},
+            "guidance": {n: float("nan") for n in L},
+        }
         self._record()
         self._last_wall = None
         self.version += 1
         self._publish()
 
-    def configure(self, *, exercise: str | None = None, scenario: str | None = None,
-                  gains: dict[str, dict[str, float]] | None = None, compare: str | None = None,
-                  strength_pct: float | None = None) -> str:
+    def configure(
+        self,
+        *,
+        exercise: str | None = None,
+        scenario: str | None = None,
+        gains: dict[str, dict[str, float]] | None = None,
+        compare: str | None = None,
+        strength_pct: float | None = None,
+    ) -> str:
         """Change what is compared, the exercise, scenario, gains or the patient's strength and restart. Unstable
         gains, and a patient the modes' coupled loop would oscillate with, are refused (``ValueError``)."""
         if exercise is not None and exercise not in EXERCISES:
@@ -274,8 +313,10 @@ class ComparisonEngine:
         strength = self.strength_pct if strength_pct is None else _strength(strength_pct)
         if kind == "modes":
             if scenario is not None and scenario != MODE_SCENARIO:
-                raise ValueError(f"scenario: the therapy modes run on the {MODE_SCENARIO!r} scenario (a leg the "
-                                 f"patient moves), not {scenario!r}")
+                raise ValueError(
+                    f"scenario: the therapy modes run on the {MODE_SCENARIO!r} scenario (a leg the "
+                    f"patient moves), not {scenario!r}"
+                )
             scenario = MODE_SCENARIO
             self._check_modes(exercise or self.exercise_key, strength)
         elif compare is not None and compare != self.compare and scenario is None:
@@ -289,7 +330,7 @@ class ComparisonEngine:
         sc_key = scenario or self.scenario_key
         changed = {n: g for n, g in new_gains.items() if g != self.gains[n]}
         if changed:
-            self._check_gains(changed, ex_key, sc_key)       # outside the lock: stepping goes on meanwhile
+            self._check_gains(changed, ex_key, sc_key)  # outside the lock: stepping goes on meanwhile
         with self.lock:
             self.exercise_key, self.scenario_key, self.gains = ex_key, sc_key, new_gains
             self.compare, self.strength_pct = kind, strength
@@ -308,8 +349,9 @@ class ComparisonEngine:
                 ctrl = build_controller(sc, name, g)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"{LABELS[name]} gains refused: {exc}") from None
-            rep = check_stability(ctrl, sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                                  reference=EXERCISES[ex_key].trajectory)
+            rep = check_stability(
+                ctrl, sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=EXERCISES[ex_key].trajectory
+            )
             if not rep.stable:
                 raise ValueError(f"{LABELS[name]} gains refused by the stability check: {rep.message}")
 
@@ -323,8 +365,14 @@ class ComparisonEngine:
         for mode in MODE_LANES:
             ctrl = mode_controller(mode, sc.plant, repetition=(0.0, ex.period), held=ex.held)
             try:
-                refuse_coupled_unstable(ctrl, sc.plant, ActivePatient(strength_pct=strength_pct, seed=1),
-                                        control_rate=sc.control_rate or 1000.0, q0=ex.q0, reference=ex.trajectory)
+                refuse_coupled_unstable(
+                    ctrl,
+                    sc.plant,
+                    ActivePatient(strength_pct=strength_pct, seed=1),
+                    control_rate=sc.control_rate or 1000.0,
+                    q0=ex.q0,
+                    reference=ex.trajectory,
+                )
             except ValueError as exc:
                 raise ValueError(f"{MODE_LABELS[mode]} refused by the coupled stability check: {exc}") from None
 
@@ -359,8 +407,9 @@ class ComparisonEngine:
             raise ValueError("duration: must be in (0, 5] s")
         with self.lock:
             for sim in self.sims.values():
-                sim.set_plant(sim.plant.with_disturbances(TorquePulse(joint, float(magnitude),
-                                                                      self.t, float(duration))))
+                sim.set_plant(
+                    sim.plant.with_disturbances(TorquePulse(joint, float(magnitude), self.t, float(duration)))
+                )
             msg = f"t = {self.t:.2f} s: {magnitude:g} N m on the {('hip', 'knee', 'ankle')[joint]} for {duration:g} s"
             self.log.append(msg)
             self.message = "torque pulse " + msg
@@ -411,8 +460,16 @@ class ComparisonEngine:
                     err = res.q_ref - res.q
                     self.metrics[name].update(res.t, err, res.tau)
                     if name in self.iacc:
-                        self.iacc[name].update(res.t, res.q, res.qd, res.tau_patient, res.tau_interaction,
-                                               res.tau_sensor, res.guidance, res.repetition)
+                        self.iacc[name].update(
+                            res.t,
+                            res.q,
+                            res.qd,
+                            res.tau_patient,
+                            res.tau_interaction,
+                            res.tau_sensor,
+                            res.guidance,
+                            res.repetition,
+                        )
                         self.state["interaction"][name] = res.tau_sensor[-1].copy()
                         self.state["patient"][name] = res.tau_patient[-1].copy()
                         self.state["guidance"][name] = float(res.guidance[-1])
@@ -422,10 +479,17 @@ class ComparisonEngine:
                     self.state["q_ref"] = res.q_ref[-1].copy()
                 if sim.trip is not None:
                     tr = sim.trip
-                    self.trips[name] = {"cause": tr.cause, "joint": tr.joint, "t": tr.t, "value": tr.value,
-                                        "limit": tr.limit}
-                    self.log.append(f"t = {tr.t:.2f} s: {KINDS[self.compare][1][name]} tripped "
-                                    f"({tr.cause.replace('_', ' ')}, {('hip', 'knee', 'ankle')[tr.joint]})")
+                    self.trips[name] = {
+                        "cause": tr.cause,
+                        "joint": tr.joint,
+                        "t": tr.t,
+                        "value": tr.value,
+                        "limit": tr.limit,
+                    }
+                    self.log.append(
+                        f"t = {tr.t:.2f} s: {KINDS[self.compare][1][name]} tripped "
+                        f"({tr.cause.replace('_', ' ')}, {('hip', 'knee', 'ankle')[tr.joint]})"
+                    )
             self.t = target
             self.steps += 1
             if moved:
@@ -437,33 +501,55 @@ class ComparisonEngine:
     def _record(self) -> None:
         s = self.state
         L = self.lanes
-        row = np.concatenate([s["q_ref"]] + [s["q"][n] for n in L] + [s["tau"][n] for n in L]
-                             + [s["error"][n] for n in L])
+        row = np.concatenate(
+            [s["q_ref"]] + [s["q"][n] for n in L] + [s["tau"][n] for n in L] + [s["error"][n] for n in L]
+        )
         with self._hist_lock:
             self.history.append(self.t, row)
 
     def _publish(self) -> None:
         L = self.lanes
         lanes, labels, css = KINDS[self.compare]
-        inter = {n: {k: v for k, v in self.iacc[n].result().items()
-                     if k in ("participation_pct", "patient_work_j", "robot_work_j")} for n in self.iacc}
-        self._snap = {"t": self.t, "q_ref": self.state["q_ref"].copy(),
-                      "compare": self.compare, "lanes": lanes, "labels": dict(labels), "css": dict(css),
-                      "strength_pct": self.strength_pct,
-                      "q": {n: self.state["q"][n].copy() for n in L},
-                      "tau": {n: self.state["tau"][n].copy() for n in L},
-                      "error": {n: self.state["error"][n].copy() for n in L},
-                      "interaction": {n: self.state["interaction"][n].copy() for n in L},
-                      "patient": {n: self.state["patient"][n].copy() for n in L},
-                      "guidance": dict(self.state["guidance"]), "interaction_metrics": inter,
-                      "metrics": {n: (self.metrics[n].ise.copy(), self.metrics[n].e_max.copy(),
-                                      self.metrics[n].rms_torque.copy()) for n in L},
-                      "trips": dict(self.trips), "paused": self.paused, "version": self.version,
-                      "config_version": self.config_version, "exercise": self.exercise_key,
-                      "scenario": self.scenario_key, "gains": {k: dict(v) for k, v in self.gains.items()},
-                      "message": self.message, "log": list(self.log[-5:]),
-                      "lengths": tuple(float(x) for x in self.sc.plant.body.lengths),
-                      "description": self.sc.description, "history_version": self.history.version}
+        inter = {
+            n: {
+                k: v
+                for k, v in self.iacc[n].result().items()
+                if k in ("participation_pct", "patient_work_j", "robot_work_j")
+            }
+            for n in self.iacc
+        }
+        self._snap = {
+            "t": self.t,
+            "q_ref": self.state["q_ref"].copy(),
+            "compare": self.compare,
+            "lanes": lanes,
+            "labels": dict(labels),
+            "css": dict(css),
+            "strength_pct": self.strength_pct,
+            "q": {n: self.state["q"][n].copy() for n in L},
+            "tau": {n: self.state["tau"][n].copy() for n in L},
+            "error": {n: self.state["error"][n].copy() for n in L},
+            "interaction": {n: self.state["interaction"][n].copy() for n in L},
+            "patient": {n: self.state["patient"][n].copy() for n in L},
+            "guidance": dict(self.state["guidance"]),
+            "interaction_metrics": inter,
+            "metrics": {
+                n: (self.metrics[n].ise.copy(), self.metrics[n].e_max.copy(), self.metrics[n].rms_torque.copy())
+                for n in L
+            },
+            "trips": dict(self.trips),
+            "paused": self.paused,
+            "version": self.version,
+            "config_version": self.config_version,
+            "exercise": self.exercise_key,
+            "scenario": self.scenario_key,
+            "gains": {k: dict(v) for k, v in self.gains.items()},
+            "message": self.message,
+            "log": list(self.log[-5:]),
+            "lengths": tuple(float(x) for x in self.sc.plant.body.lengths),
+            "description": self.sc.description,
+            "history_version": self.history.version,
+        }
 
     # ------------------------------------------------------------------ reading (never waits for a step)
     def snapshot(self) -> dict[str, Any]:
@@ -487,9 +573,15 @@ class ComparisonEngine:
                 break
             sc = make_scenario(sc_key)
             for name in CONTROLLERS:
-                sim = LiveSimulation(build_controller(sc, name, DEFAULT_GAINS[name]), self.exercise.trajectory,
-                                     plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=self.exercise.q0,
-                                     limits=DEMO_LIMITS)
+                sim = LiveSimulation(
+                    build_controller(sc, name, DEFAULT_GAINS[name]),
+                    self.exercise.trajectory,
+                    plant=sc.plant,
+                    dt=sc.dt,
+                    control_rate=sc.control_rate,
+                    q0=self.exercise.q0,
+                    limits=DEMO_LIMITS,
+                )
                 sim.advance(0.01)
 
 

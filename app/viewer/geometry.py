@@ -56,8 +56,14 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of two wxyz quaternions."""
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -67,8 +73,11 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return quat_multiply(quat_multiply(np.asarray(q, dtype=float), qv), conj)[1:]
 
 
-def chain_positions(lengths: np.ndarray, wxyzs: list[tuple[float, float, float, float]],
-                    origin: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+def chain_positions(
+    lengths: np.ndarray,
+    wxyzs: list[tuple[float, float, float, float]],
+    origin: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
     """World positions of hip, knee, ankle and toe by composing the chain of frames (what a client renders)."""
     pos = np.asarray(origin, dtype=float).copy()
     rot = np.array([1.0, 0.0, 0.0, 0.0])
@@ -101,8 +110,9 @@ class LegGeometry:
         patient = patient if patient is not None else Patient()
         seg = patient.segments()
         radii = np.sqrt(seg["mass"] / (TISSUE_DENSITY * np.pi * seg["length"]))
-        return cls(tuple(float(x) for x in params.lengths), tuple(float(r) for r in radii),
-                   float(0.55 * radii[0]), patient)
+        return cls(
+            tuple(float(x) for x in params.lengths), tuple(float(r) for r in radii), float(0.55 * radii[0]), patient
+        )
 
     @classmethod
     def from_info(cls, info: dict | None, params: LegParams | None = None) -> "LegGeometry":
@@ -128,8 +138,8 @@ def clinical_label_texts(q: np.ndarray) -> tuple[str, str, str]:
     if not np.all(np.isfinite(q)):
         return ("Hip flexion --", "Knee flexion --", "Ankle --")
     hip, knee, ankle = joint_to_clinical_deg(q)
-    ankle = round(float(ankle), 1) + 0.0           # (as shown: -0.04 is "dorsiflexion 0.0°", not "plantarflexion")
-    ankle_txt = (f"Ankle dorsiflexion {ankle:.1f}°" if ankle >= 0 else f"Ankle plantarflexion {-ankle:.1f}°")
+    ankle = round(float(ankle), 1) + 0.0  # (as shown: -0.04 is "dorsiflexion 0.0°", not "plantarflexion")
+    ankle_txt = f"Ankle dorsiflexion {ankle:.1f}°" if ankle >= 0 else f"Ankle plantarflexion {-ankle:.1f}°"
     return (f"Hip flexion {hip:.1f}°", f"Knee flexion {knee:.1f}°", ankle_txt)
 
 
@@ -139,8 +149,9 @@ TORQUE_SWEEP = 1.5 * np.pi
 TORQUE_MIN_SHARE = 0.02
 
 
-def torque_arc(center_xy: np.ndarray, tau: float, full_scale: float, radius: float, start_angle: float = 0.0,
-               n: int = 24) -> np.ndarray | None:
+def torque_arc(
+    center_xy: np.ndarray, tau: float, full_scale: float, radius: float, start_angle: float = 0.0, n: int = 24
+) -> np.ndarray | None:
     """An arc around a joint that shows a joint torque: model points on a circle, world coordinates.
 
     The arc starts at ``start_angle`` [rad, model, from +x] (the distal link's direction) and sweeps

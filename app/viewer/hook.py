@@ -38,7 +38,7 @@ def start_viewer(settings: Any, bus: Any, hub: Any) -> Any | None:
         return None
     factory = _viewer_factory
     if factory is None:
-        factory = importlib.import_module("app.viewer").start   # imported here: viser is loaded only when used
+        factory = importlib.import_module("app.viewer").start  # imported here: viser is loaded only when used
     try:
         return factory(settings=settings, bus=bus, hub=hub)
     except Exception:  # noqa: BLE001 - the clinic service must come up without its 3D view

@@ -15,7 +15,7 @@ import numpy as np
 
 from app.vocabulary import JOINT_COLOURS, JOINTS
 
-JOINT_COLORS = tuple(JOINT_COLOURS[j] for j in JOINTS)       # hip, knee, ankle
+JOINT_COLORS = tuple(JOINT_COLOURS[j] for j in JOINTS)  # hip, knee, ankle
 JOINT_LABELS = JOINTS
 
 
@@ -27,7 +27,7 @@ class RollingHistory:
         self.capacity = capacity
         self._t = np.zeros(capacity)
         self._v = np.zeros((capacity, width))
-        self._n = 0          # samples written in total
+        self._n = 0  # samples written in total
         self.version = 0
 
     def clear(self) -> None:
@@ -70,8 +70,17 @@ def series(label: str, color: str, *, dash: tuple[float, ...] | None = None, wid
 class Plot:
     """One uPlot panel over a rolling time window."""
 
-    def __init__(self, gui: Any, title: str, y_label: str, series_list: Sequence[dict[str, Any]], *,
-                 height: int = 170, window_s: float = 10.0, max_points: int = 300) -> None:
+    def __init__(
+        self,
+        gui: Any,
+        title: str,
+        y_label: str,
+        series_list: Sequence[dict[str, Any]],
+        *,
+        height: int = 170,
+        window_s: float = 10.0,
+        max_points: int = 300,
+    ) -> None:
         self.n = len(series_list)
         self.window_s = window_s
         self.max_points = max_points
@@ -93,13 +102,15 @@ class Plot:
         """Show ``columns`` (n, k) against ``t`` (n,)."""
         if t.size == 0:
             return
-        if t.size > self.max_points:           # a panel is ~300 px wide: keep every k-th sample, newest included
+        if t.size > self.max_points:  # a panel is ~300 px wide: keep every k-th sample, newest included
             k = -(-t.size // self.max_points)
             idx = np.arange(t.size - 1, -1, -k)[::-1]
             t, columns = t[idx], columns[idx]
         vals = np.where(np.isfinite(columns), columns, np.nan)
-        self.handle.data = (np.ascontiguousarray(t, dtype=np.float64),
-                            *(np.ascontiguousarray(vals[:, j], dtype=np.float64) for j in range(self.n)))
+        self.handle.data = (
+            np.ascontiguousarray(t, dtype=np.float64),
+            *(np.ascontiguousarray(vals[:, j], dtype=np.float64) for j in range(self.n)),
+        )
         self.updates += 1
 
     def remove(self) -> None:

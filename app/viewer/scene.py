@@ -21,8 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from app.viewer.geometry import (Z_TO_X, Z_TO_Y, LegGeometry, clinical_label_texts, joint_wxyz, model_to_world,
-                                 torque_arc)
+from app.viewer.geometry import (
+    Z_TO_X,
+    Z_TO_Y,
+    LegGeometry,
+    clinical_label_texts,
+    joint_wxyz,
+    model_to_world,
+    torque_arc,
+)
 from app.vocabulary import TORQUE_COLOURS, rgb
 from core.active_patient import NORMATIVE_MAX_TORQUE
 from core.clinical import JOINTS
@@ -39,10 +46,21 @@ SEGMENTS = ("thigh", "shank", "foot")
 class LegNode:
     """One leg in a viser scene (``scene`` is ``server.scene`` or ``client.scene``)."""
 
-    def __init__(self, scene: Any, root: str, geometry: LegGeometry, *, color: tuple[int, int, int],
-                 origin: tuple[float, float, float] = (0.0, 0.0, 0.0), opacity: float | None = None,
-                 labels: bool = False, markers: bool = True, label_prefix: str = "", hip_axes: bool = False,
-                 torso: bool = False) -> None:
+    def __init__(
+        self,
+        scene: Any,
+        root: str,
+        geometry: LegGeometry,
+        *,
+        color: tuple[int, int, int],
+        origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        opacity: float | None = None,
+        labels: bool = False,
+        markers: bool = True,
+        label_prefix: str = "",
+        hip_axes: bool = False,
+        torso: bool = False,
+    ) -> None:
         self.scene = scene
         self.root = root
         self.geo = geometry
@@ -60,8 +78,17 @@ class LegNode:
         scene.add_frame(root, show_axes=False, position=tuple(self.origin))
         if torso:
             # the trunk lying on the bed (static context; not part of the model)
-            scene.add_cylinder(f"{root}/trunk", radius=0.1, height=0.55, wxyz=Z_TO_X, position=(-0.36, 0.0, 0.0),
-                               color=TRUNK, opacity=0.55, cast_shadow=False, receive_shadow=False)
+            scene.add_cylinder(
+                f"{root}/trunk",
+                radius=0.1,
+                height=0.55,
+                wxyz=Z_TO_X,
+                position=(-0.36, 0.0, 0.0),
+                color=TRUNK,
+                opacity=0.55,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
         if hip_axes:
             # the hip frame: world-fixed axes at the hip joint (x along the leg at q = 0, z up)
             scene.add_frame(f"{root}/hip_frame", show_axes=True, axes_length=0.18, axes_radius=0.006)
@@ -72,22 +99,35 @@ class LegNode:
             self.frames.append(scene.add_frame(name, show_axes=False, position=pos))
             L, r = geometry.lengths[i], geometry.radii[i]
             kw = dict(color=self.color, opacity=opacity, cast_shadow=cast, receive_shadow=cast)
-            self.limb_parts.append(scene.add_cylinder(f"{name}/{seg}", radius=r, height=L, wxyz=Z_TO_X,
-                                                      position=(L / 2, 0.0, 0.0), **kw))
-            self.limb_parts.append(scene.add_icosphere(f"{name}/{seg}/s0", radius=r, subdivisions=3,
-                                                       position=(0.0, 0.0, -L / 2), **kw))
-            self.limb_parts.append(scene.add_icosphere(f"{name}/{seg}/s1", radius=r, subdivisions=3,
-                                                       position=(0.0, 0.0, L / 2), **kw))
+            self.limb_parts.append(
+                scene.add_cylinder(f"{name}/{seg}", radius=r, height=L, wxyz=Z_TO_X, position=(L / 2, 0.0, 0.0), **kw)
+            )
+            self.limb_parts.append(
+                scene.add_icosphere(f"{name}/{seg}/s0", radius=r, subdivisions=3, position=(0.0, 0.0, -L / 2), **kw)
+            )
+            self.limb_parts.append(
+                scene.add_icosphere(f"{name}/{seg}/s1", radius=r, subdivisions=3, position=(0.0, 0.0, L / 2), **kw)
+            )
             if markers:
                 # the joint: an axle along the joint axis, wider than the limb so that it shows
-                scene.add_cylinder(f"{name}/joint", radius=geometry.joint_radius * (1.0 if i == 0 else 0.8),
-                                   height=2.0 * geometry.radii[i] + 0.06, wxyz=Z_TO_Y, color=JOINT_GREY,
-                                   opacity=opacity, cast_shadow=cast, receive_shadow=cast)
+                scene.add_cylinder(
+                    f"{name}/joint",
+                    radius=geometry.joint_radius * (1.0 if i == 0 else 0.8),
+                    height=2.0 * geometry.radii[i] + 0.06,
+                    wxyz=Z_TO_Y,
+                    color=JOINT_GREY,
+                    opacity=opacity,
+                    cast_shadow=cast,
+                    receive_shadow=cast,
+                )
             parent = name
         if labels:
             for j in JOINTS:
-                self.labels.append(scene.add_label(f"{root}/labels/{j}", text=f"{label_prefix}{j}",
-                                                   position=(0.0, 0.0, 0.0), font_screen_scale=0.8))
+                self.labels.append(
+                    scene.add_label(
+                        f"{root}/labels/{j}", text=f"{label_prefix}{j}", position=(0.0, 0.0, 0.0), font_screen_scale=0.8
+                    )
+                )
 
     # ------------------------------------------------------------------ updates
     def set_pose(self, q: np.ndarray | list[float | None], *, texts: bool = True) -> None:
@@ -141,8 +181,15 @@ class TorqueArcs:
 
     KINDS = ("interaction", "patient")
 
-    def __init__(self, scene: Any, root: str, geometry: LegGeometry, *, y_offset: float = -0.12,
-                 full_scale: tuple[float, float, float] = NORMATIVE_MAX_TORQUE) -> None:
+    def __init__(
+        self,
+        scene: Any,
+        root: str,
+        geometry: LegGeometry,
+        *,
+        y_offset: float = -0.12,
+        full_scale: tuple[float, float, float] = NORMATIVE_MAX_TORQUE,
+    ) -> None:
         self.scene = scene
         self.root = root
         self.full_scale = tuple(float(v) for v in full_scale)
@@ -156,10 +203,17 @@ class TorqueArcs:
             colour = rgb(TORQUE_COLOURS[kind])
             for j in JOINTS:
                 name = f"{root}/{kind}/{j}"
-                self.lines[kind, j] = scene.add_line_segments(name, points=np.zeros((1, 2, 3)), colors=colour,
-                                                              thickness=0.012, visible=False)
-                self.heads[kind, j] = scene.add_arrows(f"{name}/head", points=np.zeros((1, 2, 3)), colors=colour,
-                                                       shaft_radius=0.004, head_radius=0.022, head_length=0.045)
+                self.lines[kind, j] = scene.add_line_segments(
+                    name, points=np.zeros((1, 2, 3)), colors=colour, thickness=0.012, visible=False
+                )
+                self.heads[kind, j] = scene.add_arrows(
+                    f"{name}/head",
+                    points=np.zeros((1, 2, 3)),
+                    colors=colour,
+                    shaft_radius=0.004,
+                    head_radius=0.022,
+                    head_length=0.045,
+                )
         self.shown: dict[tuple[str, str], bool] = {k: False for k in self.lines}
 
     def set(self, q: np.ndarray | list[float | None], torques: dict[str, Any]) -> None:
@@ -168,14 +222,19 @@ class TorqueArcs:
         qa = np.array([np.nan if v is None else float(v) for v in q], dtype=float)
         pose_ok = bool(np.all(np.isfinite(qa)))
         pts = self._dyn.joint_positions(qa)[:3] if pose_ok else None
-        link_dir = np.cumsum(qa) if pose_ok else None          # absolute angle of each joint's distal link
+        link_dir = np.cumsum(qa) if pose_ok else None  # absolute angle of each joint's distal link
         for kind in self.KINDS:
             values = torques.get(kind)
             for i, j in enumerate(JOINTS):
                 arc = None
                 if pose_ok and isinstance(values, (list, tuple)) and len(values) == 3:
-                    arc = torque_arc(pts[i], values[i] if values[i] is not None else np.nan, self.full_scale[i],
-                                     self.radius[kind], start_angle=float(link_dir[i]))
+                    arc = torque_arc(
+                        pts[i],
+                        values[i] if values[i] is not None else np.nan,
+                        self.full_scale[i],
+                        self.radius[kind],
+                        start_angle=float(link_dir[i]),
+                    )
                 self._show(kind, j, arc)
 
     def _show(self, kind: str, joint: str, arc: np.ndarray | None) -> None:
@@ -195,19 +254,45 @@ class TorqueArcs:
             self.shown[kind, joint] = True
 
 
-def add_environment(scene: Any, root: str, *, width: float, length: float = 1.4, depth_center: float = 0.0,
-                    bed_top: float = -0.1, bed_height: float = 0.55) -> None:
+def add_environment(
+    scene: Any,
+    root: str,
+    *,
+    width: float,
+    length: float = 1.4,
+    depth_center: float = 0.0,
+    bed_top: float = -0.1,
+    bed_height: float = 0.55,
+) -> None:
     """The bed (support plane) under the trunk, the floor, and nothing in the leg's way.
 
     The patient lies supine with the hip at the origin and the leg along +x;
     the bed carries the trunk (x < 0) and ends just short of the hip, so the
     leg can swing below the bed's surface (the paper's hip sine reaches -57°).
     """
-    scene.add_box(f"{root}/bed", dimensions=(length, width, bed_height), color=(214, 222, 232),
-                  position=(-length / 2 - 0.06, depth_center, bed_top - bed_height / 2), receive_shadow=True,
-                  cast_shadow=False)
-    scene.add_box(f"{root}/mattress", dimensions=(length, width - 0.04, 0.05), color=(173, 196, 222),
-                  position=(-length / 2 - 0.06, depth_center, bed_top - 0.025), receive_shadow=True,
-                  cast_shadow=False)
-    scene.add_grid(f"{root}/floor", width=4.0, height=max(4.0, width + 2), plane="xy", cell_size=0.1,
-                   section_size=0.5, position=(0.3, depth_center, bed_top - bed_height - 0.25), shadow_opacity=0.15)
+    scene.add_box(
+        f"{root}/bed",
+        dimensions=(length, width, bed_height),
+        color=(214, 222, 232),
+        position=(-length / 2 - 0.06, depth_center, bed_top - bed_height / 2),
+        receive_shadow=True,
+        cast_shadow=False,
+    )
+    scene.add_box(
+        f"{root}/mattress",
+        dimensions=(length, width - 0.04, 0.05),
+        color=(173, 196, 222),
+        position=(-length / 2 - 0.06, depth_center, bed_top - 0.025),
+        receive_shadow=True,
+        cast_shadow=False,
+    )
+    scene.add_grid(
+        f"{root}/floor",
+        width=4.0,
+        height=max(4.0, width + 2),
+        plane="xy",
+        cell_size=0.1,
+        section_size=0.5,
+        position=(0.3, depth_center, bed_top - bed_height - 0.25),
+        shadow_opacity=0.15,
+    )

@@ -35,18 +35,20 @@ log = logging.getLogger("rehab.viewer")
 
 COMPARISON_LABEL = "Live comparison (controllers · therapy modes)"
 IDLE_LABEL = "No live session"
-PANEL_WIDTH = 400     # px, the docked control panel (plots, tables)
+PANEL_WIDTH = 400  # px, the docked control panel (plots, tables)
 MIN_PANEL_WIDTH = 250
-MIN_SLEEP_S = 0.002   # the render loop sleeps at least this long per frame (never starves the runners)
-PENDING_S = 30.0      # how long a tab opened with ?session=<id> waits for that session to appear
+MIN_SLEEP_S = 0.002  # the render loop sleeps at least this long per frame (never starves the runners)
+PENDING_S = 30.0  # how long a tab opened with ?session=<id> waits for that session to appear
 #: Looking at the patient's right side (the model's plane is the world x-z plane; the patient's right is -y).
 SESSION_CAMERA = ((0.55, -1.95, 0.8), (0.45, 0.0, 0.02))
 CMP_CAMERA = ((1.6, -2.2, 1.35), (0.3, 0.15, -0.05))
 
 #: JavaScript run in a new tab: copy ?session= / ?view= of the page URL into viser's localStorage namespace.
-URL_PARAMS_JS = ("try{var p=new URLSearchParams(window.location.search);"
-                 "localStorage.setItem('viser-user:rehab_view',(p.get('view')||'')+'|'+(p.get('session')||''));"
-                 "}catch(e){}")
+URL_PARAMS_JS = (
+    "try{var p=new URLSearchParams(window.location.search);"
+    "localStorage.setItem('viser-user:rehab_view',(p.get('view')||'')+'|'+(p.get('session')||''));"
+    "}catch(e){}"
+)
 
 
 @dataclass
@@ -58,22 +60,34 @@ class ClientContext:
     view: View | None = None
     view_key: str = ""
     selector: Any = None
-    labels: dict[str, str] = field(default_factory=dict)    # dropdown label -> view key
+    labels: dict[str, str] = field(default_factory=dict)  # dropdown label -> view key
     list_version: int = -1
-    auto: bool = True        # follow the newest live session until the user picks a view
+    auto: bool = True  # follow the newest live session until the user picks a view
     errors: int = 0
-    pending: str | None = None   # asked for (URL) but not known yet: switch when its first state arrives
+    pending: str | None = None  # asked for (URL) but not known yet: switch when its first state arrives
     pending_since: float = 0.0
-    camera_for: tuple[str, str] = ("", "")   # (view, leg side) the camera was last placed for
+    camera_for: tuple[str, str] = ("", "")  # (view, leg side) the camera was last placed for
 
 
 class Viewer:
     """The viser viewer (see the module docstring). ``start()`` returns once the port is bound."""
 
-    def __init__(self, *, host: str = "127.0.0.1", port: int = 8080, bus: Any | None = None,
-                 comparison: bool = True, default_view: str = "auto", fps: float = 60.0, plot_hz: float = 30.0,
-                 window_s: float = 10.0, label: str = "Rehab robot", verbose: bool = False,
-                 engine: ComparisonEngine | None = None, suspend_idle_engine: bool = True) -> None:
+    def __init__(
+        self,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        bus: Any | None = None,
+        comparison: bool = True,
+        default_view: str = "auto",
+        fps: float = 60.0,
+        plot_hz: float = 30.0,
+        window_s: float = 10.0,
+        label: str = "Rehab robot",
+        verbose: bool = False,
+        engine: ComparisonEngine | None = None,
+        suspend_idle_engine: bool = True,
+    ) -> None:
         self.host, self.port = host, port
         self.fps, self.plot_hz = fps, plot_hz
         self.default_view = default_view
@@ -104,8 +118,9 @@ class Viewer:
         cam = CMP_CAMERA if self.default_view == "comparison" else SESSION_CAMERA
         self.server.initial_camera.position = cam[0]
         self.server.initial_camera.look_at = cam[1]
-        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False,
-                                        show_share_button=False, brand_color=(37, 99, 235))
+        self.server.gui.configure_theme(
+            control_width="large", dark_mode=False, show_logo=False, show_share_button=False, brand_color=(37, 99, 235)
+        )
         try:
             # dock the controls beside the 3D view instead of floating over it (the dashboard's iframe is small)
             panel = self.server.gui.main_panel
@@ -236,7 +251,7 @@ class Viewer:
             ctx.selector.value = current
 
     def _on_select(self, ctx: ClientContext, event: Any) -> None:
-        if event.client_id is None:       # the echo of the server's own assignment, not a person's choice
+        if event.client_id is None:  # the echo of the server's own assignment, not a person's choice
             return
         key = ctx.labels.get(ctx.selector.value)
         if key is None or key == ctx.view_key:
@@ -317,11 +332,11 @@ class Viewer:
                 self.engine.start()
                 self.engine.active.set()
             else:
-                self.engine.active.clear()       # nobody watches: the comparison costs nothing
+                self.engine.active.clear()  # nobody watches: the comparison costs nothing
         newest = self.feeds.newest_live()
         for ctx in ctxs:
             if not ctx.lock.acquire(blocking=False):
-                continue       # the tab is switching views in a GUI callback: skip one frame
+                continue  # the tab is switching views in a GUI callback: skip one frame
             try:
                 self._refresh_selector(ctx)
                 if ctx.pending is not None and self.feeds.get(int(ctx.pending.split(":", 1)[1])) is not None:
@@ -329,7 +344,7 @@ class Viewer:
                     self._camera(ctx)
                 elif ctx.pending is not None and now - ctx.pending_since > PENDING_S:
                     ctx.pending = None
-                    ctx.auto = True            # it never came: behave as a tab without a choice
+                    ctx.auto = True  # it never came: behave as a tab without a choice
                 if ctx.auto and newest is not None and self._should_follow(ctx, newest):
                     self._switch(ctx, f"session:{newest}")
                     self._camera(ctx)
@@ -337,7 +352,7 @@ class Viewer:
                     with ctx.client.atomic():
                         ctx.view.render(now)
                     if ctx.camera_for != (ctx.view_key, getattr(ctx.view, "side", "right")):
-                        self._camera(ctx)          # the session's patient (its leg side) became known
+                        self._camera(ctx)  # the session's patient (its leg side) became known
             except Exception:  # noqa: BLE001 - a tab that went away mid-frame
                 ctx.errors += 1
                 if ctx.errors < 3:

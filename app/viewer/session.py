@@ -31,8 +31,13 @@ KEEP_ENDED = 20
 #: A session whose runner published nothing for this long is over [s] (a live runner publishes every tick).
 STALE_S = 2.0
 #: What the runner's mode means to the person watching (the session's own state words where they exist).
-MODE_WORDS = {"running": "running", "paused": "paused", "stopping": "stopping (controlled stop)",
-              "halted": "drive cut", "done": "finishing"}
+MODE_WORDS = {
+    "running": "running",
+    "paused": "paused",
+    "stopping": "stopping (controlled stop)",
+    "halted": "drive cut",
+    "done": "finishing",
+}
 
 
 def _arr(v: Any) -> np.ndarray:
@@ -42,8 +47,9 @@ def _arr(v: Any) -> np.ndarray:
 class SessionFeed:
     """What the viewer knows of one session."""
 
-    def __init__(self, sid: int, info: dict[str, Any] | None = None, params: LegParams | None = None,
-                 window_s: float = 10.0) -> None:
+    def __init__(
+        self, sid: int, info: dict[str, Any] | None = None, params: LegParams | None = None, window_s: float = 10.0
+    ) -> None:
         self.sid = sid
         self.info: dict[str, Any] = dict(info or {})
         self.params = params
@@ -92,7 +98,7 @@ class SessionFeed:
             self.set_info(msg["info"])
         if same:
             return False
-        if t < self.history.last_t:      # time went backwards: a new run under this id
+        if t < self.history.last_t:  # time went backwards: a new run under this id
             self.history.clear()
         q, qr, tau, err = (_arr(msg.get(k)) for k in ("q", "q_ref", "tau", "error"))
         self.history.append(t, np.concatenate([q, qr, tau, err]))
@@ -127,8 +133,12 @@ class SessionFeed:
             if kind == "state":
                 self._learn_state((msg.get("data") or {}).get("state"))
             if kind == "safety" and self.trip is None:
-                self.trip = {"cause": msg.get("cause"), "message": msg.get("message"), "t": msg.get("t"),
-                             "clinical_message": (msg.get("data") or {}).get("clinical_message")}
+                self.trip = {
+                    "cause": msg.get("cause"),
+                    "message": msg.get("message"),
+                    "t": msg.get("t"),
+                    "clinical_message": (msg.get("data") or {}).get("clinical_message"),
+                }
             if kind == "safety" and msg.get("cause") != "reset":
                 self._learn_state("aborted")
         elif typ == "status":
@@ -174,7 +184,7 @@ class Feeds:
         self.feeds: dict[int, SessionFeed] = {}
         self.lock = threading.Lock()
         self.list_version = 0
-        self._gone: set[int] = set()      # ended feeds dropped from the list (their last state stays on the bus)
+        self._gone: set[int] = set()  # ended feeds dropped from the list (their last state stays on the bus)
         self._next_check = 0.0
 
     def close(self) -> None:
@@ -210,13 +220,13 @@ class Feeds:
                 if ev.get("type") == "session" and ev.get("action") == "created":
                     self._gone.discard(sid)
                     f = self.feeds.get(sid)
-                    if f is not None and f.ended:       # a new run reuses nothing of an old one
+                    if f is not None and f.ended:  # a new run reuses nothing of an old one
                         del self.feeds[sid]
                     f = self._feed(sid, ev)
                     f.set_info(ev)
                     self.list_version += 1
                 elif sid in self._gone or sid not in self.feeds:
-                    continue        # a feed begins with its runner's own messages (they carry the leg to draw)
+                    continue  # a feed begins with its runner's own messages (they carry the leg to draw)
                 else:
                     f = self.feeds[sid]
                     was = f.ended
@@ -234,7 +244,7 @@ class Feeds:
                 if f is None:
                     f = self._feed(sid, msg.get("info") if isinstance(msg.get("info"), dict) else msg)
                     if wall - float(msg.get("wall") or 0.0) > STALE_S:
-                        f.mark_ended()          # a state left on the bus by a session that is over
+                        f.mark_ended()  # a state left on the bus by a session that is over
                 if f.ingest_state(msg):
                     changed = True
             now = time.monotonic()

@@ -26,5 +26,5 @@ def html(value: Any) -> str:
 def md(value: Any) -> str:
     """``value`` as literal text inside markdown: markdown punctuation backslash-escaped (no emphasis, links,
     code spans or table cells can be opened) and HTML special characters as entities (no raw tag)."""
-    text = " ".join(str(value).split())       # no line breaks: a value cannot start a block (heading, list)
+    text = " ".join(str(value).split())  # no line breaks: a value cannot start a block (heading, list)
     return html(_MD_PUNCT.sub(r"\\\1", text))

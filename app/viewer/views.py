@@ -30,8 +30,17 @@ from app.viewer.plots import JOINT_COLORS, JOINT_LABELS, Plot, series
 from app.viewer.scene import GHOST, LegNode, TorqueArcs, add_environment
 from app.viewer.session import SessionFeed
 from app.viewer.text import html, md
-from app.vocabulary import (CLINICAL_LABELS, rgb, CONTROLLER_LABELS, EXERCISE_LABELS, JOINTS, MODE_LABELS, PLANT_LABELS,
-                            TORQUE_COLOURS, TORQUE_LABELS)
+from app.vocabulary import (
+    CLINICAL_LABELS,
+    rgb,
+    CONTROLLER_LABELS,
+    EXERCISE_LABELS,
+    JOINTS,
+    MODE_LABELS,
+    PLANT_LABELS,
+    TORQUE_COLOURS,
+    TORQUE_LABELS,
+)
 from core.clinical import joint_to_clinical_deg
 from core.params import LegParams
 
@@ -94,12 +103,21 @@ class IdleView(View):
         super().__init__(client, plot_hz)
         add_environment(self.scene, "/env", width=0.9)
         self._scene_roots.append("/env")
-        hint = (" Choose **Live comparison** above to run CGPD / IDPD / fuzzy, or three therapy modes, side by side."
-                if has_comparison else "")
-        head = (f"**Waiting for session {md(waiting_for)}** to send its first state (it is not live in this service "
-                f"yet)." if waiting_for else "**No live session.**")
-        self._keep(self.gui.add_markdown(head + " A session started from the dashboard appears in the *View* list as "
-                                         "soon as it runs." + hint))
+        hint = (
+            " Choose **Live comparison** above to run CGPD / IDPD / fuzzy, or three therapy modes, side by side."
+            if has_comparison
+            else ""
+        )
+        head = (
+            f"**Waiting for session {md(waiting_for)}** to send its first state (it is not live in this service yet)."
+            if waiting_for
+            else "**No live session.**"
+        )
+        self._keep(
+            self.gui.add_markdown(
+                head + " A session started from the dashboard appears in the *View* list as soon as it runs." + hint
+            )
+        )
 
     def render(self, now: float) -> None:
         self.frames += 1
@@ -115,7 +133,7 @@ def _md_status(feed: SessionFeed) -> str:
     if p.get("body_mass_kg"):
         who.append(md(f"{p['body_mass_kg']:g} kg, {p.get('height_m', 0):g} m"))
     if p.get("leg_side"):
-        side = md(p['leg_side'])
+        side = md(p["leg_side"])
         who.append(f"**{side} leg**, seen from the patient's {side} side")
     if who:
         bits.append(", ".join(who) + "  ")
@@ -124,10 +142,18 @@ def _md_status(feed: SessionFeed) -> str:
     if ex or ctl:
         plant = feed.info.get("plant")
         mode = feed.info.get("mode")
-        who_moves = (f"{MODE_LABELS.get(mode, mode).lower()} mode" if mode not in (None, "passive")
-                     else f"controller {CONTROLLER_LABELS.get(ctl, ctl or '?')}")
-        bits.append(md(f"{EXERCISE_LABELS.get(ex, ex or '?')} · {who_moves} · "
-                       f"{PLANT_LABELS.get(plant, plant or '?').split(':')[0].lower()}") + "  ")
+        who_moves = (
+            f"{MODE_LABELS.get(mode, mode).lower()} mode"
+            if mode not in (None, "passive")
+            else f"controller {CONTROLLER_LABELS.get(ctl, ctl or '?')}"
+        )
+        bits.append(
+            md(
+                f"{EXERCISE_LABELS.get(ex, ex or '?')} · {who_moves} · "
+                f"{PLANT_LABELS.get(plant, plant or '?').split(':')[0].lower()}"
+            )
+            + "  "
+        )
     t = m.get("exercise_t", m.get("t", 0.0)) or 0.0
     reps = m.get("repetitions", 0)
     cyc = m.get("cycles")
@@ -156,8 +182,9 @@ def _three(v: Any) -> list[float | None]:
 
 def torque_legend_html() -> str:
     """The colours of the torque arcs, named (one line of HTML; the words are the viewer's own)."""
-    return " ".join(f"<span style='color:{TORQUE_COLOURS[k]}'>&#9679;</span> {html(TORQUE_LABELS[k])}"
-                    for k in TorqueArcs.KINDS)
+    return " ".join(
+        f"<span style='color:{TORQUE_COLOURS[k]}'>&#9679;</span> {html(TORQUE_LABELS[k])}" for k in TorqueArcs.KINDS
+    )
 
 
 def _md_effort(m: dict[str, Any]) -> list[str]:
@@ -173,8 +200,14 @@ def _md_effort(m: dict[str, Any]) -> list[str]:
     if g is not None and (st.get("guidance_pct") is not None or mode in ("assist_as_needed", "active_assist")):
         head.append(f"guidance {g:.0f} %")
     head.append(f"participation {part:.0f} %" if part is not None else "participation --")
-    rows = ["", "**Patient's effort**  ", " · ".join(head), "",
-            "| joint | patient [N m] | of his capacity | robot on leg [N m] |", "|---|---:|---:|---:|"]
+    rows = [
+        "",
+        "**Patient's effort**  ",
+        " · ".join(head),
+        "",
+        "| joint | patient [N m] | of his capacity | robot on leg [N m] |",
+        "|---|---:|---:|---:|",
+    ]
     pat, cap, inter = _three(m.get("patient_nm")), _three(m.get("patient_capacity_nm")), _three(m.get("interaction_nm"))
     for j, p, c, r in zip(JOINTS, pat, cap, inter):
         share = f"{100.0 * abs(p) / c:.0f} %" if p is not None and c else "--"
@@ -187,10 +220,12 @@ def _md_trip(feed: SessionFeed) -> str:
     cause = html(str(tr.get("cause") or "unknown").replace("_", " "))
     t = tr.get("t")
     when = f" at t = {t:.2f} s" if isinstance(t, (int, float)) else ""
-    return (f"<div style='background:#fee2e2;border:2px solid #dc2626;border-radius:6px;padding:6px 8px;"
-            f"color:#7f1d1d'><b>SAFETY TRIP{when}: {cause}</b><br>"
-            f"{html(tr.get('clinical_message') or tr.get('message') or '')}"
-            "</div>")
+    return (
+        f"<div style='background:#fee2e2;border:2px solid #dc2626;border-radius:6px;padding:6px 8px;"
+        f"color:#7f1d1d'><b>SAFETY TRIP{when}: {cause}</b><br>"
+        f"{html(tr.get('clinical_message') or tr.get('message') or '')}"
+        "</div>"
+    )
 
 
 class SessionView(View):
@@ -213,28 +248,36 @@ class SessionView(View):
         self.scene.add_frame("/session", show_axes=False)
         geo = f.geometry
         self.ghost = LegNode(self.scene, "/session/ghost", geo, color=GHOST, opacity=0.35, markers=False)
-        self.leg = LegNode(self.scene, "/session/leg", geo, color=LEG_COLOR, labels=True, hip_axes=True,
-                           torso=True)
+        self.leg = LegNode(self.scene, "/session/leg", geo, color=LEG_COLOR, labels=True, hip_axes=True, torso=True)
         # which leg: drawn as seen from that side of the patient (the camera, app.viewer.server), and said so
         # the interaction and the patient's torque at each joint (therapy modes), in front of the leg as seen
         y_off = (1.0 if self.side == "left" else -1.0) * (geo.radii[0] + 0.05)
         self.arcs = TorqueArcs(self.scene, "/session/leg/torque", geo, y_offset=y_off)
-        self.scene.add_label("/session/side", text=f"{self.side.capitalize()} leg, seen from the patient's "
-                             f"{self.side}", position=(0.3, 0.0, 0.42), font_screen_scale=0.9)
+        self.scene.add_label(
+            "/session/side",
+            text=f"{self.side.capitalize()} leg, seen from the patient's {self.side}",
+            position=(0.3, 0.0, 0.42),
+            font_screen_scale=0.9,
+        )
         g = self.gui
         self.md_status = self._keep(g.add_markdown(_md_status(f)))
         self.md_trip = self._keep(g.add_html(_md_trip(f), visible=f.trip is not None))
-        self.md_legend = self._keep(g.add_html(f"<div style='font-size:0.85em'>Arcs at the joints: "
-                                               f"{torque_legend_html()} (length: share of a healthy adult's "
-                                               "maximal torque; the head points where it turns the limb)</div>",
-                                               visible=False))
+        self.md_legend = self._keep(
+            g.add_html(
+                f"<div style='font-size:0.85em'>Arcs at the joints: "
+                f"{torque_legend_html()} (length: share of a healthy adult's "
+                "maximal torque; the head points where it turns the limb)</div>",
+                visible=False,
+            )
+        )
         cols = []
         for j, c in zip(JOINT_LABELS, JOINT_COLORS):
             cols += [series(j, c), series(f"{j} ref", c, dash=(6, 4), width=1.2)]
         self.p_angle = Plot(g, "Joint angle vs reference", "deg", cols)
         self.p_tau = Plot(g, "Torque", "N m", [series(j, c) for j, c in zip(JOINT_LABELS, JOINT_COLORS)])
-        self.p_err = Plot(g, "Tracking error e = q_d - q", "deg",
-                          [series(j, c) for j, c in zip(JOINT_LABELS, JOINT_COLORS)])
+        self.p_err = Plot(
+            g, "Tracking error e = q_d - q", "deg", [series(j, c) for j, c in zip(JOINT_LABELS, JOINT_COLORS)]
+        )
         for p in (self.p_angle, self.p_tau, self.p_err):
             self._keep(p.handle)
         self._plot_version = -1
@@ -248,7 +291,7 @@ class SessionView(View):
 
     def render(self, now: float) -> None:
         f = self.feed
-        if f.info_version != self._info_version:      # the patient's leg changed: redraw it to scale
+        if f.info_version != self._info_version:  # the patient's leg changed: redraw it to scale
             self.close()
             self._build()
         if self._status_dirty and now >= self._status_next:
@@ -264,8 +307,9 @@ class SessionView(View):
         if m is not None:
             self.leg.set_pose(m.get("q") or [0, 0, 0])
             self.ghost.set_pose(m.get("q_ref") or [0, 0, 0])
-            self.arcs.set(m.get("q") or [0, 0, 0], {"interaction": m.get("interaction_nm"),
-                                                     "patient": m.get("patient_nm")})
+            self.arcs.set(
+                m.get("q") or [0, 0, 0], {"interaction": m.get("interaction_nm"), "patient": m.get("patient_nm")}
+            )
             therapy = "interaction_nm" in m
             if self.md_legend.visible != therapy:
                 self.md_legend.visible = therapy
@@ -291,8 +335,10 @@ class SessionView(View):
 CMP_SPACING = 0.75
 
 
-COMPARE_OPTIONS = {"Controllers: CGPD · IDPD · fuzzy (passive leg)": "controllers",
-                   "Therapy modes: active assist · assist as needed · resistive": "modes"}
+COMPARE_OPTIONS = {
+    "Controllers: CGPD · IDPD · fuzzy (passive leg)": "controllers",
+    "Therapy modes: active assist · assist as needed · resistive": "modes",
+}
 
 
 class ComparisonView(View):
@@ -301,8 +347,9 @@ class ComparisonView(View):
 
     key = "comparison"
 
-    def __init__(self, client: Any, plot_hz: float, engine: cmpmod.ComparisonEngine,
-                 on_change: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self, client: Any, plot_hz: float, engine: cmpmod.ComparisonEngine, on_change: Callable[[], None] | None = None
+    ) -> None:
         super().__init__(client, plot_hz)
         self.engine = engine
         self.on_change = on_change
@@ -333,15 +380,17 @@ class ComparisonView(View):
         for k, name in enumerate(self.lanes):
             y = (k - (n - 1) / 2) * CMP_SPACING
             self.scene.add_frame(f"/cmp/{name}", show_axes=False, position=(0.0, y, 0.0))
-            self.ghosts[name] = LegNode(self.scene, f"/cmp/{name}/ghost", geo, color=GHOST, opacity=0.35,
-                                        markers=False)
-            self.legs[name] = LegNode(self.scene, f"/cmp/{name}/leg", geo, color=rgb(self.css[name]),
-                                      hip_axes=(k == 0), torso=True)
-            self.name_labels[name] = self.scene.add_label(f"/cmp/{name}/name", text=self.labels[name],
-                                                          position=(-0.25, 0.0, 0.35), font_screen_scale=1.1)
-            if self._compare == "modes":       # the camera looks from -y (the patient's right)
-                self.arcs[name] = TorqueArcs(self.scene, f"/cmp/{name}/leg/torque", geo,
-                                             y_offset=-(geo.radii[0] + 0.05))
+            self.ghosts[name] = LegNode(self.scene, f"/cmp/{name}/ghost", geo, color=GHOST, opacity=0.35, markers=False)
+            self.legs[name] = LegNode(
+                self.scene, f"/cmp/{name}/leg", geo, color=rgb(self.css[name]), hip_axes=(k == 0), torso=True
+            )
+            self.name_labels[name] = self.scene.add_label(
+                f"/cmp/{name}/name", text=self.labels[name], position=(-0.25, 0.0, 0.35), font_screen_scale=1.1
+            )
+            if self._compare == "modes":  # the camera looks from -y (the patient's right)
+                self.arcs[name] = TorqueArcs(
+                    self.scene, f"/cmp/{name}/leg/torque", geo, y_offset=-(geo.radii[0] + 0.05)
+                )
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -350,26 +399,30 @@ class ComparisonView(View):
         snap = e.snapshot()
         self.md_head = self._keep(g.add_html(self._legend_html()))
         by_kind = {v: k for k, v in COMPARE_OPTIONS.items()}
-        self.dd_compare = self._keep(g.add_dropdown("Compare", tuple(COMPARE_OPTIONS),
-                                                    initial_value=by_kind[self._compare]))
+        self.dd_compare = self._keep(
+            g.add_dropdown("Compare", tuple(COMPARE_OPTIONS), initial_value=by_kind[self._compare])
+        )
         self.md_status = self._keep(g.add_markdown(""))
         ex_opts = tuple(cmpmod.EXERCISES[k].label for k in cmpmod.EXERCISES)
         self._ex_by_label = {cmpmod.EXERCISES[k].label: k for k in cmpmod.EXERCISES}
-        self.dd_ex = self._keep(g.add_dropdown("Exercise", ex_opts,
-                                               initial_value=cmpmod.EXERCISES[snap["exercise"]].label))
+        self.dd_ex = self._keep(
+            g.add_dropdown("Exercise", ex_opts, initial_value=cmpmod.EXERCISES[snap["exercise"]].label)
+        )
         self.dd_sc = self._keep(g.add_dropdown("Scenario", tuple(cmpmod.SCENARIOS), initial_value=snap["scenario"]))
         self.btn_pause = self._keep(g.add_button("Pause", color="gray"))
         self.btn_reset = self._keep(g.add_button("Reset", color="gray"))
         self.num_strength = self.btn_strength = None
         if self._compare == "modes":
-            self.num_strength = self._keep(g.add_number("Patient strength [%]", float(snap["strength_pct"]),
-                                                        min=1.0, max=100.0, step=5.0))
+            self.num_strength = self._keep(
+                g.add_number("Patient strength [%]", float(snap["strength_pct"]), min=1.0, max=100.0, step=5.0)
+            )
             self.btn_strength = self._keep(g.add_button("Apply strength and restart", color="blue"))
         self.dd_joint = self._keep(g.add_dropdown("Plot joint", JOINTS, initial_value="hip"))
         self.md_metrics = self._keep(g.add_markdown(""))
         lanes = [series(self.labels[n], self.css[n]) for n in self.lanes]
-        self.p_angle = Plot(g, "Hip angle vs reference", "deg",
-                            [series("reference", "#6b7280", dash=(6, 4), width=1.4)] + lanes)
+        self.p_angle = Plot(
+            g, "Hip angle vs reference", "deg", [series("reference", "#6b7280", dash=(6, 4), width=1.4)] + lanes
+        )
         self.p_err = Plot(g, "Hip tracking error", "deg", [series(self.labels[n], self.css[n]) for n in self.lanes])
         self.p_tau = Plot(g, "Hip torque", "N m", [series(self.labels[n], self.css[n]) for n in self.lanes])
         for p in (self.p_angle, self.p_err, self.p_tau):
@@ -387,39 +440,59 @@ class ComparisonView(View):
                 self.gain_inputs[name] = {}
                 g.add_markdown(f"**{cmpmod.LABELS[name]}**")
                 for key, val in snap["gains"][name].items():
-                    self.gain_inputs[name][key] = g.add_number(f"{cmpmod.LABELS[name]} {key}", float(val), min=0.0,
-                                                               step=0.01 if "scale" in key else 0.5)
+                    self.gain_inputs[name][key] = g.add_number(
+                        f"{cmpmod.LABELS[name]} {key}", float(val), min=0.0, step=0.01 if "scale" in key else 0.5
+                    )
             self.btn_gains = g.add_button("Apply gains and restart", color="blue")
             self.btn_gains_default = g.add_button("Paper defaults", color="gray")
         self.md_log = self._keep(g.add_markdown(""))
 
-        self.dd_ex.on_update(lambda ev: self._guard(
-            ev, lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value])))
+        self.dd_ex.on_update(
+            lambda ev: self._guard(ev, lambda: self._configure(exercise=self._ex_by_label[self.dd_ex.value]))
+        )
         self.dd_sc.on_update(lambda ev: self._guard(ev, lambda: self._configure(scenario=self.dd_sc.value)))
         self.btn_pause.on_click(lambda _: self._act(lambda: e.set_paused(not e.paused)))
         self.btn_reset.on_click(lambda _: self._act(e.reset))
-        self.btn_pulse.on_click(lambda _: self._act(lambda: e.disturb(JOINTS.index(self.dd_djoint.value),
-                                                                      float(self.num_mag.value),
-                                                                      float(self.num_dur.value))))
-        self.btn_gains.on_click(lambda _: self._act(lambda: e.configure(gains={
-            n: {k: float(h.value) for k, h in d.items()} for n, d in self.gain_inputs.items()})))
+        self.btn_pulse.on_click(
+            lambda _: self._act(
+                lambda: e.disturb(
+                    JOINTS.index(self.dd_djoint.value), float(self.num_mag.value), float(self.num_dur.value)
+                )
+            )
+        )
+        self.btn_gains.on_click(
+            lambda _: self._act(
+                lambda: e.configure(
+                    gains={n: {k: float(h.value) for k, h in d.items()} for n, d in self.gain_inputs.items()}
+                )
+            )
+        )
         self.btn_gains_default.on_click(lambda _: self._act(lambda: e.configure(gains=cmpmod.DEFAULT_GAINS)))
         self.dd_joint.on_update(lambda _: self._retitle())
-        self.dd_compare.on_update(lambda ev: self._guard(ev, lambda: self._configure(
-            compare=COMPARE_OPTIONS[self.dd_compare.value])))
+        self.dd_compare.on_update(
+            lambda ev: self._guard(ev, lambda: self._configure(compare=COMPARE_OPTIONS[self.dd_compare.value]))
+        )
         if self.btn_strength is not None:
-            self.btn_strength.on_click(lambda _: self._act(lambda: e.configure(
-                strength_pct=float(self.num_strength.value))))
+            self.btn_strength.on_click(
+                lambda _: self._act(lambda: e.configure(strength_pct=float(self.num_strength.value)))
+            )
 
     def _legend_html(self) -> str:
-        sw = " ".join(f"<span style='display:inline-block;width:10px;height:10px;background:{html(self.css[n])};"
-                      f"border-radius:2px;margin:0 3px 0 8px'></span>{html(self.labels[n])}" for n in self.lanes)
+        sw = " ".join(
+            f"<span style='display:inline-block;width:10px;height:10px;background:{html(self.css[n])};"
+            f"border-radius:2px;margin:0 3px 0 8px'></span>{html(self.labels[n])}"
+            for n in self.lanes
+        )
         who = ""
         if self._compare == "modes":
-            who = (f"<br>The same simulated patient in each (he follows the plan); arcs at the joints: "
-                   f"{torque_legend_html()}")
-        return (f"<div style='font-size:0.9em'><b>Live comparison</b> — same reference, same plant, in lockstep;"
-                f" ghost = reference.<br>{sw}{who}</div>")
+            who = (
+                f"<br>The same simulated patient in each (he follows the plan); arcs at the joints: "
+                f"{torque_legend_html()}"
+            )
+        return (
+            f"<div style='font-size:0.9em'><b>Live comparison</b> — same reference, same plant, in lockstep;"
+            f" ghost = reference.<br>{sw}{who}</div>"
+        )
 
     def _guard(self, event: viser.GuiEvent, fn: Callable[[], Any]) -> None:
         """Act on a change a person made in a browser; ignore the echo of the view's own assignment (viser calls
@@ -496,8 +569,10 @@ class ComparisonView(View):
                 self.ghosts[n].set_pose(snap["q_ref"])
                 self.legs[n].set_alarm(snap["trips"][n] is not None)
                 if n in self.arcs:
-                    self.arcs[n].set(snap["q"][n], {"interaction": snap["interaction"][n].tolist(),
-                                                    "patient": snap["patient"][n].tolist()})
+                    self.arcs[n].set(
+                        snap["q"][n],
+                        {"interaction": snap["interaction"][n].tolist(), "patient": snap["patient"][n].tolist()},
+                    )
             self.frames += 1
         if now >= self._metrics_next:
             self._metrics_next = now + 0.25
@@ -508,11 +583,11 @@ class ComparisonView(View):
             self._plot_version = snap["history_version"]
             t, v = self.engine.window()
             j = JOINTS.index(self.dd_joint.value)
-            ref = np.degrees(v[:, j:j + 1])
+            ref = np.degrees(v[:, j : j + 1])
             q = np.degrees(v[:, [3 + 3 * k + j for k in range(3)]])
             tau = v[:, [12 + 3 * k + j for k in range(3)]]
             err = np.degrees(v[:, [21 + 3 * k + j for k in range(3)]])
-            if j == 1:                      # clinical: knee flexion = -theta2, ankle = theta3 - 90 deg
+            if j == 1:  # clinical: knee flexion = -theta2, ankle = theta3 - 90 deg
                 ref, q = -ref, -q
             elif j == 2:
                 ref, q = ref - 90.0, q - 90.0
@@ -524,17 +599,24 @@ class ComparisonView(View):
         state = "paused" if snap["paused"] else "running"
         msg = snap["message"]
         desc = snap["description"].replace(" (see below)", "")
-        return (f"t = **{snap['t']:.1f} s** · {state} · scenario {md(snap['scenario'])}: {md(desc)}"
-                + (f"  \n_{md(msg)}_" if msg else ""))
+        return f"t = **{snap['t']:.1f} s** · {state} · scenario {md(snap['scenario'])}: {md(desc)}" + (
+            f"  \n_{md(msg)}_" if msg else ""
+        )
 
     def _metrics_md(self, snap: dict[str, Any]) -> str:
         j = JOINTS.index(self.dd_joint.value)
         modes = snap["compare"] == "modes"
-        rows = [f"**Metrics so far — {JOINTS[j]}** (ISE = ∫e²dt, paper Eq. 19)"
-                + (f"; patient at {snap['strength_pct']:g} % strength" if modes else ""), ""]
+        rows = [
+            f"**Metrics so far — {JOINTS[j]}** (ISE = ∫e²dt, paper Eq. 19)"
+            + (f"; patient at {snap['strength_pct']:g} % strength" if modes else ""),
+            "",
+        ]
         if modes:
-            rows += ["| | ISE [rad² s] | max \\|e\\| [°] | RMS τ [N m] | guidance | participation | patient / robot "
-                     "work [J] |", "|---|---:|---:|---:|---:|---:|---:|"]
+            rows += [
+                "| | ISE [rad² s] | max \\|e\\| [°] | RMS τ [N m] | guidance | participation | patient / robot "
+                "work [J] |",
+                "|---|---:|---:|---:|---:|---:|---:|",
+            ]
         else:
             rows += ["| | ISE [rad² s] | max \\|e\\| [°] | RMS τ [N m] |", "|---|---:|---:|---:|"]
         for n in self.lanes:
@@ -545,12 +627,16 @@ class ComparisonView(View):
             if modes:
                 im = snap["interaction_metrics"].get(n, {})
                 g, part = snap["guidance"][n], im.get("participation_pct", float("nan"))
-                row += (f" {100 * g:.0f} % |" if np.isfinite(g) else " -- |")
-                row += (f" {part:.0f} % |" if np.isfinite(part) else " -- |")
+                row += f" {100 * g:.0f} % |" if np.isfinite(g) else " -- |"
+                row += f" {part:.0f} % |" if np.isfinite(part) else " -- |"
                 row += f" {im.get('patient_work_j', 0.0):.1f} / {im.get('robot_work_j', 0.0):.1f} |"
             rows.append(row)
-        trips = [f"{md(self.labels[n])} tripped: {tr['cause'].replace('_', ' ')} on the {JOINTS[tr['joint']]} at "
-                 f"t = {tr['t']:.2f} s" for n, tr in snap["trips"].items() if tr]
+        trips = [
+            f"{md(self.labels[n])} tripped: {tr['cause'].replace('_', ' ')} on the {JOINTS[tr['joint']]} at "
+            f"t = {tr['t']:.2f} s"
+            for n, tr in snap["trips"].items()
+            if tr
+        ]
         if trips:
             rows += ["", "  \n".join(trips)]
         return "\n".join(rows)

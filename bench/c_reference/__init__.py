@@ -45,17 +45,39 @@ def build(directory: str | os.PathLike) -> tuple[Path | None, str]:
     return exe, f"{version[0] if version else Path(cc).name}, {' '.join(FLAGS)}"
 
 
-def run_cgpd(exe: Path, leg: NumpyLeg, amplitude, omega: float, offset, duration: float, dt: float,
-             repeats: int) -> tuple[float, np.ndarray]:
+def run_cgpd(
+    exe: Path, leg: NumpyLeg, amplitude, omega: float, offset, duration: float, dt: float, repeats: int
+) -> tuple[float, np.ndarray]:
     """Run the C loop (CGPD of ``leg`` tracking offset + amplitude sin(omega t), from rest at q = 0)
     ``repeats`` times; returns (best wall time of one run [s], q at every step (n + 1, 3))."""
     n = int(round(duration / dt))
     A, B, C, D, E, F, rotor = leg._consts
-    values = [n, dt, repeats, float(leg.Kp[0, 0]), float(leg.Kd[0, 0]), A, B, C, D, E, F, *rotor,
-              *leg._gplant, *leg._gconsts, *amplitude, omega, *offset]
+    values = [
+        n,
+        dt,
+        repeats,
+        float(leg.Kp[0, 0]),
+        float(leg.Kd[0, 0]),
+        A,
+        B,
+        C,
+        D,
+        E,
+        F,
+        *rotor,
+        *leg._gplant,
+        *leg._gconsts,
+        *amplitude,
+        omega,
+        *offset,
+    ]
     out = exe.with_suffix(".q.bin")
-    proc = subprocess.run([str(exe), str(out)], input=" ".join(repr(float(v)) if not isinstance(v, int) else str(v)
-                                                                for v in values),
-                          capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        [str(exe), str(out)],
+        input=" ".join(repr(float(v)) if not isinstance(v, int) else str(v) for v in values),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     q = np.fromfile(out, dtype=np.float64).reshape(n + 1, 3)
     return float(proc.stdout.split()[0]), q

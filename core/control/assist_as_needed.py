@@ -37,8 +37,15 @@ class AssistAsNeeded(Impedance):
     name = "Assist-as-needed"
     mode = "assist_as_needed"
 
-    def __init__(self, *args, forgetting: float = 0.7, error_gain: float = 10.0, guidance_min: float = 0.0,
-                 guidance_max: float = 1.0, **kwargs) -> None:
+    def __init__(
+        self,
+        *args,
+        forgetting: float = 0.7,
+        error_gain: float = 10.0,
+        guidance_min: float = 0.0,
+        guidance_max: float = 1.0,
+        **kwargs,
+    ) -> None:
         super().__init__(*args, **kwargs)
         self.forgetting = _fraction(forgetting, "forgetting")
         if not (np.isfinite(error_gain) and error_gain >= 0):

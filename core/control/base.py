@@ -28,8 +28,10 @@ def gain_matrix(value: float | np.ndarray | list, name: str) -> np.ndarray:
     if not np.allclose(arr, arr.T):
         raise ValueError(f"{name}: gain matrix must be symmetric")
     if np.linalg.eigvalsh(arr).min() <= 0:
-        raise ValueError(f"{name}: gain matrix must be positive-definite, "
-                         f"got eigenvalues {np.linalg.eigvalsh(arr).round(6).tolist()}")
+        raise ValueError(
+            f"{name}: gain matrix must be positive-definite, "
+            f"got eigenvalues {np.linalg.eigvalsh(arr).round(6).tolist()}"
+        )
     return arr
 
 
@@ -68,9 +70,9 @@ class Controller:
     def pack(self) -> np.ndarray:
         """Flat parameter vector read by :func:`core.kernels.control_law`."""
         head = np.zeros(kernels.C_FUZZY)
-        head[kernels.C_KP:kernels.C_KP + 9] = self.Kp.ravel()
-        head[kernels.C_KD:kernels.C_KD + 9] = self.Kd.ravel()
-        head[kernels.C_BODY:kernels.C_BODY + 16] = self.model.pack()
+        head[kernels.C_KP : kernels.C_KP + 9] = self.Kp.ravel()
+        head[kernels.C_KD : kernels.C_KD + 9] = self.Kd.ravel()
+        head[kernels.C_BODY : kernels.C_BODY + 16] = self.model.pack()
         return np.concatenate([head, self._pack_extra()])
 
     def _pack_extra(self) -> np.ndarray:
@@ -100,7 +102,7 @@ class Controller:
         th = np.ascontiguousarray(self.theta, dtype=float)
         th = th if th.size else np.zeros(1)
         kernels.control_law(*self.flags(), self.pack(), qm, ref, 0, th, 0, tau, dtheta, 0)
-        dtheta = dtheta[:self.theta.size]
+        dtheta = dtheta[: self.theta.size]
         return tau, dtheta
 
     def __repr__(self) -> str:

@@ -20,8 +20,9 @@ class CGPD(Controller):
     kind = kernels.CGPD_KIND
     name = "CGPD"
 
-    def __init__(self, Kp: float | np.ndarray = 450.0, Kd: float | np.ndarray = 50.0,
-                 model: LegParams | None = None) -> None:
+    def __init__(
+        self, Kp: float | np.ndarray = 450.0, Kd: float | np.ndarray = 50.0, model: LegParams | None = None
+    ) -> None:
         self.Kp = gain_matrix(Kp, "Kp")
         self.Kd = gain_matrix(Kd, "Kd")
         super().__init__(model)

@@ -104,12 +104,20 @@ class AdaptiveFuzzy(Controller):
     # defaults 0.16/s; gamma / 2 -0.002/s; Lambda 4 -0.004/s; K_D x 2 -0.004/s; K_D / 2 1.24/s.
     sampled_remedy = "lower the adaptation rates gamma or Lambda (a lower K_D makes it worse)"
 
-    def __init__(self, Lambda: float | Sequence[float] = TUNED["Lambda"],
-                 K_D: float | Sequence[float] = TUNED["K_D"], W: float | Sequence[float] = (2.0, 1.0, 0.1),
-                 phi: float | Sequence[float] = 0.05, gamma: float | Sequence[float] = TUNED["gamma"],
-                 sigma: float | Sequence[float] = 1e-4, theta_max: float | Sequence[float] = THETA_MAX,
-                 feedforward: bool = False, approximator: str = "joint", accel_scale: float = 10.0,
-                 model: LegParams | None = None) -> None:
+    def __init__(
+        self,
+        Lambda: float | Sequence[float] = TUNED["Lambda"],
+        K_D: float | Sequence[float] = TUNED["K_D"],
+        W: float | Sequence[float] = (2.0, 1.0, 0.1),
+        phi: float | Sequence[float] = 0.05,
+        gamma: float | Sequence[float] = TUNED["gamma"],
+        sigma: float | Sequence[float] = 1e-4,
+        theta_max: float | Sequence[float] = THETA_MAX,
+        feedforward: bool = False,
+        approximator: str = "joint",
+        accel_scale: float = 10.0,
+        model: LegParams | None = None,
+    ) -> None:
         if approximator not in APPROXIMATORS:
             raise ValueError(f"approximator: expected one of {list(APPROXIMATORS)}, got {approximator!r}")
         if not (np.isfinite(accel_scale) and accel_scale > 0):
@@ -142,29 +150,56 @@ class AdaptiveFuzzy(Controller):
         return np.zeros(3 * N_RULES * CONSEQUENTS[self.approximator])
 
     def _pack_extra(self) -> np.ndarray:
-        return np.concatenate([
-            self.Lambda, self.K_D, self.W, self.phi, self.gamma, self.sigma, self.theta_max,
-            [1.0 if self.feedforward else 0.0,
-             1.0 if self.approximator == "coupled" else 0.0, self.accel_scale,
-             Q_SPACING / Q_WIDTH ** 2, V_SPACING / V_WIDTH ** 2,
-             np.exp(-(Q_SPACING / Q_WIDTH) ** 2 / 2), np.exp(-(V_SPACING / V_WIDTH) ** 2 / 2)],
-            Q_CENTRES, V_CENTRES,
-        ])
+        return np.concatenate(
+            [
+                self.Lambda,
+                self.K_D,
+                self.W,
+                self.phi,
+                self.gamma,
+                self.sigma,
+                self.theta_max,
+                [
+                    1.0 if self.feedforward else 0.0,
+                    1.0 if self.approximator == "coupled" else 0.0,
+                    self.accel_scale,
+                    Q_SPACING / Q_WIDTH**2,
+                    V_SPACING / V_WIDTH**2,
+                    np.exp(-((Q_SPACING / Q_WIDTH) ** 2) / 2),
+                    np.exp(-((V_SPACING / V_WIDTH) ** 2) / 2),
+                ],
+                Q_CENTRES,
+                V_CENTRES,
+            ]
+        )
 
     def describe(self) -> str:
-        return (f"Lambda={self.Lambda.tolist()}, K_D={self.K_D.tolist()}, gamma={self.gamma.tolist()}, "
-                f"feedforward={self.feedforward}, approximator={self.approximator!r}")
+        return (
+            f"Lambda={self.Lambda.tolist()}, K_D={self.K_D.tolist()}, gamma={self.gamma.tolist()}, "
+            f"feedforward={self.feedforward}, approximator={self.approximator!r}"
+        )
 
     def gains(self) -> dict:
-        return {"Lambda": self.Lambda.tolist(), "K_D": self.K_D.tolist(), "W": self.W.tolist(),
-                "phi": self.phi.tolist(), "gamma": self.gamma.tolist(), "sigma": self.sigma.tolist(),
-                "theta_max": self.theta_max.tolist(), "feedforward": self.feedforward,
-                "approximator": self.approximator, "accel_scale": self.accel_scale}
+        return {
+            "Lambda": self.Lambda.tolist(),
+            "K_D": self.K_D.tolist(),
+            "W": self.W.tolist(),
+            "phi": self.phi.tolist(),
+            "gamma": self.gamma.tolist(),
+            "sigma": self.sigma.tolist(),
+            "theta_max": self.theta_max.tolist(),
+            "feedforward": self.feedforward,
+            "approximator": self.approximator,
+            "accel_scale": self.accel_scale,
+        }
 
     def rule_table(self, joint: int) -> np.ndarray:
         """Current consequents Θ of ``joint``: 5 x 5 (rows: q sets, columns: q̇ sets), with a last axis of 4
         (constant, q̈_r of hip, knee, ankle) for the coupled approximator."""
         k = CONSEQUENTS[self.approximator]
-        block = self.theta[joint * N_RULES * k:(joint + 1) * N_RULES * k]
-        return block.reshape(Q_CENTRES.size, V_CENTRES.size, k)[..., 0] if k == 1 else block.reshape(
-            Q_CENTRES.size, V_CENTRES.size, k)
+        block = self.theta[joint * N_RULES * k : (joint + 1) * N_RULES * k]
+        return (
+            block.reshape(Q_CENTRES.size, V_CENTRES.size, k)[..., 0]
+            if k == 1
+            else block.reshape(Q_CENTRES.size, V_CENTRES.size, k)
+        )

@@ -20,8 +20,9 @@ class IDPD(Controller):
     kind = kernels.IDPD_KIND
     name = "IDPD"
 
-    def __init__(self, Kp: float | np.ndarray = 156.25, Kd: float | np.ndarray = 25.0,
-                 model: LegParams | None = None) -> None:
+    def __init__(
+        self, Kp: float | np.ndarray = 156.25, Kd: float | np.ndarray = 25.0, model: LegParams | None = None
+    ) -> None:
         self.Kp = gain_matrix(Kp, "Kp")
         self.Kd = gain_matrix(Kd, "Kd")
         super().__init__(model)

@@ -114,14 +114,23 @@ class Impedance(Controller):
     mode = "active_assist"
     sampled_remedy = "raise the damping B or lower the stiffness K"
 
-    def __init__(self, K: float | Sequence[float] = (400.0, 300.0, 40.0),
-                 B: float | Sequence[float] = (20.0, 15.0, 2.0),
-                 guidance: float = 1.0, model: LegParams | None = None, guided_model: LegParams | None = None,
-                 gravity_compensation: bool = True, inertia_compensation: bool = False,
-                 friction: FrictionParams | None = None, repetition: tuple[float, float] = (0.0, np.inf),
-                 force_feedback: float | Sequence[float] = 0.0, force_integral: float | Sequence[float] = 0.0,
-                 force_leak_s: float = 1.0, force_integral_limit: float | Sequence[float] = (10.0, 8.0, 2.0),
-                 held: Sequence[bool] | None = None) -> None:
+    def __init__(
+        self,
+        K: float | Sequence[float] = (400.0, 300.0, 40.0),
+        B: float | Sequence[float] = (20.0, 15.0, 2.0),
+        guidance: float = 1.0,
+        model: LegParams | None = None,
+        guided_model: LegParams | None = None,
+        gravity_compensation: bool = True,
+        inertia_compensation: bool = False,
+        friction: FrictionParams | None = None,
+        repetition: tuple[float, float] = (0.0, np.inf),
+        force_feedback: float | Sequence[float] = 0.0,
+        force_integral: float | Sequence[float] = 0.0,
+        force_leak_s: float = 1.0,
+        force_integral_limit: float | Sequence[float] = (10.0, 8.0, 2.0),
+        held: Sequence[bool] | None = None,
+    ) -> None:
         self.Kp = _diag(K, "K")
         self.held = np.zeros(3, dtype=bool) if held is None else np.asarray(held, dtype=bool).reshape(3).copy()
         if self.held.all():
@@ -173,49 +182,56 @@ class Impedance(Controller):
     def pack(self) -> np.ndarray:
         """Flat vector read by :func:`core.hri_kernels.hri_law` (layout ``H_*``)."""
         c = np.zeros(H_SIZE)
-        c[kernels.C_KP:kernels.C_KP + 9] = self.Kp.ravel()
-        c[kernels.C_KD:kernels.C_KD + 9] = self.Kd.ravel()
-        c[kernels.C_BODY:kernels.C_BODY + 16] = self.model.pack()
+        c[kernels.C_KP : kernels.C_KP + 9] = self.Kp.ravel()
+        c[kernels.C_KD : kernels.C_KD + 9] = self.Kd.ravel()
+        c[kernels.C_BODY : kernels.C_BODY + 16] = self.model.pack()
         if self.guided_model is not None:
-            c[H_LEG:H_LEG + 16] = self.guided_model.pack()
+            c[H_LEG : H_LEG + 16] = self.guided_model.pack()
         else:  # a massless "leg": no leg compensation (body_constants of zeros are zeros)
-            c[H_LEG + 3:H_LEG + 6] = 1.0
-        c[H_OPT:H_OPT + 3] = [float(self.gravity_compensation), float(self.inertia_compensation),
-                              float(self.friction is not None)]
+            c[H_LEG + 3 : H_LEG + 6] = 1.0
+        c[H_OPT : H_OPT + 3] = [
+            float(self.gravity_compensation),
+            float(self.inertia_compensation),
+            float(self.friction is not None),
+        ]
         if self.friction is not None:
             f = self.friction
-            c[H_FRIC:H_FRIC + 9] = np.concatenate([f.Fc, f.b, f.smoothing])
+            c[H_FRIC : H_FRIC + 9] = np.concatenate([f.Fc, f.b, f.smoothing])
         else:
-            c[H_FRIC + 6:H_FRIC + 9] = 1.0
+            c[H_FRIC + 6 : H_FRIC + 9] = 1.0
         kres, bres, q0 = self.load_terms()
-        c[H_KRES:H_KRES + 3], c[H_BRES:H_BRES + 3], c[H_ANCHOR:H_ANCHOR + 3] = kres, bres, q0
-        c[H_AAN:H_AAN + 5] = self._adaptation()
-        c[H_EFF:H_EFF + 5] = self._effort()
-        c[H_REP:H_REP + 2] = self.repetition
+        c[H_KRES : H_KRES + 3], c[H_BRES : H_BRES + 3], c[H_ANCHOR : H_ANCHOR + 3] = kres, bres, q0
+        c[H_AAN : H_AAN + 5] = self._adaptation()
+        c[H_EFF : H_EFF + 5] = self._effort()
+        c[H_REP : H_REP + 2] = self.repetition
         c[H_GUIDE0] = self.guidance
         c[H_LOAD0] = self.load_scale
-        c[H_FF:H_FF + 3] = self.force_feedback
-        c[H_FI:H_FI + 3] = self.force_integral
+        c[H_FF : H_FF + 3] = self.force_feedback
+        c[H_FI : H_FI + 3] = self.force_integral
         c[H_FL] = self.force_leak_s
-        c[H_FCAP:H_FCAP + 3] = self.force_integral_limit
-        c[H_HELD:H_HELD + 3] = self.held
+        c[H_FCAP : H_FCAP + 3] = self.force_integral_limit
+        c[H_HELD : H_HELD + 3] = self.held
         return c
 
     def flags(self):
-        raise TypeError(f"{type(self).__name__}: a therapy-mode law runs in core.interaction.simulate_interaction "
-                        f"(the loop with the patient), not in core.simulate")
+        raise TypeError(
+            f"{type(self).__name__}: a therapy-mode law runs in core.interaction.simulate_interaction "
+            f"(the loop with the patient), not in core.simulate"
+        )
 
     # --- evaluation --------------------------------------------------------
     def torque(self, q, qd, q_ref, qd_ref, qdd_ref) -> np.ndarray:
         """Joint torque [N m] at the measured state, at the current guidance and load scale."""
         from core import hri_kernels
+
         args = [np.ascontiguousarray(v, dtype=float) for v in (q, qd, q_ref, qd_ref, qdd_ref)]
         for name, v in zip(("q", "qd", "q_ref", "qd_ref", "qdd_ref"), args):
             if v.shape != (3,):
                 raise ValueError(f"{name}: expected shape (3,), got {v.shape}")
         tau = np.empty(3)
-        hri_kernels.law_array(self.pack(), np.concatenate(args[0:2]), np.concatenate(args[2:5]), self.guidance,
-                              self.load_scale, tau)
+        hri_kernels.law_array(
+            self.pack(), np.concatenate(args[0:2]), np.concatenate(args[2:5]), self.guidance, self.load_scale, tau
+        )
         return tau
 
     def torque_and_adaptation(self, q, qd, q_ref, qd_ref, qdd_ref) -> tuple[np.ndarray, np.ndarray]:
@@ -229,6 +245,11 @@ class Impedance(Controller):
         return f"K={np.diag(self.Kp).tolist()}, B={np.diag(self.Kd).tolist()}, guidance={self.guidance}{tail}"
 
     def gains(self) -> dict:
-        return {"K": np.diag(self.Kp).tolist(), "B": np.diag(self.Kd).tolist(), "guidance": self.guidance,
-                "force_feedback": self.force_feedback.tolist(), "force_integral": self.force_integral.tolist(),
-                "held": self.held.tolist()}
+        return {
+            "K": np.diag(self.Kp).tolist(),
+            "B": np.diag(self.Kd).tolist(),
+            "guidance": self.guidance,
+            "force_feedback": self.force_feedback.tolist(),
+            "force_integral": self.force_integral.tolist(),
+            "held": self.held.tolist(),
+        }

@@ -36,9 +36,17 @@ class Resistive(Impedance):
     name = "Resistive"
     mode = "resistive"
 
-    def __init__(self, *args, K_res: float | Sequence[float] = 0.0, B_res: float | Sequence[float] = (20.0, 10.0, 1.0),
-                 rest: float | Sequence[float] = 0.0, target_nm: float | None = None, load_min: float = 0.1,
-                 load_max: float = 5.0, **kwargs) -> None:
+    def __init__(
+        self,
+        *args,
+        K_res: float | Sequence[float] = 0.0,
+        B_res: float | Sequence[float] = (20.0, 10.0, 1.0),
+        rest: float | Sequence[float] = 0.0,
+        target_nm: float | None = None,
+        load_min: float = 0.1,
+        load_max: float = 5.0,
+        **kwargs,
+    ) -> None:
         kwargs.setdefault("guidance", 0.0)
         super().__init__(*args, **kwargs)
         self.K_res = np.diag(_diag(K_res, "K_res"))

@@ -55,7 +55,7 @@ class Transparent(Impedance):
     mode = "transparent"
 
     def __init__(self, **kwargs) -> None:
-        kwargs["guidance"] = 0.0       # (K and B act only at the joints it holds, ``held``)
+        kwargs["guidance"] = 0.0  # (K and B act only at the joints it holds, ``held``)
         kwargs["inertia_compensation"] = False
         kwargs.setdefault("force_feedback", FORCE_FEEDBACK)
         kwargs.setdefault("force_integral", FORCE_INTEGRAL)

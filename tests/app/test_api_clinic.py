@@ -56,13 +56,25 @@ def test_messages_name_the_quantity_not_the_field(srv: Server) -> None:
     e = _err(c.post("/api/v1/patients", json={**body, "height_m": 2.5}), "height_m")
     assert e["msg"] == "Height must be at most 2.3 m"
     e = _err(c.post("/api/v1/patients", json={**body, "height_m": 1.7, "code": "Jane Doe"}), "code")
-    assert "letters, digits" in e["msg"] and "pattern" in e["ctx"]       # the pattern stays in ctx
+    assert "letters, digits" in e["msg"] and "pattern" in e["ctx"]  # the pattern stays in ctx
     p = new_patient(c, knee_flexion_max_deg=90)
     bad = [
-        {"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 60, "knee_flexion_max_deg": 10,
-         "period_s": 8, "repetitions": 1},
-        {"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 0, "knee_flexion_max_deg": 100,
-         "period_s": 8, "repetitions": 1},
+        {
+            "patient_id": p["id"],
+            "exercise_type": "knee_rom",
+            "knee_flexion_min_deg": 60,
+            "knee_flexion_max_deg": 10,
+            "period_s": 8,
+            "repetitions": 1,
+        },
+        {
+            "patient_id": p["id"],
+            "exercise_type": "knee_rom",
+            "knee_flexion_min_deg": 0,
+            "knee_flexion_max_deg": 100,
+            "period_s": 8,
+            "repetitions": 1,
+        },
         {**hip_rom(p["id"]), "period_s": 0.6},
         {**hip_rom(p["id"]), "speed_deg_s": 20},
         {**hip_rom(p["id"]), "hold_s": 2},
@@ -74,7 +86,7 @@ def test_messages_name_the_quantity_not_the_field(srv: Server) -> None:
         assert r.status_code == 422, r.text
         for e in r.json()["detail"]:
             assert not INTERNAL.search(e["msg"]), e
-            assert e["loc"][0] == "body" and len(e["loc"]) >= 2     # the field stays in loc
+            assert e["loc"][0] == "body" and len(e["loc"]) >= 2  # the field stays in loc
     e = _err(c.post("/api/v1/prescriptions", json=bad[1]), "knee_flexion_max_deg")
     assert e["msg"].startswith("Knee flexion to 100° is above the patient's assessed limit of 90°")
     assert e["ctx"] == {"limit": 90.0, "source": "the patient's assessed limit"}
@@ -88,16 +100,25 @@ def test_pauses_are_added_to_the_cycle_and_speed_can_be_a_share_of_the_limit(srv
     deg/s); version 2 adds them (the motion keeps its 10 s: 26.25 deg/s, a 16 s cycle)."""
     c = srv.client
     p = new_patient(c)
-    knee = {"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 10,
-            "knee_flexion_max_deg": 80, "period_s": 10, "repetitions": 5}
+    knee = {
+        "patient_id": p["id"],
+        "exercise_type": "knee_rom",
+        "knee_flexion_min_deg": 10,
+        "knee_flexion_max_deg": 80,
+        "period_s": 10,
+        "repetitions": 5,
+    }
     old = c.post("/api/v1/prescriptions/preview", json={**knee, "spec_version": 1, "hold_s": 3}).json()["derived"]
     new = c.post("/api/v1/prescriptions/preview", json={**knee, "hold_flexion_s": 3, "hold_extension_s": 3}).json()
     d = new["derived"]
     assert old["peak_speed_deg_s"][1] == pytest.approx(65.625, abs=0.05) and old["period_s"] == 10
     assert d["peak_speed_deg_s"][1] == pytest.approx(1.875 * 70 / 5, abs=0.05) and d["period_s"] == 16
     # separate pauses: 3 s at 80 deg (flexion end), 1 s at 10 deg (extension end), in the planned trajectory
-    r = c.post("/api/v1/prescriptions/preview", params={"points": 4001},
-               json={**knee, "hold_flexion_s": 3, "hold_extension_s": 1, "repetitions": 2}).json()
+    r = c.post(
+        "/api/v1/prescriptions/preview",
+        params={"points": 4001},
+        json={**knee, "hold_flexion_s": 3, "hold_extension_s": 1, "repetitions": 2},
+    ).json()
     t, k = r["t"], r["knee_flexion_deg"]
     dt = t[1] - t[0]
     at_top = sum(dt for v in k if v > 80 - 1e-6)
@@ -114,22 +135,26 @@ def test_pauses_are_added_to_the_cycle_and_speed_can_be_a_share_of_the_limit(srv
 def test_warmup_cycles_run_before_and_apart_from_the_repetitions(srv: Server) -> None:
     c = srv.client
     p = new_patient(c)
-    rx = c.post("/api/v1/prescriptions", json=hip_rom(p["id"], hip_flexion_max_deg=20, period_s=2,
-                                                      warmup_cycles=2, repetitions=2)).json()
+    rx = c.post(
+        "/api/v1/prescriptions",
+        json=hip_rom(p["id"], hip_flexion_max_deg=20, period_s=2, warmup_cycles=2, repetitions=2),
+    ).json()
     d = rx["derived"]
     assert d["cycles"] == 2 and d["warmup_cycles"] == 2 and d["warmup_s"] == 4
     sid = _run_to_end(srv, rx["id"])
     s = c.get(f"/api/v1/sessions/{sid}").json()
     assert s["state"] == "completed" and "completed 2 repetitions" in s["end_reason"]
     summ = c.get(f"/api/v1/sessions/{sid}/summary").json()
-    assert summ["repetitions"] == 2 and summ["duration_s"] >= 8.0   # 2 warm-up + 2 repetitions of 2 s
+    assert summ["repetitions"] == 2 and summ["duration_s"] >= 8.0  # 2 warm-up + 2 repetitions of 2 s
     # the C3D's repetition events start after the warm-up
     rec = c.get(f"/api/v1/sessions/{sid}/record").json()
     assert rec["repetitions"] == 2 and rec["repetitions_prescribed"] == 2 and rec["warmup_cycles"] == 2
 
 
-@pytest.mark.skipif(bool(os.environ.get("TEST_DATABASE_URL")),
-                    reason="builds a store of the release before as a SQLite file, then serves that file")
+@pytest.mark.skipif(
+    bool(os.environ.get("TEST_DATABASE_URL")),
+    reason="builds a store of the release before as a SQLite file, then serves that file",
+)
 def test_stored_prescriptions_keep_their_meaning_after_migration_0005(tmp_path: Path) -> None:
     """A prescription stored by the release before (no spec_version; its hold inside the period, its warm-up
     among the repetitions) plans the same session after the upgrade."""
@@ -140,23 +165,51 @@ def test_stored_prescriptions_keep_their_meaning_after_migration_0005(tmp_path: 
     url = f"sqlite:///{tmp_path / 'rehab.db'}"
     engine = make_engine(url)
     cfg = alembic_config()
-    old_spec = {"patient_id": 1, "exercise_type": "hip_rom", "hip_flexion_min_deg": 0.0, "hip_flexion_max_deg": 40.0,
-                "knee_flexion_min_deg": None, "knee_flexion_max_deg": None, "ankle_dorsiflexion_min_deg": None,
-                "ankle_dorsiflexion_max_deg": None, "period_s": 8.0, "speed_deg_s": None, "repetitions": 3,
-                "duration_s": None, "hold_s": 2.0, "warmup_cycles": 1, "gait_scale": 1.0, "controller": "cgpd",
-                "gains": None, "plant": "patient", "control_rate_hz": None, "max_speed_deg_s": None, "notes": ""}
+    old_spec = {
+        "patient_id": 1,
+        "exercise_type": "hip_rom",
+        "hip_flexion_min_deg": 0.0,
+        "hip_flexion_max_deg": 40.0,
+        "knee_flexion_min_deg": None,
+        "knee_flexion_max_deg": None,
+        "ankle_dorsiflexion_min_deg": None,
+        "ankle_dorsiflexion_max_deg": None,
+        "period_s": 8.0,
+        "speed_deg_s": None,
+        "repetitions": 3,
+        "duration_s": None,
+        "hold_s": 2.0,
+        "warmup_cycles": 1,
+        "gait_scale": 1.0,
+        "controller": "cgpd",
+        "gains": None,
+        "plant": "patient",
+        "control_rate_hz": None,
+        "max_speed_deg_s": None,
+        "notes": "",
+    }
     with engine.begin() as conn:
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, "0004")
-        conn.execute(text("INSERT INTO patients (id, code, leg_side, body_mass_kg, height_m, hip_flexion_min_deg, "
-                          "hip_flexion_max_deg, knee_flexion_min_deg, knee_flexion_max_deg, "
-                          "ankle_dorsiflexion_min_deg, ankle_dorsiflexion_max_deg, notes, created_at, updated_at) "
-                          "VALUES (1, 'OLD-1', 'left', 70, 1.7, -10, 120, 0, 135, -50, 20, '', CURRENT_TIMESTAMP, "
-                          "CURRENT_TIMESTAMP)"))
-        conn.execute(text("INSERT INTO prescriptions (id, patient_id, exercise_type, controller, spec, derived, "
-                          "created_at) VALUES (1, 1, 'hip_rom', 'cgpd', :spec, :derived, CURRENT_TIMESTAMP)"),
-                     {"spec": json.dumps(old_spec), "derived": json.dumps({"period_s": 8.0, "cycles": 3,
-                                                                          "lead_in_s": 0.0, "duration_s": 24.0})})
+        conn.execute(
+            text(
+                "INSERT INTO patients (id, code, leg_side, body_mass_kg, height_m, hip_flexion_min_deg, "
+                "hip_flexion_max_deg, knee_flexion_min_deg, knee_flexion_max_deg, "
+                "ankle_dorsiflexion_min_deg, ankle_dorsiflexion_max_deg, notes, created_at, updated_at) "
+                "VALUES (1, 'OLD-1', 'left', 70, 1.7, -10, 120, 0, 135, -50, 20, '', CURRENT_TIMESTAMP, "
+                "CURRENT_TIMESTAMP)"
+            )
+        )
+        conn.execute(
+            text(
+                "INSERT INTO prescriptions (id, patient_id, exercise_type, controller, spec, derived, "
+                "created_at) VALUES (1, 1, 'hip_rom', 'cgpd', :spec, :derived, CURRENT_TIMESTAMP)"
+            ),
+            {
+                "spec": json.dumps(old_spec),
+                "derived": json.dumps({"period_s": 8.0, "cycles": 3, "lead_in_s": 0.0, "duration_s": 24.0}),
+            },
+        )
     engine.dispose()
     srv = start_server(tmp_path)
     try:
@@ -184,20 +237,44 @@ def test_protocol_progresses_per_completed_session_and_never_beyond_the_assessed
     c = srv.client
     p = new_patient(c, knee_flexion_max_deg=70, treated_joint="knee")
     assert p["treated_joint"] == "knee"
-    base = {"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 10,
-            "knee_flexion_max_deg": 50, "period_s": 3, "repetitions": 1}
+    base = {
+        "patient_id": p["id"],
+        "exercise_type": "knee_rom",
+        "knee_flexion_min_deg": 10,
+        "knee_flexion_max_deg": 50,
+        "period_s": 3,
+        "repetitions": 1,
+    }
     # a protocol beyond the assessed limit is refused, naming the field under "prescription"; nothing stored
-    e = _err(c.post(f"/api/v1/patients/{p['id']}/protocols",
-                    json={"name": "too far", "prescription": {**base, "knee_flexion_max_deg": 80}}),
-             "knee_flexion_max_deg")
+    e = _err(
+        c.post(
+            f"/api/v1/patients/{p['id']}/protocols",
+            json={"name": "too far", "prescription": {**base, "knee_flexion_max_deg": 80}},
+        ),
+        "knee_flexion_max_deg",
+    )
     assert e["loc"] == ["body", "prescription", "knee_flexion_max_deg"] and e["ctx"]["limit"] == 70
-    _err(c.post(f"/api/v1/patients/{p['id']}/protocols",
-                json={"name": "gait", "progression_deg": 5,
-                      "prescription": {"patient_id": p["id"], "exercise_type": "gait", "gait_scale": 0.3,
-                                       "period_s": 8, "repetitions": 1}}), "progression_deg")
+    _err(
+        c.post(
+            f"/api/v1/patients/{p['id']}/protocols",
+            json={
+                "name": "gait",
+                "progression_deg": 5,
+                "prescription": {
+                    "patient_id": p["id"],
+                    "exercise_type": "gait",
+                    "gait_scale": 0.3,
+                    "period_s": 8,
+                    "repetitions": 1,
+                },
+            },
+        ),
+        "progression_deg",
+    )
     assert c.get(f"/api/v1/patients/{p['id']}/protocols").json() == []
-    proto = c.post(f"/api/v1/patients/{p['id']}/protocols",
-                   json={"name": "Knee CPM", "prescription": base, "progression_deg": 15}).json()
+    proto = c.post(
+        f"/api/v1/patients/{p['id']}/protocols", json={"name": "Knee CPM", "prescription": base, "progression_deg": 15}
+    ).json()
     assert proto["completed_sessions"] == 0 and proto["spec"]["knee_flexion_max_deg"] == 50
     nxt = c.get(f"/api/v1/protocols/{proto['id']}/next").json()
     assert nxt["prescription"]["knee_flexion_max_deg"] == 50 and nxt["valid"] and not nxt["capped"]
@@ -223,8 +300,9 @@ def test_protocol_progresses_per_completed_session_and_never_beyond_the_assessed
     assert c.get(f"/api/v1/protocols/{proto['id']}/next").json()["prescription"]["knee_flexion_max_deg"] == 60
     # a prescription of another patient's protocol is refused
     q = new_patient(c)
-    _err(c.post("/api/v1/prescriptions", json={**base, "patient_id": q["id"], "protocol_id": proto["id"]}),
-         "protocol_id")
+    _err(
+        c.post("/api/v1/prescriptions", json={**base, "patient_id": q["id"], "protocol_id": proto["id"]}), "protocol_id"
+    )
     # archived, not deleted
     c.patch(f"/api/v1/protocols/{proto['id']}", json={"archived": True}).raise_for_status()
     assert c.get(f"/api/v1/patients/{p['id']}/protocols").json() == []
@@ -239,20 +317,29 @@ def test_record_and_progress_exclude_the_lead_in_from_the_achieved_range(srv: Se
     within the exercise at the prescribed 20 deg."""
     c = srv.client
     p = new_patient(c, "PROG-1", knee_flexion_max_deg=80)
-    rx = c.post("/api/v1/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom",
-                                               "knee_flexion_min_deg": 20, "knee_flexion_max_deg": 50,
-                                               "period_s": 3, "repetitions": 2}).json()
+    rx = c.post(
+        "/api/v1/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "knee_rom",
+            "knee_flexion_min_deg": 20,
+            "knee_flexion_max_deg": 50,
+            "period_s": 3,
+            "repetitions": 2,
+        },
+    ).json()
     sid = _run_to_end(srv, rx["id"])
     whole = c.get(f"/api/v1/sessions/{sid}/summary").json()["rom_achieved"]["knee_flexion"]
     rec = c.get(f"/api/v1/sessions/{sid}/record").json()
     ach = rec["achieved_deg"]["knee_flexion"]
-    assert whole["min_deg"] < 2                                  # the rest pose, before the lead-in
+    assert whole["min_deg"] < 2  # the rest pose, before the lead-in
     assert 18 < ach["min_deg"] < 22 and 48 < ach["max_deg"] < 52, ach
     assert rec["prescribed_deg"]["knee_flexion"] == [20, 50] and rec["prescribed_deg"]["hip_flexion"] == [0, 0]
     assert rec["therapist"] == "admin" and rec["started_at"].endswith("Z")
     # the therapist's note is kept with the record (and audited)
-    c.put(f"/api/v1/sessions/{sid}/note", json={"therapist": "A. Physio", "comments": "Tolerated well."}
-          ).raise_for_status()
+    c.put(
+        f"/api/v1/sessions/{sid}/note", json={"therapist": "A. Physio", "comments": "Tolerated well."}
+    ).raise_for_status()
     rec = c.get(f"/api/v1/sessions/{sid}/record").json()
     assert rec["therapist"] == "A. Physio" and rec["note"]["comments"] == "Tolerated well."
     # a second session, paused and stopped by the therapist: its pause and stop are in the record with reasons

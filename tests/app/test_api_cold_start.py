@@ -22,8 +22,14 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.support.server import (admin_client, first_admin_password, free_port, hip_rom_session,
-                                  serve_subprocess, stop_gracefully)
+from tests.support.server import (
+    admin_client,
+    first_admin_password,
+    free_port,
+    hip_rom_session,
+    serve_subprocess,
+    stop_gracefully,
+)
 
 #: The preparing window [s]: every check made during it takes a few seconds, even on a loaded machine.
 DELAY_S = 40.0
@@ -53,7 +59,7 @@ def test_a_start_before_the_runners_are_ready_is_refused_and_changes_nothing(tmp
     try:
         password = first_admin_password(proc)
         h = _health(base, proc)
-        assert h["status"] == "ok" and h["runners"]["state"] == "preparing", h      # the API works meanwhile
+        assert h["status"] == "ok" and h["runners"]["state"] == "preparing", h  # the API works meanwhile
         assert "not ready yet" in h["runners"]["message"]
         assert "preparing the runner processes" in proc.output.text()
         c = admin_client(base, password)
@@ -68,7 +74,7 @@ def test_a_start_before_the_runners_are_ready_is_refused_and_changes_nothing(tmp
         detail = r.json()["detail"]
         assert "not ready yet" in detail and "preparing its runner processes" in detail, detail
         assert "still scheduled" in detail and int(r.headers["Retry-After"]) > 0
-        assert took < 15.0, took           # at once, not after the start's timeout (30 s)
+        assert took < 15.0, took  # at once, not after the start's timeout (30 s)
         # nothing was written: the session is as it was, and can be started later
         s = c.get(f"/api/v1/sessions/{sid}").json()
         assert s["state"] == "scheduled" and s["started_at"] is None and s["station"] is None, s
@@ -117,8 +123,13 @@ def test_runners_that_cannot_be_prepared_are_reported_failed() -> None:
         st._warm()                       # what Station.start runs in its thread
         print(json.dumps(st.readiness()))
     """)
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
-                         cwd=Path(__file__).resolve().parents[2])
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[2],
+    )
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
     assert "preparing the runner processes" in lines[0]

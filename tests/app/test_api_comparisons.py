@@ -9,8 +9,10 @@ def test_compare_three_controllers(srv: Server) -> None:
     c = srv.client
     p = new_patient(c)
     rx = c.post("/api/v1/prescriptions", json=hip_rom(p["id"])).json()
-    r = c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "scenario": "ideal", "duration_s": 3.0,
-                                            "max_points": 300})
+    r = c.post(
+        "/api/v1/comparisons",
+        json={"prescription_id": rx["id"], "scenario": "ideal", "duration_s": 3.0, "max_points": 300},
+    )
     assert r.status_code == 201, r.text
     d = r.json()
     ctrls = d["metrics"]["controllers"]
@@ -34,8 +36,7 @@ def test_compare_three_controllers(srv: Server) -> None:
 def test_compare_inline_prescription_on_the_patient_scenario(srv: Server) -> None:
     c = srv.client
     p = new_patient(c, body_mass_kg=60, height_m=1.6)
-    r = c.post("/api/v1/comparisons", json={"prescription": hip_rom(p["id"]), "scenario": "patient",
-                                            "duration_s": 2.0})
+    r = c.post("/api/v1/comparisons", json={"prescription": hip_rom(p["id"]), "scenario": "patient", "duration_s": 2.0})
     assert r.status_code == 201, r.text
     assert r.json()["metrics"]["control_rate_hz"] == 1000.0
 
@@ -52,8 +53,10 @@ def test_compare_rejections(srv: Server) -> None:
     r = c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "gains": {"idpd": {"Kp": -1}}})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "gains.idpd"
     before = c.get("/api/v1/comparisons").json()["total"]
-    r = c.post("/api/v1/comparisons", json={"prescription_id": rx["id"], "scenario": "ideal",
-                                            "gains": {"cgpd": {"Kp": 450, "Kd": 5000}}})
+    r = c.post(
+        "/api/v1/comparisons",
+        json={"prescription_id": rx["id"], "scenario": "ideal", "gains": {"cgpd": {"Kp": 450, "Kd": 5000}}},
+    )
     assert r.status_code == 422 and "stability" in r.json()["detail"][0]["msg"]
     assert c.get("/api/v1/comparisons").json()["total"] == before
 
@@ -62,8 +65,10 @@ def test_compare_therapy_modes_with_one_simulated_patient(srv: Server) -> None:
     c = srv.client
     p = new_patient(c)
     rx = hip_rom(p["id"])
-    r = c.post("/api/v1/comparisons", json={"prescription": rx, "compare": "modes", "patient_strength_pct": 60,
-                                            "duration_s": 6.0, "max_points": 300})
+    r = c.post(
+        "/api/v1/comparisons",
+        json={"prescription": rx, "compare": "modes", "patient_strength_pct": 60, "duration_s": 6.0, "max_points": 300},
+    )
     assert r.status_code == 201, r.text
     d = r.json()
     modes = d["metrics"]["modes"]
@@ -94,7 +99,11 @@ def test_compare_therapy_modes_with_one_simulated_patient(srv: Server) -> None:
         assert all(v is None for ti, v in zip(t, hip) if ti > end + 0.01), name
     assert any(m["trip"] for m in modes.values()) or all(row[0] is not None for row in cur["resistive"]["clinical_deg"])
     # the controllers' fields are refused in a mode comparison, naming the field
-    for extra, field in (({"scenario": "ideal"}, "scenario"), ({"gains": {"cgpd": {"Kp": 1.0}}}, "gains"),
-                         ({"modes": ["resistive"]}, "modes"), ({"patient_strength_pct": 0}, "patient_strength_pct")):
+    for extra, field in (
+        ({"scenario": "ideal"}, "scenario"),
+        ({"gains": {"cgpd": {"Kp": 1.0}}}, "gains"),
+        ({"modes": ["resistive"]}, "modes"),
+        ({"patient_strength_pct": 0}, "patient_strength_pct"),
+    ):
         r = c.post("/api/v1/comparisons", json={"prescription": rx, "compare": "modes", "duration_s": 2.0, **extra})
         assert r.status_code == 422 and field in r.text, (extra, r.text)

@@ -30,8 +30,15 @@ from sqlalchemy import select
 from app.live.station import hard_watchdog_s
 from app.store.models import Session, SessionEvent, utcnow
 from app.store.samples import decode
-from tests.support.server import (admin_client, first_admin_password, free_port, kill_group, serve_subprocess,
-                                  stop_gracefully, wait_healthy)
+from tests.support.server import (
+    admin_client,
+    first_admin_password,
+    free_port,
+    kill_group,
+    serve_subprocess,
+    stop_gracefully,
+    wait_healthy,
+)
 from tests.support.service import Server, hip_rom, new_session, wait_ended
 
 pytestmark = pytest.mark.skipif(bool(os.environ.get("TEST_DATABASE_URL")), reason="SQLite file test")
@@ -41,8 +48,9 @@ def _chunks(db: Path, sid: int) -> list[tuple]:
     con = sqlite3.connect(db)
     try:
         assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-        return con.execute("SELECT seq, first_index, n, t0, t1, data FROM sample_chunks WHERE session_id = ? "
-                           "ORDER BY seq", (sid,)).fetchall()
+        return con.execute(
+            "SELECT seq, first_index, n, t0, t1, data FROM sample_chunks WHERE session_id = ? ORDER BY seq", (sid,)
+        ).fetchall()
     finally:
         con.close()
 
@@ -60,8 +68,9 @@ def _contiguous(rows: list[tuple]) -> int:
 
 
 def _session_on(c: httpx.Client, code: str) -> int:
-    pid = c.post("/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 70,
-                                           "height_m": 1.7}).json()["id"]
+    pid = c.post(
+        "/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 70, "height_m": 1.7}
+    ).json()["id"]
     rx = c.post("/api/v1/prescriptions", json=hip_rom(pid, repetitions=20)).json()["id"]
     sid = c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
     assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
@@ -90,7 +99,7 @@ def test_kill_9_of_everything_during_a_live_session(tmp_path: Path) -> None:
         time.sleep(3.0)
         live = c.get(f"/api/v1/sessions/{sid}").json()["live"]
         t_seen, wall_seen = live["sim_t"], time.monotonic()
-        kill_group(proc)                                   # the service and its runners, at once
+        kill_group(proc)  # the service and its runners, at once
         t_at_kill = t_seen + (time.monotonic() - wall_seen)  # the simulated clock follows the wall clock
         wall_kill = time.monotonic()
         c.close()
@@ -116,7 +125,7 @@ def test_kill_9_of_everything_during_a_live_session(tmp_path: Path) -> None:
         c = admin_client(f"http://127.0.0.1:{port2}", password)
         s = _wait_state(c, sid, "interrupted", timeout=10)
         assert s["state"] == "interrupted" and s["sim_t"] == pytest.approx(last_t)
-        assert time.monotonic() - wall_kill >= 3.0 - 0.5     # not before its lease (3 s) had expired
+        assert time.monotonic() - wall_kill >= 3.0 - 0.5  # not before its lease (3 s) had expired
         assert "lease" in s["end_reason"]
         summ = c.get(f"/api/v1/sessions/{sid}/summary").json()
         assert summ["samples"] == idx and summ["rom_achieved"]["hip_flexion"]["max_deg"] > 10
@@ -143,7 +152,7 @@ def test_kill_9_of_the_service_process_its_runner_stops_the_leg(tmp_path: Path) 
         sid = _session_on(c, "CRASH-2")
         time.sleep(2.0)
         runner_pid = c.get(f"/api/v1/sessions/{sid}").json()["live"]["pid"]
-        os.kill(proc.pid, signal.SIGKILL)                  # the service process only
+        os.kill(proc.pid, signal.SIGKILL)  # the service process only
         proc.wait(10)
         killed = time.monotonic()
         c.close()
@@ -163,10 +172,12 @@ def test_kill_9_of_the_service_process_its_runner_stops_the_leg(tmp_path: Path) 
             kill_group(proc)
     con = sqlite3.connect(data / "rehab.db")
     try:
-        state, reason, sim_t = con.execute("SELECT state, end_reason, sim_t FROM sessions WHERE id = ?",
-                                           (sid,)).fetchone()
-        msgs = [m for (m,) in con.execute("SELECT message FROM session_events WHERE session_id = ? ORDER BY id",
-                                          (sid,))]
+        state, reason, sim_t = con.execute(
+            "SELECT state, end_reason, sim_t FROM sessions WHERE id = ?", (sid,)
+        ).fetchone()
+        msgs = [
+            m for (m,) in con.execute("SELECT message FROM session_events WHERE session_id = ? ORDER BY id", (sid,))
+        ]
     finally:
         con.close()
     assert state == "interrupted" and reason == "the station process ended", (state, reason)
@@ -193,7 +204,7 @@ def test_a_crashed_runner_process_is_seen_at_once(srv: Server) -> None:
     s = c.get(f"/api/v1/sessions/{crashed}").json()
     assert "SIGKILL" in s["end_reason"] and s["sim_t"] > 0.2
     assert c.get(f"/api/v1/sessions/{crashed}/samples", params={"limit": 10}).json()["n"] == 10
-    assert c.get(f"/api/v1/sessions/{other}").json()["state"] == "running"     # the other session goes on
+    assert c.get(f"/api/v1/sessions/{other}").json()["state"] == "running"  # the other session goes on
     c.post(f"/api/v1/sessions/{other}/stop")
     wait_ended(srv, other)
 
@@ -226,17 +237,19 @@ def test_a_hung_runner_process_is_killed_by_its_stations_watchdog(srv: Server) -
     for sid in hung:
         s = c.get(f"/api/v1/sessions/{sid}").json()
         assert s["state"] == "aborted", s
-        assert s["end_reason"].startswith(f"watchdog: the control loop of session {sid} did not beat for") and \
-            s["end_reason"].endswith("the station cut the drive"), s["end_reason"]
+        assert s["end_reason"].startswith(f"watchdog: the control loop of session {sid} did not beat for") and s[
+            "end_reason"
+        ].endswith("the station cut the drive"), s["end_reason"]
         with srv.store() as db:
             ended = (db.get(Session, sid).ended_at - frozen_at).total_seconds()
-            causes = db.scalars(select(SessionEvent.cause).where(SessionEvent.session_id == sid,
-                                                                 SessionEvent.kind == "safety")).all()
+            causes = db.scalars(
+                select(SessionEvent.cause).where(SessionEvent.session_id == sid, SessionEvent.kind == "safety")
+            ).all()
         assert causes == ["watchdog"], causes
         # not before the limit (the loop's last beat was at most a tick before the freeze), and before the
         # hung runner's lease could lapse
         assert limit - 0.1 <= ended < lease_may_lapse, (ended, limit, lease_may_lapse)
         assert not srv.hub.station.owns(sid)
-    assert c.get(f"/api/v1/sessions/{other}").json()["state"] == "running"     # the other session goes on
+    assert c.get(f"/api/v1/sessions/{other}").json()["state"] == "running"  # the other session goes on
     c.post(f"/api/v1/sessions/{other}/stop")
     wait_ended(srv, other)

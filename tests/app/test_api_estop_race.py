@@ -64,12 +64,12 @@ def test_an_emergency_stop_during_a_start_always_wins(srv: Server) -> None:
 
                 estop = db.query(SessionCommand).filter_by(session_id=sid, kind="estop").one()
                 result = estop.result or {}
-            if result:                   # a runner acted: it cut the drive at most 0.25 s after the stop was sent
+            if result:  # a runner acted: it cut the drive at most 0.25 s after the stop was sent
                 assert result.get("drive_cut") and result["drive_cut_wall"] - t_stop < 0.25, result
                 # (sim_t is the time of the cut; the leg's motion on its brakes after it is stored too)
                 end_wall = result["status"]["started_wall"] + s["sim_t"]
                 assert end_wall - t_stop < 0.25, (end_wall - t_stop, s)
-            else:                        # no runner took the lease: it simulated (and stored) nothing
+            else:  # no runner took the lease: it simulated (and stored) nothing
                 assert s["sim_t"] == 0.0 and c.get(f"/api/v1/sessions/{sid}/samples").json()["total"] == 0, s
     # both orders happened: the test exercised the race, not one side of it
     assert outcomes["start_won"] and outcomes["stop_won"], outcomes

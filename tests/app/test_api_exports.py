@@ -18,8 +18,13 @@ from app.store import crud, samples
 from tests.support.records import store_session
 from tests.support.service import Server
 
-SAFETY = {"kind": "safety", "message": "torque 80.1 N m above the limit 75 N m", "t": 9.5, "cause": "torque",
-          "data": {"joint": "hip"}}
+SAFETY = {
+    "kind": "safety",
+    "message": "torque 80.1 N m above the limit 75 N m",
+    "t": 9.5,
+    "cause": "torque",
+    "data": {"joint": "hip"},
+}
 
 
 def _nasty(first: int, t: np.ndarray, a: dict) -> None:
@@ -32,8 +37,10 @@ def _nasty(first: int, t: np.ndarray, a: dict) -> None:
 @pytest.fixture(scope="module")
 def sessions(srv: Server) -> dict[str, int]:
     sm = srv.app.state.sessionmaker
-    return {"short": store_session(sm, 12.0, edit=_nasty, events=[SAFETY], leg_side="left", code="EXP-SHORT"),
-            "long": store_session(sm, 70.0, code="EXP-LONG")}
+    return {
+        "short": store_session(sm, 12.0, edit=_nasty, events=[SAFETY], leg_side="left", code="EXP-SHORT"),
+        "long": store_session(sm, 70.0, code="EXP-LONG"),
+    }
 
 
 def _stored(srv: Server, sid: int) -> tuple[np.ndarray, dict]:
@@ -102,8 +109,10 @@ def test_csv_and_json_keep_every_value(srv: Server, sessions) -> None:
     rows = d["samples"]["rows"]
     assert len(rows) == t.size and rows[2003][2] == "NaN" and rows[2004][13] == "Infinity"
     assert rows[2005][18] == "-Infinity"
-    ok = np.array([[v if isinstance(v, float | int) else float(v.replace("Infinity", "inf")) for v in row[1:19]]
-                   for row in rows], dtype=np.float32)
+    ok = np.array(
+        [[v if isinstance(v, float | int) else float(v.replace("Infinity", "inf")) for v in row[1:19]] for row in rows],
+        dtype=np.float32,
+    )
     assert _same(ok, _values(arrs))
 
 
@@ -144,18 +153,19 @@ def test_c3d_frame_limit_window_and_decimation(srv: Server, sessions, tmp_path) 
     err = r.json()["detail"][0]
     assert err["loc"] == ["query", "decimate"] and err["ctx"]["limit"] == 2 and "65535" in err["msg"]
     path = tmp_path / "w.c3d"
-    path.write_bytes(srv.client.get(f"/api/v1/sessions/{sid}/export.c3d",
-                                    params={"decimate": 2}).content)
+    path.write_bytes(srv.client.get(f"/api/v1/sessions/{sid}/export.c3d", params={"decimate": 2}).content)
     f = ezc3d.c3d(str(path))
     assert f["data"]["points"].shape[2] == 35_000 and f["parameters"]["POINT"]["RATE"]["value"][0] == 500
-    path.write_bytes(srv.client.get(f"/api/v1/sessions/{sid}/export.c3d",
-                                    params={"t_from": 10.0, "t_to": 20.0}).content)
+    path.write_bytes(
+        srv.client.get(f"/api/v1/sessions/{sid}/export.c3d", params={"t_from": 10.0, "t_to": 20.0}).content
+    )
     f = ezc3d.c3d(str(path))
     assert f["data"]["points"].shape[2] == 10_001
     t, arrs = _stored(srv, sid)
     assert f["data"]["analogs"][0, 0, 0] == np.float32(arrs["tau"][10_000, 0])
-    assert srv.client.get(f"/api/v1/sessions/{sid}/export.c3d",
-                          params={"t_from": 20.0, "t_to": 10.0}).json()["detail"][0]["loc"] == ["query", "t_to"]
+    assert srv.client.get(f"/api/v1/sessions/{sid}/export.c3d", params={"t_from": 20.0, "t_to": 10.0}).json()["detail"][
+        0
+    ]["loc"] == ["query", "t_to"]
 
 
 def test_fhir_bundle_validates(srv: Server, sessions) -> None:
@@ -174,8 +184,11 @@ def test_fhir_bundle_validates(srv: Server, sessions) -> None:
     proc = res[1]
     assert proc.code.coding[0].system == "http://snomed.info/sct" and proc.code.coding[0].code == "229065009"
     assert proc.bodySite[0].coding[0].code == "24136001"  # hip joint structure: the hip ROM exercise
-    obs = {(o.code.coding[0].code, o.bodySite.coding[0].code if o.bodySite else None): o
-           for o in res if o.__resource_type__ == "Observation"}
+    obs = {
+        (o.code.coding[0].code, o.bodySite.coding[0].code if o.bodySite else None): o
+        for o in res
+        if o.__resource_type__ == "Observation"
+    }
     rom = obs[("rom-achieved", "24136001")]
     summ = srv.client.get(f"/api/v1/sessions/{sid}/summary").json()
     assert float(rom.valueQuantity.value) == pytest.approx(summ["rom_achieved"]["hip_flexion"]["range_deg"], abs=1e-3)
@@ -197,8 +210,11 @@ def test_fhir_includes_participation_when_the_summary_has_it(srv: Server, sessio
         summ = dict(srv.client.get(f"/api/v1/sessions/{sid}/summary").json())
         crud.set_session_fields(db, sid, summary={**summ, "participation": {"active_share": 37.5}})
     b = Bundle.model_validate_json(srv.client.get(f"/api/v1/sessions/{sid}/export.fhir.json").content)
-    part = [e.resource for e in b.entry if e.resource.__resource_type__ == "Observation"
-            and e.resource.code.coding[0].code == "participation"]
+    part = [
+        e.resource
+        for e in b.entry
+        if e.resource.__resource_type__ == "Observation" and e.resource.code.coding[0].code == "participation"
+    ]
     assert len(part) == 1 and float(part[0].component[0].valueQuantity.value) == 37.5
     assert part[0].component[0].code.text == "active_share"
 
@@ -207,9 +223,12 @@ def test_exports_are_audited(srv: Server, sessions) -> None:
     sid = sessions["short"]
     for ext in ("csv", "json", "parquet", "c3d", "fhir.json"):
         srv.client.get(f"/api/v1/sessions/{sid}/export.{ext}")
-    actions = {e["action"] for e in srv.client.get("/api/v1/audit", params={"entity_type": "session",
-                                                                             "entity_id": sid, "limit": 200}).json()[
-        "items"]}
+    actions = {
+        e["action"]
+        for e in srv.client.get(
+            "/api/v1/audit", params={"entity_type": "session", "entity_id": sid, "limit": 200}
+        ).json()["items"]
+    }
     assert {"export_csv", "export_json", "export_parquet", "export_c3d", "export_fhir"} <= actions
 
 
@@ -244,19 +263,22 @@ def test_a_store_failing_mid_stream_breaks_the_download(srv: Server, sessions, m
 def test_max_points_is_an_envelope_of_every_sample(srv: Server, sessions) -> None:
     sid = sessions["short"]
     t, arrs = _stored(srv, sid)
-    d = srv.client.get(f"/api/v1/sessions/{sid}/samples", params={"max_points": 300,
-                                                                  "envelope": "tau,q,clinical_deg"}).json()
+    d = srv.client.get(
+        f"/api/v1/sessions/{sid}/samples", params={"max_points": 300, "envelope": "tau,q,clinical_deg"}
+    ).json()
     assert d["n"] == 300 and sum(d["count"]) == d["total"] == t.size and d["next_offset"] is None
     assert sum(d["nonfinite"]) == 3
     hip = arrs["tau"][:, 0]
     finite = np.isfinite(hip)
-    assert max(p[0] for p in d["max"]["tau"] if p[0] is not None) == pytest.approx(float(hip[finite].max()),
-                                                                                    abs=1e-6)
+    assert max(p[0] for p in d["max"]["tau"] if p[0] is not None) == pytest.approx(float(hip[finite].max()), abs=1e-6)
     knee_clin = -np.degrees(arrs["q"][:, 1])
     assert min(p[1] for p in d["min"]["clinical_deg"] if p[1] is not None) == pytest.approx(
-        float(np.nanmin(knee_clin)), abs=1e-3)
+        float(np.nanmin(knee_clin)), abs=1e-3
+    )
     assert all(lo[0] <= m[0] + 1e-9 <= hi[0] + 2e-9 for lo, m, hi in zip(d["min"]["q"], d["q"], d["max"]["q"]))
-    assert "qd" not in d["max"] and "max" not in srv.client.get(f"/api/v1/sessions/{sid}/samples",
-                                                                 params={"max_points": 300}).json()
+    assert (
+        "qd" not in d["max"]
+        and "max" not in srv.client.get(f"/api/v1/sessions/{sid}/samples", params={"max_points": 300}).json()
+    )
     r = srv.client.get(f"/api/v1/sessions/{sid}/samples", params={"max_points": 300, "envelope": "tau,speed"})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "envelope"]

@@ -44,7 +44,7 @@ def _hello(msg: str | None) -> bool:
 def test_telemetry_origin_rule(srv: Server) -> None:
     sid = new_session(srv.client)["id"]
     cookie = f"rehab_session={srv.token}"
-    own = srv.base                                            # http://127.0.0.1:<port>, the dashboard's origin
+    own = srv.base  # http://127.0.0.1:<port>, the dashboard's origin
     # the dashboard's own page with its cookie
     msg, code, _ = asyncio.run(_first(_ws(srv, sid), Origin=own, Cookie=cookie))
     assert _hello(msg), code
@@ -77,8 +77,10 @@ def test_allowed_origins_setting(make_server) -> None:
 
 # ---------------------------------------------------------------------------------------------- headers
 def _csp(h: Any) -> dict[str, str]:
-    return {d.split(" ", 1)[0]: d.split(" ", 1)[1] if " " in d else "" for d in
-            (x.strip() for x in h["content-security-policy"].split(";"))}
+    return {
+        d.split(" ", 1)[0]: d.split(" ", 1)[1] if " " in d else ""
+        for d in (x.strip() for x in h["content-security-policy"].split(";"))
+    }
 
 
 def test_security_headers_on_every_page_and_answer(srv: Server) -> None:
@@ -86,15 +88,20 @@ def test_security_headers_on_every_page_and_answer(srv: Server) -> None:
     pages = sorted(p.name for p in STATIC.glob("*.html"))
     assert "live.html" in pages
     answers = [anon.get(f"/static/{p}") for p in pages] + [
-        anon.get("/static/js/api.js"), anon.get("/api/v1/health"), anon.get("/api/v1/sessions"),
-        anon.get("/api/v1/nothing-here"), srv.client.get("/api/v1/sessions"),
-        srv.client.post("/api/v1/patients", json={"code": "<x>"}), anon.get("/")]
+        anon.get("/static/js/api.js"),
+        anon.get("/api/v1/health"),
+        anon.get("/api/v1/sessions"),
+        anon.get("/api/v1/nothing-here"),
+        srv.client.get("/api/v1/sessions"),
+        srv.client.post("/api/v1/patients", json={"code": "<x>"}),
+        anon.get("/"),
+    ]
     for r in answers:
         where = f"{r.request.method} {r.request.url.path} -> {r.status_code}"
         assert r.headers.get("x-content-type-options") == "nosniff", where
         assert r.headers.get("referrer-policy") == "same-origin", where
         csp = _csp(r.headers)
-        assert csp["script-src"] == "'self'", where              # no 'unsafe-inline', no eval, no other host
+        assert csp["script-src"] == "'self'", where  # no 'unsafe-inline', no eval, no other host
         assert csp["frame-ancestors"] == "'self'" and csp["object-src"] == "'none'", where
     csp = _csp(anon.get("/static/live.html").headers)
     # the service runs without a viewer here: nothing may be framed; with one, its origin (below)
@@ -148,10 +155,12 @@ def test_every_datetime_parameter_is_found(srv: Server) -> None:
 OFFSETS = st.builds(lambda m: timezone(timedelta(minutes=m)), st.integers(-23 * 60 - 59, 23 * 60 + 59))
 EDGES = st.one_of(
     st.datetimes(min_value=datetime(1, 1, 1), max_value=datetime(1, 1, 3), timezones=OFFSETS),
-    st.datetimes(min_value=datetime(9999, 12, 29), max_value=datetime(9999, 12, 31, 23, 59, 59, 999999),
-                 timezones=OFFSETS),
+    st.datetimes(
+        min_value=datetime(9999, 12, 29), max_value=datetime(9999, 12, 31, 23, 59, 59, 999999), timezones=OFFSETS
+    ),
     st.datetimes(min_value=datetime(1899, 12, 30), max_value=datetime(1900, 1, 2), timezones=OFFSETS),
-    st.datetimes(timezones=OFFSETS))
+    st.datetimes(timezones=OFFSETS),
+)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -29,7 +29,7 @@ def test_a_runner_that_loses_its_lease_stops_the_leg_with_a_controlled_stop(srv:
     c = srv.client
     sid = new_session(c, period_s=4.0, repetitions=50)["id"]
     assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
-    time.sleep(1.5)                                    # mid-motion: the hip is moving
+    time.sleep(1.5)  # mid-motion: the hip is moving
     live = c.get(f"/api/v1/sessions/{sid}").json()["live"]
     assert live and live["mode"] == "running", live
     with srv.store() as db:
@@ -48,7 +48,7 @@ def test_a_runner_that_loses_its_lease_stops_the_leg_with_a_controlled_stop(srv:
     assert not s["estop_latched"]
     msgs = [e["message"] for e in c.get(f"/api/v1/sessions/{sid}/events").json()["items"]]
     assert f"{LOST}: controlled stop" in msgs, msgs
-    assert AT_REST in msgs, msgs                                   # the controlled stop finished: not a drive cut
+    assert AT_REST in msgs, msgs  # the controlled stop finished: not a drive cut
     summ = c.get(f"/api/v1/sessions/{sid}/summary").json()
     assert summ["drive_cut_t"] is None and summ["safety_events"] == 0, summ
     # the hip, taken mid-motion (up to 0.5 rad/s), is at rest and held at the end: its last 0.2 s barely move

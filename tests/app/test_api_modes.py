@@ -16,16 +16,19 @@ def _loc(r) -> list[str]:
     return [e["loc"][-1] for e in r.json()["detail"]]
 
 
-@pytest.mark.parametrize("fields, bad", [
-    ({"mode": "passive", "patient_strength_pct": 30.0}, "patient_strength_pct"),
-    ({"mode": "transparent"}, "patient_strength_pct"),
-    ({"mode": "resistive", "patient_strength_pct": 50.0, "guidance_pct": 40.0}, "guidance_pct"),
-    ({"mode": "active_assist", "resistance_nm": 5.0}, "resistance_nm"),
-    ({"mode": "assist_as_needed", "guidance_pct": 120.0}, "guidance_pct"),
-    ({"mode": "assist_as_needed", "patient_fatigue": True}, "patient_fatigue"),
-    ({"mode": "assist_as_needed", "gains": {"Kp": [100, 100, 10]}}, "gains"),
-    ({"mode": "sometimes"}, "mode"),
-])
+@pytest.mark.parametrize(
+    "fields, bad",
+    [
+        ({"mode": "passive", "patient_strength_pct": 30.0}, "patient_strength_pct"),
+        ({"mode": "transparent"}, "patient_strength_pct"),
+        ({"mode": "resistive", "patient_strength_pct": 50.0, "guidance_pct": 40.0}, "guidance_pct"),
+        ({"mode": "active_assist", "resistance_nm": 5.0}, "resistance_nm"),
+        ({"mode": "assist_as_needed", "guidance_pct": 120.0}, "guidance_pct"),
+        ({"mode": "assist_as_needed", "patient_fatigue": True}, "patient_fatigue"),
+        ({"mode": "assist_as_needed", "gains": {"Kp": [100, 100, 10]}}, "gains"),
+        ({"mode": "sometimes"}, "mode"),
+    ],
+)
 def test_mode_fields_are_refused_naming_the_field(srv: Server, fields: dict, bad: str) -> None:
     c = srv.client
     pid = new_patient(c)["id"]
@@ -33,14 +36,16 @@ def test_mode_fields_are_refused_naming_the_field(srv: Server, fields: dict, bad
     assert r.status_code == 422, r.text
     assert bad in _loc(r), r.json()
     msg = next(e["msg"] for e in r.json()["detail"] if e["loc"][-1] == bad)
-    assert "_pct" not in msg and "_nm" not in msg        # clinical words, not field names
+    assert "_pct" not in msg and "_nm" not in msg  # clinical words, not field names
 
 
 def test_a_mode_prescription_shows_its_settings_and_the_interaction_limit(srv: Server) -> None:
     c = srv.client
     pid = new_patient(c)["id"]
-    r = c.post("/api/v1/prescriptions", json=hip_rom(pid, mode="assist_as_needed", guidance_pct=80.0,
-                                                     patient_strength_pct=60.0))
+    r = c.post(
+        "/api/v1/prescriptions",
+        json=hip_rom(pid, mode="assist_as_needed", guidance_pct=80.0, patient_strength_pct=60.0),
+    )
     assert r.status_code == 201, r.text
     d = r.json()["derived"]
     assert d["mode"] == "assist_as_needed" and d["therapy"]["guidance_pct"] == 80.0
@@ -108,21 +113,25 @@ def _fhir_has_the_therapy_measures(c, sid: int, summ: dict) -> None:
     part = obs["participation"][0]
     assert float(part.valueQuantity.value) == pytest.approx(summ["participation_pct"], abs=1e-3)
     assert part.valueQuantity.code == "%" and len(part.component) == sum(
-        r["participation_pct"] is not None for r in summ["per_repetition"])
+        r["participation_pct"] is not None for r in summ["per_repetition"]
+    )
     guid = obs["guidance"][0]
     assert [float(x.valueQuantity.value) for x in guid.component] == pytest.approx(
-        [r["guidance_pct"] for r in summ["per_repetition"]], abs=1e-3)
+        [r["guidance_pct"] for r in summ["per_repetition"]], abs=1e-3
+    )
     rom = {o.bodySite.coding[0].code: float(o.valueQuantity.value) for o in obs["active-rom"]}
-    assert rom["24136001"] == pytest.approx(summ["active_rom_deg"]["hip"], abs=1e-3)       # SNOMED CT hip joint
-    work = {x.code.coding[0].code: (float(x.valueQuantity.value), x.valueQuantity.code)
-            for x in obs["work"][0].component}
+    assert rom["24136001"] == pytest.approx(summ["active_rom_deg"]["hip"], abs=1e-3)  # SNOMED CT hip joint
+    work = {
+        x.code.coding[0].code: (float(x.valueQuantity.value), x.valueQuantity.code) for x in obs["work"][0].component
+    }
     assert work["patient-work"] == (pytest.approx(summ["patient_work_j"], abs=1e-3), "J")
     assert work["robot-work"] == (pytest.approx(summ["robot_work_j"], abs=1e-3), "J")
     hip_int = next(o for o in obs["interaction-torque-rms"] if o.bodySite.coding[0].code == "24136001")
     assert float(hip_int.valueQuantity.value) == pytest.approx(summ["interaction_torque_rms_nm"]["hip"], abs=1e-3)
     assert hip_int.valueQuantity.code == "N.m"
     assert float(hip_int.component[0].valueQuantity.value) == pytest.approx(
-        summ["interaction_torque_peak_nm"]["hip"], abs=1e-3)
+        summ["interaction_torque_peak_nm"]["hip"], abs=1e-3
+    )
 
 
 def test_guidance_is_refused_in_a_mode_without_it(srv: Server) -> None:
@@ -145,8 +154,10 @@ def test_a_push_on_the_leg_trips_the_interaction_limit_with_a_controlled_stop(sr
     c.post(f"/api/v1/sessions/{sid}/start")
     time.sleep(0.5)
     # an external push on the shank that the robot holds against: the cuff carries it
-    r = c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "knee", "magnitude_nm": 1.5 * knee_limit,
-                                                            "duration_s": 0.3})
+    r = c.post(
+        f"/api/v1/sessions/{sid}/disturbance",
+        json={"joint": "knee", "magnitude_nm": 1.5 * knee_limit, "duration_s": 0.3},
+    )
     assert r.status_code == 200
     end = wait_state(c, sid, ("aborted",), timeout=30)
     wait_ended(srv, sid)
@@ -155,15 +166,15 @@ def test_a_push_on_the_leg_trips_the_interaction_limit_with_a_controlled_stop(sr
     trip = next(e for e in events if e["kind"] == "safety")
     assert trip["cause"] == "interaction_torque", trip
     assert trip["data"]["joint"] == "knee" and abs(trip["data"]["value"]) > knee_limit
-    assert trip["data"]["drive_cut"] is False                 # a controlled stop, not a cut
+    assert trip["data"]["drive_cut"] is False  # a controlled stop, not a cut
     assert "pushed against each other at the knee" in trip["data"]["clinical_message"]
-    assert any(e["message"] == AT_REST for e in events), \
-        [(e["kind"], e["message"]) for e in events[5:]]
+    assert any(e["message"] == AT_REST for e in events), [(e["kind"], e["message"]) for e in events[5:]]
 
 
 @pytest.mark.parametrize("mode, strength", [("transparent", 80.0), ("resistive", 60.0)])
-def test_a_mode_in_which_the_patient_moves_runs_a_hip_session_to_its_end(srv: Server, mode: str,
-                                                                         strength: float) -> None:
+def test_a_mode_in_which_the_patient_moves_runs_a_hip_session_to_its_end(
+    srv: Server, mode: str, strength: float
+) -> None:
     """Transparent and resistive hip sessions run to their end: the knee and the ankle are held at the plan (left
     free under the moving thigh, the first transparent hip session from the dashboard tripped on the ankle at
     0.6 s), the hip is the patient's, as far as his assessed limits (not the plan's range plus a margin), and
@@ -175,7 +186,7 @@ def test_a_mode_in_which_the_patient_moves_runs_a_hip_session_to_its_end(srv: Se
     assert rx["therapy"]["held_joints"] == ["knee", "ankle"]
     safety = rx["safety"]
     assert safety["e_max"][0] is None and safety["e_max"][1] is not None and safety["e_max"][2] is not None
-    assert safety["rom_deg"][0][1] > 40.0 + 5.0           # the hip's own assessed limit, not the plan's 40 + 5
+    assert safety["rom_deg"][0][1] > 40.0 + 5.0  # the hip's own assessed limit, not the plan's 40 + 5
     assert c.post(f"/api/v1/sessions/{s['id']}/start").status_code == 200
     done = wait_state(c, s["id"], ("completed", "stopped", "aborted", "interrupted"), timeout=60)
     assert done["state"] == "completed", done["end_reason"]

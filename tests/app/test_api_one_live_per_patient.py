@@ -32,8 +32,9 @@ def test_two_starts_of_one_patient_race_through_two_processes(two: tuple[Service
     a, b = two
     rounds = 3
     for k in range(rounds):
-        pid = a.c.post("/api/v1/patients", json={"code": f"RACE-{k}", "leg_side": "left", "body_mass_kg": 70,
-                                                 "height_m": 1.7}).json()["id"]
+        pid = a.c.post(
+            "/api/v1/patients", json={"code": f"RACE-{k}", "leg_side": "left", "body_mass_kg": 70, "height_m": 1.7}
+        ).json()["id"]
         sids = []
         for svc in (a, b):
             rx = svc.c.post("/api/v1/prescriptions", json=hip_rom(pid, repetitions=50)).json()["id"]

@@ -58,7 +58,9 @@ def test_twenty_concurrent_sessions_keep_pace(srv: Server) -> None:
         wait_ended(srv, sid, timeout=60)
     for sid in sids:
         s = c.get(f"/api/v1/sessions/{sid}").json()
-        assert s["state"] == "completed", (s["end_reason"],
-                                           c.get(f"/api/v1/sessions/{sid}/events").json()["items"][-4:])
+        assert s["state"] == "completed", (
+            s["end_reason"],
+            c.get(f"/api/v1/sessions/{sid}/events").json()["items"][-4:],
+        )
         # 8 s of exercise + 1 s settle, simulated in step with the wall clock
         assert 9.0 <= s["sim_t"] < 9.25  # completion is checked once per tick

@@ -39,9 +39,9 @@ def _assert_trip(srv: Server, sid: int, cause: str, joint: str | None = None) ->
     assert ev["cause"] == cause, evs
     if joint is not None:
         assert ev["data"]["joint"] == joint
-    if cause == "emergency_stop":      # the API writes who stopped it, and why
+    if cause == "emergency_stop":  # the API writes who stopped it, and why
         assert s["end_reason"] and "emergency stop" in s["end_reason"]
-    else:                              # the therapist reads the trip's clinical sentence, not the radians
+    else:  # the therapist reads the trip's clinical sentence, not the radians
         assert s["end_reason"] == ev["data"]["clinical_message"][:256], (s["end_reason"], ev["data"])
     summ = srv.client.get(f"/api/v1/sessions/{sid}/summary").json()
     assert summ["safety_events"] >= 1 and summ["safety"][0]["cause"] == cause

@@ -34,7 +34,7 @@ def test_lifecycle_pause_resume_complete(srv: Server) -> None:
     time.sleep(0.6)
     live = c.get(f"/api/v1/sessions/{sid}").json()["live"]
     assert live["mode"] == "paused" and live["exercise_t"] - t_pause < 0.1  # the exercise clock stands still
-    assert live["sim_t"] > live["exercise_t"] + 0.4                          # the device keeps holding the leg
+    assert live["sim_t"] > live["exercise_t"] + 0.4  # the device keeps holding the leg
     assert c.post(f"/api/v1/sessions/{sid}/resume").json()["state"] == "running"
     done = wait_state(c, sid, ("completed",), timeout=30)
     assert done["ended_at"] and done["end_reason"].startswith("completed")
@@ -53,8 +53,9 @@ def test_lifecycle_pause_resume_complete(srv: Server) -> None:
     kinds = [e["message"].split(" by ")[0] for e in events if e["kind"] == "state"]
     assert kinds[:4] == ["session scheduled", "session started", "session paused", "session resumed"]
     # an API client's session on a service that allows it runs unsupervised, and the log says so
-    assert any(e["cause"] == "unsupervised" for e in events) and \
-        not c.get(f"/api/v1/sessions/{sid}").json()["supervised"]
+    assert (
+        any(e["cause"] == "unsupervised" for e in events) and not c.get(f"/api/v1/sessions/{sid}").json()["supervised"]
+    )
 
 
 def test_samples_paging_decimation_and_exports(srv: Server) -> None:
@@ -64,7 +65,8 @@ def test_samples_paging_decimation_and_exports(srv: Server) -> None:
     wait_state(c, sid, ("completed",))
     wait_ended(srv, sid)
     rate = c.get(f"/api/v1/prescriptions/{c.get(f'/api/v1/sessions/{sid}').json()['prescription_id']}").json()[
-        "derived"]["control_rate_hz"]
+        "derived"
+    ]["control_rate_hz"]
     first = c.get(f"/api/v1/sessions/{sid}/samples", params={"limit": 1000}).json()
     total = first["total"]
     assert 3.0 * rate <= total <= 3.05 * rate  # full (control) rate over 2 s of exercise + 1 s settle
@@ -137,7 +139,7 @@ def test_emergency_stop_latches_until_reset(srv: Server) -> None:
     after = t > s["sim_t"] + 1e-9
     assert 0.9 < t[-1] - s["sim_t"] < 1.1 and after.sum() > 10
     assert np.all(np.isnan(np.array(samples["q_ref"], dtype=float)[after]))
-    assert np.abs(np.diff(q[after][-10:], axis=0)).max() < 1e-4            # at rest on the brakes
+    assert np.abs(np.diff(q[after][-10:], axis=0)).max() < 1e-4  # at rest on the brakes
     assert all(b["beyond_deg"] < 1.0 for b in summary["beyond_assessed"]), summary["beyond_assessed"]
     # the clinical record (the printable report) flags the same motion
     assert c.get(f"/api/v1/sessions/{sid}/record").json()["beyond_assessed"] == summary["beyond_assessed"]
@@ -167,13 +169,16 @@ def test_lists_filter_by_patient_state_and_date(srv: Server) -> None:
     lst = c.get("/api/v1/sessions", params={"patient_id": p["id"]}).json()
     assert lst["total"] == 2 and [s["id"] for s in lst["items"]] == [b, a]
     assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "state": "stopped"}).json()["total"] == 1
-    assert c.get("/api/v1/sessions",
-                 params={"patient_id": p["id"], "limit": 1, "offset": 1}).json()["items"][0]["id"] == a
+    assert (
+        c.get("/api/v1/sessions", params={"patient_id": p["id"], "limit": 1, "offset": 1}).json()["items"][0]["id"] == a
+    )
     future = (datetime.now(timezone.utc) + timedelta(hours=1)).isoformat()
     past = (datetime.now(timezone.utc) - timedelta(hours=1)).isoformat()
     assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "date_from": future}).json()["total"] == 0
-    assert c.get("/api/v1/sessions", params={"patient_id": p["id"], "date_from": past,
-                                             "date_to": future}).json()["total"] == 2
+    assert (
+        c.get("/api/v1/sessions", params={"patient_id": p["id"], "date_from": past, "date_to": future}).json()["total"]
+        == 2
+    )
 
 
 def test_shutdown_interrupts_live_sessions(make_server) -> None:
@@ -204,8 +209,7 @@ def test_disturbance_and_session_audit(srv: Server) -> None:
     c.post(f"/api/v1/sessions/{sid}/start")
     time.sleep(0.5)
     assert c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "elbow", "magnitude_nm": 5}).status_code == 422
-    assert c.post(f"/api/v1/sessions/{sid}/disturbance",
-                  json={"joint": "knee", "magnitude_nm": 1e6}).status_code == 422
+    assert c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "knee", "magnitude_nm": 1e6}).status_code == 422
     r = c.post(f"/api/v1/sessions/{sid}/disturbance", json={"joint": "knee", "magnitude_nm": 8.0, "duration_s": 0.3})
     assert r.status_code == 200
     time.sleep(0.8)

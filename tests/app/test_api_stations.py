@@ -24,8 +24,15 @@ from app.settings import Settings
 from app.store.db import make_engine, make_sessionmaker
 from app.store.models import Session, utcnow
 from app.store.samples import decode
-from tests.support.server import admin_client, first_admin_password, free_port, kill_group, serve_subprocess, \
-    stop_gracefully, wait_healthy
+from tests.support.server import (
+    admin_client,
+    first_admin_password,
+    free_port,
+    kill_group,
+    serve_subprocess,
+    stop_gracefully,
+    wait_healthy,
+)
 from tests.support.service import drop_database, fresh_database_url, hip_rom
 
 LEASE_S = 3.0
@@ -60,8 +67,9 @@ def deployment(tmp_path: Path) -> Iterator[dict]:
 
 
 def _session(c, code: str, station: str | None) -> tuple[int, object]:
-    p = c.post("/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 70,
-                                         "height_m": 1.7}).json()["id"]
+    p = c.post(
+        "/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 70, "height_m": 1.7}
+    ).json()["id"]
     rx = c.post("/api/v1/prescriptions", json=hip_rom(p, repetitions=50)).json()["id"]
     sid = c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
     return sid, c.post(f"/api/v1/sessions/{sid}/start", json={"station": station} if station else None)
@@ -75,7 +83,7 @@ def test_one_api_two_stations(deployment: dict) -> None:
 
     sid, r = _session(c, "NONE", None)
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "station"], r.text
-    assert c.get(f"/api/v1/sessions/{sid}").json()["state"] == "scheduled"      # nothing changed
+    assert c.get(f"/api/v1/sessions/{sid}").json()["state"] == "scheduled"  # nothing changed
     r = c.post(f"/api/v1/sessions/{sid}/start", json={"station": "s9"})
     assert r.status_code == 422 and "not running" in r.json()["detail"][0]["msg"]
 
@@ -84,9 +92,9 @@ def test_one_api_two_stations(deployment: dict) -> None:
     a2, _ = _session(c, "S1-B", "s1")
     b1, r = _session(c, "S2-A", "s2")
     assert r.json()["station"] == "s2"
-    assert c.get("/api/v1/stations").json() and \
-        {s["name"]: s["live_sessions"] for s in c.get("/api/v1/stations").json() if s["name"] in ("s1", "s2")} == \
-        {"s1": 2, "s2": 1}
+    assert c.get("/api/v1/stations").json() and {
+        s["name"]: s["live_sessions"] for s in c.get("/api/v1/stations").json() if s["name"] in ("s1", "s2")
+    } == {"s1": 2, "s2": 1}
 
     # commands through the API reach the runner in station 1's process
     time.sleep(0.5)
@@ -112,7 +120,7 @@ def test_one_api_two_stations(deployment: dict) -> None:
     assert time.monotonic() - t_kill > LEASE_S - 1.0
     s = c.get(f"/api/v1/sessions/{a1}").json()
     assert "lease" in s["end_reason"] and "s1" in s["end_reason"]
-    assert c.get(f"/api/v1/sessions/{b1}").json()["state"] == "running"           # station 2 is untouched
+    assert c.get(f"/api/v1/sessions/{b1}").json()["state"] == "running"  # station 2 is untouched
     assert c.get(f"/api/v1/sessions/{b1}").json()["live"]["mode"] == "running"
 
     # the samples of the killed session are whole: contiguous, decodable, up to its end
@@ -124,8 +132,9 @@ def test_one_api_two_stations(deployment: dict) -> None:
         try:
             assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
             idx = 0
-            for first, cnt, blob in con.execute("SELECT first_index, n, data FROM sample_chunks WHERE session_id = ? "
-                                                "ORDER BY seq", (a1,)):
+            for first, cnt, blob in con.execute(
+                "SELECT first_index, n, data FROM sample_chunks WHERE session_id = ? ORDER BY seq", (a1,)
+            ):
                 assert first == idx and decode(blob)[0].size == cnt
                 idx += cnt
         finally:
@@ -138,7 +147,7 @@ def test_the_api_process_dies_and_the_stations_sessions_run_on(deployment: dict)
     sid, r = _session(c, "API-DIES", "s1")
     assert r.status_code == 200 and r.json()["station"] == "s1", r.text
     time.sleep(1.0)
-    kill_group(deployment["api"])                    # the API process, alone: the stations are processes of their own
+    kill_group(deployment["api"])  # the API process, alone: the stations are processes of their own
     # the store, as any process sees it (the runner renews its lease there with its live status)
     engine = make_engine(Settings(data_dir=deployment["data"], database_url=deployment["url"]).db_url)
     sm = make_sessionmaker(engine)
@@ -151,12 +160,12 @@ def test_the_api_process_dies_and_the_stations_sessions_run_on(deployment: dict)
     try:
         state0, t0, _ = stored()
         wall0 = time.monotonic()
-        time.sleep(LEASE_S + 1.0)                     # longer than a lease, and than a reaper's pass after it
+        time.sleep(LEASE_S + 1.0)  # longer than a lease, and than a reaper's pass after it
         state1, t1, lease1 = stored()
         ran = time.monotonic() - wall0
         assert state0 == state1 == "running", (state0, state1)
-        assert t1 - t0 > 0.5 * ran, (t0, t1, ran)     # the simulated clock follows the wall clock: it ran on
-        assert lease1 is not None and lease1 > utcnow(), lease1       # and its runner renews its lease
+        assert t1 - t0 > 0.5 * ran, (t0, t1, ran)  # the simulated clock follows the wall clock: it ran on
+        assert lease1 is not None and lease1 > utcnow(), lease1  # and its runner renews its lease
         # the API restarted (on another port: a new process name): the session is shown live and reached
         port = free_port()
         base = f"http://127.0.0.1:{port}"

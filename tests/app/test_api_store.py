@@ -38,9 +38,24 @@ def test_migrations_create_every_table_and_are_idempotent(tmp_path: Path) -> Non
         migrate(engine)
         migrate(engine)  # a second start changes nothing
         tables = set(inspect(engine).get_table_names())
-        assert {"users", "auth_tokens", "audit_log", "patients", "prescriptions", "sessions", "session_events",
-                "sample_chunks", "sample_envelopes", "session_stats", "comparisons", "service_processes",
-                "session_commands", "live_outbox", "studies", "alembic_version"} <= tables
+        assert {
+            "users",
+            "auth_tokens",
+            "audit_log",
+            "patients",
+            "prescriptions",
+            "sessions",
+            "session_events",
+            "sample_chunks",
+            "sample_envelopes",
+            "session_stats",
+            "comparisons",
+            "service_processes",
+            "session_commands",
+            "live_outbox",
+            "studies",
+            "alembic_version",
+        } <= tables
         with engine.connect() as conn:
             assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == _head()
             if not pg:
@@ -78,11 +93,23 @@ def test_cli_user_add_then_login(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     r = subprocess.run(cmd, input="a-good-password\n", capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 1 and "already exists" in r.stderr
-    r = subprocess.run(cmd[:5] + ["x2", "--password-stdin", "--data-dir", str(data)], input="short\n",
-                       capture_output=True, text=True, env=env, timeout=60)
+    r = subprocess.run(
+        cmd[:5] + ["x2", "--password-stdin", "--data-dir", str(data)],
+        input="short\n",
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert r.returncode == 2
-    r = subprocess.run(cmd[:5] + ["admin2", "--admin", "--password-stdin", "--data-dir", str(data)],
-                       input="another-good-one\n", capture_output=True, text=True, env=env, timeout=60)
+    r = subprocess.run(
+        cmd[:5] + ["admin2", "--admin", "--password-stdin", "--data-dir", str(data)],
+        input="another-good-one\n",
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert r.returncode == 0
     s = start_server(data, login_as=("therapist7", "a-good-password"))
     try:
@@ -99,8 +126,7 @@ def test_cli_user_add_then_login(tmp_path: Path) -> None:
 
 
 def test_cli_help_lists_serve_flags() -> None:
-    r = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--help"], capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
     for flag in ("--host", "--port", "--viewer-port", "--data-dir"):
         assert flag in r.stdout
@@ -109,11 +135,14 @@ def test_cli_help_lists_serve_flags() -> None:
 def test_concurrent_starts_migrate_once(tmp_path: Path) -> None:
     """Several processes starting on one empty store at once: each applies or skips the migrations whole."""
     url, pg = _url(tmp_path)
-    code = ("import sys; from app.store.db import make_engine, migrate; e = make_engine(sys.argv[1]); migrate(e); "
-            "e.dispose()")
+    code = (
+        "import sys; from app.store.db import make_engine, migrate; e = make_engine(sys.argv[1]); migrate(e); "
+        "e.dispose()"
+    )
     try:
-        procs = [subprocess.Popen([sys.executable, "-c", code, url], stderr=subprocess.PIPE, text=True)
-                 for _ in range(4)]
+        procs = [
+            subprocess.Popen([sys.executable, "-c", code, url], stderr=subprocess.PIPE, text=True) for _ in range(4)
+        ]
         errs = [p.communicate(timeout=120)[1] for p in procs]
         assert all(p.returncode == 0 for p in procs), errs
         engine = make_engine(url)
@@ -130,7 +159,6 @@ def test_upgrading_a_store_interrupts_sessions_left_live_by_the_old_version(tmp_
     interrupts them (no runner can renew a lease for them) before it enforces one live session per patient."""
     from alembic import command
 
-
     url, pg = _url(tmp_path)
     engine = make_engine(url)
     try:
@@ -138,19 +166,35 @@ def test_upgrading_a_store_interrupts_sessions_left_live_by_the_old_version(tmp_
         with engine.begin() as conn:
             cfg.attributes["connection"] = conn
             command.upgrade(cfg, "0001")
-            conn.execute(text("INSERT INTO users (id, username, password_hash, is_admin, is_active, created_at) "
-                              "VALUES (1, 'u', 'x', false, true, CURRENT_TIMESTAMP)"))
-            conn.execute(text("INSERT INTO patients (id, code, leg_side, body_mass_kg, height_m, hip_flexion_min_deg, "
-                              "hip_flexion_max_deg, knee_flexion_min_deg, knee_flexion_max_deg, "
-                              "ankle_dorsiflexion_min_deg, ankle_dorsiflexion_max_deg, notes, created_at, updated_at) "
-                              "VALUES (1, 'P', 'left', 70, 1.7, 0, 120, 0, 135, -20, 20, '', CURRENT_TIMESTAMP, "
-                              "CURRENT_TIMESTAMP)"))
-            conn.execute(text("INSERT INTO prescriptions (id, patient_id, exercise_type, controller, spec, derived, "
-                              "created_at) VALUES (1, 1, 'hip_rom', 'cgpd', '{}', '{}', CURRENT_TIMESTAMP)"))
+            conn.execute(
+                text(
+                    "INSERT INTO users (id, username, password_hash, is_admin, is_active, created_at) "
+                    "VALUES (1, 'u', 'x', false, true, CURRENT_TIMESTAMP)"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO patients (id, code, leg_side, body_mass_kg, height_m, hip_flexion_min_deg, "
+                    "hip_flexion_max_deg, knee_flexion_min_deg, knee_flexion_max_deg, "
+                    "ankle_dorsiflexion_min_deg, ankle_dorsiflexion_max_deg, notes, created_at, updated_at) "
+                    "VALUES (1, 'P', 'left', 70, 1.7, 0, 120, 0, 135, -20, 20, '', CURRENT_TIMESTAMP, "
+                    "CURRENT_TIMESTAMP)"
+                )
+            )
+            conn.execute(
+                text(
+                    "INSERT INTO prescriptions (id, patient_id, exercise_type, controller, spec, derived, "
+                    "created_at) VALUES (1, 1, 'hip_rom', 'cgpd', '{}', '{}', CURRENT_TIMESTAMP)"
+                )
+            )
             for sid, state in ((1, "running"), (2, "paused"), (3, "completed")):
-                conn.execute(text("INSERT INTO sessions (id, patient_id, prescription_id, state, created_at, "
-                                  "estop_latched, sim_t) VALUES (:i, 1, 1, :s, CURRENT_TIMESTAMP, false, 0)"),
-                             {"i": sid, "s": state})
+                conn.execute(
+                    text(
+                        "INSERT INTO sessions (id, patient_id, prescription_id, state, created_at, "
+                        "estop_latched, sim_t) VALUES (:i, 1, 1, :s, CURRENT_TIMESTAMP, false, 0)"
+                    ),
+                    {"i": sid, "s": state},
+                )
         migrate(engine)
         with engine.connect() as conn:
             rows = dict(conn.execute(text("SELECT id, state FROM sessions ORDER BY id")).all())

@@ -28,8 +28,9 @@ from tests.support.server import admin_client, free_port, serve_subprocess, stop
 from tests.support.service import Server, new_patient, new_session, start_server, wait_ended
 
 # the faults of a SQLite file (its disk, its identity, its journal beside it); PostgreSQL's are its server's
-pytestmark = pytest.mark.skipif(bool(os.environ.get("TEST_DATABASE_URL")),
-                                reason="faults of the SQLite store file: the tests serve a SQLite file")
+pytestmark = pytest.mark.skipif(
+    bool(os.environ.get("TEST_DATABASE_URL")), reason="faults of the SQLite store file: the tests serve a SQLite file"
+)
 
 
 class DiskFull:
@@ -103,14 +104,15 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
     try:
         pid, sid, fault = _full_disk_during_a_session(srv)
         # a write: 503 with the reason, and nothing stored
-        r = srv.client.post("/api/v1/patients", json={"code": "LOST-1", "leg_side": "left", "body_mass_kg": 70,
-                                                       "height_m": 1.7})
+        r = srv.client.post(
+            "/api/v1/patients", json={"code": "LOST-1", "leg_side": "left", "body_mass_kg": 70, "height_m": 1.7}
+        )
         assert r.status_code == 503 and "disk holding the store is full" in r.json()["detail"], r.text
         # reads are answered; their audit rows wait in memory
         assert srv.client.get("/api/v1/sessions").status_code == 200
         assert srv.client.get(f"/api/v1/sessions/{sid}/record").status_code == 200
         assert srv.client.get(f"/api/v1/patients/{pid}/progress").status_code == 200
-        time.sleep(max(0.3, PROBE_REUSE_S))        # (a probe from before the fault answers health that long)
+        time.sleep(max(0.3, PROBE_REUSE_S))  # (a probe from before the fault answers health that long)
         assert srv.app.state.read_audit.pending() >= 3
         # health says so
         h = srv.client.get("/api/v1/health")
@@ -140,11 +142,13 @@ def test_full_disk_writes_503_reads_answered_estop_journaled_and_replayed(tmp_pa
         with srv.store() as db:
             s = db.get(Session, sid)
             assert s.estop_latched and s.state in ("aborted", "interrupted")
-            evs = db.scalars(select(SessionEvent).where(SessionEvent.session_id == sid,
-                                                        SessionEvent.cause == "emergency_stop")).all()
-            assert any((e.data or {}).get("journal") and "disk full test" in e.message for e in evs), \
-                [e.message for e in evs]
-        assert not (data / JOURNAL_NAME).read_bytes().strip(b"\0")        # replayed once, a fresh reserve
+            evs = db.scalars(
+                select(SessionEvent).where(SessionEvent.session_id == sid, SessionEvent.cause == "emergency_stop")
+            ).all()
+            assert any((e.data or {}).get("journal") and "disk full test" in e.message for e in evs), [
+                e.message for e in evs
+            ]
+        assert not (data / JOURNAL_NAME).read_bytes().strip(b"\0")  # replayed once, a fresh reserve
         sid2 = new_session(srv.client, patient_id=pid)["id"]
         r = srv.client.post(f"/api/v1/sessions/{sid2}/start")
         assert r.status_code == 409 and "latched" in r.text
@@ -169,21 +173,25 @@ def test_the_summary_of_an_ended_session_is_answered_while_the_store_refuses_wri
     fault = DiskFull(srv.app.state.engine)
     fault.on = True
     try:
-        assert srv.client.post("/api/v1/patients", json={"code": "S-FULL", "leg_side": "left", "body_mass_kg": 70,
-                                                          "height_m": 1.7}).status_code == 503   # writes refused
+        assert (
+            srv.client.post(
+                "/api/v1/patients", json={"code": "S-FULL", "leg_side": "left", "body_mass_kg": 70, "height_m": 1.7}
+            ).status_code
+            == 503
+        )  # writes refused
         r = srv.client.get(f"/api/v1/sessions/{sid}/summary")
         assert r.status_code == 200, r.text
         answered = r.json()
         assert answered["final"] and answered["state"] == "interrupted" and answered["samples"] > 500, answered
-        assert srv.client.get(f"/api/v1/sessions/{sid}/export.csv").status_code == 200    # the record's too
+        assert srv.client.get(f"/api/v1/sessions/{sid}/export.csv").status_code == 200  # the record's too
         with srv.store() as db:
-            assert not (db.get(Session, sid).summary or {}).get("final")       # not stored: the store refused it
+            assert not (db.get(Session, sid).summary or {}).get("final")  # not stored: the store refused it
     finally:
         fault.on = False
     r = srv.client.get(f"/api/v1/sessions/{sid}/summary")
     assert r.status_code == 200 and r.json() == answered
     with srv.store() as db:
-        assert db.get(Session, sid).summary["final"]                           # stored now
+        assert db.get(Session, sid).summary["final"]  # stored now
 
 
 @pytest.mark.slow
@@ -213,9 +221,13 @@ def test_a_journaled_estop_is_stored_by_a_workers_deployment_at_its_start(tmp_pa
         s = c.get(f"/api/v1/sessions/{sid}").json()
         assert s["estop_latched"] and s["state"] in ("aborted", "interrupted"), s
         evs = c.get(f"/api/v1/sessions/{sid}/events").json()["items"]
-        assert any(e["cause"] == "emergency_stop" and (e["data"] or {}).get("journal") and
-                   "journal for the workers" in e["message"] for e in evs), [e["message"] for e in evs]
-        assert not _journal_at(data)                 # stored once; the journal is a fresh reserve
+        assert any(
+            e["cause"] == "emergency_stop"
+            and (e["data"] or {}).get("journal")
+            and "journal for the workers" in e["message"]
+            for e in evs
+        ), [e["message"] for e in evs]
+        assert not _journal_at(data)  # stored once; the journal is a fresh reserve
         sid2 = new_session(c, patient_id=pid)["id"]
         r = c.post(f"/api/v1/sessions/{sid2}/start")
         assert r.status_code == 409 and "latched" in r.text, r.text
@@ -250,8 +262,9 @@ def test_database_file_deleted_or_replaced_under_the_service(tmp_path: Path, how
             other = data / "other.db"
             sqlite3.connect(other).close()
             os.replace(other, db_file)
-        r = srv.client.post("/api/v1/patients", json={"code": "GONE-1", "leg_side": "left", "body_mass_kg": 70,
-                                                       "height_m": 1.7})
+        r = srv.client.post(
+            "/api/v1/patients", json={"code": "GONE-1", "leg_side": "left", "body_mass_kg": 70, "height_m": 1.7}
+        )
         # (a deleted file may already have been re-created by a runner's new connection: then it is replaced)
         said = ("was deleted", "was replaced") if how == "deleted" else ("was replaced",)
         assert r.status_code == 503 and any(w in r.json()["detail"] for w in said), r.text
@@ -260,8 +273,10 @@ def test_database_file_deleted_or_replaced_under_the_service(tmp_path: Path, how
         assert h.status_code == 503 and any(w in h.json()["store"] for w in said)
         r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": f"file {how}"})
         # the pipe cut the drive, or the runner had already brought the leg to rest on its own (it saw the file go)
-        assert r.status_code == 503 and ("the drive was cut" in r.json()["detail"] or
-                                         "had already ended, and its drive with it" in r.json()["detail"]), r.text
+        assert r.status_code == 503 and (
+            "the drive was cut" in r.json()["detail"]
+            or "had already ended, and its drive with it" in r.json()["detail"]
+        ), r.text
         assert _runner_ended(srv, sid)
         assert [e["session_id"] for e in _journal(srv)] == [sid]
     finally:
@@ -287,10 +302,10 @@ def test_runners_stop_and_nothing_recreates_a_deleted_file(tmp_path: Path) -> No
         srv.app.state.engine.dispose()
         r = srv.client.get(f"/api/v1/sessions/{sid}")
         assert r.status_code == 503 and "was deleted" in r.json()["detail"], r.text
-        deadline = time.monotonic() + 10.0          # a renewal (0.5 s) and the controlled stop's 1 s, generously
+        deadline = time.monotonic() + 10.0  # a renewal (0.5 s) and the controlled stop's 1 s, generously
         while srv.hub.station.owns(sid) and time.monotonic() < deadline:
             assert not db_file.exists(), "a new empty database file was created in place of the deleted one"
-            srv.client.get("/api/v1/health")           # the API process and its threads keep working meanwhile
+            srv.client.get("/api/v1/health")  # the API process and its threads keep working meanwhile
             time.sleep(0.05)
         assert not srv.hub.station.owns(sid), "the runner kept driving the leg after its store was deleted"
         assert not db_file.exists(), "a new empty database file was created in place of the deleted one"
@@ -310,8 +325,10 @@ def _count_probe_writes(srv: Server) -> list[int]:
     n = [0]
 
     def count(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
-        if statement.lstrip().upper().startswith("UPDATE SERVICE_PROCESSES") and \
-                threading.current_thread().name != "rehab-housekeeper":
+        if (
+            statement.lstrip().upper().startswith("UPDATE SERVICE_PROCESSES")
+            and threading.current_thread().name != "rehab-housekeeper"
+        ):
             n[0] += 1
 
     event.listen(srv.app.state.engine, "before_cursor_execute", count)
@@ -353,7 +370,7 @@ def test_health_never_says_ok_of_a_store_that_failed_more_than_the_reuse_interva
     srv = start_server(tmp_path / "data")
     try:
         fault = DiskFull(srv.app.state.engine)
-        assert srv.client.get("/api/v1/health").status_code == 200      # a fresh ok, reused from now on
+        assert srv.client.get("/api/v1/health").status_code == 200  # a fresh ok, reused from now on
         fault.on = True
         failed_at = time.monotonic()
         seen = []
@@ -365,7 +382,7 @@ def test_health_never_says_ok_of_a_store_that_failed_more_than_the_reuse_interva
         assert "full" in srv.client.get("/api/v1/health").json()["store"]
         fault.on = False
         time.sleep(PROBE_REUSE_S)
-        assert srv.client.get("/api/v1/health").status_code == 200      # the store takes writes again
+        assert srv.client.get("/api/v1/health").status_code == 200  # the store takes writes again
     finally:
         srv.stop()
 
@@ -407,9 +424,16 @@ def test_a_real_full_disk_never_answers_a_false_success(tiny_disk: Path) -> None
         sid = new_session(srv.client, patient_id=pid)["id"]
         filler = _fill(tiny_disk)
         for i in range(40):
-            r = srv.client.post("/api/v1/patients", json={"code": f"FULL-{i}", "leg_side": "left",
-                                                           "body_mass_kg": 70, "height_m": 1.7,
-                                                           "notes": "x" * 2000})
+            r = srv.client.post(
+                "/api/v1/patients",
+                json={
+                    "code": f"FULL-{i}",
+                    "leg_side": "left",
+                    "body_mass_kg": 70,
+                    "height_m": 1.7,
+                    "notes": "x" * 2000,
+                },
+            )
             assert r.status_code in (201, 503), r.text
             if r.status_code == 201:
                 created.append(r.json()["id"])
@@ -423,9 +447,9 @@ def test_a_real_full_disk_never_answers_a_false_success(tiny_disk: Path) -> None
         assert h.status_code in (200, 503)
         r = srv.client.post(f"/api/v1/sessions/{sid}/emergency-stop", json={"reason": "full"})
         if r.status_code == 503:
-            assert "journaled in" in r.json()["detail"], r.text      # into the reserved space
+            assert "journaled in" in r.json()["detail"], r.text  # into the reserved space
         else:
-            assert r.status_code == 200                              # it fitted in the store after all
+            assert r.status_code == 200  # it fitted in the store after all
         password = srv.password
     finally:
         srv.stop()

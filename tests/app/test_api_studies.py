@@ -58,7 +58,7 @@ def test_study_runs_in_a_low_priority_worker_and_stores_the_core_summary(srv: Se
         s = c.get(f"/api/v1/studies/{sid}").json()
         if s["state"] == "running" and proc.is_alive():
             try:
-                assert os.getpriority(os.PRIO_PROCESS, proc.pid) == 19      # never competes with control loops
+                assert os.getpriority(os.PRIO_PROCESS, proc.pid) == 19  # never competes with control loops
                 seen_running = True
             except ProcessLookupError:
                 pass
@@ -70,7 +70,7 @@ def test_study_runs_in_a_low_priority_worker_and_stores_the_core_summary(srv: Se
     assert seen_running
     assert s["progress"] == 1.0 and s["finished_at"] is not None
     expected = summarise(run_population(["cgpd", "idpd"], 3, "ankle-rom", seed=7))
-    assert s["summary"] == expected          # the same seed, the same code: the same numbers
+    assert s["summary"] == expected  # the same seed, the same code: the same numbers
     listed = c.get("/api/v1/studies").json()
     assert listed["items"][0]["id"] == sid and listed["items"][0]["summary"] == s["summary"]
     assert c.get("/api/v1/studies/999999").status_code == 404
@@ -81,8 +81,12 @@ def test_a_study_whose_worker_died_is_reported_interrupted(srv: Server) -> None:
     from app.studies.models import Study
 
     with srv.app.state.sessionmaker() as db:
-        s = Study(state="running", request={"controllers": ["cgpd"], "n": 1, "exercise": "step", "seed": 0},
-                  progress=0.4, heartbeat_at=utcnow() - timedelta(minutes=5))
+        s = Study(
+            state="running",
+            request={"controllers": ["cgpd"], "n": 1, "exercise": "step", "seed": 0},
+            progress=0.4,
+            heartbeat_at=utcnow() - timedelta(minutes=5),
+        )
         db.add(s)
         db.commit()
         sid = s.id

@@ -23,8 +23,9 @@ TIMEOUT_S = 3.0
 
 @pytest.fixture(scope="module")
 def strict(tmp_path_factory: pytest.TempPathFactory) -> Server:
-    srv = start_server(tmp_path_factory.mktemp("supervision"), allow_unsupervised=False,
-                       supervision_timeout_s=TIMEOUT_S)
+    srv = start_server(
+        tmp_path_factory.mktemp("supervision"), allow_unsupervised=False, supervision_timeout_s=TIMEOUT_S
+    )
     yield srv
     srv.stop()
 
@@ -43,7 +44,7 @@ def test_a_supervised_session_runs_while_heard_and_pauses_when_not(strict: Serve
     sid = new_session(c, new_patient(c)["id"], period_s=4.0, repetitions=10)["id"]
     r = c.post(f"/api/v1/sessions/{sid}/start")
     assert r.status_code == 200 and r.json()["supervised"], r.text
-    for _ in range(24):                                    # 6 s of heartbeats: twice the timeout
+    for _ in range(24):  # 6 s of heartbeats: twice the timeout
         beat = c.post("/api/v1/supervision", json={"sessions": [sid]}).json()
         assert beat["heard"] == [sid] and sid in [s["id"] for s in beat["live"]] and beat["timeout_s"] == TIMEOUT_S
         time.sleep(0.25)
@@ -56,7 +57,7 @@ def test_a_supervised_session_runs_while_heard_and_pauses_when_not(strict: Serve
     assert len(ev) == 1 and "holds the leg" in ev[0]["message"]
     time.sleep(1.0)
     live = c.get(f"/api/v1/sessions/{sid}").json()
-    assert live["state"] == "paused" and live["live"]["mode"] == "paused"     # it never resumes on its own
+    assert live["state"] == "paused" and live["live"]["mode"] == "paused"  # it never resumes on its own
     # a person resumes it (and is the supervision for the next timeout)
     assert c.post(f"/api/v1/sessions/{sid}/resume").json()["state"] == "running"
     assert _wait_state(c, sid, "paused", TIMEOUT_S + 3.0)["state"] == "paused"
@@ -69,12 +70,12 @@ def test_unsupervised_sessions_are_refused_unless_allowed(strict: Server) -> Non
     r = c.post(f"/api/v1/sessions/{sid}/start", json={"supervised": False})
     assert r.status_code == 422, r.text
     assert r.json()["detail"][0]["loc"] == ["body", "supervised"]
-    assert c.get(f"/api/v1/sessions/{sid}").json()["state"] == "scheduled"     # nothing changed
+    assert c.get(f"/api/v1/sessions/{sid}").json()["state"] == "scheduled"  # nothing changed
 
 
 def test_a_heartbeat_reaches_only_live_supervised_sessions(strict: Server) -> None:
     c = strict.client
-    sid = new_session(c, new_patient(c)["id"], period_s=4.0, repetitions=2)["id"]     # scheduled, not live
+    sid = new_session(c, new_patient(c)["id"], period_s=4.0, repetitions=2)["id"]  # scheduled, not live
     beat = c.post("/api/v1/supervision", json={"sessions": [sid, 2**31 - 1]}).json()
     assert beat["heard"] == [] and sid not in [s["id"] for s in beat["live"]]
     r = c.post("/api/v1/supervision", json={"sessions": [0]})

@@ -34,8 +34,9 @@ async def _collect(url: str, seconds: float, on_open=None) -> tuple[list[dict], 
     return msgs, code
 
 
-@pytest.mark.parametrize("mode", [{}, {"mode": "assist_as_needed", "patient_strength_pct": 50.0}],
-                         ids=["passive", "assist_as_needed"])
+@pytest.mark.parametrize(
+    "mode", [{}, {"mode": "assist_as_needed", "patient_strength_pct": 50.0}], ids=["passive", "assist_as_needed"]
+)
 def test_stream_of_a_live_session(srv: Server, mode: dict) -> None:
     c = srv.client
     sid = new_session(c, period_s=2.0, repetitions=1, **mode)["id"]
@@ -46,6 +47,7 @@ def test_stream_of_a_live_session(srv: Server, mode: dict) -> None:
             first = json.loads(await ws.recv())
             assert first["type"] == "hello" and first["session"]["state"] == "scheduled"
             await asyncio.to_thread(c.post, f"/api/v1/sessions/{sid}/start")
+
         return await _collect(url, 10.0, go)
 
     msgs, code = asyncio.run(main())
@@ -55,7 +57,7 @@ def test_stream_of_a_live_session(srv: Server, mode: dict) -> None:
     # a therapy mode's states carry the interaction once it is measured (the first, before the loop's first
     # step, has none), the passive mode's never
     carry = ["interaction_nm" in m for m in bus if m["type"] == "state"]
-    assert (any(carry) and all(carry[carry.index(True):])) if mode else not any(carry), carry
+    assert (any(carry) and all(carry[carry.index(True) :])) if mode else not any(carry), carry
     assert not [p for m in bus for p in problems(m)], [p for m in bus for p in problems(m)][:5]
     states = [m for m in msgs if m["type"] == "state"]
     assert len(states) > 30  # about 2 s of exercise + 1 s settle at up to 30 Hz
@@ -83,6 +85,7 @@ def test_stream_shows_safety_events(srv: Server) -> None:
         async def go(ws) -> None:
             await asyncio.sleep(0.5)
             await asyncio.to_thread(c.post, f"/api/v1/sessions/{sid}/emergency-stop")
+
         return await _collect(url, 5.0, go)
 
     msgs, code = asyncio.run(main())
@@ -142,9 +145,15 @@ def test_tokens_never_reach_the_logs() -> None:
 
     from app.logs import RedactTokens, uvicorn_log_config
 
-    rec = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 1, '%s - "%s %s HTTP/%s" %d',
-                            ("127.0.0.1:1", "GET", "/api/v1/sessions/1/telemetry?token=abc.DEF-123&rate_hz=5", "1.1",
-                             200), None)
+    rec = logging.LogRecord(
+        "uvicorn.access",
+        logging.INFO,
+        __file__,
+        1,
+        '%s - "%s %s HTTP/%s" %d',
+        ("127.0.0.1:1", "GET", "/api/v1/sessions/1/telemetry?token=abc.DEF-123&rate_hz=5", "1.1", 200),
+        None,
+    )
     assert RedactTokens().filter(rec)
     assert "abc.DEF-123" not in rec.getMessage() and "token=***&rate_hz=5" in rec.getMessage()
     cfg = uvicorn_log_config()

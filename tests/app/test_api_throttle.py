@@ -55,21 +55,21 @@ def test_username_limit_with_exponential_back_off(counts: Counts) -> None:
     lim = LoginRateLimiter(5, 300.0, 50, clock=clock, counts=counts)
     for _ in range(4):
         lim.failure("alice", "10.0.0.1")
-    assert lim.retry_after("alice", "10.0.0.1") == 0            # 4 failures: still allowed
-    lim.failure("Alice", "10.0.0.2")                            # the fifth, any case, any address
+    assert lim.retry_after("alice", "10.0.0.1") == 0  # 4 failures: still allowed
+    lim.failure("Alice", "10.0.0.2")  # the fifth, any case, any address
     assert lim.retry_after("alice", "10.0.0.3") == pytest.approx(300.0)
-    assert lim.retry_after("bob", "10.0.0.1") == 0              # another user of the same address is not locked
+    assert lim.retry_after("bob", "10.0.0.1") == 0  # another user of the same address is not locked
     clock.t += 300.0
     assert lim.retry_after("alice", "10.0.0.1") == 0
     for _ in range(5):
         lim.failure("alice", "10.0.0.1")
-    assert lim.retry_after("alice", "10.0.0.1") == pytest.approx(600.0)   # the second lock-out doubles
+    assert lim.retry_after("alice", "10.0.0.1") == pytest.approx(600.0)  # the second lock-out doubles
     clock.t += 600.0
     for _ in range(5):
         lim.failure("alice", "10.0.0.1")
     assert lim.retry_after("alice", "10.0.0.1") == pytest.approx(1200.0)
     clock.t += 1200.0
-    lim.success("alice")                                         # the right password clears the back-off
+    lim.success("alice")  # the right password clears the back-off
     for _ in range(5):
         lim.failure("alice", "10.0.0.9")
     assert lim.retry_after("alice", "10.0.0.9") == pytest.approx(300.0)
@@ -92,12 +92,12 @@ def test_address_limit_counts_failures_across_usernames(counts: Counts) -> None:
     for i in range(49):
         lim.failure(f"name{i}", "192.0.2.7")
         clock.t += 1.0
-    assert lim.retry_after("carol", "192.0.2.7") == 0           # under both limits: carol may log in
+    assert lim.retry_after("carol", "192.0.2.7") == 0  # under both limits: carol may log in
     lim.failure("name49", "192.0.2.7")
     assert lim.retry_after("carol", "192.0.2.7") == pytest.approx(300.0 - 49.0)
-    assert lim.retry_after("carol", "192.0.2.8") == 0           # another address is not affected
+    assert lim.retry_after("carol", "192.0.2.8") == 0  # another address is not affected
     clock.t += 300.0 - 49.0
-    assert lim.retry_after("carol", "192.0.2.7") == 0           # the oldest failure left the window
+    assert lim.retry_after("carol", "192.0.2.7") == 0  # the oldest failure left the window
 
 
 # ------------------------------------------------------------------------------ the real service
@@ -133,8 +133,8 @@ def test_spray_over_rotating_forwarded_for_is_throttled(service: tuple[str, str]
         # REHAB_FORWARDED_ALLOW_IPS), the socket's address is counted and is refused after 50 failures
         codes = [_login(c, f"user{i}", "guess", xff=f"198.51.100.{i}") for i in range(70)]
     assert codes[:40] == [401] * 40, codes
-    assert 429 in codes and codes.index(429) <= 41, codes       # 10 + 40 = 50 failures: the 51st is refused
-    assert set(codes[codes.index(429):]) == {429}
+    assert 429 in codes and codes.index(429) <= 41, codes  # 10 + 40 = 50 failures: the 51st is refused
+    assert set(codes[codes.index(429) :]) == {429}
 
 
 def test_forwarded_for_is_believed_from_a_trusted_proxy(tmp_path: Path) -> None:
@@ -157,8 +157,7 @@ def test_concurrent_failures_are_all_counted(counts: Counts) -> None:
     fifth failure of the name locks it out once, and the address has them all."""
     clock = Clock()
     lim = LoginRateLimiter(5, 300.0, 1000, clock=clock, counts=counts)
-    threads = [threading.Thread(target=lambda: [lim.failure("frank", "10.0.0.7") for _ in range(5)])
-               for _ in range(4)]
+    threads = [threading.Thread(target=lambda: [lim.failure("frank", "10.0.0.7") for _ in range(5)]) for _ in range(4)]
     for th in threads:
         th.start()
     for th in threads:
@@ -173,14 +172,14 @@ def test_old_records_are_trimmed(counts: Counts) -> None:
     clock = Clock()
     lim = LoginRateLimiter(5, 10.0, 50, clock=clock, counts=counts)
     for _ in range(5):
-        lim.failure("dora", "10.0.0.1")                              # locked out, one lock-out counted
+        lim.failure("dora", "10.0.0.1")  # locked out, one lock-out counted
     clock.t += 10.0 * LoginRateLimiter.MAX_LOCK_FACTOR - 1.0
-    lim.failure("eve", "10.0.0.2")                                   # trims (a minute has passed)
-    assert counts.read(["user:dora"])["user:dora"].lockouts == 1      # kept: its back-off still counts
+    lim.failure("eve", "10.0.0.2")  # trims (a minute has passed)
+    assert counts.read(["user:dora"])["user:dora"].lockouts == 1  # kept: its back-off still counts
     clock.t += 2.0 + LoginRateLimiter.TRIM_EVERY_S
     lim.failure("eve", "10.0.0.2")
     assert all(r.empty() for r in counts.read(["user:dora", "ip:10.0.0.1"]).values())
-    assert counts.read(["user:eve"])["user:eve"].failures            # the recent one stays
+    assert counts.read(["user:eve"])["user:eve"].failures  # the recent one stays
 
 
 @pytest.mark.slow
@@ -194,8 +193,10 @@ def test_two_services_on_one_store_share_the_counts(tmp_path: Path) -> None:
     b = serve_subprocess(tmp_path / "data", port_b, env=env)
     try:
         wait_healthy(f"http://127.0.0.1:{port_b}", b)
-        with httpx.Client(base_url=base_a, timeout=30) as ca, \
-                httpx.Client(base_url=f"http://127.0.0.1:{port_b}", timeout=30) as cb:
+        with (
+            httpx.Client(base_url=base_a, timeout=30) as ca,
+            httpx.Client(base_url=f"http://127.0.0.1:{port_b}", timeout=30) as cb,
+        ):
             codes = [_login(ca if i % 2 == 0 else cb, "nurse", "wrong") for i in range(5)]
             assert codes == [401] * 5, codes
             assert _login(ca, "nurse", "wrong") == 429 and _login(cb, "nurse", "wrong") == 429

@@ -48,7 +48,7 @@ def _estop_stops(through: Service, owner: Service, sid: int) -> None:
     body = r.json()
     assert body["state"] == "aborted" and body["estop_latched"], body
     assert body["command"]["acknowledged"] and body["command"]["drive_cut"], body["command"]
-    t_request = wall - started                                   # simulated time when the stop was asked for
+    t_request = wall - started  # simulated time when the stop was asked for
     deadline = time.monotonic() + 5
     while owner.get(sid)["live"] is not None and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -81,16 +81,16 @@ def test_each_service_keeps_its_sessions_and_stops_the_others(store: tuple[Path,
         sb2 = b.session("B-2")
         kill_group(b.proc)
         b.c.close()
-        time.sleep(4.5)                                    # longer than a lease (3 s)
+        time.sleep(4.5)  # longer than a lease (3 s)
         assert a.get(sa1)["state"] == "running" and _sim_t(a, sa1) > t0 + 4.0
-        assert a.get(sb2)["state"] == "interrupted"       # ... while b's expired lease was reaped by a
+        assert a.get(sb2)["state"] == "interrupted"  # ... while b's expired lease was reaped by a
 
         # an emergency stop through one process reaches the other's runner
         b = Service(data, url, password=a.password)
         _estop_stops(b, a, sa1)
         sb3 = b.session("B-3")
         _estop_stops(a, b, sb3)
-        assert a.get(sa2)["state"] == "running"           # the other session of a is untouched
+        assert a.get(sa2)["state"] == "running"  # the other session of a is untouched
         a.c.post(f"/api/v1/sessions/{sa2}/stop")
     finally:
         for svc in (a, b):

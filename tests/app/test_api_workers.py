@@ -16,8 +16,14 @@ from pathlib import Path
 import pytest
 import websockets
 
-from tests.support.server import admin_client, first_admin_password, free_port, serve_subprocess, stop_gracefully, \
-    wait_healthy
+from tests.support.server import (
+    admin_client,
+    first_admin_password,
+    free_port,
+    serve_subprocess,
+    stop_gracefully,
+    wait_healthy,
+)
 from tests.support.service import hip_rom
 
 pytestmark = pytest.mark.slow
@@ -56,19 +62,20 @@ def test_two_api_workers_reach_the_station(tmp_path: Path) -> None:
             time.sleep(0.2)
         assert len(apis) == 2 and len(stations) == 1, procs
         assert {a["pid"] for a in apis}.isdisjoint({stations[0]["pid"]})
-        p = c.post("/api/v1/patients", json={"code": "W-1", "leg_side": "right", "body_mass_kg": 70,
-                                             "height_m": 1.7}).json()["id"]
+        p = c.post(
+            "/api/v1/patients", json={"code": "W-1", "leg_side": "right", "body_mass_kg": 70, "height_m": 1.7}
+        ).json()["id"]
         rx = c.post("/api/v1/prescriptions", json=hip_rom(p, repetitions=20)).json()["id"]
         sid = c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
         r = c.post(f"/api/v1/sessions/{sid}/start")
         assert r.status_code == 200 and r.json()["station"] == stations[0]["name"], r.text
         time.sleep(1.0)
-        lives = [c.get(f"/api/v1/sessions/{sid}").json()["live"] for _ in range(8)]   # both workers answer
+        lives = [c.get(f"/api/v1/sessions/{sid}").json()["live"] for _ in range(8)]  # both workers answer
         assert all(live and live["mode"] == "running" for live in lives), lives
         token = c.headers["Authorization"].split()[1]
         ws = base.replace("http", "ws") + f"/api/v1/sessions/{sid}/telemetry?token={token}"
         states = asyncio.run(_states(ws, 2.0))
-        assert len(states) >= 20, len(states)                 # 20 Hz through the store (REHAB_STORE_TELEMETRY_HZ)
+        assert len(states) >= 20, len(states)  # 20 Hz through the store (REHAB_STORE_TELEMETRY_HZ)
         assert states[-1]["t"] > states[0]["t"] and states[-1]["info"]["patient"]["code"] == "W-1"
         r = c.post(f"/api/v1/sessions/{sid}/emergency-stop").json()
         assert r["state"] == "aborted" and r["command"]["drive_cut"], r

@@ -21,8 +21,14 @@ from core.simulate import simulate
 from core.trajectory import Step
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-FIGURES = ("fig4_cgpd_hip.png", "fig5_cgpd_error_torque.png", "fig6_idpd_hip.png", "fig7_idpd_error_torque.png",
-           "fig8_error_comparison.png", "fig9_fuzzy_sine.png")
+FIGURES = (
+    "fig4_cgpd_hip.png",
+    "fig5_cgpd_error_torque.png",
+    "fig6_idpd_hip.png",
+    "fig7_idpd_error_torque.png",
+    "fig8_error_comparison.png",
+    "fig9_fuzzy_sine.png",
+)
 
 
 def rehab(*argv: str) -> tuple[int, str, str]:
@@ -47,6 +53,7 @@ def assert_png(path: Path, min_bytes: int = 10_000, min_px: int = 300) -> None:
 
 
 # ------------------------------------------------------------------ reproduce
+
 
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
@@ -95,7 +102,8 @@ def test_reproduce_table2_is_like_for_like(reproduced):
     assert rows[("overshoot_pct", "step")]["ours"]["IDPD"] == 0.0
     assert rows[("ise", "sine")]["ours"]["IDPD"] == pytest.approx(2 / 25**3, rel=1e-3)
     assert rows[("transient_time_s", "sine")]["ours"]["CGPD"] is None or not np.isfinite(
-        rows[("transient_time_s", "sine")]["ours"]["CGPD"])
+        rows[("transient_time_s", "sine")]["ours"]["CGPD"]
+    )
     md = (out / "table2.md").read_text()
     assert "| Transient time [s] | hip sine (1 rad, 1 rad/s) | 0.60 | not settled |" in md
     assert data["extra"]["per_controller"]["Fuzzy"]["sine_max_error_after_2s"] < 0.04
@@ -115,6 +123,7 @@ def test_reproduce_numbers_are_what_the_core_computes(reproduced):
 
 
 # ------------------------------------------------------------------ compare
+
 
 def test_compare_step_ideal_writes_three_controllers(tmp_path):
     out = tmp_path / "cmp"
@@ -158,7 +167,7 @@ def test_compare_matrix(tmp_path):
     assert data["realistic"]["control_rate_hz"] == 1000.0 and data["ideal"]["control_rate_hz"] is None
     ise = {sc: data[sc]["controllers"]["idpd"]["metrics"]["ise"][0] for sc in data}
     assert ise["ideal"] == pytest.approx(0.1, rel=1e-3)
-    assert abs(ise["mismatch"] / ise["ideal"] - 1) > 0.05   # the scenarios really differ
+    assert abs(ise["mismatch"] / ise["ideal"] - 1) > 0.05  # the scenarios really differ
     md = (out / "matrix_step.md").read_text()
     for lab in ("| CGPD |", "| IDPD |", "| Fuzzy |"):
         assert md.count(lab) == 1
@@ -167,6 +176,7 @@ def test_compare_matrix(tmp_path):
 
 
 # ------------------------------------------------------------------ sweep
+
 
 def test_sweep_marks_the_kd_80_column_unstable(tmp_path):
     out = tmp_path / "sweep"
@@ -186,10 +196,22 @@ def test_sweep_marks_the_kd_80_column_unstable(tmp_path):
 
 # ------------------------------------------------------------------ population
 
+
 def test_population_writes_table_json_and_figure(tmp_path):
     out = tmp_path / "pop"
-    code, stdout, stderr = rehab("population", "--n", "6", "--controller", "cgpd,idpd", "--exercise", "ankle-rom",
-                                 "--seed", "2", "--out", str(out))
+    code, stdout, stderr = rehab(
+        "population",
+        "--n",
+        "6",
+        "--controller",
+        "cgpd,idpd",
+        "--exercise",
+        "ankle-rom",
+        "--seed",
+        "2",
+        "--out",
+        str(out),
+    )
     assert code == 0, stderr
     stem = "population_ankle-rom_n6_seed2"
     data = json.loads((out / f"{stem}.json").read_text())
@@ -201,14 +223,26 @@ def test_population_writes_table_json_and_figure(tmp_path):
     md = (out / f"{stem}.md").read_text()
     assert "| RMS tracking error [deg] |" in md and "cannot carry" in md
     assert_png(out / f"{stem}.png")
-    assert "100%" in stderr or "population" in stderr        # the progress bar (tqdm writes to stderr)
+    assert "100%" in stderr or "population" in stderr  # the progress bar (tqdm writes to stderr)
     # The same seed draws the same patients and gives the same numbers.
-    code, _, _ = rehab("population", "--n", "6", "--controller", "cgpd,idpd", "--exercise", "ankle-rom",
-                       "--seed", "2", "--out", str(tmp_path / "again"))
+    code, _, _ = rehab(
+        "population",
+        "--n",
+        "6",
+        "--controller",
+        "cgpd,idpd",
+        "--exercise",
+        "ankle-rom",
+        "--seed",
+        "2",
+        "--out",
+        str(tmp_path / "again"),
+    )
     assert code == 0 and json.loads((tmp_path / "again" / f"{stem}.json").read_text()) == data
 
 
 # ------------------------------------------------------------------ bad input
+
 
 def message_lines(stderr: str) -> list[str]:
     """stderr without argparse's usage block (``usage: ...`` and its indented continuation lines)."""
@@ -255,9 +289,11 @@ def test_bad_input_exits_non_zero_with_one_line_and_writes_nothing(tmp_path, cas
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("command", [["reproduce"], ["compare", "--exercise", "step"], ["sweep", "--duration", "1"],
-                                     ["population", "--n", "2"]],
-                         ids=["reproduce", "compare", "sweep", "population"])
+@pytest.mark.parametrize(
+    "command",
+    [["reproduce"], ["compare", "--exercise", "step"], ["sweep", "--duration", "1"], ["population", "--n", "2"]],
+    ids=["reproduce", "compare", "sweep", "population"],
+)
 def test_unwritable_out_exits_non_zero_with_one_line_and_writes_nothing(tmp_path, command):
     """--out under a regular file cannot be created (works as root too, unlike permissions)."""
     blocker = tmp_path / "file"

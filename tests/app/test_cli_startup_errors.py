@@ -56,7 +56,7 @@ def test_unreachable_database(tmp_path: Path) -> None:
     rc, lines = _run(tmp_path / "data", free_port(), database_url=url)
     assert rc != 0 and len(lines) == 1, lines
     assert "the database 127.0.0.1:" in lines[0] and "does not answer" in lines[0] and "DATABASE_URL" in lines[0]
-    assert "pw" not in lines[0]                                     # the password is not printed
+    assert "pw" not in lines[0]  # the password is not printed
 
 
 def test_port_in_use(tmp_path: Path) -> None:

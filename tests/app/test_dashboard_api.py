@@ -61,8 +61,14 @@ def test_preview_rejection_names_the_field_shown_by_the_exercise_page(srv: Serve
     fast = srv.client.post("/api/v1/prescriptions/preview", json=hip_rom(p["id"], period_s=0.5))
     assert fast.status_code == 422
     assert fast.json()["detail"][0]["loc"] == ["body", "period_s"]
-    knee = {"patient_id": p["id"], "exercise_type": "knee_rom", "knee_flexion_min_deg": 0, "knee_flexion_max_deg": 100,
-            "period_s": 8, "repetitions": 1}
+    knee = {
+        "patient_id": p["id"],
+        "exercise_type": "knee_rom",
+        "knee_flexion_min_deg": 0,
+        "knee_flexion_max_deg": 100,
+        "period_s": 8,
+        "repetitions": 1,
+    }
     r = srv.client.post("/api/v1/prescriptions/preview", json=knee)
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "knee_flexion_max_deg"]
     assert "assessed limit" in r.json()["detail"][0]["msg"]

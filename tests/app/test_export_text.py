@@ -35,10 +35,25 @@ def formatted(vals: np.ndarray, style: tuple[np.ndarray, ...] = text.CSV_STYLE) 
 def special_float32() -> np.ndarray:
     """Zeros, subnormals, the extremes, the neighbours of every power of ten and the numbers with 9 digits."""
     f = np.float32
-    vals = [0.0, -0.0, 1e-45, -1e-45, 1.1754942e-38, 1.17549435e-38, 3.4028235e38, -3.4028235e38, 1.0, -1.0,
-            0.1, 123456789.0, 999999999.0, 1e9, 16777217.0]
+    vals = [
+        0.0,
+        -0.0,
+        1e-45,
+        -1e-45,
+        1.1754942e-38,
+        1.17549435e-38,
+        3.4028235e38,
+        -3.4028235e38,
+        1.0,
+        -1.0,
+        0.1,
+        123456789.0,
+        999999999.0,
+        1e9,
+        16777217.0,
+    ]
     for k in range(-45, 39):
-        p = f(10.0 ** k) if 10.0 ** k < 3.4e38 else f(3.4028235e38)
+        p = f(10.0**k) if 10.0**k < 3.4e38 else f(3.4028235e38)
         vals += [np.nextafter(p, f(0)), p, np.nextafter(p, f(np.inf))]
     return np.array(vals, dtype=np.float32)
 
@@ -49,7 +64,7 @@ def exact_ties() -> np.ndarray:
     out = [np.float32(524288 + (2 * k + 1) / 16) for k in range(0, 200_000, 997)]
     for e in range(-40, 40):
         for m in range(1, 400, 2):
-            v = np.float32(m * 2.0 ** e)
+            v = np.float32(m * 2.0**e)
             x = Fraction(float(v))
             while x.denominator != 1:  # the exact decimal's significant digits
                 x *= 10
@@ -61,7 +76,7 @@ def exact_ties() -> np.ndarray:
 
 def random_float32(n: int, seed: int = 14) -> np.ndarray:
     """Finite float32 values of uniformly random bit patterns (every exponent equally often)."""
-    v = np.random.default_rng(seed).integers(0, 2 ** 32, n, dtype=np.uint64).astype(np.uint32).view(np.float32)
+    v = np.random.default_rng(seed).integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32).view(np.float32)
     return v[np.isfinite(v)]
 
 
@@ -83,7 +98,7 @@ def test_non_finite_values_are_kept() -> None:
 
 def test_the_digits_are_c_printf_9g_ties_to_even() -> None:
     ties = exact_ties()
-    assert ties.size > 200 and np.float32(524288.0625) in ties and np.float32(2.0 ** -14) in ties
+    assert ties.size > 200 and np.float32(524288.0625) in ties and np.float32(2.0**-14) in ties
     got = formatted(ties)
     assert got[0] == c_g9(524288.0625) == "524288.062"  # half-way: to the even digit, as C rounds
     assert [g for g, v in zip(got, ties) if g != c_g9(float(v))] == []

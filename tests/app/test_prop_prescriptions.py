@@ -47,8 +47,11 @@ def prescriptions(draw: Any, patient: Any = None) -> dict:
     """Mostly plausible prescriptions (ranges inside the patient's allowed box), some hostile ones."""
     kind = draw(st.sampled_from(["hip_rom", "knee_rom", "ankle_rom", "combined", "gait"]))
     body: dict[str, Any] = {"patient_id": 1, "exercise_type": kind}
-    box = _allowed(patient_rom_deg(patient))[:2] if patient is not None else (CLINICAL_NORMS_DEG[:, 0],
-                                                                             CLINICAL_NORMS_DEG[:, 1])
+    box = (
+        _allowed(patient_rom_deg(patient))[:2]
+        if patient is not None
+        else (CLINICAL_NORMS_DEG[:, 0], CLINICAL_NORMS_DEG[:, 1])
+    )
     for i, j in enumerate(JOINT_FIELDS):
         if kind in SINGLE and SINGLE[kind] != i:
             continue
@@ -106,7 +109,7 @@ def check_plan(ex: Any, patient: Any, max_speed: float) -> None:
     assert ex.repetitions_done(ex.duration) == ex.cycles
     assert ex.repetitions_done(ex.lead_in + ex.warmup) == 0
     d = ex.derived
-    if d["spec_version"] == 2:      # the pauses are added to the motion, the warm-up comes before, apart
+    if d["spec_version"] == 2:  # the pauses are added to the motion, the warm-up comes before, apart
         assert d["period_s"] == pytest.approx(d["motion_period_s"] + d["hold_flexion_s"] + d["hold_extension_s"])
         assert d["duration_s"] == pytest.approx(d["lead_in_s"] + (d["warmup_cycles"] + d["cycles"]) * d["period_s"])
 
@@ -129,8 +132,11 @@ def test_accepted_prescriptions_stay_inside_the_limits(patient: Any, data: Any) 
             assert e["msg"]
         return
     event("accepted")
-    speed = SETTINGS.max_speed_deg_s if spec.max_speed_deg_s is None else min(SETTINGS.max_speed_deg_s,
-                                                                              spec.max_speed_deg_s)
+    speed = (
+        SETTINGS.max_speed_deg_s
+        if spec.max_speed_deg_s is None
+        else min(SETTINGS.max_speed_deg_s, spec.max_speed_deg_s)
+    )
     check_plan(ex, patient, speed)
 
 

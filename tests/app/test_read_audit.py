@@ -38,9 +38,9 @@ def test_a_flush_waits_for_the_batch_being_written(store: Any) -> None:
     audit = ReadAudit(slow)
     slow.slow.set()
     audit.read(None, "read_progress", "patient", 7)
-    writer = threading.Thread(target=audit._write)          # the background thread's turn, as in run()
+    writer = threading.Thread(target=audit._write)  # the background thread's turn, as in run()
     writer.start()
-    time.sleep(0.1)                                          # it has taken the entry and is committing it
+    time.sleep(0.1)  # it has taken the entry and is committing it
     assert audit.pending() == 0
     assert audit.flush()
     with store() as db:

@@ -19,12 +19,12 @@ def _plant(first: int, t: np.ndarray, a: dict) -> None:
     in chunks on both sides of the windows below."""
     if first == 4 * CHUNK:
         a["q"][:, 2] = np.nan
-    if first == 245 * CHUNK:                       # before the 62.6 s window: must not count there
+    if first == 245 * CHUNK:  # before the 62.6 s window: must not count there
         a["q"][7] = [2.0, -2.5, 3.0]
     if first == 1000 * CHUNK:
         a["q"][3] = [np.nan, np.inf, -np.inf]
         a["q"][9] = [-1.5, 0.7, 0.2]
-    if first == 1199 * CHUNK:                       # in the last chunk
+    if first == 1199 * CHUNK:  # in the last chunk
         a["q"][200] = [1.9, -2.4, 2.9]
 
 
@@ -70,8 +70,12 @@ def test_the_record_rom_is_right_when_a_chunk_was_lost(store, monkeypatch) -> No
         for row, t, arrs in crud.iter_chunks(db, sid):
             db.add_all(indexer.rows(sid, row.seq, row.first_index, t, arrs))
         db.commit()
-        first_chunk = [int(pyramid.Envelope.decode(b).seq.min()) for b in db.execute(text(
-            "select data from sample_envelopes where session_id = :s and level = 2 and seq = 1"), {"s": sid}).scalars()]
+        first_chunk = [
+            int(pyramid.Envelope.decode(b).seq.min())
+            for b in db.execute(
+                text("select data from sample_envelopes where session_id = :s and level = 2 and seq = 1"), {"s": sid}
+            ).scalars()
+        ]
         want = {t: record.rom_from_samples(db, sid, t) for t in (62.6, 63.9, 64.0, 0.0, 70.0)}
         calls = _counting(monkeypatch)
         for t in want:
@@ -86,8 +90,11 @@ def test_the_record_of_a_finished_session_reads_one_chunk(store, monkeypatch) ->
     exercise without a pass over the samples, and stores it."""
     sid = store_session(store, SECONDS, state="interrupted", edit=_plant)
     with store() as db:
-        t0 = record.exercise_start(crud.get_prescription(db, crud.get_session(db, sid).prescription_id).derived,
-                                   list(crud.list_events(db, sid, None, 0, 100000)[1]), SECONDS)
+        t0 = record.exercise_start(
+            crud.get_prescription(db, crud.get_session(db, sid).prescription_id).derived,
+            list(crud.list_events(db, sid, None, 0, 100000)[1]),
+            SECONDS,
+        )
         want = record.rom_from_samples(db, sid, t0)
     calls = _counting(monkeypatch)
     with store() as db:

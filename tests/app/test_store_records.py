@@ -50,8 +50,10 @@ def test_format_2_keeps_every_bit_and_is_smaller_than_format_1() -> None:
 
     want = np.load(DATA / "store_v1_samples.npz")
     old = sqlite3.connect(DATA / "store_v1.sqlite").execute("select sum(length(data)) from sample_chunks").fetchone()[0]
-    new = sum(len(samples.encode(want["t"][a:a + 250], {f: want[f][a:a + 250] for f in samples.FIELDS}))
-              for a in range(0, want["t"].size, 250))
+    new = sum(
+        len(samples.encode(want["t"][a : a + 250], {f: want[f][a : a + 250] for f in samples.FIELDS}))
+        for a in range(0, want["t"].size, 250)
+    )
     assert new < 0.8 * old
 
 
@@ -95,23 +97,28 @@ def test_pyramid_envelope_is_exact_and_covers_every_sample(store) -> None:
     with store() as db:
         t, arrs = _all(db, sid)
         vals = np.concatenate([arrs[f] for f in samples.FIELDS], axis=1)
-        for max_points, (first, t_from, t_to) in [(3000, (0, None, None)), (100, (0, None, None)),
-                                                  (500, (0, 30.0, 250.0)), (800, (123_456, None, None)),
-                                                  (50, (0, 10.0, 11.0))]:
+        for max_points, (first, t_from, t_to) in [
+            (3000, (0, None, None)),
+            (100, (0, None, None)),
+            (500, (0, 30.0, 250.0)),
+            (800, (123_456, None, None)),
+            (50, (0, 10.0, 11.0)),
+        ]:
             env = pyramid.read(db, sid, max_points, first, t_from, t_to)
             assert 0.25 * max_points <= len(env) <= max_points
             assert np.all(env.first[1:] == env.first[:-1] + env.n[:-1])  # consecutive runs, no sample twice
             lo, hi = env.bounds()
             for k in np.linspace(0, len(env) - 1, 25).astype(int):
-                run = vals[env.first[k]:env.first[k] + env.n[k]]
+                run = vals[env.first[k] : env.first[k] + env.n[k]]
                 assert np.array_equal(lo[k], np.nanmin(np.where(np.isfinite(run), run, np.nan), axis=0))
                 assert np.array_equal(hi[k], np.nanmax(np.where(np.isfinite(run), run, np.nan), axis=0))
-                assert np.allclose(env.mean()[k], np.nanmean(np.where(np.isfinite(run), run, np.nan), axis=0),
-                                   rtol=1e-9, atol=1e-12)
+                assert np.allclose(
+                    env.mean()[k], np.nanmean(np.where(np.isfinite(run), run, np.nan), axis=0), rtol=1e-9, atol=1e-12
+                )
             inside = (np.arange(t.size) >= first) & (t >= (t_from or 0)) & (t <= (t_to if t_to is not None else 1e9))
             covered = np.zeros(t.size, bool)
             for a, n in zip(env.first, env.n):
-                covered[a:a + n] = True
+                covered[a : a + n] = True
             assert covered[inside].all()  # every sample of the window is in a point
             # the first and last points reach at most one bucket beyond the window
             assert covered.sum() - inside.sum() <= 2 * 16 * 250
@@ -146,8 +153,9 @@ def test_pyramid_of_a_live_session_and_one_with_a_lost_chunk(store) -> None:
         lost = 100  # as if chunk 100's transaction had failed: none of its rows exist
         db.execute(text("delete from sample_chunks where session_id = :s and seq = :q"), {"s": sid, "q": lost})
         db.execute(text("delete from sample_envelopes where session_id = :s and level > 0"), {"s": sid})
-        db.execute(text("delete from sample_envelopes where session_id = :s and level = 0 and seq = :q"),
-                   {"s": sid, "q": lost})
+        db.execute(
+            text("delete from sample_envelopes where session_id = :s and level = 0 and seq = :q"), {"s": sid, "q": lost}
+        )
         db.commit()
         env = pyramid.read(db, sid, 200)
         assert env.n.sum() == 61_000
@@ -161,13 +169,20 @@ def test_summary_is_folded_as_chunks_arrive_and_read_without_the_samples(store, 
         t, arrs = _all(db, sid)
     acc = SummaryAccumulator()
     for a in range(0, t.size, 250):  # what the runner folds, chunk by chunk
-        acc.update(t[a:a + 250], arrs["q"][a:a + 250], arrs["tau"][a:a + 250], arrs["error"][a:a + 250])
+        acc.update(t[a : a + 250], arrs["q"][a : a + 250], arrs["tau"][a : a + 250], arrs["error"][a : a + 250])
     monkeypatch.setattr(samples, "decode", lambda blob: (_ for _ in ()).throw(AssertionError("read a chunk")))
     with store() as db:
         summ = record.summary(db, sid)
     want = acc.result(summ["repetitions"], [])
-    for key in ("samples", "duration_s", "rom_achieved", "rms_error_deg", "max_error_deg", "peak_torque_nm",
-                "rms_torque_nm"):
+    for key in (
+        "samples",
+        "duration_s",
+        "rom_achieved",
+        "rms_error_deg",
+        "max_error_deg",
+        "peak_torque_nm",
+        "rms_torque_nm",
+    ):
         assert summ[key] == want[key], key
     assert summ["ise_rad2s"] == pytest.approx(want["ise_rad2s"], rel=1e-6)
     assert summ["repetitions"] == 3  # 20 s runs of 3 x 4 s cycles, repeated: the plan's 3 cycles
@@ -201,17 +216,17 @@ def test_the_summary_flags_motion_beyond_the_assessed_limits() -> None:
 
     t = np.arange(0.0, 2.0, 0.01)
     clin = np.zeros((t.size, 3))
-    clin[:, 1] = 30.0 - 35.0 * np.clip(t - 1.0, 0.0, None)     # the knee extends to -5 deg at the end
+    clin[:, 1] = 30.0 - 35.0 * np.clip(t - 1.0, 0.0, None)  # the knee extends to -5 deg at the end
     clin[:, 0] = 10.0
     q = clinical_deg_to_joint(clin)
     acc = SummaryAccumulator()
     half = t.size // 2
     acc.update(t[:half], q[:half], np.zeros((half, 3)), np.zeros((half, 3)))
     nan = np.full((t.size - half, 3), np.nan)
-    acc.update(t[half:], q[half:], np.zeros_like(nan), nan)           # after the cut: no reference, no error
+    acc.update(t[half:], q[half:], np.zeros_like(nan), nan)  # after the cut: no reference, no error
     assessed = np.array([[-10.0, 120.0], [0.0, 135.0], [-50.0, 20.0]])
     out = acc.result(assessed_deg=assessed)
-    assert out["samples"] == half                                    # the statistics are the controlled run's
+    assert out["samples"] == half  # the statistics are the controlled run's
     (b,) = out["beyond_assessed"]
     assert (b["joint"], b["motion"], b["limit_deg"]) == ("knee", "extension", 0.0)
     assert b["beyond_deg"] == pytest.approx(5.0 - 35.0 * 0.01, abs=0.05)

@@ -10,21 +10,34 @@ import pytest
 from app.clinic.trip_words import BRAKED, HELD, clinical_message
 from app.live.plan import VELOCITY_TRIP_FACTOR
 from core.clinical import clinical_deg_to_joint
-from core.safety import (EMERGENCY_STOP, INTERACTION_TORQUE, NON_FINITE, POSITION, TORQUE, TRACKING_ERROR, VELOCITY,
-                         WATCHDOG, Trip)
+from core.safety import (
+    EMERGENCY_STOP,
+    INTERACTION_TORQUE,
+    NON_FINITE,
+    POSITION,
+    TORQUE,
+    TRACKING_ERROR,
+    VELOCITY,
+    WATCHDOG,
+    Trip,
+)
 
-KNEE_AT = float(clinical_deg_to_joint([0.0, 2.05, 0.0])[1])      # the knee 2.05° flexed, in joint coordinates
+KNEE_AT = float(clinical_deg_to_joint([0.0, 2.05, 0.0])[1])  # the knee 2.05° flexed, in joint coordinates
 KNEE_LIMIT = float(clinical_deg_to_joint([0.0, 2.0, 0.0])[1])
 
 CASES = [
     # the knee's sign is flipped in joint coordinates: a positive clinical flexion is a negative joint angle
     (Trip(POSITION, 13.483, 1, KNEE_AT, KNEE_LIMIT), ("Knee flexion reached 2.0°", "limit of 2.0°", "13.5 s")),
-    (Trip(VELOCITY, 3.2, 1, -2.5, math.radians(90.0 * VELOCITY_TRIP_FACTOR)),
-     ("knee moved in flexion at 143 °/s", "speed limit of 90 °/s")),
+    (
+        Trip(VELOCITY, 3.2, 1, -2.5, math.radians(90.0 * VELOCITY_TRIP_FACTOR)),
+        ("knee moved in flexion at 143 °/s", "speed limit of 90 °/s"),
+    ),
     (Trip(TORQUE, 3.2, 0, -160.0, 150.0), ("push the hip towards extension with 160 N·m", "limit of 150 N·m")),
     # planned - actual > 0 at the hip: the leg is short of the plan, further in extension
-    (Trip(TRACKING_ERROR, 3.2, 0, math.radians(17.0), math.radians(15.0)),
-     ("hip was 17° further in extension than the planned motion", "limit 15°")),
+    (
+        Trip(TRACKING_ERROR, 3.2, 0, math.radians(17.0), math.radians(15.0)),
+        ("hip was 17° further in extension than the planned motion", "limit 15°"),
+    ),
     (Trip(TRACKING_ERROR, 3.2, 1, math.radians(17.0), math.radians(15.0)), ("knee was 17° further in flexion",)),
     (Trip(INTERACTION_TORQUE, 2.0, 2, 12.0, 9.0), ("ankle with 12 N·m", "limit of 9 N·m")),
     (Trip(NON_FINITE, 1.0, 0), ("sensor at the hip", "technical support")),

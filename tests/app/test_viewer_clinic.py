@@ -36,8 +36,15 @@ def test_left_leg_side_and_session_state(make_server) -> None:
         assert c.post(f"/api/v1/sessions/{sid}/start").status_code == 200
         with ViserProbe(f"http://127.0.0.1:{port}", url_params={"session": str(sid)}) as p:
             assert p.wait_for(lambda s: f"**{side} leg**, seen from the patient's {side} side" in _status(s), 20)
-            assert p.wait_for(lambda s: (s.node("/session/side") or {}).get("props", {}).get("text", "")
-                              .startswith(f"{side.capitalize()} leg, seen from the patient's {side}"), 10)
+            assert p.wait_for(
+                lambda s: (
+                    (s.node("/session/side") or {})
+                    .get("props", {})
+                    .get("text", "")
+                    .startswith(f"{side.capitalize()} leg, seen from the patient's {side}")
+                ),
+                10,
+            )
             # the camera looks at the leg from the patient's side of it: mirrored across the leg's plane (y = 0)
             assert p.wait_for(lambda s: (_camera_y(s) > 0.5) == (side == "left"), 5)
             seen[side] = _camera_y(p)

@@ -56,24 +56,48 @@ def viewer() -> Iterator[tuple[Viewer, StateBus]]:
 def test_every_text_field_of_the_messages_is_escaped(viewer: tuple[Viewer, StateBus]) -> None:
     v, bus = viewer
     sid = 31
-    info: dict[str, Any] = {"patient": {"code": PAYLOAD, "leg_side": PAYLOAD, "body_mass_kg": 70.0,
-                                        "height_m": 1.7},
-                            "plant": PAYLOAD, "controller": PAYLOAD, "exercise_type": PAYLOAD}
+    info: dict[str, Any] = {
+        "patient": {"code": PAYLOAD, "leg_side": PAYLOAD, "body_mass_kg": 70.0, "height_m": 1.7},
+        "plant": PAYLOAD,
+        "controller": PAYLOAD,
+        "exercise_type": PAYLOAD,
+    }
     bus.publish({"type": "session", "action": "created", "session_id": sid, **info})
     bus.publish(state(sid, 0.0, [0.3, -0.4, 1.5], info=info))
     with ViserProbe(v.url, url_params={"session": str(sid)}) as p:
         assert p.wait_for(lambda s: any("SESSION" in t.upper() and "alert" in t for t in s.texts()), 15), p.texts()
         bus.publish({"type": "status", "session_id": sid, "state": PAYLOAD})
-        bus.publish({"type": "event", "session_id": sid, "kind": "safety", "cause": PAYLOAD, "message": PAYLOAD,
-                     "t": 1.0, "data": {"clinical_message": PAYLOAD}})
-        bus.publish(state(sid, 1.1, [0.3, -0.4, 1.5], tripped=True, state="stopping", info=info,
-                          interaction_nm=[PAYLOAD, 1.0, 2.0], patient_nm=[3.0, PAYLOAD, 1.0],
-                          patient_capacity_nm=PAYLOAD, guidance_pct=PAYLOAD, participation_pct=PAYLOAD,
-                          status={"therapy_mode": PAYLOAD, "guidance_pct": PAYLOAD}))
+        bus.publish(
+            {
+                "type": "event",
+                "session_id": sid,
+                "kind": "safety",
+                "cause": PAYLOAD,
+                "message": PAYLOAD,
+                "t": 1.0,
+                "data": {"clinical_message": PAYLOAD},
+            }
+        )
+        bus.publish(
+            state(
+                sid,
+                1.1,
+                [0.3, -0.4, 1.5],
+                tripped=True,
+                state="stopping",
+                info=info,
+                interaction_nm=[PAYLOAD, 1.0, 2.0],
+                patient_nm=[3.0, PAYLOAD, 1.0],
+                patient_capacity_nm=PAYLOAD,
+                guidance_pct=PAYLOAD,
+                participation_pct=PAYLOAD,
+                status={"therapy_mode": PAYLOAD, "guidance_pct": PAYLOAD},
+            )
+        )
         assert p.wait_for(lambda s: any("SAFETY TRIP" in t for t in s.texts()), 10)
         # a therapy mode's fields (the mode's name, the torques) in the status panel
         assert p.wait_for(lambda s: any("Patient's effort" in t and "&lt;img" in t for t in s.texts()), 10), p.texts()
-        time.sleep(0.5)                                    # the status panel refreshes every 0.2 s
+        time.sleep(0.5)  # the status panel refreshes every 0.2 s
         texts = markup_sinks(p)
     # the payload reached the view (as text) ...
     assert sum("&lt;img" in t for t in texts) >= 3, texts

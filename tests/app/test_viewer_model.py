@@ -32,10 +32,10 @@ def test_chain_of_frames_puts_the_joints_where_the_model_has_them(seed: int) -> 
 def test_limb_radii_come_from_the_patient() -> None:
     small = LegGeometry.from_params(LegParams(), Patient(50.0, 1.55))
     big = LegGeometry.from_params(LegParams(), Patient(110.0, 1.90))
-    assert small.lengths == big.lengths == tuple(LegParams().lengths)        # the device's kinematics
+    assert small.lengths == big.lengths == tuple(LegParams().lengths)  # the device's kinematics
     assert all(0.02 < r < 0.12 for r in small.radii + big.radii)
     assert all(b > s for b, s in zip(big.radii, small.radii))
-    assert small.radii[0] > small.radii[1] > small.radii[2]                  # thigh > shank > foot
+    assert small.radii[0] > small.radii[1] > small.radii[2]  # thigh > shank > foot
     g = LegGeometry.from_info({"patient": {"body_mass_kg": 110.0, "height_m": 1.9}})
     assert g.radii == big.radii
     assert LegGeometry.from_info({"patient": {"body_mass_kg": "junk"}}).radii == LegGeometry.from_params().radii
@@ -46,8 +46,9 @@ def test_clinical_labels_follow_the_conventions() -> None:
     assert hip == f"Hip flexion {np.degrees(0.5):.1f}°"
     assert knee == f"Knee flexion {np.degrees(0.8):.1f}°"
     assert ankle == f"Ankle dorsiflexion {np.degrees(0.2):.1f}°"
-    assert clinical_label_texts(np.array([0.0, 0.0, np.pi / 2 - 0.3]))[2] == \
-        f"Ankle plantarflexion {np.degrees(0.3):.1f}°"
+    assert (
+        clinical_label_texts(np.array([0.0, 0.0, np.pi / 2 - 0.3]))[2] == f"Ankle plantarflexion {np.degrees(0.3):.1f}°"
+    )
     assert "--" in clinical_label_texts(np.array([np.nan, 0.0, 0.0]))[0]
 
 
@@ -63,14 +64,19 @@ def test_rolling_history_keeps_the_last_window() -> None:
 
 def test_engine_runs_three_controllers_in_lockstep_and_its_metrics_match_an_offline_run() -> None:
     e = ComparisonEngine("sine", "ideal")
-    for _ in range(60):                       # 3 s in 50 ms steps
+    for _ in range(60):  # 3 s in 50 ms steps
         e.advance(0.05)
     ts = {n: e.sims[n].t for n in CONTROLLERS}
     assert len(set(ts.values())) == 1 and ts["cgpd"] == pytest.approx(3.0, abs=1e-9)
     sc = scenario("ideal")
     for n in CONTROLLERS:
-        ref = simulate(sc.controller(n, None if n == "fuzzy" else {}), Sine(amplitude=(1.0, 0.0, 0.0), omega=1.0),
-                       3.0 + 2 * sc.dt, plant=sc.plant, dt=sc.dt)
+        ref = simulate(
+            sc.controller(n, None if n == "fuzzy" else {}),
+            Sine(amplitude=(1.0, 0.0, 0.0), omega=1.0),
+            3.0 + 2 * sc.dt,
+            plant=sc.plant,
+            dt=sc.dt,
+        )
         # a live chunk's records are its steps' start states: the last one shown is at t - dt
         k = int(np.argmin(np.abs(ref.t - (3.0 - sc.dt))))
         m = evaluate(ref)
@@ -78,13 +84,13 @@ def test_engine_runs_three_controllers_in_lockstep_and_its_metrics_match_an_offl
         np.testing.assert_allclose(ise[0], m.ise[0], rtol=0.01)
         np.testing.assert_allclose(max_err[0], m.max_error[0], rtol=0.01)
         np.testing.assert_allclose(rms[0], m.rms_torque[0], rtol=0.01)
-        np.testing.assert_allclose(e.snapshot()["q"][n], ref.q[k], atol=1e-9)     # chunked == one run
+        np.testing.assert_allclose(e.snapshot()["q"][n], ref.q[k], atol=1e-9)  # chunked == one run
 
 
 def test_engine_pulse_hits_all_three_at_the_same_instant() -> None:
     e = ComparisonEngine("step", "ideal")
     e.tick(0.0)
-    for k in range(1, 61):                    # 1 s of 60 Hz wall-clock ticks: real time kept exactly
+    for k in range(1, 61):  # 1 s of 60 Hz wall-clock ticks: real time kept exactly
         e.tick(k / 60)
     quiet = {n: e.snapshot()["q"][n].copy() for n in CONTROLLERS}
     e.disturb(1, 15.0, 0.2)
@@ -94,7 +100,7 @@ def test_engine_pulse_hits_all_three_at_the_same_instant() -> None:
     for _ in range(6):
         e.advance(0.02)
     for n in CONTROLLERS:
-        assert abs(e.snapshot()["q"][n][1] - quiet[n][1]) > 1e-3    # the knee was pushed in every run
+        assert abs(e.snapshot()["q"][n][1] - quiet[n][1]) > 1e-3  # the knee was pushed in every run
     assert "knee" in e.snapshot()["log"][-1]
     with pytest.raises(ValueError):
         e.disturb(3, 1.0)
@@ -117,9 +123,9 @@ def test_engine_pause_and_reset() -> None:
     assert not e.tick(0.5) and e.t == pytest.approx(0.05)
     e.set_paused(False)
     e.tick(0.6)
-    assert e.tick(0.62) and e.t == pytest.approx(0.07)       # no jump over the paused time
+    assert e.tick(0.62) and e.t == pytest.approx(0.07)  # no jump over the paused time
     e.tick(10.0)
-    assert e.t == pytest.approx(0.07 + 0.1)                   # a stall: at most 0.1 s at once
+    assert e.t == pytest.approx(0.07 + 0.1)  # a stall: at most 0.1 s at once
     e.reset()
     assert e.t == 0.0 and len(e.history) == 1
 
@@ -131,23 +137,25 @@ def test_feeds_track_sessions_from_the_bus_and_forget_old_ones() -> None:
     from app.viewer import session as sess
 
     bus = StateBus()
-    bus.publish({"type": "state", "session_id": 1, "t": 3.0, "q": [0, 0, 0], "state": "running",
-                 "wall": time.time() - 100.0})                 # long over: its runner is gone
+    bus.publish(
+        {"type": "state", "session_id": 1, "t": 3.0, "q": [0, 0, 0], "state": "running", "wall": time.time() - 100.0}
+    )  # long over: its runner is gone
     feeds = sess.Feeds(bus)
     feeds.poll()
-    assert feeds.get(1).ended                                  # not offered as live
+    assert feeds.get(1).ended  # not offered as live
     for sid in range(2, 2 + sess.KEEP_ENDED + 3):
         bus.publish({"type": "session", "action": "created", "session_id": sid, "patient": {"code": f"P{sid}"}})
-        bus.publish({"type": "state", "session_id": sid, "t": 0.1, "q": [0.1, 0, 0], "state": "running",
-                     "wall": time.time()})
+        bus.publish(
+            {"type": "state", "session_id": sid, "t": 0.1, "q": [0.1, 0, 0], "state": "running", "wall": time.time()}
+        )
         feeds.poll()
         assert feeds.newest_live() == sid
         bus.publish({"type": "status", "session_id": sid, "state": "ended", "trip": None})
         feeds.poll()
         assert feeds.get(sid).ended and feeds.newest_live() is None
     feeds.poll()
-    assert len(feeds.feeds) == sess.KEEP_ENDED                 # the oldest ended ones are dropped ...
-    assert feeds.get(2) is None                                # ... and not resurrected by their last state
+    assert len(feeds.feeds) == sess.KEEP_ENDED  # the oldest ended ones are dropped ...
+    assert feeds.get(2) is None  # ... and not resurrected by their last state
     assert "P3" not in " ".join(lab for _, lab in feeds.options())
 
 
@@ -161,8 +169,8 @@ def test_a_torque_arc_turns_the_way_the_torque_does_and_its_length_is_the_torque
         assert arc is None
         return
     world_center = model_to_world(center)
-    np.testing.assert_allclose(np.linalg.norm(arc - world_center, axis=1), radius, atol=1e-12)   # around the joint
-    assert np.allclose(arc[:, 1], 0.0)                                                       # in the leg's plane
+    np.testing.assert_allclose(np.linalg.norm(arc - world_center, axis=1), radius, atol=1e-12)  # around the joint
+    assert np.allclose(arc[:, 1], 0.0)  # in the leg's plane
     # the swept angle, measured back in the model plane from the points alone
     xy = arc[:, [0, 2]] - center
     phi = np.unwrap(np.arctan2(xy[:, 1], xy[:, 0]))
@@ -180,19 +188,28 @@ def test_mode_engine_runs_three_modes_in_lockstep_as_an_offline_run() -> None:
 
     e = ComparisonEngine("rom", compare="modes", strength_pct=60.0)
     assert e.scenario_key == "patient" and tuple(e.snapshot()["lanes"]) == MODE_LANES
-    for _ in range(40):                        # 2 s in 50 ms steps
+    for _ in range(40):  # 2 s in 50 ms steps
         e.advance(0.05)
     snap = e.snapshot()
     assert len({sim.t for sim in e.sims.values()}) == 1 and e.t == pytest.approx(2.0, abs=1e-9)
     sc, ex = scenario("patient"), EXERCISES["rom"]
     for mode in MODE_LANES:
-        ref = simulate_interaction(mode_controller(mode, sc.plant, repetition=(0.0, ex.period)), ex.trajectory,
-                                   2.0 + 2 * sc.dt, ActivePatient(strength_pct=60.0, seed=1), plant=sc.plant, dt=sc.dt,
-                                   control_rate=sc.control_rate or 1000.0, q0=ex.q0, seed=1, check=False)
+        ref = simulate_interaction(
+            mode_controller(mode, sc.plant, repetition=(0.0, ex.period)),
+            ex.trajectory,
+            2.0 + 2 * sc.dt,
+            ActivePatient(strength_pct=60.0, seed=1),
+            plant=sc.plant,
+            dt=sc.dt,
+            control_rate=sc.control_rate or 1000.0,
+            q0=ex.q0,
+            seed=1,
+            check=False,
+        )
         # a live chunk's records are its record instants' start states: the last one shown is one record early
         sim = e.sims[mode]
         k = int(np.argmin(np.abs(ref.t - (2.0 - sim.record_every * sim.dt))))
-        np.testing.assert_allclose(snap["q"][mode], ref.q[k], atol=1e-9)                 # chunked == one run
+        np.testing.assert_allclose(snap["q"][mode], ref.q[k], atol=1e-9)  # chunked == one run
         np.testing.assert_allclose(snap["interaction"][mode], ref.tau_sensor[k], atol=1e-9)
         np.testing.assert_allclose(snap["patient"][mode], ref.tau_patient[k], atol=1e-9)
     im = snap["interaction_metrics"]

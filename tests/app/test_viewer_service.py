@@ -20,7 +20,7 @@ def test_a_live_session_in_the_viewer(make_server) -> None:
     srv = make_server(viewer=True, viewer_port=port)
     handle = srv.app.state.viewer
     assert handle is not None and handle.port == port
-    assert handle.viewer.host == "127.0.0.1"                      # loopback only, whatever the API binds to
+    assert handle.viewer.host == "127.0.0.1"  # loopback only, whatever the API binds to
     c = srv.client
     pid = new_patient(c, body_mass_kg=60.0, height_m=1.62)["id"]
     sid = new_session(c, patient_id=pid, period_s=2.0, repetitions=3)["id"]

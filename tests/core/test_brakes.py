@@ -42,7 +42,7 @@ def test_without_brakes_the_ideal_leg_conserves_energy() -> None:
     energy0 = dyn.kinetic_energy(x[0:3], x[3:6]) + dyn.potential_energy(x[0:3])
     r = coast(plant, x, 0.0, 1.0, DT, record_every=40)
     energy = np.array([dyn.kinetic_energy(q, qd) + dyn.potential_energy(q) for q, qd in zip(r.q, r.qd)])
-    assert np.abs(r.q[-1] - x[0:3]).max() > 0.5            # it fell: the energy moved between its forms
+    assert np.abs(r.q[-1] - x[0:3]).max() > 0.5  # it fell: the energy moved between its forms
     assert np.abs(energy - energy0).max() < 1e-6 * max(1.0, abs(energy0))
 
 
@@ -52,16 +52,16 @@ def test_brakes_hold_a_leg_whose_load_is_below_their_holding_torque() -> None:
     x = _state([20.0, 30.0, 0.0])
     held = coast(plant, x, 0.0, 1.0, DT)
     free = coast(replace(plant, brakes=None), x, 0.0, 1.0, DT)
-    assert np.abs(held.qd[-1]).max() < 1e-3                             # at rest
-    assert np.degrees(np.abs(held.q[-1] - x[0:3])).max() < 1.0          # after a small motion
-    assert np.degrees(np.abs(free.q[-1] - x[0:3])).max() > 20.0         # where a free leg falls
+    assert np.abs(held.qd[-1]).max() < 1e-3  # at rest
+    assert np.degrees(np.abs(held.q[-1] - x[0:3])).max() < 1.0  # after a small motion
+    assert np.degrees(np.abs(free.q[-1] - x[0:3])).max() > 20.0  # where a free leg falls
     assert held.engaged_at == pytest.approx(plant.brakes.engage_delay_s, abs=DT)
 
 
 def test_a_load_above_the_holding_torque_slips_at_the_holding_torque() -> None:
     brakes = HoldingBrakes(holding_torque_nm=[5.0, 5.0, 5.0])
     plant = Plant(brakes=brakes)
-    assert abs(LegDynamics(plant.rigid_body).gravity_vector(np.zeros(3))[0]) > 5.0   # gravity beats the brake
+    assert abs(LegDynamics(plant.rigid_body).gravity_vector(np.zeros(3))[0]) > 5.0  # gravity beats the brake
     r = coast(plant, np.zeros(9), 0.0, 0.5, DT)
     slipping = (r.t > brakes.engage_delay_s + 0.01) & (np.abs(r.qd[:, 0]) > 0.05)
     assert slipping.sum() > 100
@@ -90,8 +90,15 @@ def test_the_coast_is_step_size_converged() -> None:
     assert np.abs(a.q[-1] - b.q[-1]).max() < 1e-4
 
 
-@pytest.mark.parametrize("kw", [{"holding_torque_nm": [-1.0, 1.0, 1.0]}, {"engage_delay_s": -0.01},
-                                {"stiffness_nm_rad": 0.0}, {"damping_ratio": float("nan")}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"holding_torque_nm": [-1.0, 1.0, 1.0]},
+        {"engage_delay_s": -0.01},
+        {"stiffness_nm_rad": 0.0},
+        {"damping_ratio": float("nan")},
+    ],
+)
 def test_bad_brake_parameters_are_refused(kw: dict) -> None:
     with pytest.raises(ValueError, match=next(iter(kw))):
         HoldingBrakes(**kw)

@@ -33,11 +33,12 @@ def spy(monkeypatch):
 
 # ------------------------------------------------------------------ same conditions for all
 
+
 @pytest.mark.parametrize("sc_name", ["realistic", "disturbance"])
 def test_all_controllers_see_same_plant_reference_and_noise(spy, sc_name):
     sc = scenario(sc_name)
     ex = exercise("sine")
-    T = 2.5 if sc_name == "disturbance" else 1.0   # the first disturbance pulse is at 2 s
+    T = 2.5 if sc_name == "disturbance" else 1.0  # the first disturbance pulse is at 2 s
     cmp = compare(ex, sc, duration=T, seed=3)
     assert list(cmp.entries) == list(CONTROLLER_NAMES)
     # The paper's CGPD is refused on the motor-driven plant at 1 kHz (core/scenarios.py) and not run.
@@ -46,7 +47,8 @@ def test_all_controllers_see_same_plant_reference_and_noise(spy, sc_name):
     assert all(cmp.entries[n].result is None for n in refused)
     assert len(spy) == 3 - len(refused)
     assert {type(c["controller"]).__name__ for c in spy} == {"CGPD", "IDPD", "AdaptiveFuzzy"} - (
-        {"CGPD"} if refused else set())
+        {"CGPD"} if refused else set()
+    )
     for call in spy:
         assert call["plant"] is sc.plant
         assert call["reference"] is ex.reference
@@ -54,7 +56,7 @@ def test_all_controllers_see_same_plant_reference_and_noise(spy, sc_name):
         assert call["seed"] == 3
         assert call["dt"] == sc.dt and call["control_rate"] == sc.control_rate
         np.testing.assert_array_equal(call["q0"], ex.q0)
-        assert call["controller"].model == sc.nominal   # each holds the scenario's nominal model
+        assert call["controller"].model == sc.nominal  # each holds the scenario's nominal model
     rows = [e for e in cmp.entries.values() if e.result is not None]
     for e in rows[1:]:
         np.testing.assert_array_equal(e.result.t, rows[0].result.t)
@@ -63,8 +65,17 @@ def test_all_controllers_see_same_plant_reference_and_noise(spy, sc_name):
     for name, e in cmp.entries.items():
         if name in refused:
             continue
-        alone = simulate(sc.controller(name), ex.reference, T, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                         q0=ex.q0, seed=3, record_every=4)
+        alone = simulate(
+            sc.controller(name),
+            ex.reference,
+            T,
+            plant=sc.plant,
+            dt=sc.dt,
+            control_rate=sc.control_rate,
+            q0=ex.q0,
+            seed=3,
+            record_every=4,
+        )
         for field in ("t", "q", "qd", "tau", "q_ref"):
             np.testing.assert_array_equal(getattr(e.result, field), getattr(alone, field))
         assert e.metrics is not None and not e.diverged
@@ -97,6 +108,7 @@ def test_disturbance_reaches_every_controller():
 
 # ------------------------------------------------------------------ rejected controllers
 
+
 def test_unstable_controller_is_reported_and_not_run(spy):
     """At dt = 1 ms the paper's CGPD is rejected; IDPD and the fuzzy controller still run."""
     sc = replace(scenario("ideal"), dt=1e-3)
@@ -112,8 +124,9 @@ def test_unstable_controller_is_reported_and_not_run(spy):
 
 
 def test_unstable_gains_rejected_through_gains_argument(spy):
-    cmp = compare(exercise("step"), scenario("ideal"), duration=0.5, gains={"cgpd": {"Kd": 120.0}},
-                  controllers=("cgpd", "idpd"))
+    cmp = compare(
+        exercise("step"), scenario("ideal"), duration=0.5, gains={"cgpd": {"Kd": 120.0}}, controllers=("cgpd", "idpd")
+    )
     assert not cmp.entries["cgpd"].stability.stable and cmp.entries["cgpd"].result is None
     assert cmp.entries["idpd"].metrics is not None
     assert len(spy) == 1
@@ -133,6 +146,7 @@ def test_compare_rejects_bad_duration():
 
 # ------------------------------------------------------------------ diverged()
 
+
 def test_diverged_definition():
     ex = exercise("step")
     ok = simulate(scenario("ideal").controller("idpd"), ex.reference, 0.2)
@@ -151,16 +165,21 @@ def test_diverged_definition():
 
 # ------------------------------------------------------------------ sweeps
 
+
 def _single(sc, name, p, d, ex, T):
     c = sc.controller(name, {"Kp": p, "Kd": d})
-    return simulate(c, ex.reference, T, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                    q0=ex.q0, record_every=4)
+    return simulate(
+        c, ex.reference, T, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=ex.q0, record_every=4
+    )
 
 
-@pytest.mark.parametrize("controller, sc_name, kp, kd, cells", [
-    ("cgpd", "ideal", [100.0, 300.0, 500.0], [10.0, 40.0], [(0, 1), (2, 0), (1, 1)]),
-    ("idpd", "realistic", [100.0, 250.0], [15.0, 30.0, 45.0], [(0, 2), (1, 0)]),
-])
+@pytest.mark.parametrize(
+    "controller, sc_name, kp, kd, cells",
+    [
+        ("cgpd", "ideal", [100.0, 300.0, 500.0], [10.0, 40.0], [(0, 1), (2, 0), (1, 1)]),
+        ("idpd", "realistic", [100.0, 250.0], [15.0, 30.0, 45.0], [(0, 2), (1, 0)]),
+    ],
+)
 def test_sweep_cells_equal_single_runs(controller, sc_name, kp, kd, cells):
     """A non-square grid (so a transposed or mis-reshaped grid fails), bit-identical to single simulate() runs."""
     sc, ex, T = scenario(sc_name), exercise("step"), 0.8
@@ -185,10 +204,11 @@ def test_sweep_marks_unstable_cells_like_the_check_and_simulation():
     for i, p in enumerate(kp):
         for k, d in enumerate(kd):
             c = sc.controller("cgpd", {"Kp": p, "Kd": d})
-            expect = not check_stability(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                                         poses=[ex.q0, ex.reference(0.0)[0]]).stable
+            expect = not check_stability(
+                c, sc.plant, dt=sc.dt, control_rate=sc.control_rate, poses=[ex.q0, ex.reference(0.0)[0]]
+            ).stable
             assert sw.unstable[i, k] == expect
-    np.testing.assert_array_equal(sw.unstable[:, 2], [True, True])     # Kd = 80 at 0.25 ms
+    np.testing.assert_array_equal(sw.unstable[:, 2], [True, True])  # Kd = 80 at 0.25 ms
     np.testing.assert_array_equal(sw.unstable[:, :2], np.zeros((2, 2), dtype=bool))
     np.testing.assert_array_equal(sw.diverged, sw.unstable)
     assert np.all(np.isnan(sw.ise[:, 2])) and np.all(np.isfinite(sw.ise[:, :2]))
@@ -196,5 +216,6 @@ def test_sweep_marks_unstable_cells_like_the_check_and_simulation():
 
 def test_sweep_needs_a_pd_controller():
     with pytest.raises(ValueError, match="^controller:"):
-        sweep_gains("fuzzy", np.array([1.0, 2.0]), np.array([1.0, 2.0]), exercise("step"), scenario("ideal"),
-                    duration=0.1)
+        sweep_gains(
+            "fuzzy", np.array([1.0, 2.0]), np.array([1.0, 2.0]), exercise("step"), scenario("ideal"), duration=0.1
+        )

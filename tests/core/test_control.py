@@ -29,6 +29,7 @@ N_STATES = 60
 
 # ------------------------------------------------------------------ helpers
 
+
 def random_spd(rng: np.random.Generator, lo: float, hi: float) -> np.ndarray:
     """A symmetric positive-definite, clearly non-diagonal 3x3 matrix with eigenvalues in [lo, hi]."""
     Q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
@@ -42,8 +43,13 @@ def random_states(seed: int, n: int = N_STATES):
     """n random (q, qd, q_ref, qd_ref, qdd_ref) tuples over a wide range."""
     rng = np.random.default_rng(seed)
     for _ in range(n):
-        yield (rng.uniform(-np.pi, np.pi, 3), rng.uniform(-3, 3, 3), rng.uniform(-np.pi, np.pi, 3),
-               rng.uniform(-3, 3, 3), rng.uniform(-10, 10, 3))
+        yield (
+            rng.uniform(-np.pi, np.pi, 3),
+            rng.uniform(-3, 3, 3),
+            rng.uniform(-np.pi, np.pi, 3),
+            rng.uniform(-3, 3, 3),
+            rng.uniform(-10, 10, 3),
+        )
 
 
 def cgpd_formula(model: LegParams, Kp, Kd, q, qd, qr, qdr, qddr) -> np.ndarray:
@@ -82,17 +88,20 @@ def fuzzy_formula(c: AdaptiveFuzzy, theta, q, qd, qr, qdr, qddr) -> tuple[np.nda
     tau = np.zeros(3)
     if c.feedforward:
         dyn = LegDynamics(c.model)
-        tau = (dyn.mass_matrix(q) @ (qddr + c.Lambda * de) + dyn.coriolis_matrix(q, qd) @ (qdr + c.Lambda * e)
-               + dyn.gravity_vector(q))
+        tau = (
+            dyn.mass_matrix(q) @ (qddr + c.Lambda * de)
+            + dyn.coriolis_matrix(q, qd) @ (qdr + c.Lambda * e)
+            + dyn.gravity_vector(q)
+        )
     dth = np.zeros(75)
     for i in range(3):
         xi = fuzzy_basis(q[i], qd[i])
-        th = theta[25 * i:25 * (i + 1)]
+        th = theta[25 * i : 25 * (i + 1)]
         tau[i] += th @ xi + c.K_D[i] * s[i] + c.W[i] * np.tanh(s[i] / c.phi[i])
         d = c.gamma[i] * (s[i] * xi - c.sigma[i] * th)
         d[(th >= c.theta_max[i]) & (d > 0)] = 0.0
         d[(th <= -c.theta_max[i]) & (d < 0)] = 0.0
-        dth[25 * i:25 * (i + 1)] = d
+        dth[25 * i : 25 * (i + 1)] = d
     return tau, dth
 
 
@@ -102,6 +111,7 @@ ODD_MODEL = attach_patient(LegParams(), Patient(body_mass_kg=62.0, height_m=1.64
 
 
 # ------------------------------------------------------------------ torque = formula
+
 
 @pytest.mark.parametrize("model", [None, ODD_MODEL], ids=["table1", "patient-model"])
 def test_cgpd_torque_equals_eq11_default_gains(model):
@@ -123,8 +133,11 @@ def test_idpd_torque_equals_eq12_14_default_gains(model):
         np.testing.assert_allclose(c.torque(*state), idpd_formula(m, c.Kp, c.Kd, *state), rtol=1e-12, atol=1e-9)
 
 
-@pytest.mark.parametrize("cls, formula, scale", [(CGPD, cgpd_formula, (200, 600, 20, 80)),
-                                                 (IDPD, idpd_formula, (50, 300, 10, 40))], ids=["cgpd", "idpd"])
+@pytest.mark.parametrize(
+    "cls, formula, scale",
+    [(CGPD, cgpd_formula, (200, 600, 20, 80)), (IDPD, idpd_formula, (50, 300, 10, 40))],
+    ids=["cgpd", "idpd"],
+)
 def test_pd_laws_with_full_spd_gain_matrices(cls, formula, scale):
     """Non-diagonal gains: a law that uses only diag(K) or K transposed wrongly fails."""
     rng = np.random.default_rng(3)
@@ -160,6 +173,7 @@ def test_fuzzy_projection_bound_is_within_the_drive():
     """Issue 16: Theta_max was 100 N m on the hip, above the 45.6 N m Table 1's drive delivers (Kg Km i_max),
     so the approximator could ask for torque the actuator does not have. This failed before."""
     from core.params import MotorParams
+
     assert np.all(AdaptiveFuzzy().theta_max <= MotorParams().torque_limit + 1e-12)
     assert np.all(AdaptiveFuzzy(approximator="coupled").theta_max <= MotorParams().torque_limit + 1e-12)
 
@@ -170,13 +184,14 @@ def test_fuzzy_defaults_are_what_the_documented_tuning_gives():
     here; refused grid points get no cost. Before issue 16 they had been chosen on the paper's sine."""
     from core.control.fuzzy import TUNED
     from core.tuning import tune_fuzzy
+
     tuning = tune_fuzzy("joint")
     best = tuning.best.gains
     assert tuning.exercise == "gait" and tuning.scenario == "patient"
     np.testing.assert_allclose(best["Lambda"], TUNED["Lambda"])
     np.testing.assert_allclose(best["K_D"], TUNED["K_D"])
     np.testing.assert_allclose(best["gamma"], TUNED["gamma"])
-    assert sum(not c.stable for c in tuning.candidates) >= 5     # the check does refuse part of the grid
+    assert sum(not c.stable for c in tuning.candidates) >= 5  # the check does refuse part of the grid
     assert all(np.isnan(c.cost) for c in tuning.candidates if not c.stable)
 
 
@@ -190,10 +205,22 @@ def _fuzzy_theta(rng: np.random.Generator, c: AdaptiveFuzzy) -> np.ndarray:
 
 
 @pytest.mark.parametrize("feedforward", [False, True], ids=["no-ff", "ff"])
-@pytest.mark.parametrize("params", [{}, {"Lambda": (5.0, 9.0, 12.0), "K_D": (30.0, 7.0, 1.5), "W": (3.0, 0.5, 0.2),
-                                         "phi": (0.1, 0.02, 0.3), "gamma": (500.0, 80.0, 9.0),
-                                         "sigma": (0.3, 1.0, 2.5), "theta_max": (40.0, 20.0, 3.0)}],
-                         ids=["defaults", "custom"])
+@pytest.mark.parametrize(
+    "params",
+    [
+        {},
+        {
+            "Lambda": (5.0, 9.0, 12.0),
+            "K_D": (30.0, 7.0, 1.5),
+            "W": (3.0, 0.5, 0.2),
+            "phi": (0.1, 0.02, 0.3),
+            "gamma": (500.0, 80.0, 9.0),
+            "sigma": (0.3, 1.0, 2.5),
+            "theta_max": (40.0, 20.0, 3.0),
+        },
+    ],
+    ids=["defaults", "custom"],
+)
 def test_fuzzy_torque_and_adaptation_equal_documented_law(feedforward, params):
     c = AdaptiveFuzzy(feedforward=feedforward, model=ODD_MODEL, **params)
     rng = np.random.default_rng(5)
@@ -209,10 +236,10 @@ def test_fuzzy_torque_and_adaptation_equal_documented_law(feedforward, params):
         q, qd, qr, qdr, _ = state
         s = (qdr - qd) + c.Lambda * (qr - q)
         for i in range(3):
-            th = c.theta[25 * i:25 * (i + 1)]
+            th = c.theta[25 * i : 25 * (i + 1)]
             raw = c.gamma[i] * (s[i] * fuzzy_basis(q[i], qd[i]) - c.sigma[i] * th)
             stopped = ((th >= c.theta_max[i]) & (raw > 0)) | ((th <= -c.theta_max[i]) & (raw < 0))
-            assert np.all(dth[25 * i:25 * (i + 1)][stopped] == 0.0)
+            assert np.all(dth[25 * i : 25 * (i + 1)][stopped] == 0.0)
             projected += int(stopped.sum())
     assert projected >= 10, "the test set must exercise the projection"
 
@@ -226,7 +253,7 @@ def test_fuzzy_leakage_alone_when_sliding_variable_is_zero():
     tau, dth = c.torque_and_adaptation(q, qd, q, qd, np.zeros(3))
     np.testing.assert_allclose(dth, -np.repeat(c.gamma * c.sigma, 25) * c.theta, rtol=1e-13)
     # tau = F^ only (s = 0 kills the K_D and tanh terms).
-    expected = [c.theta[25 * i:25 * (i + 1)] @ fuzzy_basis(q[i], qd[i]) for i in range(3)]
+    expected = [c.theta[25 * i : 25 * (i + 1)] @ fuzzy_basis(q[i], qd[i]) for i in range(3)]
     np.testing.assert_allclose(tau, expected, rtol=1e-12)
 
 
@@ -271,9 +298,11 @@ def test_fuzzy_without_feedforward_ignores_its_model():
 def test_simulator_applies_the_controller_law_at_recorded_states():
     """Continuous mode: the recorded torque is the law at the recorded state, for all three laws."""
     ref = Sine(amplitude=(0.6, -0.4, 0.3), omega=(1.0, 1.5, 2.0), offset=(0.1, -0.2, 0.3))
-    for c in (CGPD(Kp=random_spd(np.random.default_rng(11), 200, 500),
-                   Kd=random_spd(np.random.default_rng(12), 20, 40)),
-              IDPD(model=ODD_MODEL), AdaptiveFuzzy()):
+    for c in (
+        CGPD(Kp=random_spd(np.random.default_rng(11), 200, 500), Kd=random_spd(np.random.default_rng(12), 20, 40)),
+        IDPD(model=ODD_MODEL),
+        AdaptiveFuzzy(),
+    ):
         res = simulate(c, ref, 0.5, q0=(0.05, 0.0, -0.1), record_every=97)
         for k in range(0, len(res), 3):
             c.theta = res.theta[k]
@@ -299,7 +328,7 @@ def test_simulated_adaptation_follows_dtheta_and_simulate_is_pure():
 # ------------------------------------------------------------------ gains, construction, reset
 
 BAD_GAINS = {
-    "non-spd": [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]],   # symmetric, eigenvalue -1
+    "non-spd": [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]],  # symmetric, eigenvalue -1
     "asymmetric": [[10.0, 1.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]],
     "negative-diag": [100.0, -1.0, 100.0],
     "zero": 0.0,
@@ -324,9 +353,20 @@ def test_gain_validation_names_the_field(cls, field, bad):
         make_controller(cls.__name__.lower(), {field: BAD_GAINS[bad]})
 
 
-@pytest.mark.parametrize("field, bad", [("Lambda", 0.0), ("Lambda", -1.0), ("K_D", (1.0, -2.0, 1.0)), ("phi", 0.0),
-                                        ("gamma", -5.0), ("sigma", float("nan")), ("theta_max", (1.0, 2.0)),
-                                        ("W", float("inf")), ("theta_max", 0.0)])
+@pytest.mark.parametrize(
+    "field, bad",
+    [
+        ("Lambda", 0.0),
+        ("Lambda", -1.0),
+        ("K_D", (1.0, -2.0, 1.0)),
+        ("phi", 0.0),
+        ("gamma", -5.0),
+        ("sigma", float("nan")),
+        ("theta_max", (1.0, 2.0)),
+        ("W", float("inf")),
+        ("theta_max", 0.0),
+    ],
+)
 def test_fuzzy_parameter_validation_names_the_field(field, bad):
     with pytest.raises(ValueError, match=f"^{field}:"):
         AdaptiveFuzzy(**{field: bad})
@@ -372,6 +412,7 @@ def test_reset_clears_theta():
 
 # ------------------------------------------------------------------ IDPD closed loop
 
+
 def test_idpd_hip_step_ise_is_analytic_and_no_overshoot():
     """e(t) = (1 + 12.5 t) e^{-12.5 t}: ISE = 5 / (4 * 12.5) = 0.1 rad^2 s, no overshoot."""
     res = simulate(IDPD(), Step([1.0, 0.0, 0.0]), 3.0)
@@ -411,6 +452,7 @@ def test_idpd_full_gains_error_follows_matrix_ode():
 
 # ------------------------------------------------------------------ CGPD: Lyapunov, Eq. (10)
 
+
 @pytest.mark.parametrize("target", [[1.0, 0.0, 0.0], [1.5, 1.0, 1.2], [-0.4, 0.6, -0.8], [2.5, -1.5, 0.3]])
 def test_cgpd_zero_steady_state_error_on_constant_reference(target):
     res = simulate(CGPD(), Step(target), 5.0, record_every=20)
@@ -427,13 +469,17 @@ def test_cgpd_lyapunov_function_never_increases():
     res = simulate(CGPD(Kp=Kp, Kd=Kd), Step(target), 3.0, q0=(0.2, 0.3, -0.5), qd0=(1.0, -2.0, 3.0), record_every=1)
     dyn = LegDynamics()
     e = res.error
-    V = (np.array([0.5 * v @ dyn.mass_matrix(q) @ v for q, v in zip(res.q, res.qd)])
-         + 0.5 * np.einsum("ti,ij,tj->t", e, Kp, e))
+    V = np.array([0.5 * v @ dyn.mass_matrix(q) @ v for q, v in zip(res.q, res.qd)]) + 0.5 * np.einsum(
+        "ti,ij,tj->t", e, Kp, e
+    )
     assert np.all(np.diff(V) <= 1e-9 * V[0])
     dissipated = np.einsum("ti,ij,tj->t", res.qd, Kd, res.qd)
-    np.testing.assert_allclose(V[0] - V, np.concatenate([[0.0], np.cumsum(0.5 * (dissipated[1:] + dissipated[:-1])
-                                                                          * np.diff(res.t))]),
-                               rtol=0, atol=1e-3 * V[0])
+    np.testing.assert_allclose(
+        V[0] - V,
+        np.concatenate([[0.0], np.cumsum(0.5 * (dissipated[1:] + dissipated[:-1]) * np.diff(res.t))]),
+        rtol=0,
+        atol=1e-3 * V[0],
+    )
     assert V[-1] < 1e-6 * V[0]
 
 
@@ -465,6 +511,7 @@ def test_cgpd_steady_state_error_with_wrong_gravity_model(target):
 
 # ------------------------------------------------------------------ adaptive fuzzy
 
+
 def _hip_error_after(res, t0: float = 2.0) -> float:
     return float(np.abs(res.error[res.t >= t0, 0]).max())
 
@@ -493,8 +540,13 @@ def test_fuzzy_needs_no_model_on_a_heavier_plant(factor):
     """No model, plant 30 % / 80 % heavier than Table 1: still converges on the hip sine."""
     ex = exercise("sine")
     plant = Plant(body=LegParams().scaled(factor))
-    res = simulate(AdaptiveFuzzy(feedforward=False, model=LegParams(masses=[50.0, 0.5, 0.1])), ex.reference, 6.0,
-                   plant=plant, record_every=8)
+    res = simulate(
+        AdaptiveFuzzy(feedforward=False, model=LegParams(masses=[50.0, 0.5, 0.1])),
+        ex.reference,
+        6.0,
+        plant=plant,
+        record_every=8,
+    )
     assert not diverged(res)
     assert _hip_error_after(res) < 0.04
 
@@ -504,8 +556,9 @@ def test_fuzzy_theta_bounded_over_60s_realistic():
     sc = scenario("realistic")
     ex = exercise("sine")
     c = sc.controller("fuzzy")
-    res = simulate(c, ex.reference, 60.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=ex.q0,
-                   record_every=100)
+    res = simulate(
+        c, ex.reference, 60.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=ex.q0, record_every=100
+    )
     assert res.trip is None and not diverged(res)
     assert res.t[-1] == pytest.approx(60.0)
     th = res.theta.reshape(len(res), 3, 25)
@@ -520,8 +573,9 @@ def test_fuzzy_theta_bounded_over_60s_realistic():
 def _projection_run(theta_max):
     sc = scenario("realistic")
     c = sc.controller("fuzzy", {"theta_max": theta_max})
-    res = simulate(c, exercise("sine").reference, 20.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                   record_every=1)
+    res = simulate(
+        c, exercise("sine").reference, 20.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, record_every=1
+    )
     return c, res.theta.reshape(len(res), 3, 25)
 
 
@@ -542,6 +596,7 @@ def test_fuzzy_projection_keeps_documented_bound_exactly():
 
 # ------------------------------------------------------------------ the coupled approximator (issue 16)
 
+
 def coupled_formula(c: AdaptiveFuzzy, theta, q, qd, qr, qdr, qddr) -> tuple[np.ndarray, np.ndarray]:
     """The docstring's coupled approximator: rule r of joint i has the consequent
     theta_ir0 + sum_k theta_irk qdd_r,k / A, qdd_r = qdd_d + Lambda de; index (i, r, k) -> 100 i + 4 r + k."""
@@ -551,13 +606,13 @@ def coupled_formula(c: AdaptiveFuzzy, theta, q, qd, qr, qdr, qddr) -> tuple[np.n
     tau, dth = np.zeros(3), np.zeros(300)
     for i in range(3):
         xi = fuzzy_basis(q[i], qd[i])
-        th = theta[100 * i:100 * (i + 1)].reshape(25, 4)
+        th = theta[100 * i : 100 * (i + 1)].reshape(25, 4)
         phi_ = np.outer(xi, reg)
         tau[i] = (th * phi_).sum() + c.K_D[i] * s[i] + c.W[i] * np.tanh(s[i] / c.phi[i])
         d = c.gamma[i] * (s[i] * phi_ - c.sigma[i] * th)
         d[(th >= c.theta_max[i]) & (d > 0)] = 0.0
         d[(th <= -c.theta_max[i]) & (d < 0)] = 0.0
-        dth[100 * i:100 * (i + 1)] = d.ravel()
+        dth[100 * i : 100 * (i + 1)] = d.ravel()
     return tau, dth
 
 
@@ -583,8 +638,11 @@ def test_coupled_approximator_and_tuned_defaults_on_held_out_exercises():
     which can represent the inertial coupling M_ik qdd_r,k, improves on the decentralised one on gait, where
     all joints accelerate (by ~10 %; on single-joint motions the two are within 3 %)."""
     from core.tuning import START, held_out
-    h = held_out({"start": dict(START), "joint": {}, "coupled": {"approximator": "coupled"}, "frozen": {"gamma": 0.0}},
-                 cases=(("step", "ideal"), ("sine", "ideal"), ("gait", "patient")))
+
+    h = held_out(
+        {"start": dict(START), "joint": {}, "coupled": {"approximator": "coupled"}, "frozen": {"gamma": 0.0}},
+        cases=(("step", "ideal"), ("sine", "ideal"), ("gait", "patient")),
+    )
     for case in (("step", "ideal"), ("sine", "ideal")):
         c = h.cost[case]
         assert c["joint"] < 0.6 * c["start"], (case, c)

@@ -27,12 +27,15 @@ TOL = 1e-9
 PARAM_SETS = {
     "rod": LegParams(),
     "point": LegParams(inertia="point"),
-    "custom": LegParams(masses=[7.5, 4.2, 1.1], lengths=[0.45, 0.41, 0.26], com=[0.19, 0.18, 0.07],
-                        inertia="rod", g=9.81),
-    "custom_point": LegParams(masses=[1.3, 0.6, 2.0], lengths=[0.3, 0.55, 0.2], com=[0.3, 0.05, 0.13],
-                              inertia="point", g=3.7),
-    "explicit_inertia": LegParams(masses=[5.0, 3.0, 0.8], lengths=[0.42, 0.44, 0.24], com=[0.18, 0.19, 0.1],
-                                  inertia=[0.11, 0.05, 0.004]),
+    "custom": LegParams(
+        masses=[7.5, 4.2, 1.1], lengths=[0.45, 0.41, 0.26], com=[0.19, 0.18, 0.07], inertia="rod", g=9.81
+    ),
+    "custom_point": LegParams(
+        masses=[1.3, 0.6, 2.0], lengths=[0.3, 0.55, 0.2], com=[0.3, 0.05, 0.13], inertia="point", g=3.7
+    ),
+    "explicit_inertia": LegParams(
+        masses=[5.0, 3.0, 0.8], lengths=[0.42, 0.44, 0.24], com=[0.18, 0.19, 0.1], inertia=[0.11, 0.05, 0.004]
+    ),
     "rotor": LegParams(rotor_inertia=[0.009025, 0.02, 0.001]),
 }
 
@@ -45,8 +48,7 @@ def pin_model(p: LegParams) -> "pin.Model":
     izz = p.centroidal_inertia
     for i in range(3):
         jid = model.addJoint(parent, pin.JointModelRZ(), placement, f"joint{i + 1}")
-        inertia = pin.Inertia(float(p.masses[i]), np.array([p.com[i], 0.0, 0.0]),
-                              np.diag([1e-6, 1e-6, float(izz[i])]))
+        inertia = pin.Inertia(float(p.masses[i]), np.array([p.com[i], 0.0, 0.0]), np.diag([1e-6, 1e-6, float(izz[i])]))
         model.appendBodyToJoint(jid, inertia, pin.SE3.Identity())
         parent = jid
         placement = pin.SE3(np.eye(3), np.array([p.lengths[i], 0.0, 0.0]))
@@ -117,9 +119,7 @@ def test_forward_inverts_inverse(case):
 
 def test_design_values_at_zero():
     dyn = LegDynamics()
-    M_ref = np.array([[1.775222, 0.706455, 0.045375],
-                      [0.706455, 0.344355, 0.028875],
-                      [0.045375, 0.028875, 0.009075]])
+    M_ref = np.array([[1.775222, 0.706455, 0.045375], [0.706455, 0.344355, 0.028875], [0.045375, 0.028875, 0.009075]])
     G_ref = np.array([28.304303, 8.880503, 0.404663])
     np.testing.assert_allclose(dyn.mass_matrix(np.zeros(3)), M_ref, atol=1e-6, rtol=0)
     np.testing.assert_allclose(dyn.gravity_vector(np.zeros(3)), G_ref, atol=1e-6, rtol=0)
@@ -178,8 +178,9 @@ def test_potential_energy_gradient_is_gravity(case):
     q, _, _, _ = random_states(23, 50)
     h = 1e-6
     for qk in q:
-        grad = np.array([(dyn.potential_energy(qk + h * e) - dyn.potential_energy(qk - h * e)) / (2 * h)
-                         for e in np.eye(3)])
+        grad = np.array(
+            [(dyn.potential_energy(qk + h * e) - dyn.potential_energy(qk - h * e)) / (2 * h) for e in np.eye(3)]
+        )
         assert_close(grad, dyn.gravity_vector(qk), tol=1e-7, what=name)
 
 
@@ -205,25 +206,29 @@ def test_kinetic_energy_matches_pinocchio(case):
 
 # ---------------------------------------------------------------- validation
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(masses=[0.0, 3.1, 0.25]), "masses"),
-    (dict(masses=[3.2, -1.0, 0.25]), "masses"),
-    (dict(lengths=[0.4, 0.0, 0.33]), "lengths"),
-    (dict(lengths=[0.4, 0.48, -0.33]), "lengths"),
-    (dict(com=[0.5, 0.24, 0.165]), "com"),          # beyond the link's end
-    (dict(com=[0.2, -0.01, 0.165]), "com"),         # behind the joint
-    (dict(masses=[np.nan, 3.1, 0.25]), "masses"),
-    (dict(lengths=[0.4, np.inf, 0.33]), "lengths"),
-    (dict(com=[0.2, 0.24, np.nan]), "com"),
-    (dict(masses=[3.2, 3.1]), "masses"),            # wrong shape
-    (dict(inertia="sphere"), "inertia"),
-    (dict(inertia=[0.1, -0.1, 0.0]), "inertia"),
-    (dict(inertia=[0.1, np.nan, 0.0]), "inertia"),
-    (dict(g=float("nan")), "g"),
-    (dict(g=float("inf")), "g"),
-    (dict(rotor_inertia=[0.0, -1e-3, 0.0]), "rotor_inertia"),
-    (dict(rotor_inertia=[0.0, np.inf, 0.0]), "rotor_inertia"),
-])
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(masses=[0.0, 3.1, 0.25]), "masses"),
+        (dict(masses=[3.2, -1.0, 0.25]), "masses"),
+        (dict(lengths=[0.4, 0.0, 0.33]), "lengths"),
+        (dict(lengths=[0.4, 0.48, -0.33]), "lengths"),
+        (dict(com=[0.5, 0.24, 0.165]), "com"),  # beyond the link's end
+        (dict(com=[0.2, -0.01, 0.165]), "com"),  # behind the joint
+        (dict(masses=[np.nan, 3.1, 0.25]), "masses"),
+        (dict(lengths=[0.4, np.inf, 0.33]), "lengths"),
+        (dict(com=[0.2, 0.24, np.nan]), "com"),
+        (dict(masses=[3.2, 3.1]), "masses"),  # wrong shape
+        (dict(inertia="sphere"), "inertia"),
+        (dict(inertia=[0.1, -0.1, 0.0]), "inertia"),
+        (dict(inertia=[0.1, np.nan, 0.0]), "inertia"),
+        (dict(g=float("nan")), "g"),
+        (dict(g=float("inf")), "g"),
+        (dict(rotor_inertia=[0.0, -1e-3, 0.0]), "rotor_inertia"),
+        (dict(rotor_inertia=[0.0, np.inf, 0.0]), "rotor_inertia"),
+    ],
+)
 def test_leg_params_validation(kwargs, field):
     with pytest.raises(ValueError, match=field):
         LegParams(**kwargs)
@@ -258,7 +263,7 @@ from hypothesis import given, settings, strategies as st  # noqa: E402
 def leg_params(draw):
     masses = [draw(st.floats(0.05, 20.0)) for _ in range(3)]
     lengths = [draw(st.floats(0.05, 1.0)) for _ in range(3)]
-    com = [draw(st.floats(0.05, 1.0)) * L for L in lengths]     # COM at 5-100 % of the link
+    com = [draw(st.floats(0.05, 1.0)) * L for L in lengths]  # COM at 5-100 % of the link
     inertia = draw(st.sampled_from(["rod", "explicit"]))
     if inertia == "explicit":
         inertia = [draw(st.floats(1e-4, 0.5)) * m * L * L for m, L in zip(masses, lengths)]
@@ -287,12 +292,14 @@ def test_random_parameters_against_pinocchio(p, seed):
 
 # ------------------------------------------------------ trigonometry of the RK4 stages
 
+
 @pytest.mark.parametrize("d", [0.0, 1e-9, -3e-6, 1e-4, -2.4e-3, 0.005, -0.0050001, 0.011, -0.02, 0.0200001, 0.3, -2.0])
 def test_sincos_near_equals_math_to_rounding(d):
     """The loop takes cos/sin of a stage's angle a + d from those of a, with truncated Taylor
     series for |d| <= 0.02 (two tiers) and math beyond: equal to math.cos/sin to an ulp or two
     (the angle-addition formula itself rounds a few ulp when d is large)."""
     from core.kernels import sincos_near
+
     tol = 4.5e-16 if abs(d) <= 0.02 else 1.2e-15
     for a in np.linspace(-3.0, 3.0, 41):
         c, s = sincos_near(math.cos(a), math.sin(a), d)

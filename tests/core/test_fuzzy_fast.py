@@ -32,16 +32,22 @@ def test_torque_and_adaptation_equal_the_direct_law(feedforward, approximator):
         c.theta = BEFORE[key + "_theta"][k]
         tau, dth = c.torque_and_adaptation(*np.split(state, 5))
         np.testing.assert_allclose(tau, BEFORE[key + "_tau"][k], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(dth, BEFORE[key + "_dth"][k], rtol=1e-12,
-                                   atol=1e-12 * np.abs(BEFORE[key + "_dth"][k]).max())
+        np.testing.assert_allclose(
+            dth, BEFORE[key + "_dth"][k], rtol=1e-12, atol=1e-12 * np.abs(BEFORE[key + "_dth"][k]).max()
+        )
 
 
 @pytest.mark.parametrize("approximator", ["joint", "coupled"])
 @pytest.mark.parametrize("rate", [None, 1000.0], ids=["continuous", "sampled"])
 def test_simulation_equals_the_direct_law(approximator, rate):
     ref = Sine(amplitude=(0.5, -0.4, 0.2), omega=(1.0, 1.0, 1.0), offset=(0.0, -0.2, 0.1))
-    r = simulate(AdaptiveFuzzy(approximator=approximator, feedforward=approximator == "coupled"), ref, 2.0,
-                 control_rate=rate, record_every=20)
+    r = simulate(
+        AdaptiveFuzzy(approximator=approximator, feedforward=approximator == "coupled"),
+        ref,
+        2.0,
+        control_rate=rate,
+        record_every=20,
+    )
     key = f"sim_{approximator}_{'cont' if rate is None else 'sampled'}"
     assert np.abs(r.q - BEFORE[key + "_q"]).max() <= 1e-12
     np.testing.assert_allclose(r.theta[-1], BEFORE[key + "_theta_end"], rtol=1e-10, atol=1e-10)
@@ -55,10 +61,10 @@ def test_far_from_every_centre_the_law_stays_finite(qd):
     the exponent's clamp (+-150, core.kernels.memberships: 400 and 1e6 rad/s)."""
     c = AdaptiveFuzzy()
     c.theta = np.zeros(75)
-    c.theta[4:25:5] = 1.0          # consequent 1 on every rule of the last velocity set (b = 4) of the hip
+    c.theta[4:25:5] = 1.0  # consequent 1 on every rule of the last velocity set (b = 4) of the hip
     z = np.zeros(3)
     tau, dth = c.torque_and_adaptation(np.array([0.2, 0.0, 0.0]), np.array([qd, 0.0, 0.0]), z, z, z)
     assert np.all(np.isfinite(tau)) and np.all(np.isfinite(dth))
-    s = (0.0 - qd) + c.Lambda[0] * (0.0 - 0.2)         # s = de + Lambda e
-    expected = 1.0 + c.K_D[0] * s + c.W[0] * np.tanh(s / c.phi[0])     # F^ = sum over a of xi_a4 = 1
+    s = (0.0 - qd) + c.Lambda[0] * (0.0 - 0.2)  # s = de + Lambda e
+    expected = 1.0 + c.K_D[0] * s + c.W[0] * np.tanh(s / c.phi[0])  # F^ = sum over a of xi_a4 = 1
     assert tau[0] == pytest.approx(expected, rel=1e-12)

@@ -19,6 +19,6 @@ def test_without_a_device_the_cuda_engine_refuses_and_auto_runs_on_the_cpu():
     ctrls = [IDPD(Kp=156.25 * g * g, Kd=25.0 * g) for g in np.linspace(0.9, 1.1, 8)]
     with pytest.raises(RuntimeError, match="engine 'cuda'"):
         simulate_batch(ctrls, Sine(), 0.05, dt=1e-3, engine="cuda")
-    a = simulate_batch(ctrls, Sine(), 0.05, dt=1e-3)                       # auto: the SIMD engine
+    a = simulate_batch(ctrls, Sine(), 0.05, dt=1e-3)  # auto: the SIMD engine
     b = simulate_batch(ctrls, Sine(), 0.05, dt=1e-3, engine="scalar")
     assert np.abs(a.q - b.q).max() <= 1e-12 and np.abs(b.q).max() > 0

@@ -63,7 +63,7 @@ def test_idpd_realistic_plant_sampled_with_encoder_noise():
     _agree(simd, scalar)
     for a, b in zip(simd.results, scalar.results):
         assert np.abs(a.tau_joint - b.tau_joint).max() <= 1e-8
-        assert np.abs(a.voltage).max() > 0      # the drive is modelled
+        assert np.abs(a.voltage).max() > 0  # the drive is modelled
 
 
 @pytest.mark.parametrize("approximator", ["joint", "coupled"])
@@ -71,15 +71,20 @@ def test_fuzzy_on_the_patient_scenario_sampled(approximator):
     """The adaptive law (its consequents theta included) with feed-forward, spasticity and friction."""
     sc = scenario("patient")
     ex = exercise("gait")
-    ctrls = [AdaptiveFuzzy(feedforward=approximator == "coupled", approximator=approximator,
-                           model=sc.nominal, gamma=(4000.0 * f, 2000.0, 80.0)) for f in (1.0, 0.7, 0.5, 1.1,
-                                                                                          0.9, 0.8, 0.6, 1.2, 0.95)]
-    simd, scalar = _both(ctrls, ex.reference, 2.0, plants=sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                         q0=ex.q0)
+    ctrls = [
+        AdaptiveFuzzy(
+            feedforward=approximator == "coupled",
+            approximator=approximator,
+            model=sc.nominal,
+            gamma=(4000.0 * f, 2000.0, 80.0),
+        )
+        for f in (1.0, 0.7, 0.5, 1.1, 0.9, 0.8, 0.6, 1.2, 0.95)
+    ]
+    simd, scalar = _both(ctrls, ex.reference, 2.0, plants=sc.plant, dt=sc.dt, control_rate=sc.control_rate, q0=ex.q0)
     _agree(simd, scalar)
     for a, b in zip(simd.results, scalar.results):
         assert np.abs(a.theta - b.theta).max() <= 1e-9 * max(1.0, np.abs(b.theta).max())
-        assert np.abs(b.theta[-1]).max() > 0.1     # it adapted
+        assert np.abs(b.theta[-1]).max() > 0.1  # it adapted
 
 
 def test_fuzzy_continuous_ideal():
@@ -108,6 +113,7 @@ def test_engine_is_validated_and_auto_picks_by_law_and_size(monkeypatch):
     with pytest.raises(ValueError, match="^engine:"):
         simulate_batch([CGPD()], REF, 0.01, engine="fast")
     from core import simulate as sim
+
     used = []
     for name in ("simd", "scalar"):
         real = sim._BATCH_ENGINES[name]

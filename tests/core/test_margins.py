@@ -40,14 +40,17 @@ def test_gain_margin_is_where_the_spectral_radius_reaches_one():
             Kp, Kd = Kp0.copy(), Kd0.copy()
             Kp[i] *= j.gm * f
             Kd[i] *= j.gm * f
-            radii.append(check_stability(CGPD(Kp=Kp, Kd=Kd, model=body), plant, control_rate=1000.0,
-                                         poses=POSE).spectral_radius)
+            radii.append(
+                check_stability(CGPD(Kp=Kp, Kd=Kd, model=body), plant, control_rate=1000.0, poses=POSE).spectral_radius
+            )
         assert radii[0] < 1.0 < radii[2], (i, j.gm, radii)
         assert radii[1] == pytest.approx(1.0, abs=2e-3), (i, j.gm, radii)
 
 
-@pytest.mark.parametrize("sc_name, name", [("ideal", "cgpd"), ("realistic", "cgpd"), ("realistic", "idpd"),
-                                           ("patient", "idpd"), ("patient", "fuzzy")])
+@pytest.mark.parametrize(
+    "sc_name, name",
+    [("ideal", "cgpd"), ("realistic", "cgpd"), ("realistic", "idpd"), ("patient", "idpd"), ("patient", "fuzzy")],
+)
 def test_closed_loop_radius_at_rest_equals_the_stability_check(sc_name, name):
     """At rest poses the margins' linear model (ZOH by python-control, the law and the velocity filter)
     and core.stability's Jacobian of the compiled loop have the same spectral radius."""

@@ -25,9 +25,20 @@ def make_result(t, q, q_ref, *, qd=None, tau=None, tau_joint=None, voltage=None,
 
     q, q_ref = cols(q), cols(q_ref)
     qd = cols(qd) if qd is not None else np.gradient(q, t, axis=0)
-    return SimulationResult(t=t, q=q, qd=qd, q_ref=q_ref, qd_ref=np.gradient(q_ref, t, axis=0),
-                            qdd_ref=np.zeros_like(q), tau=cols(tau), tau_joint=cols(tau_joint),
-                            current=cols(current), voltage=cols(voltage), theta=np.zeros((t.size, 0)), dt=DT)
+    return SimulationResult(
+        t=t,
+        q=q,
+        qd=qd,
+        q_ref=q_ref,
+        qd_ref=np.gradient(q_ref, t, axis=0),
+        qdd_ref=np.zeros_like(q),
+        tau=cols(tau),
+        tau_joint=cols(tau_joint),
+        current=cols(current),
+        voltage=cols(voltage),
+        theta=np.zeros((t.size, 0)),
+        dt=DT,
+    )
 
 
 def grid(T: float, dt: float = DT) -> np.ndarray:
@@ -41,6 +52,7 @@ def second_order_step(t, zeta: float, wn: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ integrals
+
 
 def test_ise_iae_itae_of_exponential_error():
     """e = e^{-t}: ISE = 1/2, IAE = 1, ITAE = 1 (over a long window)."""
@@ -70,6 +82,7 @@ def test_ise_finite_window_and_sign_independent():
 
 
 # ------------------------------------------------------------------ set-point metrics
+
 
 def test_first_order_step_rise_settling_and_no_overshoot():
     """q = 1 - e^{-t}: rise 10-90 % = ln 9, 2 % settling = ln 50, no overshoot."""
@@ -137,24 +150,31 @@ def test_no_rise_when_the_response_never_gets_there():
 
 # ------------------------------------------------------------------ against python-control's step_info
 
+
 def _lti_step(num, den, T):
     import control
+
     resp = control.step_response(control.tf(num, den), T)
     return resp.time, np.squeeze(resp.outputs)
 
 
-@pytest.mark.parametrize("num, den", [
-    ([25.0], [1.0, 3.0, 25.0]),              # zeta = 0.3
-    ([25.0], [1.0, 6.0, 25.0]),              # zeta = 0.6
-    ([25.0], [1.0, 9.0, 25.0]),              # zeta = 0.9
-    ([4.0], [1.0, 4.0]),                     # first order
-    ([2.0, 25.0], [1.0, 5.0, 25.0]),         # with a zero
-], ids=["z0.3", "z0.6", "z0.9", "first-order", "zero"])
+@pytest.mark.parametrize(
+    "num, den",
+    [
+        ([25.0], [1.0, 3.0, 25.0]),  # zeta = 0.3
+        ([25.0], [1.0, 6.0, 25.0]),  # zeta = 0.6
+        ([25.0], [1.0, 9.0, 25.0]),  # zeta = 0.9
+        ([4.0], [1.0, 4.0]),  # first order
+        ([2.0, 25.0], [1.0, 5.0, 25.0]),  # with a zero
+    ],
+    ids=["z0.3", "z0.6", "z0.9", "first-order", "zero"],
+)
 @pytest.mark.parametrize("final_value", [False, True])
 def test_step_metrics_agree_with_python_control_without_steady_state_error(num, den, final_value):
     """python-control simulates the response and computes step_info independently; with no steady-state
     error, reference and final value coincide and so do the metrics (to one sample)."""
     import control
+
     T = np.linspace(0.0, 8.0, 16001)
     t, y = _lti_step(num, den, T)
     info = control.step_info(y, t)
@@ -171,6 +191,7 @@ def test_step_metrics_with_an_offset_state_the_defined_difference():
     band around 1: not settled. Against its final value, like python-control's step_info, it overshoots
     (peak - 0.95) / 0.95 = 15.2 % and settles in 1.36 s; final_value=True reproduces step_info exactly."""
     import control
+
     T = np.linspace(0.0, 10.0, 20001)
     t, y = _lti_step([0.95 * 36.0], [1.0, 2 * 0.515 * 6.0, 36.0], T)
     info = control.step_info(y, t)
@@ -191,13 +212,13 @@ def test_step_metrics_with_an_offset_state_the_defined_difference():
 
 def test_steady_state_error_is_mean_abs_error_of_last_tenth():
     t = grid(10.0)
-    y = 0.95 - 0.95 * np.exp(-5 * t)                      # settles 0.05 short
-    wobble = 0.01 * np.sin(40 * t)                         # zero mean, but |.| counts
-    drift = -0.02 * t                                      # error growing linearly: the window matters
+    y = 0.95 - 0.95 * np.exp(-5 * t)  # settles 0.05 short
+    wobble = 0.01 * np.sin(40 * t)  # zero mean, but |.| counts
+    drift = -0.02 * t  # error growing linearly: the window matters
     q = np.column_stack([y, -0.2 + wobble, drift])
     q_ref = np.column_stack([np.ones_like(t), np.full_like(t, -0.2), np.zeros_like(t)])
     m = evaluate(make_result(t, q, q_ref))
-    assert m.steady_state_error[2] == pytest.approx(0.02 * 9.5, rel=1e-9)   # mean over [9, 10] s
+    assert m.steady_state_error[2] == pytest.approx(0.02 * 9.5, rel=1e-9)  # mean over [9, 10] s
     tail = t >= 9.0
     assert m.steady_state_error[0] == pytest.approx(np.mean(np.abs(1.0 - y[tail])), rel=1e-12)
     assert m.steady_state_error[0] == pytest.approx(0.05, rel=1e-6)
@@ -215,6 +236,7 @@ def test_joint_without_a_step_has_zero_overshoot_and_nan_rise():
 
 # ------------------------------------------------------------------ moving reference
 
+
 def test_moving_reference_overshoot_and_rise_are_nan_settling_uses_range():
     """A sine: overshoot/rise have no meaning (NaN); settling uses 2 % of the peak-to-peak range."""
     t = grid(10.0)
@@ -222,7 +244,7 @@ def test_moving_reference_overshoot_and_rise_are_nan_settling_uses_range():
     err = 0.5 * np.exp(-t)
     m = evaluate(make_result(t, ref - err, ref))
     assert np.isnan(m.overshoot[0]) and np.isnan(m.rise_time[0])
-    band = 0.02 * np.ptp(ref)                                # = 0.04 rad
+    band = 0.02 * np.ptp(ref)  # = 0.04 rad
     assert m.settling_time[0] == pytest.approx(np.log(0.5 / band), abs=2 * DT)
     assert m.ise[0] == pytest.approx(0.25 * 0.5 * (1 - np.exp(-20.0)), rel=1e-6)
     d = m.as_dict()
@@ -245,6 +267,7 @@ def test_step_reference_in_the_middle_of_the_record_is_moving():
 
 # ------------------------------------------------------------------ torque and energy
 
+
 def test_torque_and_energy():
     """tau_joint = 2 N m, qd = sin t over one period: mechanical energy ∫|tau qd| = 8 J; electrical ∫|u i|."""
     t = grid(2 * np.pi, 1e-4)
@@ -255,15 +278,16 @@ def test_torque_and_energy():
     volts = np.column_stack([np.full_like(t, 12.0), 24 * np.sin(t), np.zeros_like(t)])
     amps = np.column_stack([np.full_like(t, 1.5), np.sin(t), np.zeros_like(t)])
     qd3 = np.column_stack([qd, qd, np.zeros_like(t)])
-    r = make_result(t, 1 - np.cos(t), np.zeros_like(t), qd=qd3, tau=tau_cmd, tau_joint=tau_joint,
-                    voltage=volts, current=amps)
+    r = make_result(
+        t, 1 - np.cos(t), np.zeros_like(t), qd=qd3, tau=tau_cmd, tau_joint=tau_joint, voltage=volts, current=amps
+    )
     m = evaluate(r)
     assert m.energy[0] == pytest.approx(8.0, rel=1e-6)
     assert m.energy[1] == pytest.approx(16.0, rel=1e-6)
     assert m.energy[2] == 0.0
     assert m.electrical_energy[0] == pytest.approx(18.0 * 2 * np.pi, rel=1e-6)
-    assert m.electrical_energy[1] == pytest.approx(24 * np.pi, rel=1e-6)      # ∫ 24 sin^2
-    assert m.peak_torque[0] == pytest.approx(3.0, rel=1e-6)                  # commanded, not delivered
+    assert m.electrical_energy[1] == pytest.approx(24 * np.pi, rel=1e-6)  # ∫ 24 sin^2
+    assert m.peak_torque[0] == pytest.approx(3.0, rel=1e-6)  # commanded, not delivered
     assert m.peak_torque[1] == 4.0
     assert m.rms_torque[0] == pytest.approx(3 / np.sqrt(2), rel=1e-3)
     assert m.rms_torque[1] == pytest.approx(4.0)
@@ -281,6 +305,7 @@ def test_energy_counts_both_directions():
 
 # ------------------------------------------------------------------ validation
 
+
 def test_bad_arguments():
     t = grid(1.0)
     r = make_result(t, t, np.ones_like(t))
@@ -292,6 +317,7 @@ def test_bad_arguments():
 
 
 # ------------------------------------------------------------------ per repetition
+
 
 def test_per_repetition_statistics():
     """Repetition k has a constant error (k + 1) cm and amplitude (k + 1) / 10 rad; incomplete ones are dropped."""
@@ -329,7 +355,7 @@ def test_streaming_metrics_skip_non_finite_and_survive_a_state_round_trip():
     t = np.arange(6) * 0.01
     e = np.full((6, 3), 0.1)
     tau = np.ones((6, 3))
-    e[2, 1] = np.nan                      # a non-finite sample is skipped, not counted as zero
+    e[2, 1] = np.nan  # a non-finite sample is skipped, not counted as zero
     a = StreamingMetrics()
     a.update(t[:3], e[:3], tau[:3])
     b = StreamingMetrics.from_state(a.state())
@@ -337,4 +363,4 @@ def test_streaming_metrics_skip_non_finite_and_survive_a_state_round_trip():
     assert b.n == 5
     np.testing.assert_allclose(b.rms_error, 0.1)
     # the skipped row's spacing is carried by the next sample: weights 0.01 0.01 0.02 0.01 0.01
-    np.testing.assert_allclose(b.ise, 0.1 ** 2 * 0.06)
+    np.testing.assert_allclose(b.ise, 0.1**2 * 0.06)

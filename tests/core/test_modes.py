@@ -32,15 +32,27 @@ LEAD = 2.0
 
 def hip_cycles(n: int):
     """Hip flexion 0-50 deg, n repetitions of 6 s after a 2 s lead-in (repetitions start at 2 s)."""
-    return RomCycle(clinical_deg_to_joint([0, 0, 0]), clinical_deg_to_joint([50, 0, 0]), PERIOD, cycles=n, hold=0.5,
-                    start=NEUTRAL, lead_in=LEAD)
+    return RomCycle(
+        clinical_deg_to_joint([0, 0, 0]),
+        clinical_deg_to_joint([50, 0, 0]),
+        PERIOD,
+        cycles=n,
+        hold=0.5,
+        start=NEUTRAL,
+        lead_in=LEAD,
+    )
 
 
 @lru_cache(maxsize=None)
 def run(mode: str, strength: float, reps: int = 10, fatigue: bool = False, dt: float = 2.5e-4, **kw) -> object:
     ref = hip_cycles(reps)
-    patient = ActivePatient(strength_pct=strength, fatigue=fatigue, fatigue_work_j=(150.0, 150.0, 50.0),
-                            recovery_s=600.0, **dict(kw.get("patient", ())))
+    patient = ActivePatient(
+        strength_pct=strength,
+        fatigue=fatigue,
+        fatigue_work_j=(150.0, 150.0, 50.0),
+        recovery_s=600.0,
+        **dict(kw.get("patient", ())),
+    )
     c = mode_controller(mode, SC.plant, repetition=(LEAD, PERIOD), **dict(kw.get("law", ())))
     return simulate_interaction(c, ref, ref.duration, patient, plant=SC.plant, q0=NEUTRAL, dt=dt)
 
@@ -52,8 +64,9 @@ def per_rep(res) -> np.ndarray:
 def test_passive_leg_under_full_guidance_tracks_like_passive_mode():
     ref = hip_cycles(3)
     res = run("active_assist", 0.0, 3)
-    passive = simulate(SC.controller("idpd"), ref, ref.duration, plant=SC.plant, control_rate=SC.control_rate,
-                       q0=NEUTRAL)
+    passive = simulate(
+        SC.controller("idpd"), ref, ref.duration, plant=SC.plant, control_rate=SC.control_rate, q0=NEUTRAL
+    )
     rms = np.sqrt(np.mean((res.q_ref - res.q) ** 2, axis=0))
     rms_passive = np.sqrt(np.mean((passive.q_ref - passive.q) ** 2, axis=0))
     assert np.all(np.abs(res.tau_patient) == 0.0)
@@ -67,9 +80,9 @@ def test_assist_as_needed_steps_back_for_an_able_patient_not_for_a_weak_one():
     able = per_rep(run("assist_as_needed", 80.0))
     weak = per_rep(run("assist_as_needed", 10.0))
     assert len(able) >= 10 and len(weak) >= 10
-    assert able[0] == 100.0 and able[9] < 40.0, able        # falls over 10 repetitions
-    assert np.all(np.diff(able[:6]) < 0), able                # and falls steadily at first
-    assert weak[9] > 60.0 and weak[9] > able[9] + 20.0, weak   # the weak patient keeps it high
+    assert able[0] == 100.0 and able[9] < 40.0, able  # falls over 10 repetitions
+    assert np.all(np.diff(able[:6]) < 0), able  # and falls steadily at first
+    assert weak[9] > 60.0 and weak[9] > able[9] + 20.0, weak  # the weak patient keeps it high
     m_able = interaction_metrics(run("assist_as_needed", 80.0))
     m_weak = interaction_metrics(run("assist_as_needed", 10.0))
     assert m_able["participation_pct"] > m_weak["participation_pct"] + 15.0
@@ -80,10 +93,10 @@ def test_fatigue_makes_the_guidance_rise_again_late_in_a_long_session():
     fresh = per_rep(run("assist_as_needed", 60.0, 40))
     tired = per_rep(run("assist_as_needed", 60.0, 40, fatigue=True))
     res = run("assist_as_needed", 60.0, 40, fatigue=True)
-    assert res.fatigue[-1, 0] < 0.7                              # strength has gone down
+    assert res.fatigue[-1, 0] < 0.7  # strength has gone down
     low = tired[:15].min()
-    assert tired[-5:].mean() > low + 15.0, tired                  # guidance rose again
-    assert tired[-5:].mean() > fresh[-5:].mean() + 15.0, (tired, fresh)   # and not without fatigue
+    assert tired[-5:].mean() > low + 15.0, tired  # guidance rose again
+    assert tired[-5:].mean() > fresh[-5:].mean() + 15.0, (tired, fresh)  # and not without fatigue
 
 
 LEARNS = (("learning", True),)
@@ -96,14 +109,21 @@ def test_resistive_mode_raises_the_patients_work_at_the_same_rom():
     (test_after_adaptation_...)."""
     ref = hip_cycles(4)
     patient = ActivePatient(strength_pct=80.0, learning=True)
-    free_run = simulate_interaction(mode_controller("transparent", SC.plant, repetition=(LEAD, PERIOD)), ref,
-                                    ref.duration, patient, plant=SC.plant, q0=NEUTRAL, check=False)
+    free_run = simulate_interaction(
+        mode_controller("transparent", SC.plant, repetition=(LEAD, PERIOD)),
+        ref,
+        ref.duration,
+        patient,
+        plant=SC.plant,
+        q0=NEUTRAL,
+        check=False,
+    )
     load_run = run("resistive", 80.0, 4, patient=LEARNS)
     free, load = interaction_metrics(free_run), interaction_metrics(load_run)
     # over the whole run, the first repetition's adaptation included (measured 157.8 vs 140.1 J, 50.6 vs 52.7 deg)
     assert load["active_rom_deg"][0] == pytest.approx(free["active_rom_deg"][0], rel=0.15)
     assert load["patient_positive_work_j"] > 1.05 * free["patient_positive_work_j"]
-    assert load["robot_work_j"] < 0 < load["patient_work_j"]     # the load takes energy out
+    assert load["robot_work_j"] < 0 < load["patient_work_j"]  # the load takes energy out
     # after the first repetition, over 1.15x at the same range (measured 1.213x and 1.229x, ROM 49.4 vs 52.0 and
     # 50.4 vs 51.2 deg); the first (with the lead-in) is below 1 (0.96x): he meets the damper with no memory of it
     w_free, w_load = _positive_work_per_repetition(free_run), _positive_work_per_repetition(load_run)
@@ -122,14 +142,27 @@ def test_after_adaptation_resistive_mode_raises_the_patients_work_at_the_same_ro
     from repetition to repetition, asserted below)."""
     ref = hip_cycles(36)
     patient = ActivePatient(strength_pct=80.0, learning=True)
-    free = simulate_interaction(mode_controller("transparent", SC.plant, repetition=(LEAD, PERIOD)), ref,
-                                ref.duration, patient, plant=SC.plant, q0=NEUTRAL, check=False)
-    load = simulate_interaction(mode_controller("resistive", SC.plant, repetition=(LEAD, PERIOD)), ref,
-                                ref.duration, patient, plant=SC.plant, q0=NEUTRAL)
+    free = simulate_interaction(
+        mode_controller("transparent", SC.plant, repetition=(LEAD, PERIOD)),
+        ref,
+        ref.duration,
+        patient,
+        plant=SC.plant,
+        q0=NEUTRAL,
+        check=False,
+    )
+    load = simulate_interaction(
+        mode_controller("resistive", SC.plant, repetition=(LEAD, PERIOD)),
+        ref,
+        ref.duration,
+        patient,
+        plant=SC.plant,
+        q0=NEUTRAL,
+    )
     late = slice(30, 35)
     w_free, w_load = _positive_work_per_repetition(free)[late], _positive_work_per_repetition(load)[late]
     e_free = _error_per_repetition(free)
-    assert e_free[34] < e_free[5] < e_free[1], e_free             # the free learner settles, it does not grow
+    assert e_free[34] < e_free[5] < e_free[1], e_free  # the free learner settles, it does not grow
     for k in range(30, 35):
         rom_free = np.rad2deg(np.ptp(free.q[free.repetition == k, 0]))
         rom_load = np.rad2deg(np.ptp(load.q[load.repetition == k, 0]))
@@ -139,14 +172,20 @@ def test_after_adaptation_resistive_mode_raises_the_patients_work_at_the_same_ro
     assert w_load.mean() > 1.2 * w_free.mean(), (w_load, w_free)
     sel = (load.repetition >= 30) & (load.repetition < 35)
     robot = np.trapezoid(np.sum(load.tau_interaction[sel] * load.qd[sel], axis=1), load.t[sel])
-    assert robot < 0.0                                             # the load takes energy out
+    assert robot < 0.0  # the load takes energy out
 
 
 def _error_per_repetition(res, joint: int = 0) -> np.ndarray:
     """RMS tracking error [deg] of each completed repetition (the record's repetition counter)."""
     done = int(res.repetition.max())
-    return np.array([np.rad2deg(np.sqrt(np.mean((res.q_ref[res.repetition == k, joint]
-                                                 - res.q[res.repetition == k, joint]) ** 2))) for k in range(done)])
+    return np.array(
+        [
+            np.rad2deg(
+                np.sqrt(np.mean((res.q_ref[res.repetition == k, joint] - res.q[res.repetition == k, joint]) ** 2))
+            )
+            for k in range(done)
+        ]
+    )
 
 
 def _positive_work_per_repetition(res) -> np.ndarray:
@@ -168,16 +207,18 @@ def test_the_trial_to_trial_learner_makes_him_push_harder_under_the_load_as_the_
     assert w1[8] > 1.05 * w0[8], (w1, w0)
     # the check sees a convergent repetition-to-repetition map (slow: the slow process retains 0.992)
     c = mode_controller("resistive", SC.plant, repetition=(LEAD, PERIOD))
-    ok = check_coupled_stability(c, SC.plant, ActivePatient(strength_pct=80.0, learning=True), q0=NEUTRAL,
-                                 reference=hip_cycles(10))
+    ok = check_coupled_stability(
+        c, SC.plant, ActivePatient(strength_pct=80.0, learning=True), q0=NEUTRAL, reference=hip_cycles(10)
+    )
     assert ok and 0.98 < ok.learning_radius < 1.0, ok
     # a fast process that over-corrects (B_f 1.9: |A_f - B_f| > 1 with a perfect model) is refused, and the
     # simulation agrees: the lag grows from repetition to repetition
     wild = ActivePatient(strength_pct=80.0, learning=True, learning_rate=(1.9, 0.02))
     with pytest.raises(UnstableConfiguration, match="learning would not settle"):
         refuse_coupled_unstable(c, SC.plant, wild, q0=NEUTRAL, reference=hip_cycles(10))
-    grown = _error_per_repetition(simulate_interaction(c, hip_cycles(10), hip_cycles(10).duration, wild,
-                                                       plant=SC.plant, q0=NEUTRAL, check=False))
+    grown = _error_per_repetition(
+        simulate_interaction(c, hip_cycles(10), hip_cycles(10).duration, wild, plant=SC.plant, q0=NEUTRAL, check=False)
+    )
     assert grown[-1] > 2.0 * grown.min(), grown
 
 
@@ -193,8 +234,8 @@ def test_the_learnt_feed_forward_survives_chunks_and_stays_within_his_strength()
     split = concatenate([live.advance(0.1) for _ in range(140)])
     assert np.array_equal(split.q, whole.q) and np.array_equal(live.lrn, one.lrn)
     u = learned_profile(one.lrn)
-    assert np.abs(u[0]).max() > 1.0                                   # he has learnt something at the hip
-    assert np.all(np.abs(u) <= 2 * p.capacity[:, None])               # each process clipped at his strength
+    assert np.abs(u[0]).max() > 1.0  # he has learnt something at the hip
+    assert np.all(np.abs(u) <= 2 * p.capacity[:, None])  # each process clipped at his strength
 
 
 def test_the_tracking_intention_raises_his_effort_under_load_and_the_coupled_check_bounds_it():
@@ -208,17 +249,28 @@ def test_the_tracking_intention_raises_his_effort_under_load_and_the_coupled_che
     # the check sees the intention: frozen at the plan's peak speed, 4x the gain oscillates with no robot load
     ref = hip_cycles(4)
     c = mode_controller("transparent", SC.plant)
-    ok = check_coupled_stability(c, SC.plant, ActivePatient(strength_pct=80.0, effort_gain=NORMATIVE_EFFORT_GAIN),
-                                 q0=NEUTRAL, reference=ref)
-    big = check_coupled_stability(c, SC.plant, ActivePatient(strength_pct=80.0,
-                                                             effort_gain=4 * np.asarray(NORMATIVE_EFFORT_GAIN)),
-                                  q0=NEUTRAL, reference=ref)
+    ok = check_coupled_stability(
+        c, SC.plant, ActivePatient(strength_pct=80.0, effort_gain=NORMATIVE_EFFORT_GAIN), q0=NEUTRAL, reference=ref
+    )
+    big = check_coupled_stability(
+        c,
+        SC.plant,
+        ActivePatient(strength_pct=80.0, effort_gain=4 * np.asarray(NORMATIVE_EFFORT_GAIN)),
+        q0=NEUTRAL,
+        reference=ref,
+    )
     assert ok and not big, (ok, big)
     # and the simulation agrees that the refused gain misbehaves: his hip error grows from cycle to cycle
     # (measured 2.16, 2.21, 2.31 deg RMS, each step larger), at the accepted gain it settles (1.66, 1.515, 1.497)
-    wild = simulate_interaction(c, ref, ref.duration, ActivePatient(strength_pct=80.0,
-                                effort_gain=4 * np.asarray(NORMATIVE_EFFORT_GAIN)), plant=SC.plant, q0=NEUTRAL,
-                                check=False)
+    wild = simulate_interaction(
+        c,
+        ref,
+        ref.duration,
+        ActivePatient(strength_pct=80.0, effort_gain=4 * np.asarray(NORMATIVE_EFFORT_GAIN)),
+        plant=SC.plant,
+        q0=NEUTRAL,
+        check=False,
+    )
     tame = run("transparent", 80.0, 4, patient=on)
     e_wild, e_tame = _error_per_cycle(wild), _error_per_cycle(tame)
     assert np.all(np.diff(e_wild) > 0.02) and np.diff(e_wild)[-1] > np.diff(e_wild)[0], (e_wild, e_tame)
@@ -237,11 +289,19 @@ def _own_motion(reps: int = 3):
     """The same patient moving his leg with no robot at all (his segments and his spasticity only, no friction,
     no law)."""
     ref = hip_cycles(reps)
-    alone = Plant(body=replace(SC.plant.body, masses=np.full(3, 1e-6), inertia=np.zeros(3)), patient=SC.plant.patient,
-                  spasticity=SC.plant.spasticity)
-    return simulate_interaction(mode_controller("transparent", alone, force_feedback=0.0, force_integral=0.0), ref,
-                                ref.duration,
-                                ActivePatient(strength_pct=80.0), plant=alone, q0=NEUTRAL)
+    alone = Plant(
+        body=replace(SC.plant.body, masses=np.full(3, 1e-6), inertia=np.zeros(3)),
+        patient=SC.plant.patient,
+        spasticity=SC.plant.spasticity,
+    )
+    return simulate_interaction(
+        mode_controller("transparent", alone, force_feedback=0.0, force_integral=0.0),
+        ref,
+        ref.duration,
+        ActivePatient(strength_pct=80.0),
+        plant=alone,
+        q0=NEUTRAL,
+    )
 
 
 def test_transparent_mode_reproduces_the_patients_own_motion_within_the_sensors_noise():
@@ -251,22 +311,28 @@ def test_transparent_mode_reproduces_the_patients_own_motion_within_the_sensors_
     own = _own_motion()
     robot = run("transparent", 80.0, 3)
     ref = hip_cycles(3)
-    quiet = simulate_interaction(mode_controller("transparent", SC.plant), ref, ref.duration,
-                                 ActivePatient(strength_pct=80.0), plant=SC.plant, q0=NEUTRAL,
-                                 sensor=TorqueSensor(noise_std=0.0))
+    quiet = simulate_interaction(
+        mode_controller("transparent", SC.plant),
+        ref,
+        ref.duration,
+        ActivePatient(strength_pct=80.0),
+        plant=SC.plant,
+        q0=NEUTRAL,
+        sensor=TorqueSensor(noise_std=0.0),
+    )
 
     def rms_deg(d: np.ndarray) -> np.ndarray:
-        return np.rad2deg(np.sqrt(np.mean(d ** 2, axis=0)))
+        return np.rad2deg(np.sqrt(np.mean(d**2, axis=0)))
 
     departure, noise = rms_deg(own.q - quiet.q), rms_deg(robot.q - quiet.q)
     # measured 0.033 / 0.043 / 0.49 deg against 0.080 / 0.128 / 2.06 deg (hip, knee, ankle; docs/modes.md)
     assert np.all(departure < noise), (departure, noise)
     rom = np.rad2deg(np.ptp(own.q, axis=0))
     dq = np.rad2deg(np.abs(own.q - robot.q)).max(axis=0)
-    assert rom[0] > 40.0 and dq[0] < 0.01 * rom[0], (dq, rom)        # measured 0.20 deg of 53.0
+    assert rom[0] > 40.0 and dq[0] < 0.01 * rom[0], (dq, rom)  # measured 0.20 deg of 53.0
     # what the robot adds on the leg: small beside what the patient gives
-    int_rms = np.sqrt(np.mean(robot.tau_interaction ** 2, axis=0))
-    pat_rms = np.sqrt(np.mean(robot.tau_patient ** 2, axis=0))
+    int_rms = np.sqrt(np.mean(robot.tau_interaction**2, axis=0))
+    pat_rms = np.sqrt(np.mean(robot.tau_patient**2, axis=0))
     assert int_rms[0] < 0.3 * pat_rms[0], (int_rms, pat_rms)
 
 
@@ -283,8 +349,10 @@ def test_force_feedback_divides_what_the_robot_leaves_on_the_leg_and_the_check_b
         res = simulate_interaction(c, ref, ref.duration, ActivePatient(strength_pct=80.0), plant=SC.plant, q0=NEUTRAL)
         x = res.tau_interaction[:, 0]
         slow = np.fft.rfftfreq(x.size, res.t[1] - res.t[0]) < 0.5
-        return (float(np.rad2deg(np.abs(own.q - res.q)).max(axis=0)[0]),
-                float(np.sqrt(2 * np.sum(np.abs(np.fft.rfft(x - x.mean())[slow]) ** 2)) / x.size))
+        return (
+            float(np.rad2deg(np.abs(own.q - res.q)).max(axis=0)[0]),
+            float(np.sqrt(2 * np.sum(np.abs(np.fft.rfft(x - x.mean())[slow]) ** 2)) / x.size),
+        )
 
     # the robot's uncancelled torque is felt divided by 1 + k_f: the residual follows 1 / (1 + k_f) while the
     # sensor's noise and lag are small beside it (measured 5.30, 2.57 deg at k_f 0, 1: 5.30 / 2 = 2.65)
@@ -314,7 +382,7 @@ def test_force_feedback_divides_what_the_robot_leaves_on_the_leg_and_the_check_b
         res = simulate_interaction(c, short, 1.0, p, plant=SC.plant, q0=NEUTRAL, check=False)
         ring.append(float(np.sqrt(np.mean(res.tau_interaction[:, 0] ** 2))))
         assert bool(rep) == ok and ("integral gain" in rep.remedy) != ok, (ki, rep)
-    assert ring[1] > 3.0 * ring[0], ring      # measured 0.78 and 4.91 N m RMS at the hip over the first second
+    assert ring[1] > 3.0 * ring[0], ring  # measured 0.78 and 4.91 N m RMS at the hip over the first second
     # the default keeps half the worst-case critical gain (1 + 2 tau_s / T_s = 2.59 when the leg dominates), and
     # its integral is two orders of magnitude below where the sampled loop rings
     prop = mode_controller("transparent", SC.plant, force_integral=0.0)
@@ -326,12 +394,20 @@ def test_force_feedback_divides_what_the_robot_leaves_on_the_leg_and_the_check_b
 
 def test_pushing_hard_against_the_plan_trips_the_interaction_limit():
     ref = hip_cycles(3)
-    sensor = TorqueSensor(limit_nm=(70.0, 40.0, 10.0))   # above the leg's weight (~48 N m at the hip)
+    sensor = TorqueSensor(limit_nm=(70.0, 40.0, 10.0))  # above the leg's weight (~48 N m at the hip)
     c = mode_controller("active_assist", SC.plant, repetition=(LEAD, PERIOD))
-    against = simulate_interaction(c, ref, ref.duration, ActivePatient(strength_pct=80.0, pattern="against"),
-                                   plant=SC.plant, sensor=sensor, q0=NEUTRAL)
-    follow = simulate_interaction(c, ref, ref.duration, ActivePatient(strength_pct=80.0), plant=SC.plant,
-                                  sensor=sensor, q0=NEUTRAL)
+    against = simulate_interaction(
+        c,
+        ref,
+        ref.duration,
+        ActivePatient(strength_pct=80.0, pattern="against"),
+        plant=SC.plant,
+        sensor=sensor,
+        q0=NEUTRAL,
+    )
+    follow = simulate_interaction(
+        c, ref, ref.duration, ActivePatient(strength_pct=80.0), plant=SC.plant, sensor=sensor, q0=NEUTRAL
+    )
     assert follow.trip is None
     assert against.trip is not None and against.trip.cause == "interaction_torque"
     assert abs(against.trip.value) > sensor.limit_nm[against.trip.joint]
@@ -348,7 +424,7 @@ def _grows(res, q0: np.ndarray) -> bool:
 @pytest.mark.slow
 def test_coupled_stability_check_agrees_with_simulation_on_a_grid():
     pose = clinical_deg_to_joint([30.0, 30.0, 0.0])
-    plant = Plant(patient=SC.plant.patient)            # no friction: nothing hides a slow oscillation
+    plant = Plant(patient=SC.plant.patient)  # no friction: nothing hides a slow oscillation
     agree, decided, unstable = 0, 0, 0
     rows = []
     for delay in (0.03, 0.06, 0.1):
@@ -359,8 +435,16 @@ def test_coupled_stability_check_agrees_with_simulation_on_a_grid():
                 rep = check_coupled_stability(c, plant, patient, q0=pose)
                 # the grid's strongest, stiffest point is the one to simulate (the check's worst point)
                 worst = ActivePatient(strength_pct=rep.strength * 100, delay_s=delay, co_contraction=(1.0, 0.5, 0.05))
-                res = simulate_interaction(c, Step(pose), 6.0, worst, plant=plant, q0=pose + [0.03, 0.03, 0.0],
-                                           sensor=TorqueSensor(noise_std=0.0), check=False)
+                res = simulate_interaction(
+                    c,
+                    Step(pose),
+                    6.0,
+                    worst,
+                    plant=plant,
+                    q0=pose + [0.03, 0.03, 0.0],
+                    sensor=TorqueSensor(noise_std=0.0),
+                    check=False,
+                )
                 rows.append((delay, strength, B, round(rep.growth_rate, 2), _grows(res, pose)))
                 if abs(rep.growth_rate) < 0.3:
                     continue
@@ -384,8 +468,15 @@ def test_the_leg_energy_balance_holds():
     plant = Plant(patient=SC.plant.patient)
     ref = hip_cycles(2)
     c = mode_controller("assist_as_needed", plant, repetition=(LEAD, PERIOD))
-    res = simulate_interaction(c, ref, ref.duration, ActivePatient(strength_pct=50.0, variability=0.2), plant=plant,
-                               q0=NEUTRAL, sensor=TorqueSensor(noise_std=0.0))
+    res = simulate_interaction(
+        c,
+        ref,
+        ref.duration,
+        ActivePatient(strength_pct=50.0, variability=0.2),
+        plant=plant,
+        q0=NEUTRAL,
+        sensor=TorqueSensor(noise_std=0.0),
+    )
     leg = leg_segments(plant.body, plant.patient)
     E = _leg_energy(leg, res.q, res.qd)
     power = np.sum((res.tau_interaction + res.tau_patient) * res.qd, axis=1)
@@ -405,10 +496,10 @@ def _leg_energy(leg, q, qd) -> np.ndarray:
     vbase = np.zeros((q.shape[0], 2))
     for k in range(3):
         u = np.stack([np.cos(phi[:, k]), np.sin(phi[:, k])], axis=1)
-        du = np.stack([-np.sin(phi[:, k]), np.cos(phi[:, k])], axis=1) * w[:, k:k + 1]
+        du = np.stack([-np.sin(phi[:, k]), np.cos(phi[:, k])], axis=1) * w[:, k : k + 1]
         p = base + a[k] * u
         v = vbase + a[k] * du
-        E += 0.5 * m[k] * np.sum(v ** 2, axis=1) + 0.5 * I[k] * w[:, k] ** 2 + m[k] * leg.g * p[:, 1]
+        E += 0.5 * m[k] * np.sum(v**2, axis=1) + 0.5 * I[k] * w[:, k] ** 2 + m[k] * leg.g * p[:, 1]
         base = base + L[k] * u
         vbase = vbase + L[k] * du
     return E
@@ -424,8 +515,9 @@ def test_a_run_split_into_chunks_equals_one_run_and_the_seed_decides_the_variabi
     split = concatenate(parts)
     n = min(len(split), len(one))
     assert np.array_equal(split.q[:n], one.q[:n]) and np.array_equal(split.tau_patient[:n], one.tau_patient[:n])
-    other = simulate_interaction(c, ref, 6.0, ActivePatient(strength_pct=50.0, variability=0.3, seed=5),
-                                 plant=SC.plant, q0=NEUTRAL)
+    other = simulate_interaction(
+        c, ref, 6.0, ActivePatient(strength_pct=50.0, variability=0.3, seed=5), plant=SC.plant, q0=NEUTRAL
+    )
     assert not np.allclose(other.tau_patient, one.tau_patient)
 
 
@@ -439,7 +531,7 @@ def test_a_live_guidance_change_takes_effect():
     assert first.guidance[-1] == 1.0 and np.all(second.guidance == 0.2)
     e1 = np.abs(first.q_ref - first.q)[:, 0].max()
     e2 = np.abs(second.q_ref - second.q)[:, 0].max()
-    assert e2 > 3 * e1          # a weak patient falls behind when the robot gives less
+    assert e2 > 3 * e1  # a weak patient falls behind when the robot gives less
     with pytest.raises(ValueError, match="guidance"):
         live.set_guidance(1.5)
 
@@ -479,15 +571,24 @@ def test_interaction_metrics_over_chunks_equal_the_whole_run():
     acc = InteractionAccumulator()
     cuts = [0, 1, 777, 5000, 5001, len(res.t) - 3, len(res.t)]
     for a, b in zip(cuts[:-1], cuts[1:]):
-        acc.update(res.t[a:b], res.q[a:b], res.qd[a:b], res.tau_patient[a:b], res.tau_interaction[a:b],
-                   res.tau_sensor[a:b], res.guidance[a:b], res.repetition[a:b])
+        acc.update(
+            res.t[a:b],
+            res.q[a:b],
+            res.qd[a:b],
+            res.tau_patient[a:b],
+            res.tau_interaction[a:b],
+            res.tau_sensor[a:b],
+            res.guidance[a:b],
+            res.repetition[a:b],
+        )
     part = acc.result()
     for k in ("patient_work_j", "robot_work_j", "participation_pct"):
         assert part[k] == pytest.approx(whole[k], rel=1e-9, abs=1e-9), k
     np.testing.assert_allclose(part["guidance_pct"], whole["guidance_pct"], rtol=1e-12)
     # the trapezoid of the net work agrees with numpy's over the whole record
-    assert whole["patient_work_j"] == pytest.approx(float(np.trapezoid(res.tau_patient * res.qd, res.t, axis=0).sum()),
-                                                    rel=1e-9)
+    assert whole["patient_work_j"] == pytest.approx(
+        float(np.trapezoid(res.tau_patient * res.qd, res.t, axis=0).sum()), rel=1e-9
+    )
     # the participation of every repetition lies between 0 and 100 %, and the session's between the extremes
     reps = [r["participation_pct"] for r in whole["per_repetition"]]
     assert all(0.0 <= p <= 100.0 for p in reps)
@@ -502,12 +603,13 @@ def test_take_over_holds_the_leg_and_coast_ends_the_run():
 
     ref = hip_cycles(2)
     plant = replace(SC.plant, brakes=HoldingBrakes())
-    live = LiveInteraction(mode_controller("transparent", plant), ref, ActivePatient(strength_pct=80.0), plant=plant,
-                           q0=NEUTRAL)
-    live.advance(4.0)                               # the patient lifts his leg (the robot only carries itself)
+    live = LiveInteraction(
+        mode_controller("transparent", plant), ref, ActivePatient(strength_pct=80.0), plant=plant, q0=NEUTRAL
+    )
+    live.advance(4.0)  # the patient lifts his leg (the robot only carries itself)
     pose = live.q
     assert np.rad2deg(abs(pose[0] - NEUTRAL[0])) > 10.0
-    live.set_reference(MinimumJerk(pose, pose, 1e-3, t0=live.t))   # hold here
+    live.set_reference(MinimumJerk(pose, pose, 1e-3, t0=live.t))  # hold here
     live.take_over()
     assert live.guidance == 1.0 and live.load_scale == 0.0
     held = live.advance(2.0)
@@ -516,7 +618,7 @@ def test_take_over_holds_the_leg_and_coast_ends_the_run():
     # and no repetition end adapts anything while it holds
     assert np.all(held.repetition == held.repetition[0])
     res = live.coast(1.0)
-    assert np.abs(res.x[3:6]).max() < 0.05                 # at rest on the brakes
+    assert np.abs(res.x[3:6]).max() < 0.05  # at rest on the brakes
     with pytest.raises(RuntimeError, match="drive was cut"):
         live.advance(0.1)
 
@@ -524,6 +626,7 @@ def test_take_over_holds_the_leg_and_coast_ends_the_run():
 def test_the_force_feedback_gain_is_reported_with_the_other_gains():
     """Transparent mode's k_f changes what the leg feels, so it is named wherever the gains are."""
     from core.control.transparent import FORCE_FEEDBACK
+
     c = mode_controller("transparent", SC.plant)
     assert c.gains()["force_feedback"] == [FORCE_FEEDBACK] * 3
     assert f"k_f={[FORCE_FEEDBACK] * 3}" in c.describe()
@@ -536,8 +639,9 @@ def test_the_coupled_check_sees_the_same_poses_whatever_the_number_of_repetition
     over the plan, which all fell at rest at 4 repetitions: that plan accepted this gain, growth -0.11 /s)."""
     c = mode_controller("transparent", SC.plant)
     too_keen = ActivePatient(strength_pct=80.0, effort_gain=(100.0, 30.0, 0.5))
-    reports = [check_coupled_stability(c, SC.plant, too_keen, q0=NEUTRAL, reference=hip_cycles(n))
-               for n in (1, 3, 4, 10)]
+    reports = [
+        check_coupled_stability(c, SC.plant, too_keen, q0=NEUTRAL, reference=hip_cycles(n)) for n in (1, 3, 4, 10)
+    ]
     assert all(not r for r in reports), reports
     assert len({round(r.growth_rate, 9) for r in reports}) == 1, reports
     assert all(np.rad2deg(r.pose[0]) == pytest.approx(50.0, abs=0.1) for r in reports), reports
@@ -555,11 +659,18 @@ def test_a_biased_sensor_is_felt_as_the_static_balance_predicts_and_the_integral
     felt = []
     for lim in (cap, 1e9):
         c = mode_controller("transparent", SC.plant, force_integral_limit=(lim, 8.0, 2.0))
-        res = simulate_interaction(c, ref, 8.0, ActivePatient(strength_pct=80.0), plant=SC.plant, q0=NEUTRAL,
-                                   sensor=TorqueSensor(bias=(b, 0.0, 0.0)))
+        res = simulate_interaction(
+            c,
+            ref,
+            8.0,
+            ActivePatient(strength_pct=80.0),
+            plant=SC.plant,
+            q0=NEUTRAL,
+            sensor=TorqueSensor(bias=(b, 0.0, 0.0)),
+        )
         felt.append(float(res.tau_interaction[res.t > 6.0, 0].mean()))
     gain = kf + ki * tl
-    assert felt[1] == pytest.approx(-gain * b / (1 + gain), rel=0.02), felt      # measured -19.90 N m
+    assert felt[1] == pytest.approx(-gain * b / (1 + gain), rel=0.02), felt  # measured -19.90 N m
     assert felt[0] == pytest.approx(-(cap + kf * b) / (1 + kf), rel=0.02), felt  # measured -15.65 N m
 
 
@@ -575,8 +686,9 @@ def test_the_joints_an_exercise_does_not_move_are_held_in_every_mode():
         dev = np.rad2deg(np.abs(res.q - res.q_ref)).max(axis=0)
         return dev, float(np.rad2deg(np.ptp(res.q[:, 0])))
 
-    free = simulate_interaction(mode_controller("transparent", SC.plant), ref, ref.duration, patient, plant=SC.plant,
-                                q0=NEUTRAL)
+    free = simulate_interaction(
+        mode_controller("transparent", SC.plant), ref, ref.duration, patient, plant=SC.plant, q0=NEUTRAL
+    )
     dev, _ = joints_deg(free)
     assert dev[2] > 5.0, dev
     for mode in ("transparent", "resistive", "assist_as_needed"):

@@ -23,8 +23,6 @@ from core.trajectory import Sine, Step
 mujoco = pytest.importorskip("mujoco")
 
 
-
-
 def mj_model(p: LegParams, dt: float):
     izz = p.centroidal_inertia
     rotor = np.asarray(p.rotor_inertia, dtype=float)
@@ -35,11 +33,14 @@ def mj_model(p: LegParams, dt: float):
         opened.append(
             f'<body pos="{pos}"><joint type="hinge" axis="0 0 1" armature="{float(rotor[i])!r}"/>'
             f'<inertial pos="{float(p.com[i])!r} 0 0" mass="{float(p.masses[i])!r}" '
-            f'diaginertia="1e-12 {Iz!r} {Iz!r}"/>')
-    xml = ('<mujoco><compiler angle="radian" inertiafromgeom="false"/>'
-           f'<option timestep="{dt!r}" integrator="RK4" gravity="0 {-float(p.g)!r} 0">'
-           f'<flag contact="disable"/></option>'
-           f'<worldbody>{"".join(opened)}{"</body>" * 3}</worldbody></mujoco>')
+            f'diaginertia="1e-12 {Iz!r} {Iz!r}"/>'
+        )
+    xml = (
+        '<mujoco><compiler angle="radian" inertiafromgeom="false"/>'
+        f'<option timestep="{dt!r}" integrator="RK4" gravity="0 {-float(p.g)!r} 0">'
+        f'<flag contact="disable"/></option>'
+        f"<worldbody>{''.join(opened)}{'</body>' * 3}</worldbody></mujoco>"
+    )
     model = mujoco.MjModel.from_xml_string(xml)
     return model, mujoco.MjData(model)
 
@@ -56,18 +57,24 @@ def mj_free_fall(p: LegParams, q0, qd0, dt: float, n: int) -> np.ndarray:
     return out
 
 
-@pytest.mark.parametrize("body, q0, qd0", [
-    (LegParams(), (0.3, -0.5, 1.2), (0.0, 0.0, 0.0)),
-    (LegParams(rotor_inertia=19.0**2 * 2.5e-5), (1.0, 0.4, -0.8), (0.5, -1.0, 2.0)),
-    (LegParams(masses=[6.0, 4.0, 1.0], lengths=[0.45, 0.42, 0.25], com=[0.2, 0.18, 0.08], g=9.81),
-     (-1.2, 2.0, 0.4), (0.0, 0.0, 0.0)),
-], ids=["table1", "rotor-moving", "custom"])
+@pytest.mark.parametrize(
+    "body, q0, qd0",
+    [
+        (LegParams(), (0.3, -0.5, 1.2), (0.0, 0.0, 0.0)),
+        (LegParams(rotor_inertia=19.0**2 * 2.5e-5), (1.0, 0.4, -0.8), (0.5, -1.0, 2.0)),
+        (
+            LegParams(masses=[6.0, 4.0, 1.0], lengths=[0.45, 0.42, 0.25], com=[0.2, 0.18, 0.08], g=9.81),
+            (-1.2, 2.0, 0.4),
+            (0.0, 0.0, 0.0),
+        ),
+    ],
+    ids=["table1", "rotor-moving", "custom"],
+)
 def test_free_fall_matches_mujoco(body, q0, qd0):
     dt, duration = 1e-4, 1.0
-    ours = simulate(ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), duration, plant=Plant(body=body), dt=dt,
-                    q0=q0, qd0=qd0)
+    ours = simulate(ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), duration, plant=Plant(body=body), dt=dt, q0=q0, qd0=qd0)
     theirs = mj_free_fall(body, q0, qd0, dt, ours.q.shape[0] - 1)
-    assert np.ptp(ours.q, axis=0).min() > 0.5           # a large motion, not a rest state
+    assert np.ptp(ours.q, axis=0).min() > 0.5  # a large motion, not a rest state
     diff = np.abs(ours.q - theirs).max()
     assert diff < 1e-8, f"max joint-angle difference {diff:.2e} rad"
 

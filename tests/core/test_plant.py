@@ -19,8 +19,9 @@ from core.trajectory import Sine, Step
 def _derivative(plant: Plant, x: np.ndarray, tau_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's plant derivative at state x (no controller), and aux = [tau_joint, voltage]."""
     dx, aux = np.zeros(x.size), np.zeros(6)
-    kernels.plant_derivative(plant.pack(), *plant.flags(), x, np.ascontiguousarray(tau_cmd, dtype=float),
-                             np.zeros(3), dx, aux)
+    kernels.plant_derivative(
+        plant.pack(), *plant.flags(), x, np.ascontiguousarray(tau_cmd, dtype=float), np.zeros(3), dx, aux
+    )
     return dx, aux
 
 
@@ -29,18 +30,23 @@ def test_motor_current_loop_is_first_order_with_documented_time_constant():
     i(t) = i_ref (1 - exp(-t (R + kc) / L)); integrate the kernel's di/dt and compare."""
     m = MotorParams()
     plant = Plant(motor=m)
-    tau_cmd = np.array([15.2, 7.6, 1.52])           # 10, 5 and 1 A
+    tau_cmd = np.array([15.2, 7.6, 1.52])  # 10, 5 and 1 A
     i_ref = tau_cmd / (m.Kg * m.Km)
     dt, T = 1e-5, 0.01
     x = np.zeros(9)
-    x[2] = np.pi / 2                                 # any pose; only the electrical states are integrated
+    x[2] = np.pi / 2  # any pose; only the electrical states are integrated
     for _ in range(int(round(T / dt))):
+
         def f(cur):
             xx = x.copy()
             xx[6:9] = cur
             return _derivative(plant, xx, tau_cmd)[0][6:9]
+
         c = x[6:9]
-        k1 = f(c); k2 = f(c + dt / 2 * k1); k3 = f(c + dt / 2 * k2); k4 = f(c + dt * k3)
+        k1 = f(c)
+        k2 = f(c + dt / 2 * k1)
+        k3 = f(c + dt / 2 * k2)
+        k4 = f(c + dt * k3)
         x[6:9] = c + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     tau_e = m.Lm / (m.Rm + m.current_gain)
     np.testing.assert_allclose(x[6:9], i_ref * (1 - np.exp(-T / tau_e)), rtol=1e-8)
@@ -54,11 +60,18 @@ def test_drive_limits_are_respected_in_a_saturating_run():
     """A command far beyond the drive (a 1 rad hip step with the paper's CGPD) must never
     draw more than i_max nor apply more than v_max."""
     plant = Plant(motor=MotorParams(), friction=FrictionParams(), encoder=Encoder())
-    res = simulate(CGPD(model=plant.rigid_body), Step([1.0, 0.0, np.pi / 2]), 2.0, plant=plant,
-                   control_rate=1000, q0=[0, 0, np.pi / 2], check=False)   # refused (ankle Kd), run anyway
+    res = simulate(
+        CGPD(model=plant.rigid_body),
+        Step([1.0, 0.0, np.pi / 2]),
+        2.0,
+        plant=plant,
+        control_rate=1000,
+        q0=[0, 0, np.pi / 2],
+        check=False,
+    )  # refused (ankle Kd), run anyway
     m = plant.motor
-    assert np.abs(res.tau).max() > 2 * m.torque_limit.max()          # the controller asks for far more ...
-    assert np.abs(res.current).max() <= m.i_max.max() * 1.02           # ... the current loop holds the limit
+    assert np.abs(res.tau).max() > 2 * m.torque_limit.max()  # the controller asks for far more ...
+    assert np.abs(res.current).max() <= m.i_max.max() * 1.02  # ... the current loop holds the limit
     assert np.abs(res.voltage).max() <= m.v_max.max() + 1e-9
     assert np.abs(res.voltage).max() == pytest.approx(m.v_max.max())  # and it does saturate the voltage
     assert np.abs(res.tau_joint).max() <= m.torque_limit.max() * 1.02
@@ -69,8 +82,18 @@ def test_realistic_run_is_step_size_converged():
     a realistic 2 s run by far less than the encoder's resolution."""
     plant = Plant(motor=MotorParams(), friction=FrictionParams())
     ctrl = IDPD(model=plant.rigid_body)
-    runs = [simulate(ctrl, Sine(amplitude=[0.5, 0.3, 0.2]), 2.0, plant=plant, dt=dt, control_rate=1000,
-                     record_every=int(round(1e-3 / dt))) for dt in (2.5e-4, 1.25e-4)]
+    runs = [
+        simulate(
+            ctrl,
+            Sine(amplitude=[0.5, 0.3, 0.2]),
+            2.0,
+            plant=plant,
+            dt=dt,
+            control_rate=1000,
+            record_every=int(round(1e-3 / dt)),
+        )
+        for dt in (2.5e-4, 1.25e-4)
+    ]
     assert np.abs(runs[0].q - runs[1].q).max() < 0.125 * Encoder().resolution[0]
     assert np.abs(runs[0].current - runs[1].current).max() < 1e-3 * np.abs(runs[1].current).max()
 
@@ -117,9 +140,10 @@ def test_attach_patient_preserves_mass_first_moment_and_inertia_about_the_joint(
     np.testing.assert_allclose(combined.masses * combined.com, robot.masses * robot.com + seg["mass"] * a_p)
     # Inertia about the joint axis is additive (parallel-axis theorem).
     about_joint = lambda m, a, I: I + m * a**2  # noqa: E731
-    np.testing.assert_allclose(about_joint(combined.masses, combined.com, combined.centroidal_inertia),
-                               about_joint(robot.masses, robot.com, robot.centroidal_inertia)
-                               + about_joint(seg["mass"], a_p, seg["inertia"]))
+    np.testing.assert_allclose(
+        about_joint(combined.masses, combined.com, combined.centroidal_inertia),
+        about_joint(robot.masses, robot.com, robot.centroidal_inertia) + about_joint(seg["mass"], a_p, seg["inertia"]),
+    )
 
 
 def test_spasticity_resists_only_above_its_threshold():
@@ -162,7 +186,7 @@ def test_encoder_quantises_and_adds_seeded_noise():
     assert np.abs(a.q - c.q).max() > 1e-6
     assert Encoder().resolution[0] == pytest.approx(res_rad)
     with pytest.raises(ValueError, match="control_rate"):
-        simulate(ctrl, Step([0.2, 0, 0]), 0.1, plant=plant)   # an encoder needs sampled control
+        simulate(ctrl, Step([0.2, 0, 0]), 0.1, plant=plant)  # an encoder needs sampled control
 
 
 def test_nominal_model_is_separate_from_the_plant():
@@ -170,7 +194,7 @@ def test_nominal_model_is_separate_from_the_plant():
     plant = Plant(body=LegParams().scaled(1.3))
     exact = simulate(IDPD(model=plant.rigid_body), Sine(), 3.0, plant=plant)
     wrong = simulate(IDPD(), Sine(), 3.0, plant=plant)
-    late = exact.t > 2.5   # after the start-up transient (the sine starts at 1 rad/s, the leg at rest)
+    late = exact.t > 2.5  # after the start-up transient (the sine starts at 1 rad/s, the leg at rest)
     assert np.abs(exact.error[late]).max() < 1e-9
     assert np.abs(wrong.error[late]).max() > 1e-3
 
@@ -181,13 +205,14 @@ def test_feasibility_required_torque_is_inverse_dynamics_and_the_drive_curve():
     t = np.linspace(0, 3, 31)
     q, qd, qdd = ref.evaluate(t)
     from core.dynamics import LegDynamics
+
     dyn = LegDynamics(plant.rigid_body)
     expect = np.array([dyn.inverse_dynamics(a, b, c) for a, b, c in zip(q, qd, qdd)])
     np.testing.assert_allclose(required_torque(plant, ref, t), expect, rtol=1e-10, atol=1e-10)
     m = plant.motor
     # Stall: the current limit; fast: the back-EMF eats the supply voltage.
     np.testing.assert_allclose(available_torque(plant, np.zeros(3)), m.Kg * m.Km * 30.0)
-    v = 40.0 / (m.Ke[0] * m.Kg[0])   # back-EMF of 40 V leaves 8 V over 1.2 ohm
+    v = 40.0 / (m.Ke[0] * m.Kg[0])  # back-EMF of 40 V leaves 8 V over 1.2 ohm
     np.testing.assert_allclose(available_torque(plant, np.full(3, v)), m.Kg * m.Km * 8.0 / 1.2)
     assert check_feasibility(Plant.realistic(), ref, 3.0).feasible
     heavy = check_feasibility(Plant.realistic(Patient(90.0, 1.85)), Step([0.1, 0, np.pi / 2]), 1.0)
@@ -195,6 +220,7 @@ def test_feasibility_required_torque_is_inverse_dynamics_and_the_drive_curve():
 
 
 # ------------------------------------------------------------------ motor energy (issue 16, finding 1)
+
 
 def _power_terms(plant: Plant, res) -> tuple[np.ndarray, np.ndarray]:
     """(electrical power in u i, mechanical + Joule + magnetic power out) at every record, per joint;
@@ -217,7 +243,7 @@ def test_motor_power_balance_holds_to_rounding():
     for motor, consistent in ((MotorParams(), True), (MotorParams.paper_table1(), False)):
         plant = Plant(motor=motor, friction=FrictionParams(), encoder=Encoder())
         res = simulate(IDPD(model=plant.rigid_body), ref, 3.0, plant=plant, control_rate=1000)
-        assert np.abs(res.current).max() > 3.0 and np.abs(res.qd).max() > 1.0   # real power flows
+        assert np.abs(res.current).max() > 3.0 and np.abs(res.qd).max() > 1.0  # real power flows
         p_in, p_out = _power_terms(plant, res)
         scale = np.abs(p_in).max()
         if consistent:
@@ -228,8 +254,8 @@ def test_motor_power_balance_holds_to_rounding():
             assert np.abs(excess).max() > 0.05 * scale
     paper = MotorParams.paper_table1()
     assert paper.Ke[0] == 0.287 and paper.Km[0] == 0.08
-    np.testing.assert_allclose(paper.Ke * paper.Kg * 1.0 * 10.0, 54.53)    # W into the back-EMF
-    np.testing.assert_allclose(paper.Km * paper.Kg * 10.0 * 1.0, 15.2)     # W out mechanically
+    np.testing.assert_allclose(paper.Ke * paper.Kg * 1.0 * 10.0, 54.53)  # W into the back-EMF
+    np.testing.assert_allclose(paper.Km * paper.Kg * 10.0 * 1.0, 15.2)  # W out mechanically
     np.testing.assert_allclose(MotorParams().back_emf_excess, 0.0)
 
 
@@ -240,6 +266,7 @@ def test_motor_energy_balance_over_a_run():
     energy at the default step and second order (halving dt divides it by about 4)."""
     from core.dynamics import LegDynamics
     from core.kernels import P_FRICTION, friction_at
+
     plant = Plant(motor=MotorParams(), friction=FrictionParams())
     ref = Sine(amplitude=[0.6, 0.5, 0.4], omega=[2.0, 2.5, 3.0])
     m, dyn, fp = plant.motor, LegDynamics(plant.rigid_body), plant.pack()
@@ -251,9 +278,13 @@ def test_motor_energy_balance_over_a_run():
         e_in = np.trapezoid((res.voltage * i).sum(axis=1), t)
         joule = np.trapezoid((m.Rm * i**2).sum(axis=1), t)
         fric = np.trapezoid((f * w).sum(axis=1), t)
-        magnetic = (0.5 * m.Lm * (i[-1]**2 - i[0]**2)).sum()
-        body = (dyn.kinetic_energy(res.q[-1], w[-1]) + dyn.potential_energy(res.q[-1])
-                - dyn.kinetic_energy(res.q[0], w[0]) - dyn.potential_energy(res.q[0]))
+        magnetic = (0.5 * m.Lm * (i[-1] ** 2 - i[0] ** 2)).sum()
+        body = (
+            dyn.kinetic_energy(res.q[-1], w[-1])
+            + dyn.potential_energy(res.q[-1])
+            - dyn.kinetic_energy(res.q[0], w[0])
+            - dyn.potential_energy(res.q[0])
+        )
         assert e_in > 100.0
         residual.append(abs(e_in - (body + joule + fric + magnetic)) / e_in)
     assert residual[0] < 2e-5
@@ -262,11 +293,17 @@ def test_motor_energy_balance_over_a_run():
 
 # ------------------------------------------------------------------ stiction (issue 16, finding 5)
 
+
 def _held_joint(stiction, torque: float):
     """The ankle in zero gravity, no controller, under a constant external torque for 2 s."""
     from bench.zero import ZeroTorque
-    plant = Plant(body=LegParams(g=0.0), friction=FrictionParams(), stiction=stiction,
-                  disturbances=(TorquePulse(2, torque, 0.0, np.inf),))
+
+    plant = Plant(
+        body=LegParams(g=0.0),
+        friction=FrictionParams(),
+        stiction=stiction,
+        disturbances=(TorquePulse(2, torque, 0.0, np.inf),),
+    )
     return simulate(ZeroTorque(), Step([0.0, 0.0, 0.0]), 2.0, plant=plant, check=False)
 
 
@@ -277,17 +314,21 @@ def test_lugre_sticks_below_breakaway_and_slides_on_the_stribeck_curve():
     where the Stribeck curve g(v) + b v equals the torque."""
     from core.params import LuGre
     from scipy.optimize import brentq
+
     f, lu = FrictionParams(), LuGre()
     stuck = _held_joint(lu, 0.5)
     assert abs(stuck.qd[-1, 2]) < 1e-5
-    assert abs(stuck.q[-1, 2]) < 2 * f.Fs[2] / lu.sigma0[2]            # presliding only
+    assert abs(stuck.q[-1, 2]) < 2 * f.Fs[2] / lu.sigma0[2]  # presliding only
     assert stuck.bristle[-1, 2] == pytest.approx(0.5 / lu.sigma0[2], rel=1e-3)
     creeping = _held_joint(None, 0.5)
     assert creeping.qd[-1, 2] > 0.02 and creeping.q[-1, 2] > 30 * abs(stuck.q[-1, 2])
     sliding = _held_joint(lu, 1.2)
-    v = brentq(lambda v: f.Fc[2] + (f.Fs[2] - f.Fc[2]) * np.exp(-(v / f.stribeck_velocity[2]) ** 2)
-               + f.b[2] * v - 1.2, 1e-6, 10.0)
-    assert sliding.qd[-1, 2] == pytest.approx(v, rel=1e-3)   # (the hip and knee, dragged along, couple in)
+    v = brentq(
+        lambda v: f.Fc[2] + (f.Fs[2] - f.Fc[2]) * np.exp(-((v / f.stribeck_velocity[2]) ** 2)) + f.b[2] * v - 1.2,
+        1e-6,
+        10.0,
+    )
+    assert sliding.qd[-1, 2] == pytest.approx(v, rel=1e-3)  # (the hip and knee, dragged along, couple in)
 
 
 def test_cgpd_steady_state_offset_with_stiction():
@@ -296,16 +337,17 @@ def test_cgpd_steady_state_offset_with_stiction():
     so friction is near Fs when it sticks: e = Fs / Kp = 2 mrad per joint), and stays there. Without
     friction CGPD converges to zero error. Step-size converged: halving dt moves it by < 1e-9 rad."""
     from core.params import LuGre
+
     step = Step([0.3, -0.3, 0.3])
     plant = Plant(friction=FrictionParams(), stiction=LuGre())
     res = simulate(CGPD(), step, 5.0, plant=plant)
     half = simulate(CGPD(), step, 5.0, plant=plant, dt=1.25e-4)
     bound = FrictionParams().Fs / 450.0
     e = res.error[-1]
-    assert np.all(np.sign(e) == np.sign(step.target))        # short of the target, on the approach side
+    assert np.all(np.sign(e) == np.sign(step.target))  # short of the target, on the approach side
     e = np.abs(e)
     assert np.all(e > 0.5 * bound) and np.all(e <= bound * (1 + 1e-3))
-    assert np.abs(res.qd[-1]).max() < 1e-9                                     # stuck, not creeping
+    assert np.abs(res.qd[-1]).max() < 1e-9  # stuck, not creeping
     assert np.abs(np.abs(res.error[res.t > 4.0]) - e).max() < 1e-9
     assert np.abs(np.abs(half.error[-1]) - e).max() < 1e-9
     assert np.abs(simulate(CGPD(), step, 5.0).error[-1]).max() < 1e-6
@@ -313,6 +355,7 @@ def test_cgpd_steady_state_offset_with_stiction():
 
 def test_stiction_needs_friction_and_costs_nothing_when_absent():
     from core.params import LuGre
+
     with pytest.raises(ValueError, match="^stiction:"):
         Plant(stiction=LuGre())
     with pytest.raises(ValueError, match="^sigma0:"):
@@ -327,10 +370,10 @@ def test_a_transient_beyond_the_lugre_rk4_range_is_not_silent():
     0.3 rad step reaches ~60 rad/s within 1 ms, where LuGre's sliding rate sigma0 |v| / g exceeds RK4's range.
     The run diverges; simulate() says so instead of returning NaN metrics quietly."""
     from core.params import LuGre
+
     plant = Plant(friction=FrictionParams(), stiction=LuGre())
     with pytest.warns(RuntimeWarning, match="diverged .* t = 0.00175 s"):
         res = simulate(CGPD(Kp=1800.0), Step([0.3, -0.3, 0.3]), 1.0, plant=plant)
     assert res.trip is not None and res.trip.cause == "non_finite"
-    half = simulate(CGPD(Kp=1800.0), Step([0.3, -0.3, 0.3]), 1.0, plant=plant, dt=2.5e-5, check=False,
-                    record_every=40)
-    assert half.trip is None                       # at a step 10x smaller the same motion is integrated
+    half = simulate(CGPD(Kp=1800.0), Step([0.3, -0.3, 0.3]), 1.0, plant=plant, dt=2.5e-5, check=False, record_every=40)
+    assert half.trip is None  # at a step 10x smaller the same motion is integrated

@@ -10,8 +10,7 @@ import pytest
 from core.exercises import exercise
 from core.feasibility import check_feasibility
 from core.params import MotorParams
-from core.population import (ANTHROPOMETRY_BY_SEX, MAS_GRADES, MAS_SHARES, run_population, sample_patients,
-                             summarise)
+from core.population import ANTHROPOMETRY_BY_SEX, MAS_GRADES, MAS_SHARES, run_population, sample_patients, summarise
 from core.scenarios import scenario
 from core.simulate import simulate
 
@@ -21,6 +20,7 @@ def test_sampled_patients_follow_the_cited_distributions_and_the_seed():
 
     def key(ps):
         return [(p.sex, p.patient, p.mas) for p in ps]
+
     assert key(pts) == key(sample_patients(3000, seed=4)) and key(pts) != key(sample_patients(3000, seed=5))
     for sex, (h_mean, h_sd, bmi_med, bmi_sd) in ANTHROPOMETRY_BY_SEX.items():
         group = [p.patient for p in pts if p.sex == sex]
@@ -50,8 +50,13 @@ def test_population_rows_are_single_simulations_of_each_patient():
     """Each patient's outcome from the batch equals simulate() of that patient's plant with a controller
     holding the nominal (Winter) model; the drive's verdict is core.feasibility's on the same leg."""
     ticks: list[tuple[int, int]] = []
-    res = run_population(["cgpd", "idpd", "fuzzy"], 5, "ankle-rom", seed=3,
-                         progress=lambda done, total, label: ticks.append((done, total)))
+    res = run_population(
+        ["cgpd", "idpd", "fuzzy"],
+        5,
+        "ankle-rom",
+        seed=3,
+        progress=lambda done, total, label: ticks.append((done, total)),
+    )
     # the progress reaches its total, never goes back (the CLI's bar is drawn from it)
     assert ticks and ticks[-1][0] == ticks[-1][1] and all(b[0] >= a[0] for a, b in zip(ticks, ticks[1:]))
     ex = exercise("ankle-rom")
@@ -59,15 +64,26 @@ def test_population_rows_are_single_simulations_of_each_patient():
     for i, sp in enumerate(res.patients):
         sc = scenario("patient", sp.nominal)
         plant = replace(sc.plant, patient=sp.patient, spasticity=sp.spasticity)
-        assert res.infeasible[i] == (not check_feasibility(replace(plant, motor=MotorParams()), ex.reference,
-                                                           ex.duration).feasible)
-        for name in ("cgpd", "idpd", "fuzzy"):          # the adaptive law's batch rows too
+        assert res.infeasible[i] == (
+            not check_feasibility(replace(plant, motor=MotorParams()), ex.reference, ex.duration).feasible
+        )
+        for name in ("cgpd", "idpd", "fuzzy"):  # the adaptive law's batch rows too
             if res.refused[name][i]:
                 continue
-            one = simulate(sc.controller(name), ex.reference, ex.duration, plant=plant, dt=sc.dt,
-                           control_rate=sc.control_rate, q0=ex.q0, seed=3, record_every=4)
+            one = simulate(
+                sc.controller(name),
+                ex.reference,
+                ex.duration,
+                plant=plant,
+                dt=sc.dt,
+                control_rate=sc.control_rate,
+                q0=ex.q0,
+                seed=3,
+                record_every=4,
+            )
             assert res.outcomes[name]["rms_error_deg"][i] == pytest.approx(
-                np.degrees(np.sqrt(np.mean(one.error**2))), rel=1e-12)
+                np.degrees(np.sqrt(np.mean(one.error**2))), rel=1e-12
+            )
             assert res.outcomes[name]["peak_torque_nm"][i] == pytest.approx(np.abs(one.tau).max(), rel=1e-12)
             over = np.any(np.abs(one.tau) > limit, axis=1).sum() * 1e-3
             assert res.outcomes[name]["time_over_limit_s"][i] == pytest.approx(over, abs=1e-12)

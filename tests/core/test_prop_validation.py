@@ -26,7 +26,8 @@ def bad_vector(draw_from: st.SearchStrategy = BAD_SCALAR) -> st.SearchStrategy:
     good = st.floats(0.01, 10.0)
     return st.one_of(
         st.tuples(st.integers(0, 2), draw_from, good, good).map(
-            lambda a: [a[1] if i == a[0] else (a[2] if i < a[0] else a[3]) for i in range(3)]),
+            lambda a: [a[1] if i == a[0] else (a[2] if i < a[0] else a[3]) for i in range(3)]
+        ),
         st.lists(good, min_size=0, max_size=5).filter(lambda v: len(v) not in (0, 1, 3)),
         draw_from,
     )
@@ -55,8 +56,7 @@ def test_leg_params_reject_bad_values_naming_the_field(field: str, data: st.Data
 
 
 @settings(max_examples=150, deadline=None)
-@given(field=st.sampled_from(["Km", "Ke", "Lm", "Rm", "Im", "Kg", "v_max", "i_max", "current_gain"]),
-       data=st.data())
+@given(field=st.sampled_from(["Km", "Ke", "Lm", "Rm", "Im", "Kg", "v_max", "i_max", "current_gain"]), data=st.data())
 def test_motor_params_reject_bad_values_naming_the_field(field: str, data: st.DataObject) -> None:
     raises_naming(field, lambda: MotorParams(**{field: data.draw(bad_vector())}))
 
@@ -74,9 +74,11 @@ def test_friction_params_reject_bad_values_naming_the_field(field: str, data: st
 
 
 @settings(max_examples=100, deadline=None)
-@given(masses=st.lists(st.floats(0.01, 50), min_size=3, max_size=3),
-       lengths=st.lists(st.floats(0.05, 1.5), min_size=3, max_size=3),
-       frac=st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3))
+@given(
+    masses=st.lists(st.floats(0.01, 50), min_size=3, max_size=3),
+    lengths=st.lists(st.floats(0.05, 1.5), min_size=3, max_size=3),
+    frac=st.lists(st.floats(0.0, 1.0), min_size=3, max_size=3),
+)
 def test_valid_leg_params_are_accepted_and_finite(masses: list, lengths: list, frac: list) -> None:
     com = [f * L for f, L in zip(frac, lengths)]
     p = LegParams(masses=masses, lengths=lengths, com=com)
@@ -104,11 +106,32 @@ TRAJ_CASES = {
     "Gait.scale": lambda v: Gait(scale=v),
 }
 #: Fields where any finite value is fine: only non-finite ones are bad.
-ANY_FINITE = {"Step.target", "Step.initial", "Step.t0", "Sine.amplitude", "Sine.omega", "Sine.offset",
-              "Sine.phase", "MinimumJerk.start", "MinimumJerk.end", "MinimumJerk.t0", "RomCycle.low",
-              "RomCycle.high"}
-VECTOR = {"Step.target", "Step.initial", "Sine.amplitude", "Sine.omega", "Sine.offset", "Sine.phase",
-          "MinimumJerk.start", "MinimumJerk.end", "RomCycle.low", "RomCycle.high"}
+ANY_FINITE = {
+    "Step.target",
+    "Step.initial",
+    "Step.t0",
+    "Sine.amplitude",
+    "Sine.omega",
+    "Sine.offset",
+    "Sine.phase",
+    "MinimumJerk.start",
+    "MinimumJerk.end",
+    "MinimumJerk.t0",
+    "RomCycle.low",
+    "RomCycle.high",
+}
+VECTOR = {
+    "Step.target",
+    "Step.initial",
+    "Sine.amplitude",
+    "Sine.omega",
+    "Sine.offset",
+    "Sine.phase",
+    "MinimumJerk.start",
+    "MinimumJerk.end",
+    "RomCycle.low",
+    "RomCycle.high",
+}
 
 
 @settings(max_examples=300, deadline=None)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.clinical import CLINICAL_NORMS_DEG, HARDWARE_LIMITS_DEG, clinical_deg_to_joint
-from core.safety import (CAUSES, SafetyError, SafetyLimits, Supervisor, Trip, combine_rom)
+from core.safety import CAUSES, SafetyError, SafetyLimits, Supervisor, Trip, combine_rom
 
 PATIENT = np.array([[0.0, 90.0], [0.0, 100.0], [-30.0, 15.0]])
 
@@ -16,15 +16,15 @@ PATIENT = np.array([[0.0, 90.0], [0.0, 100.0], [-30.0, 15.0]])
 def test_rom_is_the_intersection_with_margin_and_tolerance() -> None:
     pres = np.array([[10.0, 60.0], [0.0, 0.0], [0.0, 0.0]])
     rom = combine_rom(pres, PATIENT, HARDWARE_LIMITS_DEG, margin_deg=5.0, patient_tolerance_deg=2.0)
-    assert rom[0].tolist() == [5.0, 65.0]                  # prescription +- margin
-    assert rom[1].tolist() == [-2.0, 5.0]                  # the patient's 0 deg extension + 2 deg tolerance
+    assert rom[0].tolist() == [5.0, 65.0]  # prescription +- margin
+    assert rom[1].tolist() == [-2.0, 5.0]  # the patient's 0 deg extension + 2 deg tolerance
     assert rom[2].tolist() == [-5.0, 5.0]
     pres2 = np.array([[0.0, 89.0], [0.0, 99.0], [-30.0, 15.0]])
     rom2 = combine_rom(pres2, PATIENT, HARDWARE_LIMITS_DEG)
     assert rom2[0, 1] == 92.0 and rom2[2].tolist() == [-32.0, 17.0]  # never more than 2 deg beyond the patient
     hw_tight = HARDWARE_LIMITS_DEG.copy()
     hw_tight[0, 1] = 50.0
-    assert combine_rom(pres, PATIENT, hw_tight)[0, 1] == 50.0         # the hardware stop always wins
+    assert combine_rom(pres, PATIENT, hw_tight)[0, 1] == 50.0  # the hardware stop always wins
 
 
 def test_rom_rejects_bad_or_empty_input() -> None:
@@ -39,25 +39,32 @@ def test_rom_rejects_bad_or_empty_input() -> None:
 
 
 def _limits() -> SafetyLimits:
-    return SafetyLimits.from_clinical([[0.0, 60.0], [0.0, 90.0], [-20.0, 10.0]], qd_max=2.0, tau_max=100.0,
-                                      e_max=0.2)
+    return SafetyLimits.from_clinical([[0.0, 60.0], [0.0, 90.0], [-20.0, 10.0]], qd_max=2.0, tau_max=100.0, e_max=0.2)
 
 
 def _block(n: int = 10) -> dict[str, np.ndarray]:
     q = np.tile(clinical_deg_to_joint([30.0, 45.0, 0.0]), (n, 1))
-    return {"t": np.arange(n) * 1e-3, "q": q, "qd": np.zeros((n, 3)), "tau": np.full((n, 3), 10.0),
-            "error": np.zeros((n, 3))}
+    return {
+        "t": np.arange(n) * 1e-3,
+        "q": q,
+        "qd": np.zeros((n, 3)),
+        "tau": np.full((n, 3), 10.0),
+        "error": np.zeros((n, 3)),
+    }
 
 
-@pytest.mark.parametrize("cause,field,joint,value", [
-    ("position", "q", 0, np.radians(61.0)),
-    ("position", "q", 1, -np.radians(91.0)),   # knee flexion is -theta2
-    ("velocity", "qd", 2, -2.5),
-    ("torque", "tau", 1, 150.0),
-    ("tracking_error", "error", 0, 0.25),
-    ("non_finite", "q", 2, np.nan),
-    ("non_finite", "tau", 0, np.inf),
-])
+@pytest.mark.parametrize(
+    "cause,field,joint,value",
+    [
+        ("position", "q", 0, np.radians(61.0)),
+        ("position", "q", 1, -np.radians(91.0)),  # knee flexion is -theta2
+        ("velocity", "qd", 2, -2.5),
+        ("torque", "tau", 1, 150.0),
+        ("tracking_error", "error", 0, 0.25),
+        ("non_finite", "q", 2, np.nan),
+        ("non_finite", "tau", 0, np.inf),
+    ],
+)
 def test_each_cause_is_detected_at_the_first_bad_sample(cause: str, field: str, joint: int, value: float) -> None:
     sup = Supervisor(_limits())
     b = _block()
@@ -85,8 +92,14 @@ def test_check_order_within_a_sample_matches_the_kernel() -> None:
 
 def test_kernel_trip_translation() -> None:
     sup = Supervisor(_limits())
-    for raw, cause in (("position_limit", "position"), ("velocity_limit", "velocity"), ("torque_limit", "torque"),
-                       ("tracking_error", "tracking_error"), ("non_finite", "non_finite"), (3, "velocity")):
+    for raw, cause in (
+        ("position_limit", "position"),
+        ("velocity_limit", "velocity"),
+        ("torque_limit", "torque"),
+        ("tracking_error", "tracking_error"),
+        ("non_finite", "non_finite"),
+        (3, "velocity"),
+    ):
         trip = sup.from_kernel(SimpleNamespace(cause=raw, joint=1, t=1.5, value=3.0, limit=2.0))
         assert trip.cause == cause and trip.joint_name == "knee" and trip.t == 1.5
     trip = sup.from_kernel(SimpleNamespace(cause="non_finite", joint=0, t=0.1, value=float("nan"), limit=float("nan")))
@@ -121,8 +134,15 @@ def test_controlled_stop_policy_and_hold_pose() -> None:
     hold = sup.hold_pose(outside)
     assert hold[0] == pytest.approx(np.radians(60.0))  # brought back inside the ROM
     assert np.all(np.isfinite(sup.hold_pose([np.nan, 0.0, np.pi / 2])))
-    assert set(CAUSES) >= {"position", "velocity", "torque", "tracking_error", "non_finite", "watchdog",
-                           "emergency_stop"}
+    assert set(CAUSES) >= {
+        "position",
+        "velocity",
+        "torque",
+        "tracking_error",
+        "non_finite",
+        "watchdog",
+        "emergency_stop",
+    }
 
 
 def test_limits_validation_and_kernel_form() -> None:

@@ -15,8 +15,6 @@ from core.simulate import DEFAULT_DT, simulate, simulate_batch
 from core.trajectory import Gait, MinimumJerk, Sine, Step
 
 
-
-
 def energy(dyn: LegDynamics, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(total, kinetic) energy along a trajectory."""
     T = np.array([dyn.kinetic_energy(a, b) for a, b in zip(q, qd)])
@@ -26,24 +24,33 @@ def energy(dyn: LegDynamics, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray,
 
 # ------------------------------------------------------------- energy
 
-@pytest.mark.parametrize("body, q0, qd0", [
-    (LegParams(), (0.3, -0.5, 1.2), (0.0, 0.0, 0.0)),
-    (LegParams(inertia="point"), (1.0, 0.5, -0.5), (1.0, -2.0, 3.0)),
-    (LegParams(rotor_inertia=19.0**2 * 2.5e-5), (0.3, -0.5, 1.2), (0.0, 0.0, 0.0)),
-    (LegParams(masses=[6.0, 4.0, 1.0], lengths=[0.45, 0.42, 0.25], com=[0.2, 0.18, 0.08]), (-1.2, 2.0, 0.4),
-     (0.0, 0.0, 0.0)),
-], ids=["rod", "point-moving", "rotor", "custom"])
+
+@pytest.mark.parametrize(
+    "body, q0, qd0",
+    [
+        (LegParams(), (0.3, -0.5, 1.2), (0.0, 0.0, 0.0)),
+        (LegParams(inertia="point"), (1.0, 0.5, -0.5), (1.0, -2.0, 3.0)),
+        (LegParams(rotor_inertia=19.0**2 * 2.5e-5), (0.3, -0.5, 1.2), (0.0, 0.0, 0.0)),
+        (
+            LegParams(masses=[6.0, 4.0, 1.0], lengths=[0.45, 0.42, 0.25], com=[0.2, 0.18, 0.08]),
+            (-1.2, 2.0, 0.4),
+            (0.0, 0.0, 0.0),
+        ),
+    ],
+    ids=["rod", "point-moving", "rotor", "custom"],
+)
 def test_energy_conserved_free_fall(body, q0, qd0):
     """tau = 0, no friction: T + U is constant to < 1e-6 of the energy in play, over 10 s at the default step."""
-    res = simulate(ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), 10.0, plant=Plant(body=body), q0=q0, qd0=qd0,
-                   record_every=10)
+    res = simulate(
+        ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), 10.0, plant=Plant(body=body), q0=q0, qd0=qd0, record_every=10
+    )
     assert res.dt == DEFAULT_DT
     assert res.t[-1] == pytest.approx(10.0)
     assert res.trip is None
     assert not np.any(res.tau)
     E, T = energy(LegDynamics(body), res.q, res.qd)
     scale = T.max()
-    assert scale > 10.0                       # the leg really swung (not a trivial rest state)
+    assert scale > 10.0  # the leg really swung (not a trivial rest state)
     drift = np.abs(E - E[0]).max() / scale
     assert drift < 1e-6, f"relative energy drift {drift:.2e}"
 
@@ -51,14 +58,21 @@ def test_energy_conserved_free_fall(body, q0, qd0):
 def test_energy_dissipated_by_friction():
     """With friction and tau = 0 the total energy only decreases (sanity check of the sign)."""
     body = LegParams()
-    res = simulate(ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), 2.0, plant=Plant(body=body, friction=FrictionParams()),
-                   q0=(0.3, -0.5, 1.2), record_every=4)
+    res = simulate(
+        ZeroTorque(),
+        Step(target=(0.0, 0.0, 0.0)),
+        2.0,
+        plant=Plant(body=body, friction=FrictionParams()),
+        q0=(0.3, -0.5, 1.2),
+        record_every=4,
+    )
     E, _ = energy(LegDynamics(body), res.q, res.qd)
     assert E[-1] < E[0] - 1.0
     assert np.all(np.diff(E) < 1e-9)
 
 
 # ------------------------------------------------------ step-size convergence
+
 
 def convergence(ctrl, ref, duration, dts, **kw):
     """Max |q(dt) - q(reference)| for each dt, the reference at dts[-1] / 8."""
@@ -77,8 +91,7 @@ def convergence(ctrl, ref, duration, dts, **kw):
 def test_rk4_fourth_order(name):
     """Halving dt shrinks the error ~16x (RK4) on smooth, non-stiff closed loops."""
     if name == "free-fall":
-        errs = convergence(ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), 1.0, [1e-3, 5e-4, 2.5e-4],
-                           q0=(0.3, -0.5, 1.2))
+        errs = convergence(ZeroTorque(), Step(target=(0.0, 0.0, 0.0)), 1.0, [1e-3, 5e-4, 2.5e-4], q0=(0.3, -0.5, 1.2))
     else:
         errs = convergence(IDPD(), Sine(amplitude=(0.5, -0.4, 0.2), offset=(0, -0.3, 0.1)), 2.0, [2e-3, 1e-3, 5e-4])
     ratios = errs[:-1] / errs[1:]
@@ -97,6 +110,7 @@ def test_default_step_converged_for_paper_cgpd():
 
 
 # ------------------------------------------------------------ batch == loop
+
 
 def _check_batch_equals_loop(controllers, reference, duration, plants, q0, qd0=None, **kw):
     qd0 = np.zeros_like(q0) if qd0 is None else qd0
@@ -121,7 +135,7 @@ def test_batch_equals_loop_cgpd():
     plants = [Plant(body=LegParams().scaled(s)) for s in rng.uniform(0.8, 1.3, (B, 3))]
     q0 = rng.uniform(-0.3, 0.3, (B, 3))
     batch = _check_batch_equals_loop(controllers, Sine(amplitude=(0.5, -0.4, 0.2)), 0.5, plants, q0, record_every=3)
-    assert not np.array_equal(batch.q[0], batch.q[1])   # the rows really differ
+    assert not np.array_equal(batch.q[0], batch.q[1])  # the rows really differ
 
 
 def test_batch_equals_loop_idpd_and_fuzzy():
@@ -139,21 +153,28 @@ def test_batch_equals_loop_realistic_plant_sampled_control():
     """Motors, friction, encoder noise (seeded) and a disturbance, sampled at 1 kHz."""
     pulse = TorquePulse(joint=1, magnitude=5.0, start=0.2, duration=0.05)
     first = Plant.realistic(noise_std=2e-4, disturbances=[pulse])
-    plants = [first,
-              Plant(body=LegParams().scaled(1.2), motor=MotorParams(), friction=FrictionParams(),
-                    encoder=first.encoder, disturbances=first.disturbances)]
+    plants = [
+        first,
+        Plant(
+            body=LegParams().scaled(1.2),
+            motor=MotorParams(),
+            friction=FrictionParams(),
+            encoder=first.encoder,
+            disturbances=first.disturbances,
+        ),
+    ]
     controllers = [IDPD(), IDPD(Kp=100.0, Kd=20.0)]
     q0 = np.zeros((2, 3))
-    _check_batch_equals_loop(controllers, Sine(amplitude=(0.3, 0.0, 0.0)), 0.5, plants, q0, control_rate=1000.0,
-                             seed=7)
+    _check_batch_equals_loop(controllers, Sine(amplitude=(0.3, 0.0, 0.0)), 0.5, plants, q0, control_rate=1000.0, seed=7)
 
 
 def test_batch_accepts_equal_but_distinct_encoders():
     """Two plants built the same way have equal (not identical) Encoder objects; the batch must accept them."""
     plants = [Plant.realistic(noise_std=2e-4), Plant.realistic(noise_std=2e-4)]
     assert plants[0].encoder is not plants[1].encoder
-    batch = simulate_batch([IDPD(), IDPD()], Sine(amplitude=(0.3, 0.0, 0.0)), 0.05, plants=plants,
-                           control_rate=1000.0, seed=7)
+    batch = simulate_batch(
+        [IDPD(), IDPD()], Sine(amplitude=(0.3, 0.0, 0.0)), 0.05, plants=plants, control_rate=1000.0, seed=7
+    )
     assert np.array_equal(batch.q[0], batch.q[1])
 
 
@@ -167,6 +188,7 @@ def test_single_run_reproducible():
 
 
 # ------------------------------------------------------- closed-loop physics
+
 
 def test_idpd_error_obeys_linear_closed_loop():
     """Exact model: e'' + Kd e' + Kp e = 0, i.e. e(t) = (e0 + (de0 + 12.5 e0) t) exp(-12.5 t) for the defaults."""
@@ -201,23 +223,26 @@ def test_ideal_torque_source_records():
     assert res.voltage.shape == res.tau.shape and not res.voltage.any()
     assert not res.current.any()
     motor = simulate(IDPD(), Sine(), 0.2, plant=Plant(motor=MotorParams()))
-    assert np.abs(motor.tau_joint - motor.tau).max() > 1e-3   # the current lags the command
+    assert np.abs(motor.tau_joint - motor.tau).max() > 1e-3  # the current lags the command
     assert np.abs(motor.voltage).max() > 0.1
 
 
 def _chunk_case(name):
     from core.scenarios import scenario
     from core.simulate import Limits
+
     ref = Sine(amplitude=(0.5, -0.4, 0.2), omega=(1.0, 1.7, 2.3), offset=(0.0, -0.2, 0.1))
     if name == "continuous":
         return lambda: simulate(CGPD(), ref, 0.6, record_every=3, q0=(0.1, 0.0, -0.1))
     if name == "sampled-encoder":
         sc = scenario("patient")
-        return lambda: simulate(sc.controller("idpd"), ref, 1.0, plant=sc.plant, control_rate=1000.0,
-                                record_every=6, seed=7)
+        return lambda: simulate(
+            sc.controller("idpd"), ref, 1.0, plant=sc.plant, control_rate=1000.0, record_every=6, seed=7
+        )
     if name == "fuzzy-motor":
-        return lambda: simulate(AdaptiveFuzzy(), ref, 0.5, plant=Plant(motor=MotorParams(), friction=FrictionParams()),
-                                check=False)   # marginal (growth just above the limit); chunking is what is tested
+        return lambda: simulate(
+            AdaptiveFuzzy(), ref, 0.5, plant=Plant(motor=MotorParams(), friction=FrictionParams()), check=False
+        )  # marginal (growth just above the limit); chunking is what is tested
     if name == "disturbance":
         plant = Plant().with_disturbances(TorquePulse(1, 5.0, 0.4, 0.05))
         return lambda: simulate(IDPD(), ref, 0.6, plant=plant)
@@ -231,6 +256,7 @@ def test_chunked_run_equals_one_kernel_call(monkeypatch, case):
     """simulate() integrates in kernel calls of CHUNK_STEPS steps (rounded to whole control and
     record periods); any chunk length gives the same records bit for bit, a trip included."""
     import core.simulate as sim
+
     run = _chunk_case(case)
     monkeypatch.setattr(sim, "CHUNK_STEPS", 10**9)
     whole = run()
@@ -259,7 +285,7 @@ def test_live_chunks_equal_single_run_with_moving_reference():
     whole = simulate(CGPD(), ref, 0.5, record_every=live.record_every)
     for name in ("t", "q", "tau"):
         got = np.concatenate([getattr(p, name) for p in parts])
-        assert np.array_equal(got, getattr(whole, name)[:got.shape[0]]), f"{name} differs"
+        assert np.array_equal(got, getattr(whole, name)[: got.shape[0]]), f"{name} differs"
 
 
 def test_integrate_refuses_short_buffers():
@@ -268,10 +294,28 @@ def test_integrate_refuses_short_buffers():
     c, p = CGPD(), Plant()
 
     def call(out_x_rows=12, out_ref=np.empty((0, 9)), ref_rows=21):
-        kernels.integrate(*c.flags(), c.pack(), p.pack(), *p.flags(), np.zeros(9), np.zeros(kernels.MEM_SIZE),
-                          np.zeros((ref_rows, 9)), np.zeros((1, 3)), np.zeros((1, 3)), 1e-3, 10, 0, 1, True,
-                          np.full(15, np.inf), np.empty((out_x_rows, 9)), np.empty((12, 3)), np.empty((0, 6)),
-                          out_ref, np.zeros(3, np.int64))
+        kernels.integrate(
+            *c.flags(),
+            c.pack(),
+            p.pack(),
+            *p.flags(),
+            np.zeros(9),
+            np.zeros(kernels.MEM_SIZE),
+            np.zeros((ref_rows, 9)),
+            np.zeros((1, 3)),
+            np.zeros((1, 3)),
+            1e-3,
+            10,
+            0,
+            1,
+            True,
+            np.full(15, np.inf),
+            np.empty((out_x_rows, 9)),
+            np.empty((12, 3)),
+            np.empty((0, 6)),
+            out_ref,
+            np.zeros(3, np.int64),
+        )
 
     call()  # 10 steps, 11 records: 12 rows suffice
     with pytest.raises(ValueError, match="record buffers"):

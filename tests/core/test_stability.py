@@ -24,6 +24,7 @@ def run(c, dt, rate, T=1.0, plant=None, record_every=10):
 
 # ------------------------------------------------------------------ the paper's CGPD gains
 
+
 def test_rejects_paper_cgpd_at_1ms_continuous():
     r = check_stability(CGPD(), dt=1e-3)
     assert isinstance(r, StabilityReport)
@@ -48,14 +49,17 @@ def test_refusal_advises_what_helps_that_law():
     K_D (the PD laws' remedy) makes it worse. The tuned defaults are accepted."""
     from core.exercises import exercise
     from core.tuning import START
+
     sc, ref = scenario("patient"), exercise("hip-rom").reference
 
     def check(**gains):
-        return check_stability(sc.controller("fuzzy", {**START, **gains}), sc.plant, dt=sc.dt,
-                               control_rate=sc.control_rate, reference=ref)
+        return check_stability(
+            sc.controller("fuzzy", {**START, **gains}), sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=ref
+        )
 
-    assert check_stability(sc.controller("fuzzy"), sc.plant, dt=sc.dt, control_rate=sc.control_rate,
-                           reference=ref).stable
+    assert check_stability(
+        sc.controller("fuzzy"), sc.plant, dt=sc.dt, control_rate=sc.control_rate, reference=ref
+    ).stable
     refused = check()
     assert not refused.stable
     assert "gamma" in refused.message and "Kd in particular" not in refused.message
@@ -117,16 +121,18 @@ def test_patient_plant_without_friction_rejects_paper_cgpd_at_1khz():
     """The mechanism behind the xfail above: without the friction's linearised damping the loop is unstable."""
     sc = scenario("patient")
     assert sc.plant.motor is None
-    r = check_stability(sc.controller("cgpd"), replace(sc.plant, friction=None), dt=sc.dt, control_rate=sc.control_rate,
-                        reference=STEP)
+    r = check_stability(
+        sc.controller("cgpd"), replace(sc.plant, friction=None), dt=sc.dt, control_rate=sc.control_rate, reference=STEP
+    )
     assert not r.stable and "1000 Hz" in r.message
 
 
 # ------------------------------------------------------------------ verdict vs simulation
 
 CONTINUOUS_GRID = [(kd, dt) for kd in (10.0, 30.0, 50.0, 80.0, 120.0) for dt in (2.5e-4, 5e-4, 1e-3)]
-SAMPLED_GRID = [(kd, rate) for kd in (10.0, 30.0, 50.0, 80.0) for rate in (1000.0,)] + \
-               [(kd, rate) for kd in (10.0, 50.0, 80.0) for rate in (2000.0,)]
+SAMPLED_GRID = [(kd, rate) for kd in (10.0, 30.0, 50.0, 80.0) for rate in (1000.0,)] + [
+    (kd, rate) for kd in (10.0, 50.0, 80.0) for rate in (2000.0,)
+]
 
 
 def test_verdict_agrees_with_simulation_continuous_grid():
@@ -135,8 +141,9 @@ def test_verdict_agrees_with_simulation_continuous_grid():
         c = CGPD(Kd=kd)
         stable = check_stability(c, dt=dt, reference=STEP).stable
         res = run(c, dt, None)
-        assert stable == (not diverged(res)), \
+        assert stable == (not diverged(res)), (
             f"Kd={kd}, dt={dt}: check says stable={stable}, simulation diverged={diverged(res)}"
+        )
         if stable:
             assert np.abs(res.error[-1]).max() < 0.05  # accepted ones settle (Kd = 10 is lightly damped)
         verdicts.append(stable)
@@ -149,8 +156,9 @@ def test_verdict_agrees_with_simulation_sampled_grid():
         c = CGPD(Kd=kd)
         stable = check_stability(c, dt=2.5e-4, control_rate=rate, reference=STEP).stable
         res = run(c, 2.5e-4, rate)
-        assert stable == (not diverged(res)), \
+        assert stable == (not diverged(res)), (
             f"Kd={kd}, {rate} Hz: check says stable={stable}, simulation diverged={diverged(res)}"
+        )
         if stable:
             assert np.abs(res.error[-1]).max() < 0.05
         verdicts.append(stable)
@@ -192,6 +200,7 @@ def test_idpd_and_fuzzy_stable_where_paper_cgpd_is_not():
 
 # ------------------------------------------------------------------ assert_stable and inputs
 
+
 def test_assert_stable_raises_naming_the_step():
     with pytest.raises(UnstableConfiguration) as err:
         assert_stable(CGPD(), dt=1e-3)
@@ -230,6 +239,7 @@ def test_bad_step_or_rate():
 
 # ------------------------------------------------------------------ simulate() checks first (issue 16, finding 3)
 
+
 def test_simulate_refuses_point_mass_links_with_paper_gains():
     """Point-mass links make lambda_min(M) = 0.0025 kg m^2, so Kd dt / lambda_min = 5.0, past RK4's 2.785:
     before issue 16 simulate() returned NaN metrics from t = 1.7 s without a word (this test failed: no
@@ -238,6 +248,7 @@ def test_simulate_refuses_point_mass_links_with_paper_gains():
     from core.metrics import evaluate
     from core.params import LegParams
     from core.plant import Plant
+
     body = LegParams(inertia="point")
     plant = Plant(body=body)
     with pytest.raises(UnstableConfiguration, match=r"dt = 0\.25 ms is too large.*check=False"):
@@ -258,6 +269,7 @@ def test_check_many_equals_single_checks():
     from core.exercises import exercise
     from core.plant import Patient
     from core.stability import check_stability_many
+
     ref = exercise("hip-rom").reference
     scs = [scenario("patient", Patient(m, h)) for m, h in ((50.0, 1.55), (75.0, 1.75), (120.0, 1.95))]
     for name in ("cgpd", "fuzzy"):

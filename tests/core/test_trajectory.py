@@ -39,6 +39,7 @@ def away_from(t, knots, margin=1e-3):
 
 # -------------------------------------------------------------------- Step
 
+
 def test_step():
     traj = Step(target=(0.5, -0.3, 1.2), t0=0.2, initial=(0.1, 0.0, 1.5))
     t = np.array([0.0, 0.1, 0.2, 0.3, 5.0])
@@ -55,11 +56,15 @@ def test_step():
 
 # -------------------------------------------------------------------- Sine
 
-@pytest.mark.parametrize("kwargs", [
-    {},
-    dict(amplitude=(0.4, -0.6, 0.2), omega=(1.0, 2.5, 4.0), offset=(0.3, -0.5, 1.57), phase=(0.0, 1.0, -2.0)),
-    dict(amplitude=0.3, omega=3.0),
-])
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        dict(amplitude=(0.4, -0.6, 0.2), omega=(1.0, 2.5, 4.0), offset=(0.3, -0.5, 1.57), phase=(0.0, 1.0, -2.0)),
+        dict(amplitude=0.3, omega=3.0),
+    ],
+)
 def test_sine_derivatives(kwargs):
     traj = Sine(**kwargs)
     t = np.linspace(0.0, 10.0, 1001)
@@ -76,9 +81,11 @@ def test_sine_values():
     np.testing.assert_allclose(q[0], [1.0, 0.0, 0.0], atol=1e-15)
 
 
-@pytest.mark.parametrize("omega, phase", [(2.0, 0.3), ((1.0, 2.5, 4.0), (0.0, 1.0, -2.0)),
-                                          ((1.5, 1.5, 1.5), (0.0, 0.0, 0.1))],
-                         ids=["shared", "distinct", "shared-omega-distinct-phase"])
+@pytest.mark.parametrize(
+    "omega, phase",
+    [(2.0, 0.3), ((1.0, 2.5, 4.0), (0.0, 1.0, -2.0)), ((1.5, 1.5, 1.5), (0.0, 0.0, 0.1))],
+    ids=["shared", "distinct", "shared-omega-distinct-phase"],
+)
 def test_sine_sample_is_the_closed_form(omega, phase):
     """sample() (the simulator's grid; one sin and cos per instant when the joints share the
     argument, from core.vecmath) equals the closed form per joint to the last bits (vecmath's sin and
@@ -91,7 +98,7 @@ def test_sine_sample_is_the_closed_form(omega, phase):
     expected = np.hstack([off + A * np.sin(arg), A * w * np.cos(arg), -A * w**2 * np.sin(arg)])
     got = traj.sample(t)
     assert got.shape == (501, 9)
-    scale = np.hstack([np.abs(A), np.abs(A * w), np.abs(A * w**2)])    # each column's amplitude
+    scale = np.hstack([np.abs(A), np.abs(A * w), np.abs(A * w**2)])  # each column's amplitude
     # 2 ulp of sin/cos, plus the argument's rounding (w t + phase is one fused multiply-add here)
     bound = 4 * np.finfo(float).eps * (scale * (1.0 + np.abs(arg).max()) + np.hstack([np.abs(off), np.zeros(6)]))
     worst = np.abs(got - expected) / bound
@@ -106,8 +113,9 @@ def test_sine_sample_past_the_vector_range_uses_the_c_library():
     with them (this project's kernels on an FMA CPU) the reduction stays exact far beyond, so on such a CPU
     this checks the large-argument result, not which path gave it."""
     from core.kernels import VEC_TRIG_RANGE
+
     traj = Sine(amplitude=(0.4, -0.6, 0.2), omega=2.0)
-    centre = 50.0 * VEC_TRIG_RANGE                  # 2 rad/s x 5e6 s = 1e7 rad
+    centre = 50.0 * VEC_TRIG_RANGE  # 2 rad/s x 5e6 s = 1e7 rad
     t = np.linspace(centre - 5.0, centre + 5.0, 201)
     got = traj.sample(t)
     np.testing.assert_allclose(got[:, 0:3], np.array([0.4, -0.6, 0.2]) * np.sin(2.0 * t)[:, None], rtol=0, atol=1e-15)
@@ -122,6 +130,7 @@ def test_default_sample_stacks_evaluate():
 
 
 # ----------------------------------------------------------- MinimumJerk
+
 
 def test_minimum_jerk():
     a, b, T, t0 = np.array([0.0, -0.2, 1.5]), np.array([1.0, -1.2, 1.3]), 2.0, 0.5
@@ -165,6 +174,7 @@ def test_minimum_jerk_bad_inputs():
 
 # -------------------------------------------------------------- Waypoints
 
+
 def test_waypoints():
     times = np.array([0.0, 0.7, 1.0, 2.2, 3.0])
     pos = np.array([[0, 0, 0], [0.5, -0.4, 1.0], [0.5, -0.4, 1.0], [-0.2, 0.3, 1.8], [0.1, 0.0, 1.57]], float)
@@ -196,14 +206,17 @@ def test_waypoints_single_knot():
     assert not qd.any() and not qdd.any()
 
 
-@pytest.mark.parametrize("times, positions, field", [
-    ([0.0, 1.0], np.zeros((3, 3)), "positions"),
-    ([0.0, 1.0], np.zeros((2, 2)), "positions"),
-    ([], np.zeros((0, 3)), "positions"),
-    ([0.0, np.nan], np.zeros((2, 3)), "finite"),
-    ([0.0, 1.0], [[0, 0, 0], [0, np.inf, 0]], "finite"),
-    ([0.0, 1.0, 0.5], np.zeros((3, 3)), "times"),
-])
+@pytest.mark.parametrize(
+    "times, positions, field",
+    [
+        ([0.0, 1.0], np.zeros((3, 3)), "positions"),
+        ([0.0, 1.0], np.zeros((2, 2)), "positions"),
+        ([], np.zeros((0, 3)), "positions"),
+        ([0.0, np.nan], np.zeros((2, 3)), "finite"),
+        ([0.0, 1.0], [[0, 0, 0], [0, np.inf, 0]], "finite"),
+        ([0.0, 1.0, 0.5], np.zeros((3, 3)), "times"),
+    ],
+)
 def test_waypoints_bad_inputs(times, positions, field):
     with pytest.raises(ValueError, match=field):
         Waypoints(np.asarray(times, float), np.asarray(positions, float))
@@ -278,7 +291,7 @@ def test_rom_cycle_warmup_grows():
     for k in range(cycles):
         expected = min(1.0, (k + 1) / (warm + 1)) * rng
         np.testing.assert_allclose(peaks[k], expected, atol=1e-12)
-    assert np.all(np.diff(peaks[: warm + 1, 0]) > 0)       # grows during the warm-up
+    assert np.all(np.diff(peaks[: warm + 1, 0]) > 0)  # grows during the warm-up
     np.testing.assert_allclose(peaks[warm:], np.repeat(rng[None], cycles - warm, 0), atol=1e-12)
 
 
@@ -295,19 +308,22 @@ def test_rom_cycle_lead_in():
     assert RomCycle(LOW, HIGH, 2.0, cycles=1, start=LOW).duration == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(period=0.0), "period"),
-    (dict(period=-2.0), "period"),
-    (dict(period=float("nan")), "period"),
-    (dict(hold=-0.1), "hold"),
-    (dict(hold=1.0), "hold"),          # 2 hold == period
-    (dict(hold=1.5), "hold"),
-    (dict(cycles=0), "cycles"),
-    (dict(warmup_cycles=-1), "warmup_cycles"),
-    (dict(low=[0.0, 0.0]), "low"),
-    (dict(high=[0.0, np.nan, 0.0]), "high"),
-    (dict(start=[0.0, np.inf, 0.0]), "start"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(period=0.0), "period"),
+        (dict(period=-2.0), "period"),
+        (dict(period=float("nan")), "period"),
+        (dict(hold=-0.1), "hold"),
+        (dict(hold=1.0), "hold"),  # 2 hold == period
+        (dict(hold=1.5), "hold"),
+        (dict(cycles=0), "cycles"),
+        (dict(warmup_cycles=-1), "warmup_cycles"),
+        (dict(low=[0.0, 0.0]), "low"),
+        (dict(high=[0.0, np.nan, 0.0]), "high"),
+        (dict(start=[0.0, np.inf, 0.0]), "start"),
+    ],
+)
 def test_rom_cycle_bad_inputs(kwargs, field):
     args = dict(low=LOW, high=HIGH, period=2.0, cycles=2)
     args.update(kwargs)
@@ -316,6 +332,7 @@ def test_rom_cycle_bad_inputs(kwargs, field):
 
 
 # ------------------------------------------------------------------- Gait
+
 
 def gait_knots(period, t_end):
     pct = np.unique(np.concatenate([GAIT_KEYPOINTS[n][0] for n in GAIT_KEYPOINTS] + [[100]]))
@@ -365,8 +382,8 @@ def test_gait_clinical_signs():
     """Knee flexion is -theta2 and ankle dorsiflexion theta3 - pi/2 (docs/design.md)."""
     q, qd, qdd = Gait().evaluate(np.linspace(0, 4, 201))
     clin_deg = np.degrees(joint_to_clinical(q))
-    assert clin_deg[:, 1].max() > 55 and np.all(q[:, 1] < 0.2)      # knee flexes up to ~60 deg, theta2 <= ~0
-    assert np.all(np.abs(q[:, 2] - np.pi / 2) < np.radians(25))        # ankle near 90 deg to the shank
+    assert clin_deg[:, 1].max() > 55 and np.all(q[:, 1] < 0.2)  # knee flexes up to ~60 deg, theta2 <= ~0
+    assert np.all(np.abs(q[:, 2] - np.pi / 2) < np.radians(25))  # ankle near 90 deg to the shank
 
 
 def test_gait_scale_shrinks_excursion():
@@ -383,14 +400,17 @@ def test_gait_scale_shrinks_excursion():
     np.testing.assert_allclose(np.ptp(qh, 0), 0.5 * np.ptp(qf, 0), rtol=1e-9)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(period=0.0), "period"),
-    (dict(period=-1.0), "period"),
-    (dict(period=float("nan")), "period"),
-    (dict(scale=0.0), "scale"),
-    (dict(scale=1.5), "scale"),
-    (dict(scale=float("nan")), "scale"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(period=0.0), "period"),
+        (dict(period=-1.0), "period"),
+        (dict(period=float("nan")), "period"),
+        (dict(scale=0.0), "scale"),
+        (dict(scale=1.5), "scale"),
+        (dict(scale=float("nan")), "scale"),
+    ],
+)
 def test_gait_bad_inputs(kwargs, field):
     with pytest.raises(ValueError, match=field):
         Gait(**kwargs)
@@ -398,15 +418,19 @@ def test_gait_bad_inputs(kwargs, field):
 
 # ------------------------------------------------------- Step/Sine inputs
 
-@pytest.mark.parametrize("make, field", [
-    (lambda: Step(target=(1.0, 2.0)), "target"),
-    (lambda: Step(target=(1.0, np.nan, 0.0)), "target"),
-    (lambda: Step(initial=(np.inf, 0.0, 0.0)), "initial"),
-    (lambda: Sine(amplitude=(1.0, 0.0)), "amplitude"),
-    (lambda: Sine(omega=np.nan), "omega"),
-    (lambda: Sine(offset=(0, 0, 0, 0)), "offset"),
-    (lambda: Sine(phase=(0.0, np.inf, 0.0)), "phase"),
-])
+
+@pytest.mark.parametrize(
+    "make, field",
+    [
+        (lambda: Step(target=(1.0, 2.0)), "target"),
+        (lambda: Step(target=(1.0, np.nan, 0.0)), "target"),
+        (lambda: Step(initial=(np.inf, 0.0, 0.0)), "initial"),
+        (lambda: Sine(amplitude=(1.0, 0.0)), "amplitude"),
+        (lambda: Sine(omega=np.nan), "omega"),
+        (lambda: Sine(offset=(0, 0, 0, 0)), "offset"),
+        (lambda: Sine(phase=(0.0, np.inf, 0.0)), "phase"),
+    ],
+)
 def test_step_sine_bad_inputs(make, field):
     """Bad vectors raise ValueError naming the field (at construction or, at the latest, first use)."""
     with pytest.raises(ValueError, match=field):

@@ -11,7 +11,7 @@ from numba import njit
 from core import vecmath
 
 
-@njit(cache=True, error_model='numpy', fastmath={'contract'})
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _apply(kind, x, out, out2):
     for i in range(x.size):
         if kind == 0:

@@ -55,4 +55,4 @@ def test_an_explicit_numba_setting_wins():
     mine = llvm.get_host_cpu_features().flatten()
     got = probe(NUMBA_CPU_FEATURES=mine)
     assert got["features"] == mine
-    assert got["zmm"] == 0 or not AVX512, got      # LLVM's own tuning: 256-bit on AVX-512 parts
+    assert got["zmm"] == 0 or not AVX512, got  # LLVM's own tuning: 256-bit on AVX-512 parts

@@ -35,8 +35,9 @@ DISMISS_WEBGL_NOTICE = """() => { for (const el of document.querySelectorAll('di
     const b = n.querySelector && n.querySelector('button'); if (b) { b.click(); return true; } } } return false; }"""
 
 
-def shot(page: Any, artifacts: Path, name: str, size: tuple[int, int], *, full_page: bool = True,
-         docs: int | None = None) -> None:
+def shot(
+    page: Any, artifacts: Path, name: str, size: tuple[int, int], *, full_page: bool = True, docs: int | None = None
+) -> None:
     """A screenshot in test-artifacts/clinic/; with REHAB_DOCS_SHOTS=1 the one of width ``docs`` (the one
     docs/clinic.md shows) in docs/screenshots/ too."""
     out = artifacts / "clinic"
@@ -141,8 +142,10 @@ def test_clinical_words(service: Service, browser: Any, artifacts: Path, size: t
     page.goto(f"{service.base}/static/log.html?session={sid}")
     wait_ready(page)
     assert DATE_TZ.fullmatch(page.inner_text("#when").split(" – ")[0]), page.inner_text("#when")
-    assert all(DATE_TZ.fullmatch(t) for t in page.eval_on_selector_all("#events tbody td:nth-child(2)",
-                                                                        "els => els.map(e => e.textContent)"))
+    assert all(
+        DATE_TZ.fullmatch(t)
+        for t in page.eval_on_selector_all("#events tbody td:nth-child(2)", "els => els.map(e => e.textContent)")
+    )
     assert not real_errors(errors), errors
     ctx.close()
 
@@ -154,13 +157,19 @@ def test_trip_messages_prefer_the_clinical_message(service: Service, browser: An
     from app.store.db import make_engine, make_sessionmaker
     from tests.support.records import store_session
 
-    clinical = ("Knee flexion moved at 118 °/s, above the safety limit of 113 °/s: the drive stopped the leg. "
-                "Check the patient, then restart at a lower speed.")
+    clinical = (
+        "Knee flexion moved at 118 °/s, above the safety limit of 113 °/s: the drive stopped the leg. "
+        "Check the patient, then restart at a lower speed."
+    )
     engine = make_engine(f"sqlite:///{service.data_dir / 'rehab.db'}")
     sm = make_sessionmaker(engine)
-    trip = {"kind": "safety", "cause": "velocity", "t": 5.0,
-            "message": "velocity trip at the knee at t=5.000 s: 2.06 beyond limit 1.96",
-            "data": {"cause": "velocity", "joint": 1, "clinical_message": clinical}}
+    trip = {
+        "kind": "safety",
+        "cause": "velocity",
+        "t": 5.0,
+        "message": "velocity trip at the knee at t=5.000 s: 2.06 beyond limit 1.96",
+        "data": {"cause": "velocity", "joint": 1, "clinical_message": clinical},
+    }
     plain = {"kind": "safety", "cause": "tracking_error", "t": 6.0, "message": "tracking error 15.2° above 15°"}
     sid = store_session(sm, 8.0, code="TRIP-WORDS", state="aborted", events=[trip, plain])
     with sm() as db:
@@ -185,17 +194,17 @@ def test_the_record_flags_motion_beyond_the_assessed_limits(service: Service, br
     from app.store.db import make_engine, make_sessionmaker
     from tests.support.records import CHUNK, store_session
 
-    at = 10_100                                         # sample index (1 kHz)
+    at = 10_100  # sample index (1 kHz)
 
     def hyperextend(first: int, t: Any, arrays: dict) -> None:
         lo = at - first
         if 0 <= lo < len(t):
-            arrays["q"][lo:lo + 100, 1] = 0.2           # joint coordinates: the knee's sign is flipped
+            arrays["q"][lo : lo + 100, 1] = 0.2  # joint coordinates: the knee's sign is flipped
 
     engine = make_engine(f"sqlite:///{service.data_dir / 'rehab.db'}")
     sid = store_session(make_sessionmaker(engine), 20.0, code="BEYOND-1", state="aborted", edit=hyperextend)
     engine.dispose()
-    assert at % CHUNK + 100 <= CHUNK                   # (one chunk holds the whole excursion)
+    assert at % CHUNK + 100 <= CHUNK  # (one chunk holds the whole excursion)
     for size in SIZES:
         ctx, page, errors = page_for(browser, service, size.values[0])
         page.goto(f"{service.base}/static/log.html?session={sid}")
@@ -252,7 +261,7 @@ def test_cpm_prescription(service: Service, browser: Any, artifacts: Path, size:
     rem1 = page.inner_text("#kpi-remaining")
     time.sleep(1.0)
     rem2 = page.inner_text("#kpi-remaining")
-    assert rem2 < rem1, (rem1, rem2)          # m:ss.s strings of the same width: counting down
+    assert rem2 < rem1, (rem1, rem2)  # m:ss.s strings of the same width: counting down
     shot(page, artifacts, "cpm-live-warmup", size, full_page=False, docs=1024)
     page.wait_for_selector("#trip-banner.ended:has-text('Session completed')", timeout=30000)
     assert page.inner_text("#kpi-reps").startswith("2 / 2")
@@ -264,8 +273,9 @@ def test_cpm_prescription(service: Service, browser: Any, artifacts: Path, size:
 
 # ---------------------------------------------------------------- item 6: protocols, progression, repeat, cancel
 @pytest.mark.parametrize("size", SIZES)
-def test_protocols_progression_repeat_and_cancel(service: Service, browser: Any, artifacts: Path,
-                                                 size: tuple[int, int]) -> None:
+def test_protocols_progression_repeat_and_cancel(
+    service: Service, browser: Any, artifacts: Path, size: tuple[int, int]
+) -> None:
     api = service.api()
     p = patient(api, f"PROTO-{size[0]}", treated_joint="knee", knee_flexion_max_deg=70)
     ctx, page, errors = page_for(browser, service, size)
@@ -332,8 +342,9 @@ def test_protocols_progression_repeat_and_cancel(service: Service, browser: Any,
 
 # ---------------------------------------------------------------- item 7: engineering behind a closed section
 @pytest.mark.parametrize("size", SIZES)
-def test_engineering_settings_are_closed_by_default(service: Service, browser: Any, artifacts: Path,
-                                                    size: tuple[int, int]) -> None:
+def test_engineering_settings_are_closed_by_default(
+    service: Service, browser: Any, artifacts: Path, size: tuple[int, int]
+) -> None:
     api = service.api()
     p = patient(api, f"ROLE-{size[0]}")
     ctx, page, errors = page_for(browser, service, size)
@@ -349,8 +360,17 @@ def test_engineering_settings_are_closed_by_default(service: Service, browser: A
     assert page.locator("#plant").is_visible() and page.locator("input[name=controller]").first.is_visible()
     assert "stability" in page.inner_text("#engineering-derived").lower()
     # the live page: the plan in clinical words, the controller and plant in closed engineering details
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 8, "repetitions": 2}).json()
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "hip_rom",
+            "hip_flexion_min_deg": 0,
+            "hip_flexion_max_deg": 30,
+            "period_s": 8,
+            "repetitions": 2,
+        },
+    ).json()
     sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
     page.goto(f"{service.base}/static/live.html?session={sid}")
     page.wait_for_selector("#btn-start:not([hidden])")
@@ -364,11 +384,25 @@ def test_engineering_settings_are_closed_by_default(service: Service, browser: A
 @pytest.mark.parametrize("size", SIZES)
 def test_clinical_record_and_progress(service: Service, browser: Any, artifacts: Path, size: tuple[int, int]) -> None:
     api = service.api()
-    p = patient(api, f"REC-{size[0]}", leg_side="left", knee_flexion_max_deg=80, treated_joint="knee",
-                notes="Total knee arthroplasty, left, day 5")
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom",
-                                          "knee_flexion_min_deg": 20, "knee_flexion_max_deg": 50,
-                                          "period_s": 3, "repetitions": 2}).json()
+    p = patient(
+        api,
+        f"REC-{size[0]}",
+        leg_side="left",
+        knee_flexion_max_deg=80,
+        treated_joint="knee",
+        notes="Total knee arthroplasty, left, day 5",
+    )
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "knee_rom",
+            "knee_flexion_min_deg": 20,
+            "knee_flexion_max_deg": 50,
+            "period_s": 3,
+            "repetitions": 2,
+        },
+    ).json()
     done = []
     for stop in (False, True):
         sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
@@ -439,9 +473,17 @@ def test_clinical_record_and_progress(service: Service, browser: Any, artifacts:
 def test_3d_view_layout_and_hiding(service: Service, browser: Any, artifacts: Path, size: tuple[int, int]) -> None:
     api = service.api()
     p = patient(api, f"VIEW-{size[0]}", leg_side="left")
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "knee_rom",
-                                          "knee_flexion_min_deg": 10, "knee_flexion_max_deg": 60,
-                                          "period_s": 6, "repetitions": 20}).json()
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "knee_rom",
+            "knee_flexion_min_deg": 10,
+            "knee_flexion_max_deg": 60,
+            "period_s": 6,
+            "repetitions": 20,
+        },
+    ).json()
     sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
     api.post(f"/sessions/{sid}/start").raise_for_status()
     ctx, page, errors = page_for(browser, service, size, viewer=True)

@@ -25,7 +25,7 @@ def test_compare_three_modes_with_a_simulated_patient(service: Service, browser:
     out = artifacts / "modes"
     out.mkdir(exist_ok=True)
     page.goto(f"{service.base}/static/compare.html?patient={p['id']}")
-    page.wait_for_selector("input[name=c-mode]", state="attached")        # the page script is ready
+    page.wait_for_selector("input[name=c-mode]", state="attached")  # the page script is ready
     assert page.is_hidden("#modes-field") and page.is_visible("#scenario-field")
     page.select_option("#c-compare", "modes")
     assert page.is_visible("#modes-field") and page.is_hidden("#scenario-field")
@@ -45,8 +45,12 @@ def test_compare_three_modes_with_a_simulated_patient(service: Service, browser:
         page.check(f"input[name=c-mode][value={m}]")
     page.fill("#c-strength", "60")
     page.click("#run")
-    wait_js(page, "!document.querySelector('#results').hidden && "
-                  "!!document.querySelector('#metrics td[data-mode=resistive][data-metric=participation_pct]')", 60000)
+    wait_js(
+        page,
+        "!document.querySelector('#results').hidden && "
+        "!!document.querySelector('#metrics td[data-mode=resistive][data-metric=participation_pct]')",
+        60000,
+    )
     heads = page.eval_on_selector_all("#metrics thead th[scope=col]", "els => els.map(e => e.textContent)")
     assert heads == ["Active assist", "Assist as needed", "Resistive"]
     colour = page.eval_on_selector("#metrics thead th[scope=col]", "el => el.style.color")
@@ -60,10 +64,11 @@ def test_compare_three_modes_with_a_simulated_patient(service: Service, browser:
     last = api.get("/comparisons").json()["items"][0]
     assert last["request"]["compare"] == "modes" and last["scenario"] == "patient"
     stored = api.get(f"/comparisons/{last['id']}").json()["metrics"]["modes"]
-    assert float(cell("resistive", "participation_pct")) == pytest.approx(stored["resistive"]["participation_pct"],
-                                                                           rel=0.01)
+    assert float(cell("resistive", "participation_pct")) == pytest.approx(
+        stored["resistive"]["participation_pct"], rel=0.01
+    )
     assert float(cell("resistive", "participation_pct")) > float(cell("active_assist", "participation_pct"))
-    assert cell("assist_as_needed", "guidance_pct").split()[0] == "100"       # it starts at full guidance
+    assert cell("assist_as_needed", "guidance_pct").split()[0] == "100"  # it starts at full guidance
     assert page.is_visible("#cp-torque canvas") or page.query_selector("#cp-torque .uplot") is not None
     page.screenshot(path=str(out / "compare_modes.png"), full_page=True)
     assert real_errors(errors) == []

@@ -66,8 +66,14 @@ def watch_errors(page: Any) -> list[str]:
 
 def real_errors(errors: list[str]) -> list[str]:
     """Console errors other than the 4xx answers the pages handle (401 before login, 422 rejections, 409)."""
-    ignore = ("status of 401", "status of 422", "status of 409", "no session chosen",
-              "ERR_CONNECTION_REFUSED", "net::ERR")
+    ignore = (
+        "status of 401",
+        "status of 422",
+        "status of 409",
+        "no session chosen",
+        "ERR_CONNECTION_REFUSED",
+        "net::ERR",
+    )
     return [e for e in errors if not any(s in e for s in ignore)]
 
 
@@ -85,9 +91,17 @@ def hip_session(service: Service, code: str, repetitions: int = 5, start: bool =
     started unless ``start`` is False."""
     api = service.api()
     p = api.post("/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 70, "height_m": 1.75}).json()
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 8,
-                                          "repetitions": repetitions}).json()
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "hip_rom",
+            "hip_flexion_min_deg": 0,
+            "hip_flexion_max_deg": 30,
+            "period_s": 8,
+            "repetitions": repetitions,
+        },
+    ).json()
     sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
     if start:
         api.post(f"/sessions/{sid}/start").raise_for_status()
@@ -167,7 +181,7 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     # and a range beyond the patient's assessed limit, typed into the number box
     page.fill("#period_s", "8")
     page.fill("#knee_flexion_max_deg", "100")
-    page.wait_for_selector("[data-err-for=knee_flexion_max_deg]:has-text(\"patient's assessed limit\")")
+    page.wait_for_selector('[data-err-for=knee_flexion_max_deg]:has-text("patient\'s assessed limit")')
     # gains the stability check rejects: the message sits next to the gains
     page.fill("#knee_flexion_max_deg", "60")
     page.click("#engineering summary")
@@ -214,9 +228,12 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_selector("#state-badge .badge.running")
     time.sleep(0.8)
     # the exercise clock the page shows from the telemetry (m:ss.s) is past 1 s
-    wait_js(page, "(() => { const m = /^(\\d+):(\\d+(?:\\.\\d+)?)$/.exec("
-                  "document.querySelector('#kpi-elapsed').textContent.trim()); "
-                  "return !!m && 60 * m[1] + +m[2] > 1; })()")
+    wait_js(
+        page,
+        "(() => { const m = /^(\\d+):(\\d+(?:\\.\\d+)?)$/.exec("
+        "document.querySelector('#kpi-elapsed').textContent.trim()); "
+        "return !!m && 60 * m[1] + +m[2] > 1; })()",
+    )
     page.evaluate("window.scrollTo(0, 0)")
     shot(page, artifacts, "05-live", full_page=False)
     # the stop button is on screen at the top of the page (fixed bar) and after scrolling down
@@ -242,7 +259,7 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_url(f"**/log.html?session={sid}")
     wait_ready(page)
     page.wait_for_selector("#summary:has-text('ROM achieved')")
-    page.wait_for_selector("#events tbody tr:has-text('emergency stop')")        # the cause's label, not its code
+    page.wait_for_selector("#events tbody tr:has-text('emergency stop')")  # the cause's label, not its code
     for sel in ("#plot-angles canvas", "#plot-error canvas", "#plot-torque canvas"):
         drawn = page.evaluate(COUNT_COLOURED, [sel, SERIES_RGB])
         assert drawn and drawn[0]["w"] > 200 and drawn[0]["coloured"] > 100, (sel, drawn)
@@ -321,11 +338,13 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.select_option("#c-rx", index=1)
     assert page.locator("#c-max").is_disabled()
     page.click("#run")
-    try:   # (a loaded 2-core CI machine once took over 60 s here; the page's status line says what it saw)
+    try:  # (a loaded 2-core CI machine once took over 60 s here; the page's status line says what it saw)
         page.wait_for_selector("#metrics caption:has-text('Knee flexion')", timeout=120000)
     except Exception as exc:
-        raise AssertionError(f"stored comparison: {page.inner_text('#run-status')!r}, caption "
-                             f"{page.locator('#metrics caption').all_inner_texts()}") from exc
+        raise AssertionError(
+            f"stored comparison: {page.inner_text('#run-status')!r}, caption "
+            f"{page.locator('#metrics caption').all_inner_texts()}"
+        ) from exc
 
     assert not real_errors(errors), errors
     ctx.close()
@@ -390,16 +409,29 @@ def test_space_key_stops_and_tablet_layout(service: Service, browser: Any, artif
     Esc stops the session."""
     api = service.api()
     p = api.post("/patients", json={"code": "E2E-TAB", "leg_side": "left", "body_mass_kg": 80, "height_m": 1.8}).json()
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "ankle_rom",
-                                          "ankle_dorsiflexion_min_deg": -15, "ankle_dorsiflexion_max_deg": 10,
-                                          "period_s": 6, "repetitions": 5}).json()
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "ankle_rom",
+            "ankle_dorsiflexion_min_deg": -15,
+            "ankle_dorsiflexion_max_deg": 10,
+            "period_s": 6,
+            "repetitions": 5,
+        },
+    ).json()
     sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
     ctx = new_context(browser, 1024, 768, viewer=False)
     page = ctx.new_page()
     errors = watch_errors(page)
     login(page, service)
-    for name, path in [("patients", "patients.html"), ("exercise", f"exercise.html?patient={p['id']}"),
-                       ("history", "history.html"), ("compare", "compare.html"), ("live", f"live.html?session={sid}")]:
+    for name, path in [
+        ("patients", "patients.html"),
+        ("exercise", f"exercise.html?patient={p['id']}"),
+        ("history", "history.html"),
+        ("compare", "compare.html"),
+        ("live", f"live.html?session={sid}"),
+    ]:
         page.goto(f"{service.base}/static/{path}")
         page.wait_for_load_state("networkidle")
         overflow = page.evaluate("document.documentElement.scrollWidth - document.documentElement.clientWidth")
@@ -475,8 +507,9 @@ def test_population_study_from_the_comparison_page(service: Service, browser: An
     page.select_option("#s-exercise", "ankle-rom")
     page.click("#study-run")
     page.wait_for_selector("#study-results:not([hidden])", timeout=240000)
-    cells = page.eval_on_selector_all("#study-table td[data-outcome=rms_error_deg]",
-                                      "els => els.map(e => e.textContent)")
+    cells = page.eval_on_selector_all(
+        "#study-table td[data-outcome=rms_error_deg]", "els => els.map(e => e.textContent)"
+    )
     assert len(cells) == 2 and all(re.match(r"^\d+\.\d+ \[\d+\.\d+, \d+\.\d+\]$", c.strip()) for c in cells), cells
     assert "cannot carry" in page.text_content("#study-infeasible")
     assert "done" in page.text_content("#study-status")
@@ -485,8 +518,9 @@ def test_population_study_from_the_comparison_page(service: Service, browser: An
     ctx.close()
 
 
-def test_live_page_without_a_session_offers_the_picker_and_no_state(service: Service, browser: Any,
-                                                                     artifacts: Path) -> None:
+def test_live_page_without_a_session_offers_the_picker_and_no_state(
+    service: Service, browser: Any, artifacts: Path
+) -> None:
     """Opened from the menu, the live page lists sessions to choose from; the session's state label (top right)
     belongs to a chosen session and is not shown bare."""
     ctx, page, errors = signed_in(browser, service)

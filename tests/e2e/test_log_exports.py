@@ -27,10 +27,16 @@ def stored(service: Service) -> dict[str, int]:
 
     engine = make_engine(f"sqlite:///{service.data_dir / 'rehab.db'}")
     sm = make_sessionmaker(engine)
-    trip = {"kind": "safety", "message": "tracking error 15.2 deg above the limit 15 deg", "t": 50.0,
-            "cause": "tracking_error"}
-    out = {"long": store_session(sm, 70.0, code="LOG-LONG", events=[trip]),
-           "active": store_session(sm, 12.0, code="LOG-ACTIVE")}
+    trip = {
+        "kind": "safety",
+        "message": "tracking error 15.2 deg above the limit 15 deg",
+        "t": 50.0,
+        "cause": "tracking_error",
+    }
+    out = {
+        "long": store_session(sm, 70.0, code="LOG-LONG", events=[trip]),
+        "active": store_session(sm, 12.0, code="LOG-ACTIVE"),
+    }
     with sm() as db:  # a summary as the therapy modes of issue 13 will write it
         summ = dict(crud.get_session(db, out["active"]).summary or {})
     api = service.api()
@@ -76,8 +82,7 @@ def test_log_page_offers_every_format(service: Service, browser: Any, artifacts:
     ctx.close()
 
 
-def test_printable_report_has_rom_and_participation(service: Service, browser: Any, artifacts: Path,
-                                                    stored) -> None:
+def test_printable_report_has_rom_and_participation(service: Service, browser: Any, artifacts: Path, stored) -> None:
     ctx = new_context(browser, viewer=False)
     page = ctx.new_page()
     login(page, service)

@@ -35,8 +35,7 @@ def test_assist_as_needed_from_the_dashboard(service: Service, browser: Any, art
     assert not INTERNAL.search(page.inner_text("[data-err-for=patient_strength_pct]"))
     # assist as needed, an able simulated patient, 80 % guidance to start with
     page.check("input[name=mode][value=assist_as_needed]")
-    assert page.is_visible("#guidance-field") and "helps only as much as needed" in page.inner_text(
-        "#mode-explanation")
+    assert page.is_visible("#guidance-field") and "helps only as much as needed" in page.inner_text("#mode-explanation")
     page.fill("#hip_flexion_min_deg", "0")
     page.fill("#hip_flexion_max_deg", "40")
     page.fill("#period_s", "2")
@@ -80,9 +79,19 @@ def test_a_mode_without_guidance_shows_no_guidance(service: Service, browser: An
     no slider (they read '0 %' before, which a therapist would take for a setting), but the participation."""
     api = service.api()
     p = patient(api, "MODES-R", treated_joint="hip")
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 4, "repetitions": 2,
-                                          "mode": "resistive", "patient_strength_pct": 80})
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "hip_rom",
+            "hip_flexion_min_deg": 0,
+            "hip_flexion_max_deg": 30,
+            "period_s": 4,
+            "repetitions": 2,
+            "mode": "resistive",
+            "patient_strength_pct": 80,
+        },
+    )
     assert rx.status_code == 201, rx.text
     sid = api.post("/sessions", json={"prescription_id": rx.json()["id"]}).json()["id"]
     ctx, page, errors = page_for(browser, service, (1280, 800))

@@ -29,9 +29,17 @@ def test_the_live_page_offers_the_running_robots(service: Service, browser: Any)
             assert time.monotonic() < deadline and robot2.poll() is None, "the second station is not ready"
             time.sleep(0.3)
         p = patient(api, "ROBOT-CHOICE")
-        rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom",
-                                              "hip_flexion_min_deg": 0, "hip_flexion_max_deg": 30,
-                                              "period_s": 4, "repetitions": 3}).json()
+        rx = api.post(
+            "/prescriptions",
+            json={
+                "patient_id": p["id"],
+                "exercise_type": "hip_rom",
+                "hip_flexion_min_deg": 0,
+                "hip_flexion_max_deg": 30,
+                "period_s": 4,
+                "repetitions": 3,
+            },
+        ).json()
         sid = api.post("/sessions", json={"prescription_id": rx["id"]}).json()["id"]
         ctx = new_context(browser, viewer=False)
         page = ctx.new_page()

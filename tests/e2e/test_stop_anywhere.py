@@ -25,13 +25,22 @@ from tests.e2e.test_dashboard import real_errors, watch_errors
 from tests.support.browser import Service, login, new_context
 
 pytestmark = pytest.mark.e2e
-TIMEOUT_S = 5.0          # the service's default REHAB_SUPERVISION_TIMEOUT_S
+TIMEOUT_S = 5.0  # the service's default REHAB_SUPERVISION_TIMEOUT_S
 
 
 def _scheduled(api: Any, code: str, repetitions: int = 40) -> int:
     p = patient(api, code)
-    rx = api.post("/prescriptions", json={"patient_id": p["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0,
-                                          "hip_flexion_max_deg": 30, "period_s": 4, "repetitions": repetitions})
+    rx = api.post(
+        "/prescriptions",
+        json={
+            "patient_id": p["id"],
+            "exercise_type": "hip_rom",
+            "hip_flexion_min_deg": 0,
+            "hip_flexion_max_deg": 30,
+            "period_s": 4,
+            "repetitions": repetitions,
+        },
+    )
     rx.raise_for_status()
     r = api.post("/sessions", json={"prescription_id": rx.json()["id"]})
     r.raise_for_status()
@@ -66,8 +75,9 @@ def _start_from_page(page: Any, service: Service, sid: int) -> None:
 
 
 @pytest.mark.parametrize("size", SIZES)
-def test_every_page_shows_the_stop_within_three_tabs(service: Service, browser: Any, artifacts: Path,
-                                                     size: tuple[int, int]) -> None:
+def test_every_page_shows_the_stop_within_three_tabs(
+    service: Service, browser: Any, artifacts: Path, size: tuple[int, int]
+) -> None:
     api = service.api()
     code = f"BAR-{size[0]}"
     sid = _live(api, code)
@@ -76,8 +86,14 @@ def test_every_page_shows_the_stop_within_three_tabs(service: Service, browser: 
     errors = watch_errors(page)
     try:
         login(page, service)
-        for name in ("patients", "history", "compare", "exercise", f"live.html?session={sid}",
-                     f"log.html?session={sid}"):
+        for name in (
+            "patients",
+            "history",
+            "compare",
+            "exercise",
+            f"live.html?session={sid}",
+            f"log.html?session={sid}",
+        ):
             page.goto(f"{service.base}/static/{name if '?' in name else name + '.html'}")
             bar = page.wait_for_selector(f"header.top button.stop-bar[data-id='{sid}']")
             assert code in bar.inner_text()
@@ -102,8 +118,9 @@ def test_every_page_shows_the_stop_within_three_tabs(service: Service, browser: 
 
 @pytest.mark.parametrize("size", SIZES)
 @pytest.mark.parametrize("key", ["Escape", "Space"])
-def test_the_stop_keys_stop_from_inside_the_3d_view(service: Service, browser: Any, artifacts: Path,
-                                                    size: tuple[int, int], key: str) -> None:
+def test_the_stop_keys_stop_from_inside_the_3d_view(
+    service: Service, browser: Any, artifacts: Path, size: tuple[int, int], key: str
+) -> None:
     """Esc, and Space (no button has the focus: the iframe never keeps it), after a click into the 3D view."""
     api = service.api()
     sid = _live(api, f"KEY-{key}-{size[0]}")
@@ -113,9 +130,9 @@ def test_the_stop_keys_stop_from_inside_the_3d_view(service: Service, browser: A
         login(page, service)
         page.goto(f"{service.base}/static/live.html?session={sid}")
         frame = page.wait_for_selector("iframe.viewer-frame")
-        page.wait_for_timeout(1500)                               # the viewer's page has loaded
+        page.wait_for_timeout(1500)  # the viewer's page has loaded
         box = frame.bounding_box()
-        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)   # into the 3D view
+        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)  # into the 3D view
         page.wait_for_timeout(300)
         # the iframe never keeps the keyboard focus while a session is live
         assert page.evaluate("document.activeElement.tagName") != "IFRAME"
@@ -155,8 +172,9 @@ def test_space_on_a_focused_button_presses_the_button(service: Service, browser:
 @pytest.mark.timing
 @pytest.mark.parametrize("size", SIZES)
 @pytest.mark.parametrize("how", ["closed", "offline"])
-def test_a_session_nobody_supervises_pauses_and_stays_paused(service: Service, browser: Any, how: str,
-                                                             size: tuple[int, int]) -> None:
+def test_a_session_nobody_supervises_pauses_and_stays_paused(
+    service: Service, browser: Any, how: str, size: tuple[int, int]
+) -> None:
     api = service.api()
     sid = _scheduled(api, f"SUP-{how}-{size[0]}")
     ctx = new_context(browser, *size, viewer=False)
@@ -166,17 +184,17 @@ def test_a_session_nobody_supervises_pauses_and_stays_paused(service: Service, b
         login(page, service)
         _start_from_page(page, service, sid)
         assert _state(api, sid)["supervised"]
-        other = new_context(browser, *size, viewer=False)      # another therapist's browser shows its stop
+        other = new_context(browser, *size, viewer=False)  # another therapist's browser shows its stop
         watcher = other.new_page()
         login(watcher, service)
         watcher.wait_for_selector(f"header.top button.stop-bar[data-id='{sid}']")
-        time.sleep(TIMEOUT_S + 2.0)                                   # the open page supervises it
+        time.sleep(TIMEOUT_S + 2.0)  # the open page supervises it
         assert _state(api, sid)["state"] == "running"
         gone = time.monotonic()
         if how == "closed":
             page.close()
         else:
-            ctx.set_offline(True)                                     # the dashboard's network is cut
+            ctx.set_offline(True)  # the dashboard's network is cut
         s = _wait(api, sid, "paused", TIMEOUT_S + 5.0)
         waited = time.monotonic() - gone
         assert TIMEOUT_S - 1.5 < waited < TIMEOUT_S + 4.0, waited
@@ -185,7 +203,7 @@ def test_a_session_nobody_supervises_pauses_and_stays_paused(service: Service, b
         live = s["live"] or {}
         assert live.get("mode") == "paused"
         if how == "offline":
-            ctx.set_offline(False)                                    # the page is back: it does not resume it
+            ctx.set_offline(False)  # the page is back: it does not resume it
         time.sleep(3.0)
         assert _state(api, sid)["state"] == "paused"
     finally:

@@ -24,16 +24,26 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis.errors import Unsatisfiable
 from schemathesis.checks import not_a_server_error
 from schemathesis.generation.modes import GenerationMode
-from schemathesis.specs.openapi.checks import (content_type_conformance, negative_data_rejection,
-                                               response_headers_conformance, response_schema_conformance,
-                                               status_code_conformance)
+from schemathesis.specs.openapi.checks import (
+    content_type_conformance,
+    negative_data_rejection,
+    response_headers_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
 
 from tests.support.service import Server, hip_rom, login, new_patient, start_server, wait_ended
 
 pytestmark = pytest.mark.proof
 
-CHECKS = [negative_data_rejection, not_a_server_error, status_code_conformance, content_type_conformance,
-          response_headers_conformance, response_schema_conformance]
+CHECKS = [
+    negative_data_rejection,
+    not_a_server_error,
+    status_code_conformance,
+    content_type_conformance,
+    response_headers_conformance,
+    response_schema_conformance,
+]
 TOTAL_CASES = 2400
 COUNTS: Counter = Counter()
 STATUS: Counter = Counter()
@@ -75,9 +85,14 @@ def test_every_operation_survives_generated_input(proof_srv: Server) -> None:
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
             label = f"{op.method.upper()} {op.path} [{mode.value}]"
 
-            @settings(max_examples=per_mode, deadline=None, database=None, derandomize=True,
-                      phases=[Phase.explicit, Phase.generate],
-                      suppress_health_check=list(HealthCheck))
+            @settings(
+                max_examples=per_mode,
+                deadline=None,
+                database=None,
+                derandomize=True,
+                phases=[Phase.explicit, Phase.generate],
+                suppress_health_check=list(HealthCheck),
+            )
             @given(case=op.as_strategy(generation_mode=mode))
             def run(case: Any) -> None:
                 token = s.token

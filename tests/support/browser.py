@@ -57,16 +57,38 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     for k in list(env):
         if k.startswith("REHAB_") or k == "DATABASE_URL":
             env.pop(k)
-    env["REHAB_ALLOW_UNSUPERVISED"] = "true"      # the tests' API client; the pages' own sessions are supervised
-    add = subprocess.run(rehab_cmd() + ["user", "add", USERNAME, "--password-stdin", "--data-dir", str(data)],
-                         input=PASSWORD + "\n", text=True, capture_output=True, env=env, cwd=ROOT, timeout=120)
+    env["REHAB_ALLOW_UNSUPERVISED"] = "true"  # the tests' API client; the pages' own sessions are supervised
+    add = subprocess.run(
+        rehab_cmd() + ["user", "add", USERNAME, "--password-stdin", "--data-dir", str(data)],
+        input=PASSWORD + "\n",
+        text=True,
+        capture_output=True,
+        env=env,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert add.returncode == 0, add.stderr
     port, vport = free_port(), free_port()
     log = data / "serve.log"
     fh = open(log, "w")
-    proc = subprocess.Popen(rehab_cmd() + ["serve", "--port", str(port), "--viewer-port", str(vport),
-                                           "--data-dir", str(data), "--log-level", "warning"],
-                            stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    proc = subprocess.Popen(
+        rehab_cmd()
+        + [
+            "serve",
+            "--port",
+            str(port),
+            "--viewer-port",
+            str(vport),
+            "--data-dir",
+            str(data),
+            "--log-level",
+            "warning",
+        ],
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        env=env,
+        cwd=ROOT,
+    )
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 90
     ok = False
@@ -127,8 +149,6 @@ def login(page: object, service: Service) -> None:
     page.fill("#password", PASSWORD)  # type: ignore[attr-defined]
     page.click("#login-submit")  # type: ignore[attr-defined]
     page.wait_for_url("**/static/patients.html*")  # type: ignore[attr-defined]
-
-
 
 
 #: A dashboard page sets ``data-ready`` on its ``<main>`` once it has filled itself in.

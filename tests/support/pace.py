@@ -33,8 +33,12 @@ class Pace:
         out: dict[str, float] = {}
         for name, vals in (("lag", self.lags), ("drift", self.drifts)):
             a = np.asarray(vals, dtype=float) * 1e3
-            for stat, fn in (("median", np.median), ("p95", lambda x: np.percentile(x, 95)),
-                             ("p99", lambda x: np.percentile(x, 99)), ("max", np.max)):
+            for stat, fn in (
+                ("median", np.median),
+                ("p95", lambda x: np.percentile(x, 95)),
+                ("p99", lambda x: np.percentile(x, 99)),
+                ("max", np.max),
+            ):
                 out[f"{name}_{stat}_ms"] = float(fn(a)) if a.size else float("nan")
         return out
 
@@ -77,7 +81,10 @@ def store_pace(sessionmaker: Any, sids: list[int]) -> dict[int, dict[str, Any]]:
             s = db.get(Session, sid)
             live = s.live or {}
             pace = (s.summary or {}).get("pace") or {}
-            out[sid] = {"state": s.state, "end_reason": s.end_reason,
-                        "max_lag_s": live.get("max_lag_s", pace.get("max_lag_s")),
-                        "ticks": live.get("ticks", pace.get("ticks"))}
+            out[sid] = {
+                "state": s.state,
+                "end_reason": s.end_reason,
+                "max_lag_s": live.get("max_lag_s", pace.get("max_lag_s")),
+                "ticks": live.get("ticks", pace.get("ticks")),
+            }
     return out

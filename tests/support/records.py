@@ -28,10 +28,17 @@ def simulated_run(seconds: float = 20.0) -> tuple[np.ndarray, dict[str, np.ndarr
     return t, arrays, spec, ex
 
 
-def store_session(sessionmaker: Callable[[], Any], seconds: float, *, state: str = states.COMPLETED,
-                  code: str | None = None, leg_side: str = "right", events: list[dict] | None = None,
-                  edit: Callable[[int, np.ndarray, dict[str, np.ndarray]], None] | None = None,
-                  base_seconds: float = 20.0) -> int:
+def store_session(
+    sessionmaker: Callable[[], Any],
+    seconds: float,
+    *,
+    state: str = states.COMPLETED,
+    code: str | None = None,
+    leg_side: str = "right",
+    events: list[dict] | None = None,
+    edit: Callable[[int, np.ndarray, dict[str, np.ndarray]], None] | None = None,
+    base_seconds: float = 20.0,
+) -> int:
     """Store a session with ``seconds`` of samples; returns its id.
 
     ``events`` are added as given (``kind``, ``message``, ``t``, ``cause``, ``data``); ``edit(first_index, t, arrays)``
@@ -46,21 +53,36 @@ def store_session(sessionmaker: Callable[[], Any], seconds: float, *, state: str
     dt = float(t0[1] - t0[0])
     total = int(round(seconds / dt))
     with sessionmaker() as db:
-        admin = crud.user_by_name(db, "records-admin") or crud.create_user(db, "records-admin", "records-password",
-                                                                          is_admin=True)
-        p = crud.create_patient(db, {"code": code or f"REC-{np.random.default_rng().integers(1e12)}",
-                                     "leg_side": leg_side, "body_mass_kg": 75.0, "height_m": 1.75, "notes": "",
-                                     **_limits()}, admin)
-        rx = crud.create_prescription(db, p, spec.model_dump(mode="json") | {"patient_id": p.id},
-                                      {k: v for k, v in ex.derived.items() if k != "stability"}, admin)
-        s = Session(patient_id=p.id, prescription_id=rx.id, state=state, created_by=admin.id,
-                    sim_t=total * dt)
+        admin = crud.user_by_name(db, "records-admin") or crud.create_user(
+            db, "records-admin", "records-password", is_admin=True
+        )
+        p = crud.create_patient(
+            db,
+            {
+                "code": code or f"REC-{np.random.default_rng().integers(1e12)}",
+                "leg_side": leg_side,
+                "body_mass_kg": 75.0,
+                "height_m": 1.75,
+                "notes": "",
+                **_limits(),
+            },
+            admin,
+        )
+        rx = crud.create_prescription(
+            db,
+            p,
+            spec.model_dump(mode="json") | {"patient_id": p.id},
+            {k: v for k, v in ex.derived.items() if k != "stability"},
+            admin,
+        )
+        s = Session(patient_id=p.id, prescription_id=rx.id, state=state, created_by=admin.id, sim_t=total * dt)
         db.add(s)
         db.flush()
         crud.add_event(db, s.id, "state", "session started", t=0.0, data={"state": states.RUNNING}, commit=False)
         for e in events or []:
-            crud.add_event(db, s.id, e["kind"], e["message"], t=e.get("t"), cause=e.get("cause"), data=e.get("data"),
-                           commit=False)
+            crud.add_event(
+                db, s.id, e["kind"], e["message"], t=e.get("t"), cause=e.get("cause"), data=e.get("data"), commit=False
+            )
         db.commit()
         sid = s.id
         for seq, first in enumerate(range(0, total, CHUNK)):

@@ -25,8 +25,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_uvicorn(app: Any, port: int | None = None, timeout: float = 30.0,
-                **config: Any) -> tuple[Any, threading.Thread, str]:
+def run_uvicorn(
+    app: Any, port: int | None = None, timeout: float = 30.0, **config: Any
+) -> tuple[Any, threading.Thread, str]:
     """Serve ``app`` on 127.0.0.1 in a daemon thread; returns (server, thread, base URL) once it is up."""
     import uvicorn
 
@@ -112,16 +113,27 @@ def admin_client(base: str, password: str, timeout: float = 30.0) -> httpx.Clien
     return client
 
 
-def hip_rom_session(client: httpx.Client, code: str, *, repetitions: int = 20, start: bool = True,
-                    **prescription: Any) -> int:
+def hip_rom_session(
+    client: httpx.Client, code: str, *, repetitions: int = 20, start: bool = True, **prescription: Any
+) -> int:
     """A patient ``code`` (75 kg, 1.75 m), a hip ROM prescription (0-40 deg, 4 s cycles, the service's
     defaults otherwise) and a session on it, started unless ``start`` is false; returns the session id."""
-    r = client.post("/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 75.0,
-                                              "height_m": 1.75})
+    r = client.post(
+        "/api/v1/patients", json={"code": code, "leg_side": "right", "body_mass_kg": 75.0, "height_m": 1.75}
+    )
     r.raise_for_status()
-    r = client.post("/api/v1/prescriptions", json={
-        "patient_id": r.json()["id"], "exercise_type": "hip_rom", "hip_flexion_min_deg": 0.0,
-        "hip_flexion_max_deg": 40.0, "period_s": 4.0, "repetitions": repetitions, **prescription})
+    r = client.post(
+        "/api/v1/prescriptions",
+        json={
+            "patient_id": r.json()["id"],
+            "exercise_type": "hip_rom",
+            "hip_flexion_min_deg": 0.0,
+            "hip_flexion_max_deg": 40.0,
+            "period_s": 4.0,
+            "repetitions": repetitions,
+            **prescription,
+        },
+    )
     r.raise_for_status()
     r = client.post("/api/v1/sessions", json={"prescription_id": r.json()["id"]})
     r.raise_for_status()
@@ -131,8 +143,9 @@ def hip_rom_session(client: httpx.Client, code: str, *, repetitions: int = 20, s
     return sid
 
 
-def serve_subprocess(data_dir: Path | None, port: int, *args: str, database_url: str | None = None,
-                     env: dict[str, str] | None = None) -> subprocess.Popen:
+def serve_subprocess(
+    data_dir: Path | None, port: int, *args: str, database_url: str | None = None, env: dict[str, str] | None = None
+) -> subprocess.Popen:
     """A real ``rehab serve`` process (no viewer; output captured), in a process group of its own with its
     runner processes, so that :func:`kill_group` can take them all down at once (a machine losing power).
 
@@ -145,12 +158,23 @@ def serve_subprocess(data_dir: Path | None, port: int, *args: str, database_url:
     full.pop("DATABASE_URL", None)
     if database_url:
         full["DATABASE_URL"] = database_url
-    cmd = [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--no-viewer", "--log-level", "warning",
-           *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "app.cli",
+        "serve",
+        "--port",
+        str(port),
+        "--no-viewer",
+        "--log-level",
+        "warning",
+        *args,
+    ]
     if data_dir is not None:
         cmd += ["--data-dir", str(data_dir)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=full, text=True,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=full, text=True, start_new_session=True
+    )
     proc.output = ServeOutput(proc)  # type: ignore[attr-defined]
     proc.output.start()  # type: ignore[attr-defined]
     return proc
@@ -198,8 +222,9 @@ def wait_healthy(base: str, proc: subprocess.Popen, timeout: float = 60.0, runne
         except httpx.HTTPError:
             pass
         time.sleep(0.1)
-    raise RuntimeError(f"runners not ready after {runners_timeout} s: {last}" if up else
-                       f"server not healthy after {timeout} s")
+    raise RuntimeError(
+        f"runners not ready after {runners_timeout} s: {last}" if up else f"server not healthy after {timeout} s"
+    )
 
 
 class ServiceProcess:
@@ -219,8 +244,9 @@ class ServiceProcess:
         """A patient, a hip ROM prescription and a session started on this process's station."""
         from tests.support.service import hip_rom
 
-        p = self.c.post("/api/v1/patients", json={"code": code, "leg_side": "left", "body_mass_kg": 70,
-                                                  "height_m": 1.7}).json()["id"]
+        p = self.c.post(
+            "/api/v1/patients", json={"code": code, "leg_side": "left", "body_mass_kg": 70, "height_m": 1.7}
+        ).json()["id"]
         rx = self.c.post("/api/v1/prescriptions", json=hip_rom(p, repetitions=repetitions)).json()["id"]
         sid = self.c.post("/api/v1/sessions", json={"prescription_id": rx}).json()["id"]
         r = self.c.post(f"/api/v1/sessions/{sid}/start")

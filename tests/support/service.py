@@ -110,8 +110,16 @@ def start_server(data_dir: Any, login_as: tuple[str, str] | None = None, **overr
     db_url = fresh_database_url()
     port = free_port()
     # (api_nice 0: this is the test process itself, which must not slow down test after test)
-    kw: dict[str, Any] = {"data_dir": data_dir, "viewer": False, "port": port, "station": f"test-{port}",
-                          "fault_injection": True, "api_nice": 0, "allow_unsupervised": True, **overrides}
+    kw: dict[str, Any] = {
+        "data_dir": data_dir,
+        "viewer": False,
+        "port": port,
+        "station": f"test-{port}",
+        "fault_injection": True,
+        "api_nice": 0,
+        "allow_unsupervised": True,
+        **overrides,
+    }
     if db_url:
         kw["database_url"] = db_url
     settings = Settings(**kw)
@@ -120,7 +128,7 @@ def start_server(data_dir: Any, login_as: tuple[str, str] | None = None, **overr
     client = httpx.Client(base_url=base, timeout=60)
     assert client.get("/api/v1/health").status_code == 200
     station = app.state.live.station
-    if station is not None:          # a start is refused until its runners are ready (their kernels loaded)
+    if station is not None:  # a start is refused until its runners are ready (their kernels loaded)
         deadline = time.monotonic() + 300
         while station.runners == "preparing" and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -142,8 +150,15 @@ def new_patient(client: httpx.Client, code: str | None = None, **kw: Any) -> dic
 
 def hip_rom(patient_id: int, **kw: Any) -> dict:
     """A hip ROM prescription body: 0-40 deg, 4 s period, 2 repetitions, ideal rigid body + patient."""
-    return {"patient_id": patient_id, "exercise_type": "hip_rom", "hip_flexion_min_deg": 0.0,
-            "hip_flexion_max_deg": 40.0, "period_s": 4.0, "repetitions": 2, **kw}
+    return {
+        "patient_id": patient_id,
+        "exercise_type": "hip_rom",
+        "hip_flexion_min_deg": 0.0,
+        "hip_flexion_max_deg": 40.0,
+        "period_s": 4.0,
+        "repetitions": 2,
+        **kw,
+    }
 
 
 def new_session(client: httpx.Client, patient_id: int | None = None, **kw: Any) -> dict:

@@ -43,14 +43,14 @@ def decode_frame(data: bytes) -> tuple[list[dict[str, Any]], float]:
     """One server frame -> (messages, server timestamp)."""
     raw_size = int.from_bytes(data[0:8], "little")
     comp_size = int.from_bytes(data[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(data[16:16 + comp_size], max_output_size=raw_size)
+    inner = zstandard.ZstdDecompressor().decompress(data[16 : 16 + comp_size], max_output_size=raw_size)
     payload = msgspec.msgpack.decode(inner)
     off = 16 + comp_size
     buffers: list[memoryview] = []
     mv = memoryview(data)
     for n in payload.get("binaryBufferLengths", ()):
         off += (8 - off % 8) % 8
-        buffers.append(mv[off:off + n])
+        buffers.append(mv[off : off + n])
         off += n
     msgs = [_unplace(m, buffers) for m in payload["messages"]]
     return msgs, float(payload.get("timestampSec", 0.0))
@@ -83,18 +83,34 @@ class ViserProbe:
         from websockets.sync.client import connect
 
         deadline = time.monotonic() + timeout
-        while True:                       # the server may still be starting: retry until ``timeout``
+        while True:  # the server may still be starting: retry until ``timeout``
             try:
-                self._ws = connect(self.url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                                   open_timeout=timeout, compression=None)
+                self._ws = connect(
+                    self.url,
+                    subprotocols=[f"viser-v{viser.__version__}"],
+                    max_size=None,
+                    open_timeout=timeout,
+                    compression=None,
+                )
                 break
             except OSError:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.1)
-        self._send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, -2.0, 1.0],
-                    "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 720, "image_width": 1280,
-                    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+        self._send(
+            {
+                "type": "ViewerCameraMessage",
+                "wxyz": [1.0, 0.0, 0.0, 0.0],
+                "position": [0.0, -2.0, 1.0],
+                "fov": 1.0,
+                "near": 0.01,
+                "far": 100.0,
+                "image_height": 720,
+                "image_width": 1280,
+                "look_at": [0.0, 0.0, 0.0],
+                "up_direction": [0.0, 0.0, 1.0],
+            }
+        )
         self._thread = threading.Thread(target=self._recv_loop, name="viser-probe", daemon=True)
         self._thread.start()
         return self
@@ -150,9 +166,18 @@ class ViserProbe:
             value = None
             if m.get("key") == "rehab_view" and self.url_params:
                 value = f"{self.url_params.get('view', '')}|{self.url_params.get('session', '')}"
-            threading.Thread(target=self._send, args=({"type": "LocalStorageGetItemResponseMessage", "value": value,
-                                                       "error": None, "request_uuid": m["request_uuid"]},),
-                             daemon=True).start()
+            threading.Thread(
+                target=self._send,
+                args=(
+                    {
+                        "type": "LocalStorageGetItemResponseMessage",
+                        "value": value,
+                        "error": None,
+                        "request_uuid": m["request_uuid"],
+                    },
+                ),
+                daemon=True,
+            ).start()
         elif typ == "RemoveSceneNodeMessage":
             self.scene.pop(m["name"], None)
         elif typ == "SetPositionMessage":
@@ -175,16 +200,27 @@ class ViserProbe:
             node.setdefault("updates", 0)
             node["updates"] = node["updates"] + 1
             node.setdefault("update_times", []).append(now)
-        elif "name" in m and "props" in m:            # a scene node was created (at the identity pose)
-            node = self.scene[m["name"]] = {"type": typ, "props": dict(m["props"]), "position": (0.0, 0.0, 0.0),
-                                            "wxyz": (1.0, 0.0, 0.0, 0.0)}
+        elif "name" in m and "props" in m:  # a scene node was created (at the identity pose)
+            node = self.scene[m["name"]] = {
+                "type": typ,
+                "props": dict(m["props"]),
+                "position": (0.0, 0.0, 0.0),
+                "wxyz": (1.0, 0.0, 0.0, 0.0),
+            }
             for k in ("position", "wxyz"):
                 if k in m:
                     node[k] = tuple(m[k])
         elif "uuid" in m and "props" in m and typ.startswith("Gui"):
-            self.gui[m["uuid"]] = {"type": typ, "props": dict(m["props"]), "value": m.get("value"),
-                                   "container": m.get("container_uuid"), "updates": 0, "update_times": [],
-                                   "created": now, "frame": self.frames}
+            self.gui[m["uuid"]] = {
+                "type": typ,
+                "props": dict(m["props"]),
+                "value": m.get("value"),
+                "container": m.get("container_uuid"),
+                "updates": 0,
+                "update_times": [],
+                "created": now,
+                "frame": self.frames,
+            }
 
     # ------------------------------------------------------------------ queries
     def wait_for(self, predicate: Callable[["ViserProbe"], bool], timeout: float = 10.0) -> bool:
@@ -261,8 +297,10 @@ def _main() -> int:
     for p in probes:
         p.wait_for(lambda s: any(g.get("type") == "GuiUplotMessage" for g in s.gui.values()), 30)
     time.sleep(1.0)
-    start = [(p.frames, p.bytes, sum(g.get("updates", 0) for g in p.gui.values() if g.get("type") == "GuiUplotMessage"))
-             for p in probes]
+    start = [
+        (p.frames, p.bytes, sum(g.get("updates", 0) for g in p.gui.values() if g.get("type") == "GuiUplotMessage"))
+        for p in probes
+    ]
     t0 = time.monotonic()
     print(json.dumps({"ready": True}), flush=True)
     time.sleep(args.seconds)
@@ -271,8 +309,13 @@ def _main() -> int:
     for p, (f0, b0, u0) in zip(probes, start):
         plots = [g for g in p.gui.values() if g.get("type") == "GuiUplotMessage"]
         u1 = sum(g.get("updates", 0) for g in plots)
-        out.append({"frames_per_s": (p.frames - f0) / dt, "kbytes_per_s": (p.bytes - b0) / dt / 1e3,
-                    "plot_updates_per_s": (u1 - u0) / dt / max(len(plots), 1)})
+        out.append(
+            {
+                "frames_per_s": (p.frames - f0) / dt,
+                "kbytes_per_s": (p.bytes - b0) / dt / 1e3,
+                "plot_updates_per_s": (u1 - u0) / dt / max(len(plots), 1),
+            }
+        )
         p.close()
     print(json.dumps({"viewers": out}), flush=True)
     return 0

@@ -33,10 +33,15 @@ router = APIRouter(tags=["auth"])
 
 
 @router.post("/auth/token", response_model=TokenOut, responses=error_responses(429))
-def login(request: Request, response: Response, form: Annotated[OAuth2PasswordRequestForm, Depends()], db: DBDep,
-          limiter: LimiterDep, settings: SettingsDep,
-          cookie: Annotated[bool, Query(description="also set the HttpOnly session cookie (dashboard)")] = False
-          ) -> TokenOut:
+def login(
+    request: Request,
+    response: Response,
+    form: Annotated[OAuth2PasswordRequestForm, Depends()],
+    db: DBDep,
+    limiter: LimiterDep,
+    settings: SettingsDep,
+    cookie: Annotated[bool, Query(description="also set the HttpOnly session cookie (dashboard)")] = False,
+) -> TokenOut:
     """Exchange username and password (form fields) for a bearer token.
 
     Failed attempts are limited per username (``REHAB_LOGIN_MAX_FAILURES`` per ``REHAB_LOGIN_WINDOW_S``,
@@ -48,27 +53,37 @@ def login(request: Request, response: Response, form: Annotated[OAuth2PasswordRe
     host = request.client.host if request.client else "?"
     wait = limiter.retry_after(username, host)
     if wait > 0:
-        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, "too many failed logins; try again later",
-                            headers={"Retry-After": str(int(wait) + 1)})
+        raise HTTPException(
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            "too many failed logins; try again later",
+            headers={"Retry-After": str(int(wait) + 1)},
+        )
     user = crud.user_by_name(db, username)
     if not verify_password(user.password_hash if user else None, form.password[:256]) or not user or not user.is_active:
         limiter.failure(username, host)
         crud.audit(db, None, "login_failed", "user", user.id if user else None, {"username": username})
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED, "wrong username or password", headers={"WWW-Authenticate": "Bearer"}
+        )
     limiter.success(username)
     ttl = settings.token_ttl_s
     token = crud.issue_token(db, user, ttl)
     crud.audit(db, user, "login", "user", user.id)
     if cookie:
-        response.set_cookie(COOKIE_NAME, token, max_age=ttl, httponly=True, samesite="strict",
-                            secure=settings.cookie_secure, path="/")
+        response.set_cookie(
+            COOKIE_NAME, token, max_age=ttl, httponly=True, samesite="strict", secure=settings.cookie_secure, path="/"
+        )
     return TokenOut(access_token=token, expires_in=ttl)
 
 
 @router.post("/auth/logout", status_code=204)
-def logout(request: Request, response: Response, user: UserDep, db: DBDep,
-           bearer: Annotated[str | None, Depends(oauth2_scheme)]) -> Response:
+def logout(
+    request: Request,
+    response: Response,
+    user: UserDep,
+    db: DBDep,
+    bearer: Annotated[str | None, Depends(oauth2_scheme)],
+) -> Response:
     """Revoke the presented token and clear the cookie."""
     token, _ = token_from(request, bearer)
     if token:
@@ -93,8 +108,12 @@ def list_users(_: AdminDep, db: DBDep) -> Page:
     from app.store.models import User
 
     rows = db.scalars(select(User).order_by(User.id)).all()
-    return Page(total=len(rows), offset=0, limit=len(rows), items=[UserOut.model_validate(u).model_dump(mode="json")
-                                                                   for u in rows])
+    return Page(
+        total=len(rows),
+        offset=0,
+        limit=len(rows),
+        items=[UserOut.model_validate(u).model_dump(mode="json") for u in rows],
+    )
 
 
 @router.post("/users", response_model=UserOut, status_code=201)
@@ -106,13 +125,22 @@ def create_user(body: UserCreate, admin: AdminDep, db: DBDep) -> UserOut:
 
 
 @router.get("/audit", response_model=Page)
-def audit_log(_: AdminDep, db: DBDep, audit: AuditDep, entity_type: Annotated[str | None, Query(max_length=32)] = None,
-              entity_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
-              offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> Page:
+def audit_log(
+    _: AdminDep,
+    db: DBDep,
+    audit: AuditDep,
+    entity_type: Annotated[str | None, Query(max_length=32)] = None,
+    entity_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> Page:
     """Who read or changed what, newest first (administrators only). Reads are written behind the request
     (within 0.1 s); this process's are written before the answer."""
     audit.flush()
     total, rows = crud.list_audit(db, entity_type, entity_id, offset, limit)
-    return Page(total=total, offset=offset, limit=limit,
-                items=[AuditOut.model_validate(r).model_dump(mode="json") for r in rows])
+    return Page(
+        total=total,
+        offset=offset,
+        limit=limit,
+        items=[AuditOut.model_validate(r).model_dump(mode="json") for r in rows],
+    )

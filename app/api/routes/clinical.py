@@ -39,5 +39,10 @@ def save_note(session_id: Id, body: NoteIn, user: UserDep, db: DBDep) -> dict:
     """Write the therapist's name and comments of a session's record (the audit log keeps every change)."""
     crud.get_session(db, session_id)
     note = crud.save_note(db, session_id, body.therapist, body.comments, user)
-    return {"session_id": session_id, "therapist": note.therapist, "comments": note.comments,
-            "updated_at": iso(note.updated_at), "updated_by": user.username}
+    return {
+        "session_id": session_id,
+        "therapist": note.therapist,
+        "comments": note.comments,
+        "updated_at": iso(note.updated_at),
+        "updated_by": user.username,
+    }

@@ -21,8 +21,17 @@ router = APIRouter(tags=["comparisons"])
 Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 #: A mode comparison's modes when the request names none (the three where the patient's effort matters).
 DEFAULT_MODES = ("active_assist", "assist_as_needed", "resistive")
-METRIC_NAMES = ("ise", "iae", "itae", "overshoot", "settling_time", "rise_time", "steady_state_error",
-                "peak_torque", "rms_torque")
+METRIC_NAMES = (
+    "ise",
+    "iae",
+    "itae",
+    "overshoot",
+    "settling_time",
+    "rise_time",
+    "steady_state_error",
+    "peak_torque",
+    "rms_torque",
+)
 
 
 def _jsonable(a: Any) -> Any:
@@ -40,8 +49,9 @@ def _shared_records(t_axis: np.ndarray, t: np.ndarray) -> int:
     return int(k if same.all() else np.argmin(same))
 
 
-def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreate, settings: Any
-                   ) -> tuple[dict[str, Any], dict[str, Any]]:
+def run_comparison(
+    body: ComparisonCreate, patient: Any, spec: PrescriptionCreate, settings: Any
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Simulate the three controllers; returns ``(metrics, curves)`` (curves decimated to ``max_points``)."""
     from dataclasses import replace
 
@@ -52,35 +62,50 @@ def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreat
     ex = build_plan(spec, patient, settings, check_stability=False)
     scenario = body.scenario
     scen = make_scenario(scenario, patient if scenario == "patient" else None)
-    scen = replace(scen, dt=ex.dt)           # the service's integration step
+    scen = replace(scen, dt=ex.dt)  # the service's integration step
     control_rate = scen.control_rate
     duration = float(min(body.duration_s, ex.duration + 1.0))
     gains = body.gains or {}
     plan = CoreExercise(spec.exercise_type, ex.trajectory, np.asarray(ex.q0, dtype=float), duration, "")
-    metrics: dict[str, Any] = {"scenario": scenario, "description": scen.description, "duration_s": duration,
-                               "control_rate_hz": control_rate, "dt_s": ex.dt, "controllers": {}}
+    metrics: dict[str, Any] = {
+        "scenario": scenario,
+        "description": scen.description,
+        "duration_s": duration,
+        "control_rate_hz": control_rate,
+        "dt_s": ex.dt,
+        "controllers": {},
+    }
     curves: dict[str, Any] = {}
     results = {}
     for name in CONTROLLERS:
         # core.comparison.compare: the scenario's plant and nominal model, checked for stability first
         try:
-            entry = compare(plan, scen, duration=duration, gains={name: gains.get(name)}, controllers=(name,),
-                            seed=0, record_every=4).entries[name]
+            entry = compare(
+                plan,
+                scen,
+                duration=duration,
+                gains={name: gains.get(name)},
+                controllers=(name,),
+                seed=0,
+                record_every=4,
+            ).entries[name]
         except (TypeError, ValueError) as exc:
             raise FieldError(f"gains.{name}", f"invalid gains for {name}: {exc}") from None
         rep = {"checked": True, "stable": entry.stability.stable, "message": entry.stability.message}
         if np.isfinite(entry.stability.spectral_radius):
             rep["spectral_radius"] = float(entry.stability.spectral_radius)
         if not entry.stability.stable:
-            raise FieldError(f"gains.{name}", f"the stability check rejects {name}: {rep['message']}",
-                             source="core.stability")
+            raise FieldError(
+                f"gains.{name}", f"the stability check rejects {name}: {rep['message']}", source="core.stability"
+            )
         res = entry.result
         results[name] = res
         acc = SummaryAccumulator()
         acc.update(res.t, res.q, res.tau, res.error)
         s = acc.result()
-        m: dict[str, Any] = {k: s[k] for k in ("rms_error_deg", "max_error_deg", "ise_rad2s", "peak_torque_nm",
-                                               "rms_torque_nm")}
+        m: dict[str, Any] = {
+            k: s[k] for k in ("rms_error_deg", "max_error_deg", "ise_rad2s", "peak_torque_nm", "rms_torque_nm")
+        }
         m["stability"] = rep
         ev: Metrics | None = entry.metrics
         if ev is not None:
@@ -95,14 +120,17 @@ def run_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreat
     curves["reference_deg"] = _jsonable(joint_to_clinical_deg(any_res.q_ref[sel]))
     for name, res in results.items():
         k = min(res.t.size, n)
-        curves[name] = {"clinical_deg": _jsonable(joint_to_clinical_deg(res.q[:k][sel])),
-                        "error_deg": _jsonable(np.degrees(res.error[:k][sel])),
-                        "tau_nm": _jsonable(res.tau[:k][sel])}
+        curves[name] = {
+            "clinical_deg": _jsonable(joint_to_clinical_deg(res.q[:k][sel])),
+            "error_deg": _jsonable(np.degrees(res.error[:k][sel])),
+            "tau_nm": _jsonable(res.tau[:k][sel]),
+        }
     return metrics, curves
 
 
-def run_mode_comparison(body: ComparisonCreate, patient: Any, spec: PrescriptionCreate, settings: Any
-                        ) -> tuple[dict[str, Any], dict[str, Any]]:
+def run_mode_comparison(
+    body: ComparisonCreate, patient: Any, spec: PrescriptionCreate, settings: Any
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run the prescription's exercise in each mode of ``body.modes`` with one simulated patient; returns
     ``(metrics, curves)`` like :func:`run_comparison`, keyed by mode.
 
@@ -118,18 +146,29 @@ def run_mode_comparison(body: ComparisonCreate, patient: Any, spec: Prescription
     if body.gains:
         raise FieldError("gains", "a mode comparison runs each mode at its defaults: gains are for the controllers")
     if "scenario" in body.model_fields_set and body.scenario != "patient":
-        raise FieldError("scenario", "a mode comparison runs on this patient's leg (scenario 'patient'), "
-                                     f"not {body.scenario!r}")
+        raise FieldError(
+            "scenario", f"a mode comparison runs on this patient's leg (scenario 'patient'), not {body.scenario!r}"
+        )
     modes = tuple(dict.fromkeys(body.modes or DEFAULT_MODES))
     if len(modes) < 2:
         raise FieldError("modes", "name at least two different modes to compare")
-    metrics: dict[str, Any] = {"compare": "modes", "scenario": "patient", "modes": {},
-                               "patient_strength_pct": body.patient_strength_pct}
+    metrics: dict[str, Any] = {
+        "compare": "modes",
+        "scenario": "patient",
+        "modes": {},
+        "patient_strength_pct": body.patient_strength_pct,
+    }
     curves: dict[str, Any] = {}
     results = {}
     for mode in modes:
-        spec_m = spec.model_copy(update={"mode": mode, "patient_strength_pct": body.patient_strength_pct,
-                                         "guidance_pct": None, "resistance_nm": None})
+        spec_m = spec.model_copy(
+            update={
+                "mode": mode,
+                "patient_strength_pct": body.patient_strength_pct,
+                "guidance_pct": None,
+                "resistance_nm": None,
+            }
+        )
         try:
             plan = build_plan(spec_m, patient, settings)
         except FieldError as exc:
@@ -144,11 +183,15 @@ def run_mode_comparison(body: ComparisonCreate, patient: Any, spec: Prescription
         acc = SummaryAccumulator()
         acc.update(res.t, res.q, res.tau, res.q_ref - res.q)
         s = acc.result()
-        m: dict[str, Any] = {k: s[k] for k in ("rms_error_deg", "max_error_deg", "ise_rad2s", "peak_torque_nm",
-                                               "rms_torque_nm")}
+        m: dict[str, Any] = {
+            k: s[k] for k in ("rms_error_deg", "max_error_deg", "ise_rad2s", "peak_torque_nm", "rms_torque_nm")
+        }
         m.update(interaction_summary(interaction_metrics(res)))
-        m["trip"] = None if res.trip is None else {"cause": res.trip.cause, "joint": JOINTS[res.trip.joint],
-                                                   "t": float(res.trip.t)}
+        m["trip"] = (
+            None
+            if res.trip is None
+            else {"cause": res.trip.cause, "joint": JOINTS[res.trip.joint], "t": float(res.trip.t)}
+        )
         metrics["modes"][mode] = m
         metrics.setdefault("duration_s", duration)
         metrics.setdefault("dt_s", plan.dt)
@@ -170,12 +213,14 @@ def run_mode_comparison(body: ComparisonCreate, patient: Any, spec: Prescription
             out[:k] = a[:k]
             return out[sel]
 
-        curves[mode] = {"clinical_deg": _jsonable(joint_to_clinical_deg(padded(res.q))),
-                        "error_deg": _jsonable(np.degrees(padded(res.q_ref - res.q))),
-                        "tau_nm": _jsonable(padded(res.tau)),
-                        "interaction_nm": _jsonable(padded(res.tau_sensor)),
-                        "patient_nm": _jsonable(padded(res.tau_patient)),
-                        "guidance_pct": _jsonable(100.0 * padded(res.guidance))}
+        curves[mode] = {
+            "clinical_deg": _jsonable(joint_to_clinical_deg(padded(res.q))),
+            "error_deg": _jsonable(np.degrees(padded(res.q_ref - res.q))),
+            "tau_nm": _jsonable(padded(res.tau)),
+            "interaction_nm": _jsonable(padded(res.tau_sensor)),
+            "patient_nm": _jsonable(padded(res.tau_patient)),
+            "guidance_pct": _jsonable(100.0 * padded(res.guidance)),
+        }
     return metrics, curves
 
 
@@ -196,14 +241,19 @@ def create_comparison(body: ComparisonCreate, user: UserDep, db: DBDep, settings
         metrics, curves = run_mode_comparison(body, patient, spec, settings)
     else:
         metrics, curves = run_comparison(body, patient, spec, settings)
-    c = crud.create_comparison(db, user, body.prescription_id, metrics["scenario"], body.model_dump(mode="json"),
-                               metrics, curves)
+    c = crud.create_comparison(
+        db, user, body.prescription_id, metrics["scenario"], body.model_dump(mode="json"), metrics, curves
+    )
     return ComparisonOut.model_validate(c)
 
 
 @router.get("/comparisons", response_model=Page)
-def list_comparisons(user: UserDep, db: DBDep, offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-                     limit: Annotated[int, Query(ge=1, le=200)] = 50) -> Page:
+def list_comparisons(
+    user: UserDep,
+    db: DBDep,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+) -> Page:
     """Stored comparisons, newest first (metrics only; fetch one for its curves)."""
     total, rows = crud.list_comparisons(db, offset, limit)
     items = []

@@ -66,8 +66,13 @@ def _limits(arr: Any) -> dict[str, dict[str, float]]:
 def viewer_info(settings: Settings, handle: Any) -> dict[str, Any]:
     """Viewer port and paths; ``running`` is whether the service started it (``handle``, ``None`` if not)."""
     port = getattr(handle, "port", None) or settings.viewer_port
-    info: dict[str, Any] = {"enabled": bool(settings.viewer), "running": handle is not None, "port": int(port),
-                            "live_path": "/", "demo_path": "/"}
+    info: dict[str, Any] = {
+        "enabled": bool(settings.viewer),
+        "running": handle is not None,
+        "port": int(port),
+        "live_path": "/",
+        "demo_path": "/",
+    }
     for key in ("live_path", "demo_path"):
         v = getattr(handle, key, None)
         if isinstance(v, str) and v.startswith("/"):

@@ -12,8 +12,9 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=None)
-def health(hub: LiveIfStartedDep, guard: StoreGuardDep, sessionmaker: SessionmakerDep,
-           audit: AuditDep) -> dict | JSONResponse:
+def health(
+    hub: LiveIfStartedDep, guard: StoreGuardDep, sessionmaker: SessionmakerDep, audit: AuditDep
+) -> dict | JSONResponse:
     """200 once the service is ready (store migrated, this process registered) and its store works: the
     SQLite file is the one opened at start, and this process's heartbeat row is written and read back. 503
     with the reason otherwise (``store``); ``audit`` says when read audit entries wait for the store.
@@ -26,8 +27,13 @@ def health(hub: LiveIfStartedDep, guard: StoreGuardDep, sessionmaker: Sessionmak
     restart the service."""
     if hub is None:
         return {"status": "starting", "live_sessions": 0}
-    body = {"status": "ok", "live_sessions": hub.live_count(), "process": hub.name, "roles": list(hub.roles),
-            "station": hub.local_station}
+    body = {
+        "status": "ok",
+        "live_sessions": hub.live_count(),
+        "process": hub.name,
+        "roles": list(hub.roles),
+        "station": hub.local_station,
+    }
     problem = guard.probe(sessionmaker, hub.housekeeper.process_name, hub.housekeeper.pid)
     if hub.station is not None or (hub.home_station is not None and problem is None):
         with sessionmaker() as db:

@@ -41,14 +41,23 @@ def create_patient(body: PatientCreate, user: UserDep, db: DBDep) -> PatientOut:
 
 
 @router.get("/patients", response_model=Page)
-def list_patients(user: UserDep, db: DBDep, audit: AuditDep, q: Annotated[str | None, Query(max_length=64)] = None,
-                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-                  limit: Annotated[int, Query(ge=1, le=500)] = 50) -> Page:
+def list_patients(
+    user: UserDep,
+    db: DBDep,
+    audit: AuditDep,
+    q: Annotated[str | None, Query(max_length=64)] = None,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> Page:
     """Patients whose code contains ``q``, by code."""
     total, rows = crud.list_patients(db, q, offset, limit)
     audit.read(user, "list", "patient", None, {"q": q, "offset": offset, "returned": len(rows)})
-    return Page(total=total, offset=offset, limit=limit,
-                items=[PatientOut.model_validate(p).model_dump(mode="json") for p in rows])
+    return Page(
+        total=total,
+        offset=offset,
+        limit=limit,
+        items=[PatientOut.model_validate(p).model_dump(mode="json") for p in rows],
+    )
 
 
 @router.get("/patients/{patient_id}", response_model=PatientOut)
@@ -97,32 +106,49 @@ def create_prescription(body: PrescriptionCreate, user: UserDep, db: DBDep, sett
     rejects the controller / gains / control rate.
     """
     patient, ex = _validated(body, db, settings)
-    return PrescriptionOut.model_validate(crud.create_prescription(db, patient, body.model_dump(), ex.derived, user,
-                                                                   protocol_id=body.protocol_id))
+    return PrescriptionOut.model_validate(
+        crud.create_prescription(db, patient, body.model_dump(), ex.derived, user, protocol_id=body.protocol_id)
+    )
 
 
 @router.post("/prescriptions/preview")
-def preview_prescription(body: PrescriptionCreate, user: UserDep, db: DBDep, settings: SettingsDep,
-                         points: Annotated[int, Query(ge=10, le=5000)] = 500) -> dict:
+def preview_prescription(
+    body: PrescriptionCreate,
+    user: UserDep,
+    db: DBDep,
+    settings: SettingsDep,
+    points: Annotated[int, Query(ge=10, le=5000)] = 500,
+) -> dict:
     """Validate without storing; return what would be derived and the planned trajectory (clinical degrees)."""
     _, ex = _validated(body, db, settings)
     t = np.linspace(0.0, ex.duration, points)
     q, qd, _ = ex.trajectory.evaluate(t)
     clin = joint_to_clinical_deg(q)
-    return {"derived": ex.derived, "t": np.round(t, 4).tolist(),
-            "hip_flexion_deg": np.round(clin[:, 0], 3).tolist(),
-            "knee_flexion_deg": np.round(clin[:, 1], 3).tolist(),
-            "ankle_dorsiflexion_deg": np.round(clin[:, 2], 3).tolist()}
+    return {
+        "derived": ex.derived,
+        "t": np.round(t, 4).tolist(),
+        "hip_flexion_deg": np.round(clin[:, 0], 3).tolist(),
+        "knee_flexion_deg": np.round(clin[:, 1], 3).tolist(),
+        "ankle_dorsiflexion_deg": np.round(clin[:, 2], 3).tolist(),
+    }
 
 
 @router.get("/prescriptions", response_model=Page)
-def list_prescriptions(user: UserDep, db: DBDep, patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
-                       offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-                       limit: Annotated[int, Query(ge=1, le=500)] = 50) -> Page:
+def list_prescriptions(
+    user: UserDep,
+    db: DBDep,
+    patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> Page:
     """Prescriptions, newest first, optionally of one patient."""
     total, rows = crud.list_prescriptions(db, patient_id, offset, limit)
-    return Page(total=total, offset=offset, limit=limit,
-                items=[PrescriptionOut.model_validate(p).model_dump(mode="json") for p in rows])
+    return Page(
+        total=total,
+        offset=offset,
+        limit=limit,
+        items=[PrescriptionOut.model_validate(p).model_dump(mode="json") for p in rows],
+    )
 
 
 @router.get("/prescriptions/{prescription_id}", response_model=PrescriptionOut)

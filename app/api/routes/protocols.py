@@ -35,8 +35,9 @@ def protocol_out(db: Any, p: Any) -> ProtocolOut:
 
 
 @router.post("/patients/{patient_id}/protocols", response_model=ProtocolOut, status_code=201)
-def create_protocol(patient_id: Id, body: ProtocolCreate, user: UserDep, db: DBDep,
-                    settings: SettingsDep) -> ProtocolOut:
+def create_protocol(
+    patient_id: Id, body: ProtocolCreate, user: UserDep, db: DBDep, settings: SettingsDep
+) -> ProtocolOut:
     """Save a prescription as a protocol of this patient (422, nothing stored, if it is not valid for them)."""
     patient = crud.get_patient(db, patient_id)
     if body.prescription.patient_id != patient.id:
@@ -45,18 +46,23 @@ def create_protocol(patient_id: Id, body: ProtocolCreate, user: UserDep, db: DBD
     check_progression(spec, body.progression_deg, body.progression_end)
     try:
         build_plan(body.prescription, patient, settings)
-    except FieldError as exc:       # the prescription's fields sit under "prescription" in this body
+    except FieldError as exc:  # the prescription's fields sit under "prescription" in this body
         for e in exc.errors:
             e["loc"] = ["body", "prescription", *e["loc"][1:]]
         raise
-    return protocol_out(db, crud.create_protocol(db, patient, body.name, spec, body.progression_deg,
-                                                 body.progression_end, user))
+    return protocol_out(
+        db, crud.create_protocol(db, patient, body.name, spec, body.progression_deg, body.progression_end, user)
+    )
 
 
 @router.get("/patients/{patient_id}/protocols", response_model=list[ProtocolOut])
-def list_protocols(patient_id: Id, user: UserDep, db: DBDep, audit: AuditDep,
-                   archived: Annotated[bool, Query(description="include archived protocols")] = False
-                   ) -> list[ProtocolOut]:
+def list_protocols(
+    patient_id: Id,
+    user: UserDep,
+    db: DBDep,
+    audit: AuditDep,
+    archived: Annotated[bool, Query(description="include archived protocols")] = False,
+) -> list[ProtocolOut]:
     """The patient's protocols, newest first."""
     crud.get_patient(db, patient_id)
     audit.read(user, "list", "protocol", None, {"patient_id": patient_id})
@@ -76,8 +82,9 @@ def update_protocol(protocol_id: Id, body: ProtocolUpdate, user: UserDep, db: DB
     """Rename, archive or restore a protocol, or change its progression."""
     p = crud.get_protocol(db, protocol_id)
     changes = {k: v for k, v in body.model_dump(exclude_unset=True).items() if v is not None}
-    check_progression(p.spec, changes.get("progression_deg", p.progression_deg),
-                      changes.get("progression_end", p.progression_end))
+    check_progression(
+        p.spec, changes.get("progression_deg", p.progression_deg), changes.get("progression_end", p.progression_end)
+    )
     for k, v in changes.items():
         setattr(p, k, v)
     crud.audit(db, user, "update", "protocol", p.id, {"fields": sorted(changes)}, commit=False)
@@ -92,18 +99,28 @@ def next_of_protocol(protocol_id: Id, user: UserDep, db: DBDep, audit: AuditDep,
     now (``valid``, else ``errors``: e.g. the patient was reassessed with tighter limits)."""
     p = crud.get_protocol(db, protocol_id)
     patient = crud.get_patient(db, p.patient_id)
-    prog = next_prescription(p.spec, patient, p.id, p.progression_deg, p.progression_end,
-                             crud.completed_sessions_of_protocol(db, p.id))
+    prog = next_prescription(
+        p.spec, patient, p.id, p.progression_deg, p.progression_end, crud.completed_sessions_of_protocol(db, p.id)
+    )
     errors: list[dict[str, Any]] = []
     try:
         build_plan(PrescriptionCreate(**prog.spec), patient, settings, check_stability=False)
     except FieldError as exc:
         errors = exc.errors
     except ValidationError as exc:
-        errors = [{"type": e["type"], "loc": ["body", *map(str, e["loc"])], "msg": clinical_message(e)}
-                  for e in exc.errors()]
+        errors = [
+            {"type": e["type"], "loc": ["body", *map(str, e["loc"])], "msg": clinical_message(e)} for e in exc.errors()
+        ]
     audit.read(user, "read", "protocol", p.id, {"next": True})
-    return {"protocol_id": p.id, "name": p.name, "prescription": prog.spec,
-            "completed_sessions": prog.completed_sessions, "progression_deg": prog.step_deg,
-            "progression_end": prog.end, "joints": prog.joints, "capped": prog.capped,
-            "valid": not errors, "errors": errors}
+    return {
+        "protocol_id": p.id,
+        "name": p.name,
+        "prescription": prog.spec,
+        "completed_sessions": prog.completed_sessions,
+        "progression_deg": prog.step_deg,
+        "progression_end": prog.end,
+        "joints": prog.joints,
+        "capped": prog.capped,
+        "valid": not errors,
+        "errors": errors,
+    }

@@ -25,16 +25,25 @@ TTo = Annotated[float | None, Query(ge=0, le=1e6, description="last time [s]")]
 
 
 @router.get("/sessions/{session_id}/events", response_model=Page)
-def events(session_id: Id, user: UserDep, db: DBDep, audit: AuditDep,
-           kind: Annotated[str | None, Query(pattern="^(state|safety|info)$")] = None,
-           offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-           limit: Annotated[int, Query(ge=1, le=1000)] = 200) -> Page:
+def events(
+    session_id: Id,
+    user: UserDep,
+    db: DBDep,
+    audit: AuditDep,
+    kind: Annotated[str | None, Query(pattern="^(state|safety|info)$")] = None,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 200,
+) -> Page:
     """The session's events in order (state changes, safety trips, notes)."""
     crud.get_session(db, session_id)
     total, rows = crud.list_events(db, session_id, kind, offset, limit)
     audit.read(user, "read_events", "session", session_id)
-    return Page(total=total, offset=offset, limit=limit,
-                items=[EventOut.model_validate(e).model_dump(mode="json") for e in rows])
+    return Page(
+        total=total,
+        offset=offset,
+        limit=limit,
+        items=[EventOut.model_validate(e).model_dump(mode="json") for e in rows],
+    )
 
 
 @router.get("/sessions/{session_id}/summary")
@@ -47,28 +56,43 @@ def summary(session_id: Id, user: UserDep, db: DBDep, audit: AuditDep) -> dict:
     s = crud.get_session(db, session_id)
     audit.read(user, "read_summary", "session", session_id)
     data = record.summary(db, session_id)
-    return {"session_id": s.id, "state": s.state, "estop_latched": s.estop_latched, "end_reason": s.end_reason,
-            **data}
+    return {"session_id": s.id, "state": s.state, "estop_latched": s.estop_latched, "end_reason": s.end_reason, **data}
 
 
 def _window(t_from: float | None, t_to: float | None) -> None:
     if t_from is not None and t_to is not None and t_to < t_from:
-        raise FieldError("t_to", f"t_to ({t_to:g} s) is before t_from ({t_from:g} s)", limit=t_from,
-                         loc_prefix="query")
+        raise FieldError("t_to", f"t_to ({t_to:g} s) is before t_from ({t_from:g} s)", limit=t_from, loc_prefix="query")
 
 
 @router.get("/sessions/{session_id}/samples")
-def get_samples(session_id: Id, user: UserDep, db: DBDep, audit: AuditDep,
-                offset: Annotated[int, Query(ge=0, le=2**40, description="first sample index")] = 0,
-                limit: Annotated[int, Query(ge=1, le=20000)] = 2000,
-                decimate: Decimate = 1,
-                max_points: Annotated[int | None, Query(ge=1, le=20000, description="an envelope of at most this "
-                                                        "many points over the rest of the session (or window)")] = None,
-                t_from: TFrom = None, t_to: TTo = None,
-                envelope: Annotated[str | None, Query(max_length=200, description="with max_points: the fields "
-                                                      "whose min and max to add, comma-separated (q, qd, q_ref, "
-                                                      "qd_ref, tau, error, clinical_deg, clinical_ref_deg)")] = None
-                ) -> Any:
+def get_samples(
+    session_id: Id,
+    user: UserDep,
+    db: DBDep,
+    audit: AuditDep,
+    offset: Annotated[int, Query(ge=0, le=2**40, description="first sample index")] = 0,
+    limit: Annotated[int, Query(ge=1, le=20000)] = 2000,
+    decimate: Decimate = 1,
+    max_points: Annotated[
+        int | None,
+        Query(
+            ge=1,
+            le=20000,
+            description="an envelope of at most this many points over the rest of the session (or window)",
+        ),
+    ] = None,
+    t_from: TFrom = None,
+    t_to: TTo = None,
+    envelope: Annotated[
+        str | None,
+        Query(
+            max_length=200,
+            description="with max_points: the fields "
+            "whose min and max to add, comma-separated (q, qd, q_ref, "
+            "qd_ref, tau, error, clinical_deg, clinical_ref_deg)",
+        ),
+    ] = None,
+) -> Any:
     """Full-rate samples (SI units; clinical angles in degrees), paged by sample index and decimated.
 
     ``next_offset`` continues the page (``null`` at the end). With ``max_points`` the answer is read from the
@@ -81,22 +105,43 @@ def get_samples(session_id: Id, user: UserDep, db: DBDep, audit: AuditDep,
     wanted = [f for f in (envelope or "").split(",") if f]
     bad = [f for f in wanted if f not in ENVELOPE_FIELDS]
     if bad:
-        raise FieldError("envelope", f"unknown field {bad[0]!r}; choose from {', '.join(ENVELOPE_FIELDS)}",
-                         limit=list(ENVELOPE_FIELDS), loc_prefix="query")
+        raise FieldError(
+            "envelope",
+            f"unknown field {bad[0]!r}; choose from {', '.join(ENVELOPE_FIELDS)}",
+            limit=list(ENVELOPE_FIELDS),
+            loc_prefix="query",
+        )
     crud.get_session(db, session_id)
     crud.ensure_indexed(db, session_id)
     total = crud.sample_count(db, session_id)
     if max_points is not None:
         env = pyramid.read(db, session_id, max_points, offset, t_from, t_to)
         audit.read(user, "read_samples", "session", session_id, {"offset": offset, "n": len(env)})
-        return _envelope_response({"session_id": session_id, "total": total, "offset": offset, "n": len(env),
-                                   "next_offset": None,
-                                   "decimate": max(1, round(float(env.n.mean()))) if len(env) else 1}, env, wanted)
+        return _envelope_response(
+            {
+                "session_id": session_id,
+                "total": total,
+                "offset": offset,
+                "n": len(env),
+                "next_offset": None,
+                "decimate": max(1, round(float(env.n.mean()))) if len(env) else 1,
+            },
+            env,
+            wanted,
+        )
     t, arrs, idx = crud.read_samples(db, session_id, offset, limit, decimate, t_from, t_to)
     nxt = int(idx[-1]) + decimate if idx.size and int(idx[-1]) + decimate < total and idx.size >= limit else None
     audit.read(user, "read_samples", "session", session_id, {"offset": offset, "n": int(t.size)})
-    return {"session_id": session_id, "total": total, "offset": offset, "decimate": decimate, "n": int(t.size),
-            "next_offset": nxt, "index": idx.tolist(), **samples.to_json(t, arrs)}
+    return {
+        "session_id": session_id,
+        "total": total,
+        "offset": offset,
+        "decimate": decimate,
+        "n": int(t.size),
+        "next_offset": nxt,
+        "index": idx.tolist(),
+        **samples.to_json(t, arrs),
+    }
 
 
 ENVELOPE_FIELDS = samples.FIELDS + ("clinical_deg", "clinical_ref_deg")
@@ -116,13 +161,22 @@ def _envelope_response(head: dict[str, Any], env: pyramid.Envelope, extremes: li
         clin["min"], clin["max"] = (ext[0][0], ext[1][0]), (ext[0][1], ext[1][1])
 
     def fields(m: np.ndarray, which: str, keep: list[str]) -> list[bytes]:
-        cols = {f: m[:, 3 * k:3 * k + 3] for k, f in enumerate(samples.FIELDS)}
+        cols = {f: m[:, 3 * k : 3 * k + 3] for k, f in enumerate(samples.FIELDS)}
         cols["clinical_deg"], cols["clinical_ref_deg"] = clin[which]
         return [f'"{f}":'.encode() + text.json_matrix(cols[f]) for f in keep]
 
     nonfinite = (env.n[:, None] - env.finite).sum(axis=1)
-    parts = [json.dumps({**head, "t": np.round((env.t0 + env.t1) / 2, 6).tolist(), "index": env.first.tolist(),
-                         "count": env.n.tolist(), "nonfinite": nonfinite.tolist()})[:-1].encode()]
+    parts = [
+        json.dumps(
+            {
+                **head,
+                "t": np.round((env.t0 + env.t1) / 2, 6).tolist(),
+                "index": env.first.tolist(),
+                "count": env.n.tolist(),
+                "nonfinite": nonfinite.tolist(),
+            }
+        )[:-1].encode()
+    ]
     parts += fields(mean, "mean", list(ENVELOPE_FIELDS))
     for name, m in (("min", lo), ("max", hi)):
         if extremes:
@@ -136,26 +190,37 @@ def _record(sessionmaker: Any, db: Any, sid: int) -> record.SessionRecord:
 
 
 def _download(body: Iterator[bytes], media: str, sid: int, ext: str) -> StreamingResponse:
-    return StreamingResponse(body, media_type=media,
-                             headers={"Content-Disposition": f'attachment; filename="session-{sid}.{ext}"'})
+    return StreamingResponse(
+        body, media_type=media, headers={"Content-Disposition": f'attachment; filename="session-{sid}.{ext}"'}
+    )
 
 
-@router.get("/sessions/{session_id}/export.csv", response_class=StreamingResponse,
-            responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
-                             "description": "CSV, one row per sample"}})
-def export_csv(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
-               ) -> StreamingResponse:
+@router.get(
+    "/sessions/{session_id}/export.csv",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "description": "CSV, one row per sample"}
+    },
+)
+def export_csv(
+    session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
+) -> StreamingResponse:
     """Every sample as CSV (header row first; non-finite values as ``nan``, ``inf``, ``-inf``)."""
     rec = _record(sm, db, session_id)
     audit.read(user, "export_csv", "session", session_id, {"decimate": decimate})
     return _download(text.csv_stream(rec, decimate), "text/csv", session_id, "csv")
 
 
-@router.get("/sessions/{session_id}/export.json", response_class=StreamingResponse,
-            responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
-                             "description": "The whole session log"}})
-def export_json(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
-                ) -> StreamingResponse:
+@router.get(
+    "/sessions/{session_id}/export.json",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"application/json": {"schema": {"type": "object"}}}, "description": "The whole session log"}
+    },
+)
+def export_json(
+    session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
+) -> StreamingResponse:
     """The whole session log as JSON: session, prescription, patient code, summary, events, metadata, samples
     (``samples.columns`` names the entries of each row of ``samples.rows``; non-finite values are the strings
     ``"NaN"``, ``"Infinity"``, ``"-Infinity"``)."""
@@ -165,24 +230,45 @@ def export_json(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, a
     return _download(body, "application/json", session_id, "json")
 
 
-@router.get("/sessions/{session_id}/export.parquet", response_class=StreamingResponse,
-            responses={200: {"content": {"application/vnd.apache.parquet": {"schema": {"type": "string",
-                                                                                         "format": "binary"}}},
-                             "description": "Parquet, one row per sample, metadata in the schema"}})
-def export_parquet(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep,
-                   decimate: Decimate = 1) -> StreamingResponse:
+@router.get(
+    "/sessions/{session_id}/export.parquet",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"application/vnd.apache.parquet": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "Parquet, one row per sample, metadata in the schema",
+        }
+    },
+)
+def export_parquet(
+    session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1
+) -> StreamingResponse:
     """Every sample as a Parquet table (typed columns with units; the session's metadata in the schema)."""
     rec = _record(sm, db, session_id)
     audit.read(user, "export_parquet", "session", session_id, {"decimate": decimate})
     return _download(parquet.stream(rec, decimate), "application/vnd.apache.parquet", session_id, "parquet")
 
 
-@router.get("/sessions/{session_id}/export.c3d", response_class=StreamingResponse,
-            responses={200: {"content": {"application/octet-stream": {"schema": {"type": "string",
-                                                                                 "format": "binary"}}},
-                             "description": "C3D: angles as points, torques and errors as analog channels, events"}})
-def export_c3d(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep, decimate: Decimate = 1,
-               t_from: TFrom = None, t_to: TTo = None) -> StreamingResponse:
+@router.get(
+    "/sessions/{session_id}/export.c3d",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "C3D: angles as points, torques and errors as analog channels, events",
+        }
+    },
+)
+def export_c3d(
+    session_id: Id,
+    sm: SessionmakerDep,
+    user: UserDep,
+    db: DBDep,
+    audit: AuditDep,
+    decimate: Decimate = 1,
+    t_from: TFrom = None,
+    t_to: TTo = None,
+) -> StreamingResponse:
     """The session (or the window [t_from, t_to]) as C3D; at most 65 535 frames (422 beyond, naming the
     decimation that fits)."""
     _window(t_from, t_to)
@@ -195,12 +281,18 @@ def export_c3d(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, au
     return _download(body, "application/octet-stream", session_id, "c3d")
 
 
-@router.get("/sessions/{session_id}/export.fhir.json",
-            responses={200: {"content": {"application/fhir+json": {"schema": {"type": "object"}}},
-                             "description": "FHIR R4 Bundle"}})
+@router.get(
+    "/sessions/{session_id}/export.fhir.json",
+    responses={
+        200: {"content": {"application/fhir+json": {"schema": {"type": "object"}}}, "description": "FHIR R4 Bundle"}
+    },
+)
 def export_fhir(session_id: Id, sm: SessionmakerDep, user: UserDep, db: DBDep, audit: AuditDep) -> JSONResponse:
     """The session as a FHIR R4 Bundle: pseudonymous Patient, Procedure, Observations, DetectedIssues."""
     data = fhir.bundle(_record(sm, db, session_id))
     audit.read(user, "export_fhir", "session", session_id)
-    return JSONResponse(data, media_type="application/fhir+json",
-                        headers={"Content-Disposition": f'attachment; filename="session-{session_id}.fhir.json"'})
+    return JSONResponse(
+        data,
+        media_type="application/fhir+json",
+        headers={"Content-Disposition": f'attachment; filename="session-{session_id}.fhir.json"'},
+    )

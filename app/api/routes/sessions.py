@@ -23,8 +23,18 @@ from pydantic import ValidationError
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
 from app.api.deps import AuditDep, DashboardDep, DBDep, JournalDep, LiveDep, SettingsDep, UserDep
-from app.api.schemas import (CommandOut, DisturbanceRequest, GuidanceRequest, Page, PrescriptionCreate, SessionCreate,
-                             SessionOut, StartRequest, StopRequest, UtcDateTime)
+from app.api.schemas import (
+    CommandOut,
+    DisturbanceRequest,
+    GuidanceRequest,
+    Page,
+    PrescriptionCreate,
+    SessionCreate,
+    SessionOut,
+    StartRequest,
+    StopRequest,
+    UtcDateTime,
+)
 from app.errors import Conflict, FieldError, Unavailable
 from app.live import states
 from app.live.hub import LiveHub
@@ -43,8 +53,9 @@ JOINT_INDEX = {"hip": 0, "knee": 1, "ankle": 2}
 ACK_POLL_S = 0.005
 
 
-def session_out(hub: LiveHub, s: SessionRow, command: CommandOut | None = None,
-                status: dict[str, Any] | None = None) -> SessionOut:
+def session_out(
+    hub: LiveHub, s: SessionRow, command: CommandOut | None = None, status: dict[str, Any] | None = None
+) -> SessionOut:
     """A session for the API: with its runner's live status while a runner may drive it (``status``: the one
     its runner reported when it acknowledged ``command``)."""
     out = SessionOut.model_validate(s)
@@ -52,9 +63,14 @@ def session_out(hub: LiveHub, s: SessionRow, command: CommandOut | None = None,
         out.live = status or hub.status(s.id, s.live)
         if out.live is None and s.runner_pid is not None:
             last = hub.bus.last_state(s.id)
-            log.warning("session %s is %s on %s (runner %s) but no status is known: bus state %s s old, none stored",
-                        s.id, s.state, s.station, s.runner_pid,
-                        None if last is None else round(time.time() - float(last.get("wall", 0.0)), 2))
+            log.warning(
+                "session %s is %s on %s (runner %s) but no status is known: bus state %s s old, none stored",
+                s.id,
+                s.state,
+                s.station,
+                s.runner_pid,
+                None if last is None else round(time.time() - float(last.get("wall", 0.0)), 2),
+            )
     out.command = command
     return out
 
@@ -76,8 +92,17 @@ def await_ack(db: Any, cmd_id: int, kind: str, timeout: float) -> tuple[CommandO
         cmd = commands.get(db, cmd_id)
         if cmd is not None and cmd.taken_at is not None:
             r = cmd.result or {}
-            return (CommandOut(id=cmd_id, kind=kind, acknowledged=True, applied=r.get("applied"),
-                               latency_ms=r.get("latency_ms"), drive_cut=r.get("drive_cut")), r.get("status"))
+            return (
+                CommandOut(
+                    id=cmd_id,
+                    kind=kind,
+                    acknowledged=True,
+                    applied=r.get("applied"),
+                    latency_ms=r.get("latency_ms"),
+                    drive_cut=r.get("drive_cut"),
+                ),
+                r.get("status"),
+            )
         if time.monotonic() >= deadline:
             return CommandOut(id=cmd_id, kind=kind, acknowledged=False), None
         time.sleep(ACK_POLL_S)
@@ -91,18 +116,25 @@ def create_session(body: SessionCreate, user: UserDep, db: DBDep, hub: LiveDep) 
 
 
 @router.get("/sessions", response_model=Page)
-def list_sessions(user: UserDep, db: DBDep, audit: AuditDep, hub: LiveDep,
-                  patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
-                  state: Annotated[str | None, Query(pattern="^(" + "|".join(states.ALL) + ")$")] = None,
-                  date_from: UtcDateTime | None = None, date_to: UtcDateTime | None = None,
-                  offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-                  limit: Annotated[int, Query(ge=1, le=500)] = 50) -> Page:
+def list_sessions(
+    user: UserDep,
+    db: DBDep,
+    audit: AuditDep,
+    hub: LiveDep,
+    patient_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    state: Annotated[str | None, Query(pattern="^(" + "|".join(states.ALL) + ")$")] = None,
+    date_from: UtcDateTime | None = None,
+    date_to: UtcDateTime | None = None,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> Page:
     """Sessions, newest first, filtered by patient, state and creation time (ISO 8601; without an offset:
     UTC; 422 outside 1900-01-01 .. 9999-12-30 UTC)."""
     total, rows = crud.list_sessions(db, patient_id, state, date_from, date_to, offset, limit)
     audit.read(user, "list", "session", None, {"patient_id": patient_id, "returned": len(rows)})
-    return Page(total=total, offset=offset, limit=limit,
-                items=[session_out(hub, s).model_dump(mode="json") for s in rows])
+    return Page(
+        total=total, offset=offset, limit=limit, items=[session_out(hub, s).model_dump(mode="json") for s in rows]
+    )
 
 
 @router.get("/sessions/{session_id}", response_model=SessionOut)
@@ -126,13 +158,19 @@ def choose_station(db: Any, hub: LiveHub, settings: Any, asked: str | None) -> s
         return live[0]
     if not live:
         raise Unavailable("no station is running: start one (rehab serve --role station) to run sessions")
-    raise FieldError("station", f"{len(live)} stations are running ({', '.join(live)}): say which one runs the "
-                                "session")
+    raise FieldError("station", f"{len(live)} stations are running ({', '.join(live)}): say which one runs the session")
 
 
 @router.post("/sessions/{session_id}/start", response_model=SessionOut)
-def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep,
-                  dashboard: DashboardDep, body: StartRequest | None = None) -> SessionOut:
+def start_session(
+    session_id: Id,
+    user: UserDep,
+    db: DBDep,
+    hub: LiveDep,
+    settings: SettingsDep,
+    dashboard: DashboardDep,
+    body: StartRequest | None = None,
+) -> SessionOut:
     """scheduled -> running, on a station (``station``, default this service's own).
 
     **Supervision**: a session started from the dashboard is supervised: its pages send heartbeats
@@ -154,12 +192,16 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
         raise Conflict(f"cannot start a session that is {s.state}")
     latched = crud.latched_sessions(db, s.patient_id)
     if latched:
-        raise Conflict(f"an emergency stop is latched on session {latched[0]} of this patient; reset it first "
-                       f"(POST /api/v1/sessions/{latched[0]}/reset)")
+        raise Conflict(
+            f"an emergency stop is latched on session {latched[0]} of this patient; reset it first "
+            f"(POST /api/v1/sessions/{latched[0]}/reset)"
+        )
     other = crud.live_session_of_patient(db, s.patient_id)
     if other is not None:
-        raise Conflict(f"this patient already has a live session ({other.id}, {other.state} on station "
-                       f"{other.station!r}); one leg runs one session at a time: stop it first")
+        raise Conflict(
+            f"this patient already has a live session ({other.id}, {other.state} on station "
+            f"{other.station!r}); one leg runs one session at a time: stop it first"
+        )
     rx = crud.get_prescription(db, s.prescription_id)
     patient = crud.get_patient(db, s.patient_id)
     try:
@@ -172,26 +214,53 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
     if leases.live_count(db, station) >= settings.max_live_sessions:
         raise Conflict(f"station {station!r} already runs its maximum of {settings.max_live_sessions} live sessions")
     refusal = hub.runners_refusal(db, station)
-    if refusal is not None:         # nothing written: the leg moves when the therapist asks, not minutes later
+    if refusal is not None:  # nothing written: the leg moves when the therapist asks, not minutes later
         raise refusal
     now = utcnow()
     try:
-        crud.transition(db, session_id, "start", commit=False, started_at=now, station=station, runner_pid=None,
-                        lease_expires_at=now + timedelta(seconds=settings.start_timeout_s),
-                        limits=plan.derived["safety"], supervised=supervised, supervision_wall=time.time())
+        crud.transition(
+            db,
+            session_id,
+            "start",
+            commit=False,
+            started_at=now,
+            station=station,
+            runner_pid=None,
+            lease_expires_at=now + timedelta(seconds=settings.start_timeout_s),
+            limits=plan.derived["safety"],
+            supervised=supervised,
+            supervision_wall=time.time(),
+        )
     except IntegrityError:
         db.rollback()
         other = crud.live_session_of_patient(db, s.patient_id)
-        raise Conflict(f"this patient already has a live session ({other.id if other else '?'}); one leg runs one "
-                       "session at a time") from None
-    crud.add_event(db, session_id, "state", f"session started by {user.username} on station {station}", t=0.0,
-                   user_id=user.id, data={"state": states.RUNNING, "station": station,
-                                          "limits": plan.limits.as_dict(), "supervised": supervised},
-                   commit=False)
+        raise Conflict(
+            f"this patient already has a live session ({other.id if other else '?'}); one leg runs one "
+            "session at a time"
+        ) from None
+    crud.add_event(
+        db,
+        session_id,
+        "state",
+        f"session started by {user.username} on station {station}",
+        t=0.0,
+        user_id=user.id,
+        data={"state": states.RUNNING, "station": station, "limits": plan.limits.as_dict(), "supervised": supervised},
+        commit=False,
+    )
     if not supervised:
-        crud.add_event(db, session_id, "info", f"started unsupervised by {user.username} through the API "
-                       "(REHAB_ALLOW_UNSUPERVISED): it does not pause when no dashboard watches it", t=0.0,
-                       cause="unsupervised", user_id=user.id, data={"supervised": False}, commit=False)
+        crud.add_event(
+            db,
+            session_id,
+            "info",
+            f"started unsupervised by {user.username} through the API "
+            "(REHAB_ALLOW_UNSUPERVISED): it does not pause when no dashboard watches it",
+            t=0.0,
+            cause="unsupervised",
+            user_id=user.id,
+            data={"supervised": False},
+            commit=False,
+        )
     commands.add_command(db, session_id, "start", station=station, user_id=user.id, commit=False)
     crud.audit(db, user, "start", "session", session_id, {"station": station}, commit=False)
     db.commit()
@@ -206,10 +275,13 @@ def start_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settin
         if s.state in states.FINAL:
             raise Conflict(f"the session did not start: it is {s.state} ({s.end_reason or 'no reason given'})")
         if time.monotonic() >= deadline:
-            if leases.interrupt(db, session_id, f"station {station!r} did not start its runner within "
-                                                f"{settings.start_timeout_s:g} s"):
-                raise Unavailable(f"station {station!r} did not start the session within "
-                                  f"{settings.start_timeout_s:g} s; it is marked interrupted")
+            if leases.interrupt(
+                db, session_id, f"station {station!r} did not start its runner within {settings.start_timeout_s:g} s"
+            ):
+                raise Unavailable(
+                    f"station {station!r} did not start the session within "
+                    f"{settings.start_timeout_s:g} s; it is marked interrupted"
+                )
             continue
         time.sleep(0.01)
 
@@ -222,13 +294,26 @@ def supervision_of_start(dashboard: bool, asked: bool | None, settings: Any) -> 
             raise FieldError("supervised", "a session started from the dashboard is always supervised")
         return True
     if asked is False and not settings.allow_unsupervised:
-        raise FieldError("supervised", "this service does not allow unsupervised sessions "
-                                       "(REHAB_ALLOW_UNSUPERVISED is off): send heartbeats (POST /supervision)")
+        raise FieldError(
+            "supervised",
+            "this service does not allow unsupervised sessions "
+            "(REHAB_ALLOW_UNSUPERVISED is off): send heartbeats (POST /supervision)",
+        )
     return asked if asked is not None else not settings.allow_unsupervised
 
 
-def _command(hub: LiveHub, settings: Any, db: Any, sid: int, kind: str, user: Any, args: dict[str, Any] | None = None,
-             wall: float | None = None, session: SessionRow | None = None, piped: bool = False) -> SessionOut:
+def _command(
+    hub: LiveHub,
+    settings: Any,
+    db: Any,
+    sid: int,
+    kind: str,
+    user: Any,
+    args: dict[str, Any] | None = None,
+    wall: float | None = None,
+    session: SessionRow | None = None,
+    piped: bool = False,
+) -> SessionOut:
     """Write ``kind`` for the session's runner, committing the caller's transaction with it; hand it to the
     runner over its station's pipe too when that station is this process's (at once; unless the caller did,
     ``piped``); wait for the runner's acknowledgement (if a runner may be driving the leg) and return the
@@ -241,7 +326,7 @@ def _command(hub: LiveHub, settings: Any, db: Any, sid: int, kind: str, user: An
     s = session if session is not None else crud.get_session(db, sid)
     status = None
     if not leases.drive_may_be_on(s):
-        out = CommandOut(id=cmd.id, kind=kind, acknowledged=False)     # no runner holds it: nobody to answer
+        out = CommandOut(id=cmd.id, kind=kind, acknowledged=False)  # no runner holds it: nobody to answer
     else:
         out, status = await_ack(db, cmd.id, kind, settings.command_ack_s)
     db.expire_all()
@@ -249,40 +334,61 @@ def _command(hub: LiveHub, settings: Any, db: Any, sid: int, kind: str, user: An
 
 
 def _transition_handler(action: str, kind: str, verb: str):
-    def handler(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep,
-                body: StopRequest | None = None) -> SessionOut:
+    def handler(
+        session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep, body: StopRequest | None = None
+    ) -> SessionOut:
         reason = f": {body.reason}" if body and body.reason else ""
         extra: dict[str, Any] = {}
         if action == "stop":
             extra = {"ended_at": utcnow(), "end_reason": f"stopped by {user.username}{reason}"[:256]}
         if action == "resume":
-            extra = {"supervision_wall": time.time()}      # a person resumed it: it is supervised now
+            extra = {"supervision_wall": time.time()}  # a person resumed it: it is supervised now
         s = crud.transition(db, session_id, action, commit=False, **extra)
         if s.state in states.FINAL:
             leases.drop_unclaimed_lease(db, session_id)
-        crud.add_event(db, session_id, "state", f"session {verb} by {user.username}{reason}", t=sim_time(hub, s),
-                       user_id=user.id, data={"state": s.state}, commit=False)
+        crud.add_event(
+            db,
+            session_id,
+            "state",
+            f"session {verb} by {user.username}{reason}",
+            t=sim_time(hub, s),
+            user_id=user.id,
+            data={"state": s.state},
+            commit=False,
+        )
         crud.audit(db, user, action, "session", session_id, commit=False)
         _publish(hub, session_id, s.state)
         return _command(hub, settings, db, session_id, kind, user)
 
     handler.__name__ = f"{action}_session"
-    handler.__doc__ = (f"{' | '.join(states.TRANSITIONS[action][0])} -> {states.TRANSITIONS[action][1]}; "
-                       "409 otherwise. ``command`` reports the runner's acknowledgement.")
+    handler.__doc__ = (
+        f"{' | '.join(states.TRANSITIONS[action][0])} -> {states.TRANSITIONS[action][1]}; "
+        "409 otherwise. ``command`` reports the runner's acknowledgement."
+    )
     return handler
 
 
 router.post("/sessions/{session_id}/pause", response_model=SessionOut, name="pause_session")(
-    _transition_handler("pause", "pause", "paused"))
+    _transition_handler("pause", "pause", "paused")
+)
 router.post("/sessions/{session_id}/resume", response_model=SessionOut, name="resume_session")(
-    _transition_handler("resume", "resume", "resumed"))
+    _transition_handler("resume", "resume", "resumed")
+)
 router.post("/sessions/{session_id}/stop", response_model=SessionOut, name="stop_session")(
-    _transition_handler("stop", "stop", "stopped (controlled stop)"))
+    _transition_handler("stop", "stop", "stopped (controlled stop)")
+)
 
 
 @router.post("/sessions/{session_id}/emergency-stop", response_model=SessionOut)
-def emergency_stop(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep,
-                   journal: JournalDep, body: StopRequest | None = None) -> SessionOut:
+def emergency_stop(
+    session_id: Id,
+    user: UserDep,
+    db: DBDep,
+    hub: LiveDep,
+    settings: SettingsDep,
+    journal: JournalDep,
+    body: StopRequest | None = None,
+) -> SessionOut:
     """Cut the drive at once and latch, from any service process, whatever the session's state.
 
     scheduled | running | paused -> aborted, latched until ``reset`` (a start in flight never runs); a
@@ -300,15 +406,24 @@ def emergency_stop(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, setti
     args = {"reason": f"{user.username}: {reason}", "token": uuid.uuid4().hex}
     piped = False
     if hub.station is not None:
-        piped = hub.station.send(session_id, {"id": None, "kind": "estop", "args": args, "user_id": user.id,
-                                              "wall": wall})
+        piped = hub.station.send(
+            session_id, {"id": None, "kind": "estop", "args": args, "user_id": user.id, "wall": wall}
+        )
     end_reason = f"emergency stop by {user.username}: {reason}"
     try:
         s, latched = crud.latch_emergency_stop(db, session_id, end_reason)
         if latched:
-            crud.add_event(db, session_id, "state", f"EMERGENCY STOP by {user.username}: {reason}",
-                           cause="emergency_stop", t=sim_time(hub, s), user_id=user.id, data={"state": s.state},
-                           commit=False)
+            crud.add_event(
+                db,
+                session_id,
+                "state",
+                f"EMERGENCY STOP by {user.username}: {reason}",
+                cause="emergency_stop",
+                t=sim_time(hub, s),
+                user_id=user.id,
+                data={"state": s.state},
+                commit=False,
+            )
             _publish(hub, session_id, s.state)
         crud.audit(db, user, "emergency_stop", "session", session_id, {"state": s.state}, commit=False)
         return _command(hub, settings, db, session_id, "estop", user, args, wall=wall, session=s, piped=True)
@@ -318,60 +433,93 @@ def emergency_stop(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, setti
         raise estop_not_stored(journal, session_id, user, reason, end_reason, piped, exc, ended=ended) from exc
 
 
-def estop_not_stored(journal: EstopJournal, sid: int, user: Any, reason: str, end_reason: str, piped: bool,
-                     exc: Exception, ended: bool = False) -> Unavailable:
+def estop_not_stored(
+    journal: EstopJournal,
+    sid: int,
+    user: Any,
+    reason: str,
+    end_reason: str,
+    piped: bool,
+    exc: Exception,
+    ended: bool = False,
+) -> Unavailable:
     """An emergency stop the store did not take: journal it (``app.store.guard.EstopJournal``, replayed at the
     next start) and say what was done and what was not (HTTP 503). ``ended``: the session's runner was this
     station's and has ended (its process, and the drive with it)."""
-    where = journal.append({
-        "session_id": sid, "reason": end_reason, "user_reason": reason, "user_id": user.id,
-        "username": user.username})
+    where = journal.append(
+        {"session_id": sid, "reason": end_reason, "user_reason": reason, "user_id": user.id, "username": user.username}
+    )
     log.critical("emergency stop of session %s not stored (%s); drive cut through the pipe: %s", sid, exc, piped)
     if piped:
         drive = "the drive was cut: the stop went down this station's control pipe to the session's runner"
     elif ended:
         drive = "its runner on this station had already ended, and its drive with it"
     else:
-        drive = ("the session's runner is not this process's: the stop reaches it only through the store, which "
-                 "failed - use the robot's hardware stop")
-    return Unavailable(f"EMERGENCY STOP of session {sid}: {drive}. NOT stored: the latch, the session's end, "
-                       f"its event and the command ({store_error_text(exc)}). The stop was {where}.")
+        drive = (
+            "the session's runner is not this process's: the stop reaches it only through the store, which "
+            "failed - use the robot's hardware stop"
+        )
+    return Unavailable(
+        f"EMERGENCY STOP of session {sid}: {drive}. NOT stored: the latch, the session's end, "
+        f"its event and the command ({store_error_text(exc)}). The stop was {where}."
+    )
 
 
 @router.post("/sessions/{session_id}/reset", response_model=SessionOut)
-def reset_session(session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep,
-                  body: StopRequest | None = None) -> SessionOut:
+def reset_session(
+    session_id: Id, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep, body: StopRequest | None = None
+) -> SessionOut:
     """Clear a latched emergency stop (the session stays aborted; nothing restarts). 409 if none is latched."""
     from sqlalchemy import update
 
     s = crud.get_session(db, session_id)
-    res = db.execute(update(SessionRow).where(SessionRow.id == session_id, SessionRow.estop_latched.is_(True))
-                     .values(estop_latched=False))
+    res = db.execute(
+        update(SessionRow)
+        .where(SessionRow.id == session_id, SessionRow.estop_latched.is_(True))
+        .values(estop_latched=False)
+    )
     if res.rowcount != 1:
         db.rollback()
         raise Conflict("no emergency stop is latched on this session")
     reason = f": {body.reason}" if body and body.reason else ""
-    crud.add_event(db, session_id, "safety", f"emergency stop reset by {user.username}{reason}", cause="reset",
-                   t=s.sim_t, user_id=user.id, commit=False)
+    crud.add_event(
+        db,
+        session_id,
+        "safety",
+        f"emergency stop reset by {user.username}{reason}",
+        cause="reset",
+        t=s.sim_t,
+        user_id=user.id,
+        commit=False,
+    )
     crud.audit(db, user, "reset", "session", session_id, commit=False)
     return _command(hub, settings, db, session_id, "reset", user)
 
 
 @router.post("/sessions/{session_id}/disturbance", response_model=SessionOut)
-def disturb(session_id: Id, body: DisturbanceRequest, user: UserDep, db: DBDep, hub: LiveDep,
-            settings: SettingsDep) -> SessionOut:
+def disturb(
+    session_id: Id, body: DisturbanceRequest, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep
+) -> SessionOut:
     """Apply an external torque pulse to a live session's simulated leg (409 if it is not live)."""
     s = crud.get_session(db, session_id)
     if s.state not in states.LIVE or not leases.drive_may_be_on(s):
         raise Conflict(f"cannot disturb a session that is {s.state}")
     crud.audit(db, user, "disturb", "session", session_id, body.model_dump(), commit=False)
-    return _command(hub, settings, db, session_id, "disturb", user,
-                    {"joint": JOINT_INDEX[body.joint], "magnitude": body.magnitude_nm, "duration": body.duration_s})
+    return _command(
+        hub,
+        settings,
+        db,
+        session_id,
+        "disturb",
+        user,
+        {"joint": JOINT_INDEX[body.joint], "magnitude": body.magnitude_nm, "duration": body.duration_s},
+    )
 
 
 @router.post("/sessions/{session_id}/guidance", response_model=SessionOut)
-def set_guidance(session_id: Id, body: GuidanceRequest, user: UserDep, db: DBDep, hub: LiveDep,
-                 settings: SettingsDep) -> SessionOut:
+def set_guidance(
+    session_id: Id, body: GuidanceRequest, user: UserDep, db: DBDep, hub: LiveDep, settings: SettingsDep
+) -> SessionOut:
     """Set the guidance of a live assist-as-needed or active-assist session [0-100 %] from now on (audited;
     assist-as-needed adapts on from it at the next repetition end). 409 if the session is not live or its
     mode has no guidance; ``command.applied`` says whether its runner took it."""

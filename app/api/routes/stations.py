@@ -19,8 +19,18 @@ def list_stations(user: UserDep, db: DBDep, settings: SettingsDep) -> list[Stati
     out = []
     for p in leases.live_processes(db, settings.lease_s):
         roles = p.roles.split(",")
-        out.append(StationOut(name=p.name, roles=roles, host=p.host, pid=p.pid, started_at=p.started_at,
-                              heartbeat_at=p.heartbeat_at, version=p.version,
-                              live_sessions=leases.live_count(db, p.name) if "station" in roles else None,
-                              runners=p.runners, runners_detail=p.runners_detail))
+        out.append(
+            StationOut(
+                name=p.name,
+                roles=roles,
+                host=p.host,
+                pid=p.pid,
+                started_at=p.started_at,
+                heartbeat_at=p.heartbeat_at,
+                version=p.version,
+                live_sessions=leases.live_count(db, p.name) if "station" in roles else None,
+                runners=p.runners,
+                runners_detail=p.runners_detail,
+            )
+        )
     return out

@@ -27,8 +27,9 @@ class StudyCreate(BaseModel):
     """What to study: the controllers, how many patients, the exercise, and the seed that draws them."""
 
     model_config = ConfigDict(extra="forbid")
-    controllers: list[Literal[CONTROLLER_NAMES]] = Field(default_factory=lambda: list(CONTROLLER_NAMES),
-                                                          min_length=1, max_length=len(CONTROLLER_NAMES))
+    controllers: list[Literal[CONTROLLER_NAMES]] = Field(
+        default_factory=lambda: list(CONTROLLER_NAMES), min_length=1, max_length=len(CONTROLLER_NAMES)
+    )
     n: int = Field(200, ge=1, le=MAX_PATIENTS, description="patients to sample")
     exercise: Literal[EXERCISES] = "hip-rom"
     seed: int = Field(0, ge=0, le=2**31 - 1, description="the same seed draws the same patients")
@@ -76,15 +77,22 @@ def create_study(body: StudyCreate, user: UserDep, db: DBDep, settings: Settings
 
 
 @router.get("/studies", response_model=Page)
-def list_studies(user: UserDep, db: DBDep,
-                 offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
-                 limit: Annotated[int, Query(ge=1, le=200)] = 50) -> Page:
+def list_studies(
+    user: UserDep,
+    db: DBDep,
+    offset: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+) -> Page:
     """Studies, newest first (summaries included)."""
     worker.mark_stale(db)
     total = db.scalar(select(func.count(Study.id))) or 0
     rows = db.scalars(select(Study).order_by(Study.id.desc()).offset(offset).limit(limit)).all()
-    return Page(total=total, offset=offset, limit=limit,
-                items=[StudyOut.model_validate(r).model_dump(mode="json") for r in rows])
+    return Page(
+        total=total,
+        offset=offset,
+        limit=limit,
+        items=[StudyOut.model_validate(r).model_dump(mode="json") for r in rows],
+    )
 
 
 @router.get("/studies/{study_id}", response_model=StudyOut)
@@ -93,6 +101,6 @@ def get_study(study_id: Id, user: UserDep, db: DBDep, settings: SettingsDep) -> 
     worker.mark_stale(db)
     s = _get(db, study_id)
     if s.state == "queued":
-        worker.ensure_worker(settings.db_url)   # e.g. queued before a restart
+        worker.ensure_worker(settings.db_url)  # e.g. queued before a restart
     db.refresh(s)
     return StudyOut.model_validate(s)

@@ -24,8 +24,16 @@ def _bearer_header(websocket: WebSocket) -> str | None:
 
 
 @router.websocket("/sessions/{session_id}/telemetry")
-async def telemetry(websocket: WebSocket, session_id: int, settings: SettingsDep, sessionmaker: SessionmakerDep,
-                    audit: AuditDep, hub: LiveDep, token: str | None = None, rate_hz: float = 30.0) -> None:
+async def telemetry(
+    websocket: WebSocket,
+    session_id: int,
+    settings: SettingsDep,
+    sessionmaker: SessionmakerDep,
+    audit: AuditDep,
+    hub: LiveDep,
+    token: str | None = None,
+    rate_hz: float = 30.0,
+) -> None:
     """Live stream of a session for the browser (WebSocket, JSON text messages).
 
     Authenticate with ``?token=<bearer token>`` or the session cookie. Sends
@@ -42,8 +50,7 @@ async def telemetry(websocket: WebSocket, session_id: int, settings: SettingsDep
     # refusals are close frames after the handshake (code 1008, a reason), never an HTTP status a browser
     # script cannot read
     await websocket.accept()
-    ok, why = origin_allowed(websocket.headers.get("origin"), websocket.scope, settings.origin_list,
-                             bearer is not None)
+    ok, why = origin_allowed(websocket.headers.get("origin"), websocket.scope, settings.origin_list, bearer is not None)
     if not ok:
         await websocket.close(code=1008, reason=why)
         return
@@ -100,8 +107,9 @@ async def telemetry(websocket: WebSocket, session_id: int, settings: SettingsDep
                         await asyncio.sleep(0.2)  # let the runner's last messages arrive
                     for ev in sub.events():
                         await websocket.send_json(ev)
-                    await websocket.send_json({"type": "status", "session_id": session_id, "state": state_now,
-                                               "final": True})
+                    await websocket.send_json(
+                        {"type": "status", "session_id": session_id, "state": state_now, "final": True}
+                    )
                     await websocket.close(code=1000)
                     return
             await asyncio.sleep(period)

@@ -9,13 +9,14 @@
 Revision ID: 0006
 Revises: 0005
 """
+
 from __future__ import annotations
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = '0006'
-down_revision = '0005'
+revision = "0006"
+down_revision = "0005"
 branch_labels = None
 depends_on = None
 
@@ -23,8 +24,8 @@ depends_on = None
 def upgrade() -> None:
     # plain ADD COLUMN (SQLite supports it with a constant default): a batch operation would rebuild the
     # sessions table, and dropping it would cascade to every session's samples
-    op.add_column('sessions', sa.Column('supervised', sa.Boolean(), nullable=False, server_default=sa.false()))
-    op.add_column('sessions', sa.Column('supervision_wall', sa.Float(), nullable=True))
+    op.add_column("sessions", sa.Column("supervised", sa.Boolean(), nullable=False, server_default=sa.false()))
+    op.add_column("sessions", sa.Column("supervision_wall", sa.Float(), nullable=True))
 
 
 def downgrade() -> None:

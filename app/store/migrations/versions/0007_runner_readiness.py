@@ -11,20 +11,21 @@ writing a start that would move the leg minutes after the therapist asked.
 Revision ID: 0007
 Revises: 0006
 """
+
 from __future__ import annotations
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = '0007'
-down_revision = '0006'
+revision = "0007"
+down_revision = "0006"
 branch_labels = None
 depends_on = None
 
 
 def upgrade() -> None:
-    op.add_column('service_processes', sa.Column('runners', sa.String(16), nullable=True))
-    op.add_column('service_processes', sa.Column('runners_detail', sa.String(256), nullable=True))
+    op.add_column("service_processes", sa.Column("runners", sa.String(16), nullable=True))
+    op.add_column("service_processes", sa.Column("runners_detail", sa.String(256), nullable=True))
 
 
 def downgrade() -> None:

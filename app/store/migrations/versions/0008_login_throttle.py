@@ -8,29 +8,30 @@ process kept these in its own memory before, so N processes on one store (``--wo
 Revision ID: 0008
 Revises: 0007
 """
+
 from __future__ import annotations
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = '0008'
-down_revision = '0007'
+revision = "0008"
+down_revision = "0007"
 branch_labels = None
 depends_on = None
 
 
 def upgrade() -> None:
     op.create_table(
-        'login_throttle',
-        sa.Column('key', sa.String(128), primary_key=True),
-        sa.Column('failures', sa.JSON(), nullable=False),
-        sa.Column('locked_until', sa.Float(), nullable=False),
-        sa.Column('lockouts', sa.Integer(), nullable=False),
-        sa.Column('last', sa.Float(), nullable=False),
+        "login_throttle",
+        sa.Column("key", sa.String(128), primary_key=True),
+        sa.Column("failures", sa.JSON(), nullable=False),
+        sa.Column("locked_until", sa.Float(), nullable=False),
+        sa.Column("lockouts", sa.Integer(), nullable=False),
+        sa.Column("last", sa.Float(), nullable=False),
     )
-    op.create_index('ix_login_throttle_last', 'login_throttle', ['last'])
+    op.create_index("ix_login_throttle_last", "login_throttle", ["last"])
 
 
 def downgrade() -> None:
-    op.drop_index('ix_login_throttle_last', table_name='login_throttle')
-    op.drop_table('login_throttle')
+    op.drop_index("ix_login_throttle_last", table_name="login_throttle")
+    op.drop_table("login_throttle")
