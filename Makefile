@@ -55,9 +55,10 @@ reproduce: $(STAMP)
 docs: $(DSTAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
-# ruff on the tree, mypy on core/ (configuration in pyproject.toml)
+# ruff (lint and format check) on the tree, mypy on core/ (configuration in pyproject.toml)
 lint: $(LSTAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
 clean:
