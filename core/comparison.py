@@ -17,8 +17,10 @@ from core.control import CONTROLLERS
 from core.exercises import Exercise
 from core.metrics import Metrics, evaluate
 from core.scenarios import Scenario
+from core.plant import Plant
 from core.simulate import SimulationResult, simulate, simulate_batch
 from core.stability import StabilityReport, check_stability
+from core.trajectory import Trajectory
 
 if TYPE_CHECKING:
     from core.cluster import DaskRunner, LocalRunner, Progress
@@ -196,12 +198,12 @@ class SweepPiece:
     """Consecutive cells of a sweep, run as one batch by :func:`sweep_piece` (here or on a worker)."""
 
     controllers: list
-    reference: object
+    reference: Trajectory
     duration: float
-    plant: object
+    plant: Plant
     dt: float
     control_rate: float | None
-    q0: object
+    q0: np.ndarray
     engine: str
 
 
@@ -218,7 +220,7 @@ def sweep_piece(job: SweepPiece) -> list[tuple[np.ndarray, np.ndarray, np.ndarra
         record_every=4,
         engine=job.engine,
     )
-    out = []
+    out: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = []
     for res in batch.results:
         if diverged(res):
             out.append(None)

@@ -60,7 +60,9 @@ import numpy as np
 
 from core import kernels
 from core.active_patient import ActivePatient, TorqueSensor
+from core.control.assist_as_needed import AssistAsNeeded
 from core.control.impedance import Impedance
+from core.params import LegParams
 from core.plant import Plant, leg_segments
 from core.stability import MAX_GROWTH_RATE, UnstableConfiguration
 from core.trajectory import Trajectory
@@ -209,7 +211,7 @@ def coupled_matrix(
             A[iz, isn] = np.eye(3)
             A[iz, iz] = -np.eye(3) / controller.force_leak_s
         T = _leg_mass(plant, pose) @ A[iv, :]
-        T[:, iq] += _gravity_jacobian(leg_segments(plant.body, plant.patient).pack(), pose)
+        T[:, iq] += _gravity_jacobian(_leg(plant).pack(), pose)
         T[:, ia] -= np.eye(3)
         T[:, iv] += np.diag(cc)
         A[isn, :] = T / tau_s
@@ -277,7 +279,7 @@ def learning_radius(
     for m in range(n_bins(period, patient.learning_bin_s) // 2 + 1):
         w = 2 * np.pi * m / period
         P = C @ np.linalg.solve(1j * w * eye - A, Bu)
-        ZP = np.diag(limb_impedance(inertia, patient.co_contraction, Bh, Kh, w)) @ P
+        ZP = np.diag(limb_impedance(inertia, np.asarray(patient.co_contraction), Bh, Kh, w)) @ P
         Phi = np.block([[af * np.eye(3) - bf * ZP, -bf * ZP], [-bs * ZP, as_ * np.eye(3) - bs * ZP]])
         rho = float(np.abs(np.linalg.eigvals(Phi)).max())
         if rho > worst[0]:
@@ -285,10 +287,17 @@ def learning_radius(
     return worst
 
 
+def _leg(plant: Plant) -> LegParams:
+    """The patient's leg segments on the robot's links (:func:`core.plant.leg_segments`)."""
+    if plant.patient is None:
+        raise ValueError("plant: the coupled check needs the patient's leg on the robot (Plant.patient)")
+    return leg_segments(plant.body, plant.patient)
+
+
 def _leg_mass(plant: Plant, pose: np.ndarray) -> np.ndarray:
     """The patient's leg's own mass matrix at ``pose`` (:func:`core.plant.leg_segments`)."""
     M = np.empty((3, 3))
-    kernels.mass_matrix(leg_segments(plant.body, plant.patient).pack(), pose, M)
+    kernels.mass_matrix(_leg(plant).pack(), pose, M)
     return M
 
 
@@ -396,7 +405,7 @@ def _copy(controller: Impedance, **attrs) -> Impedance:
     c = copy.copy(controller)
     for k, v in attrs.items():
         setattr(c, k, v)
-    if "guidance" in attrs and hasattr(c, "guidance_min"):
+    if "guidance" in attrs and isinstance(c, AssistAsNeeded):
         c.guidance_min = max(c.guidance_min, attrs["guidance"])
         c.guidance_max = max(c.guidance_max, c.guidance_min)
     return c

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import inspect
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -96,7 +96,7 @@ class InteractionResult(SimulationResult):
 
 def _patient_noise(patient: ActivePatient, sensor: TorqueSensor, first_step: int, n: int) -> np.ndarray:
     """Unit normals (sensor, variability) for steps ``first_step ..`` in seeded blocks (chunk-independent)."""
-    if n == 0 or (patient.variability == 0 and not np.any(sensor.noise_std > 0)):
+    if n == 0 or (patient.variability == 0 and not np.any(np.asarray(sensor.noise_std) > 0)):
         return np.zeros((1, 6))
     b0, b1 = first_step // NOISE_BLOCK, (first_step + n - 1) // NOISE_BLOCK
     blocks = [np.random.default_rng([patient.seed, 13, b]).standard_normal((NOISE_BLOCK, 6)) for b in range(b0, b1 + 1)]
@@ -117,7 +117,7 @@ class LiveInteraction:
         sensor: TorqueSensor | None = None,
         dt: float = DEFAULT_DT,
         control_rate: float = 1000.0,
-        q0: Sequence[float] | float = 0.0,
+        q0: Sequence[float] | np.ndarray | float = 0.0,
         seed: int = 0,
         record_every: int | None = None,
         limits: Limits | None = None,
@@ -337,13 +337,13 @@ class LiveInteraction:
                 joint=j,
                 t=float(t),
                 value=float(p[hri_kernels.R_SENS + j]),
-                limit=float(self.sensor.limit_nm[j]),
+                limit=float(np.asarray(self.sensor.limit_nm)[j]),
             )
         return _trip(status, x, tau, ref, t, lim)
 
 
 #: A massless stand-in leg for a plant with no patient (the patient then produces nothing).
-_NO_LEG = LegParams(masses=(1e-12, 1e-12, 1e-12), inertia=(0.0, 0.0, 0.0))
+_NO_LEG = LegParams(masses=np.full(3, 1e-12), inertia=np.zeros(3))
 
 
 def _interaction_result(controller, steps, x, tau, aux, p, ref, n, dt, control_rate, trip) -> InteractionResult:
@@ -379,7 +379,7 @@ def _interaction_result(controller, steps, x, tau, aux, p, ref, n, dt, control_r
 def concatenate(parts: Sequence[InteractionResult]) -> InteractionResult:
     """One result from the chunks of a live run."""
     first = parts[0]
-    kw = {}
+    kw: dict[str, Any] = {}
     for name in InteractionResult.__dataclass_fields__:
         v = getattr(first, name)
         kw[name] = np.concatenate([getattr(p, name) for p in parts]) if isinstance(v, np.ndarray) else v
@@ -397,7 +397,7 @@ def simulate_interaction(
     sensor: TorqueSensor | None = None,
     dt: float = DEFAULT_DT,
     control_rate: float = 1000.0,
-    q0: Sequence[float] | float = 0.0,
+    q0: Sequence[float] | np.ndarray | float = 0.0,
     seed: int = 0,
     record_every: int | None = None,
     limits: Limits | None = None,

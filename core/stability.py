@@ -275,7 +275,7 @@ def check_stability(
     *,
     dt: float = DEFAULT_DT,
     control_rate: float | None = None,
-    poses: Sequence[Sequence[float]] | None = None,
+    poses: Sequence[Sequence[float] | np.ndarray] | None = None,
     reference: Trajectory | None = None,
 ) -> StabilityReport:
     """Linearised discrete closed-loop stability at a few operating poses.
