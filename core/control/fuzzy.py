@@ -90,8 +90,9 @@ class FuzzyGains(TypedDict):
 
 #: The tuned Lambda, K_D and Gamma (core.tuning.tune_fuzzy on the gait exercise, patient scenario).
 #: The grid's best accepted point is its upper corner (2 x the hand-chosen Λ, K_D and Γ) for both
-#: approximators: the tracking error falls with the gains as long as the loop is accepted; one step
-#: further (Λ = 32, Γ x 4) the check refuses it.
+#: approximators: the tracking error falls with the gains as long as the loop is accepted. The grid does not
+#: bracket it: beyond the corner the error keeps falling while the torque's chatter grows (docs/science.md,
+#: "Tuned on one exercise").
 TUNED: FuzzyGains = {"Lambda": 16.0, "K_D": (40.0, 20.0, 4.0), "gamma": (4000.0, 2000.0, 80.0)}
 
 
