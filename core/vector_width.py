@@ -8,25 +8,33 @@ group) compiled to two AVX2 registers per row instead of one AVX-512 register.
 the host's features with ``-prefer-256-bit`` (numba's ``CPU_FEATURES``), before
 numba builds its code generator. Measured in ``make bench`` (docs/engine.md).
 
+LLVM does not give AMD's AVX-512 CPUs that tuning (seen on Zen 5, ``znver5``: 512-bit
+registers in numba's default code), so there the widening changes nothing.
+
 Arithmetic is unchanged: the lanes are independent, so a wider register does the same
-operations on each run; scalar code is not affected. Opt out with
-``REHAB_VECTOR_WIDTH=256``; an explicit ``NUMBA_CPU_FEATURES`` always wins. Nothing
-happens if numba already compiled something in this process (its code generator,
-and the cache's key, are fixed by then) or on CPUs without AVX-512.
+operations on each run; scalar code is not affected. ``REHAB_VECTOR_WIDTH=256`` keeps
+256-bit vectors on every AVX-512 host, by naming ``+prefer-256-bit`` (on Intel that is
+LLVM's own choice; on AMD it is not, so leaving the features alone would not do it).
+An explicit ``NUMBA_CPU_FEATURES`` always wins. Nothing happens if numba already
+compiled something in this process (its code generator, and the cache's key, are
+fixed by then) or on CPUs without AVX-512.
 """
 
 from __future__ import annotations
 
 import os
 
-#: The LLVM tuning that keeps AVX-512 CPUs on 256-bit vectors, switched off.
+#: The LLVM tuning that keeps AVX-512 CPUs on 256-bit vectors, switched off ...
 NO_256_PREFERENCE = "-prefer-256-bit"
+#: ... and switched on (``REHAB_VECTOR_WIDTH=256``).
+PREFER_256 = "+prefer-256-bit"
 
 
 def prefer_full_width() -> str | None:
-    """Give numba the host's features with 512-bit vectors preferred; returns the feature string, or
-    None when nothing was changed (see the module docstring)."""
-    if os.environ.get("NUMBA_CPU_FEATURES") or os.environ.get("REHAB_VECTOR_WIDTH", "").strip() == "256":
+    """Give numba the host's features with 512-bit vectors preferred (256-bit with
+    ``REHAB_VECTOR_WIDTH=256``); returns the feature string, or None when nothing was changed (see the
+    module docstring)."""
+    if os.environ.get("NUMBA_CPU_FEATURES"):
         return None
     from llvmlite import binding as llvm
     from numba.core import config
@@ -38,6 +46,7 @@ def prefer_full_width() -> str | None:
     host = llvm.get_host_cpu_features()
     if not host.get("avx512f"):
         return None
-    features = f"{host.flatten()},{NO_256_PREFERENCE}"
+    narrow = os.environ.get("REHAB_VECTOR_WIDTH", "").strip() == "256"
+    features = f"{host.flatten()},{PREFER_256 if narrow else NO_256_PREFERENCE}"
     setattr(config, "CPU_FEATURES", features)
     return features

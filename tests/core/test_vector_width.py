@@ -47,12 +47,17 @@ def probe(**env: str) -> dict:
 def test_avx512_hosts_get_512_bit_vectors_unless_opted_out():
     wide = probe()
     assert wide["features"].endswith(",-prefer-256-bit") and wide["zmm"] > 0, wide
+    # the opt-out names the 256-bit preference: LLVM's own tuning has it on Intel's AVX-512 parts, not on
+    # AMD's (Zen 5 gets 512-bit registers by default), so leaving the features alone would not narrow them
     narrow = probe(REHAB_VECTOR_WIDTH="256")
-    assert narrow["features"] is None and narrow["zmm"] == 0 and narrow["ymm"] > 0, narrow
+    assert narrow["features"].endswith(",+prefer-256-bit") and narrow["zmm"] == 0 and narrow["ymm"] > 0, narrow
 
 
 def test_an_explicit_numba_setting_wins():
-    mine = llvm.get_host_cpu_features().flatten()
-    got = probe(NUMBA_CPU_FEATURES=mine)
-    assert got["features"] == mine
-    assert got["zmm"] == 0 or not AVX512, got  # LLVM's own tuning: 256-bit on AVX-512 parts
+    # a setting that asks for 256-bit vectors, whatever LLVM's tuning of this CPU: neither the widening nor
+    # the opt-out touches it
+    mine = llvm.get_host_cpu_features().flatten() + ",+prefer-256-bit"
+    for extra in ({}, {"REHAB_VECTOR_WIDTH": "256"}):
+        got = probe(NUMBA_CPU_FEATURES=mine, **extra)
+        assert got["features"] == mine
+        assert got["zmm"] == 0, got
