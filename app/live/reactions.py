@@ -47,10 +47,10 @@ from typing import Any, Callable
 import numpy as np
 
 from app.live.plan import SETTLE_S, SessionPlan
-from core.interaction import GUIDED_MODES
 from app.clinic.trip_words import clinical_message
 from app.vocabulary import CLINICAL_LABELS, JOINT_LABELS
 from core.clinical import CLINICAL_NAMES, JOINTS, joint_to_clinical_deg
+from core.interaction import GUIDED_MODES
 from core.plant import TorquePulse
 from core.safety import EMERGENCY_STOP, SafetyLimits, Supervisor, Trip
 from core.trajectory import Hold, TimeShift

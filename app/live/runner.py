@@ -63,7 +63,6 @@ from app.live.mailbox import Mailbox
 from app.live.messages import RunnerStatus, SessionInfo, StateMessage, finite_list
 from app.live.plan import SessionPlan
 from app.live.priority import raise_for_control_loop
-from core.interaction import GUIDED_MODES
 from app.live.reactions import Record, SessionControl
 from app.live.summary import SummaryAccumulator, interaction_summary
 from app.live.writer import StoreWriter
@@ -72,6 +71,7 @@ from app.store.db import write_turn
 from app.store.guard import StoreGuard
 from app.store.models import Session, utcnow
 from core.clinical import joint_to_clinical_deg
+from core.interaction import GUIDED_MODES
 from core.metrics import InteractionAccumulator
 from core.safety import Supervisor, Trip
 from core.trajectory import Hold

@@ -29,7 +29,7 @@ from typing import Any
 
 from app.viewer.comparison import ComparisonEngine
 from app.viewer.session import Feeds
-from app.viewer.views import ComparisonView, IdleView, SessionView, View
+from app.viewer.views import ComparisonView, IdleView, SessionView, View, made_by_person
 
 log = logging.getLogger("rehab.viewer")
 
@@ -251,7 +251,7 @@ class Viewer:
             ctx.selector.value = current
 
     def _on_select(self, ctx: ClientContext, event: Any) -> None:
-        if event.client_id is None:  # the echo of the server's own assignment, not a person's choice
+        if not made_by_person(event):
             return
         key = ctx.labels.get(ctx.selector.value)
         if key is None or key == ctx.view_key:

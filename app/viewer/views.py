@@ -50,6 +50,14 @@ if TYPE_CHECKING:
 LEG_COLOR = (222, 184, 150)
 
 
+def made_by_person(event: viser.GuiEvent) -> bool:
+    """Whether a GUI callback's event is a person's change in a browser, not the echo of the server's own
+    assignment: viser calls the callbacks of a value the server assigns synchronously, with no client. (A flag
+    set around the server's assignments would also swallow a person's change arriving meanwhile on the
+    websocket's thread.)"""
+    return event.client_id is not None
+
+
 class View(ABC):
     """Base class: owns the nodes and GUI elements it created, removes them on :meth:`close`."""
 
@@ -495,11 +503,8 @@ class ComparisonView(View):
         )
 
     def _guard(self, event: viser.GuiEvent, fn: Callable[[], Any]) -> None:
-        """Act on a change a person made in a browser; ignore the echo of the view's own assignment (viser calls
-        the callbacks of a value the server assigns synchronously, with no client). A flag set around
-        :meth:`_sync_gui` would also swallow a person's change that arrives, on the websocket's thread, while the
-        sync runs."""
-        if event.client_id is None:
+        """Act on a change a person made in a browser, not on the echo of the view's own assignment."""
+        if not made_by_person(event):
             return
         self._act(fn)
 

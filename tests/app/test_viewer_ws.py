@@ -369,7 +369,8 @@ def test_comparison_controls_arrive_whole_and_only_a_persons_change_acts(viewer:
         stop = threading.Event()
 
         def show() -> None:
-            while not stop.is_set():
+            # until the choice acted: after it the view is rebuilt, and the old one must not draw again
+            while not stop.is_set() and e.compare != "modes":
                 try:
                     view._sync_gui(e.snapshot())
                 except Exception:  # noqa: BLE001 - the view was rebuilt for the new choice: done

@@ -39,11 +39,11 @@ from app.errors import Conflict, FieldError, Unavailable
 from app.live import states
 from app.live.hub import LiveHub
 from app.live.plan import build_plan
-from core.interaction import GUIDED_MODES
 from app.store import commands, crud, leases
 from app.store.guard import EstopJournal, store_error_text
 from app.store.models import Session as SessionRow
 from app.store.models import utcnow
+from core.interaction import GUIDED_MODES
 
 router = APIRouter(tags=["sessions"])
 log = logging.getLogger("rehab.api")
