@@ -291,17 +291,46 @@ export function viewerUrl(cfg, which = "live") {
 }
 
 /**
+ * How this browser draws WebGL: "none" (no WebGL), "software" (a CPU rasteriser: SwiftShader, llvmpipe,
+ * softpipe, Microsoft's Basic Render Driver) or "hardware". Asked once, from a throw-away context.
+ */
+let _webgl;
+export function webglRenderer() {
+  if (_webgl) return _webgl;
+  let name = "";
+  try {
+    const gl = document.createElement("canvas").getContext("webgl2") || document.createElement("canvas").getContext("webgl");
+    if (gl) {
+      const info = gl.getExtension("WEBGL_debug_renderer_info");
+      name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER) || "");
+      const lose = gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+    } else name = null;
+  } catch { name = null; }
+  const kind = name === null ? "none" : /swiftshader|llvmpipe|softpipe|software|basic render/i.test(name) ? "software" : "hardware";
+  _webgl = { kind, name: name || "" };
+  return _webgl;
+}
+
+/**
  * Embed the viser viewer in `container` if it answers; otherwise explain why not.
  * A no-cors fetch resolves (opaque) when something listens and rejects when not.
- * The therapist can switch the 3D view off (remembered in localStorage): it
- * renders continuously and costs a weak tablet's CPU; everything else on the
- * page works without it. Switched off, it gives its space back: the panel
- * that holds it (the closest .panel) shrinks to one line (class viewer-off)
- * and the page's other panels take the width.
+ *
+ * The viewer's iframe is the same site as the dashboard (another port), so Chromium runs it on the page's
+ * own thread. Drawn in software (no GPU) its rendering takes that thread: measured in headless Chromium with
+ * SwiftShader, the comparison page's 100 ms timer fired every 530 ms (p95) with the view embedded, against
+ * 100 ms without, and the stop bar's supervision beat and key handler wait as long. So where WebGL is drawn
+ * in software the view is not embedded: the page offers it in its own tab (rel=noopener, so another
+ * renderer), and *Embed here anyway* is remembered on the device (localStorage "rehab.viewer" = "embed").
+ * The therapist can also switch the view off ("off"): its panel (the closest .panel) then shrinks to one
+ * line (class viewer-off) and the page's other panels take the width.
  */
 export async function embedViewer(container, cfg, which, title, query = "") {
   const url = viewerUrl(cfg, which) + query;
-  const off = localStorage.getItem("rehab.viewer") === "off";
+  const choice = localStorage.getItem("rehab.viewer");
+  const gl = webglRenderer();
+  const off = choice === "off";
+  const separate = !off && choice !== "embed" && gl.kind === "software";
   const panel = container.closest(".panel");
   if (panel) panel.classList.toggle("viewer-off", off);
   const toggle = `<button type="button" class="small viewer-toggle">${off ? "Show 3D view" : "Hide 3D view"}</button>`;
@@ -311,16 +340,23 @@ export async function embedViewer(container, cfg, which, title, query = "") {
       localStorage.setItem("rehab.viewer", off ? "on" : "off");
       embedViewer(container, cfg, which, title, query);
     });
+    const here = container.querySelector(".viewer-embed");
+    if (here) here.addEventListener("click", () => {
+      localStorage.setItem("rehab.viewer", "embed");
+      embedViewer(container, cfg, which, title, query);
+    });
   };
   if (off) {
     container.innerHTML = `<div class="viewer-hidden inline small muted" role="note">3D view hidden on this device. ${toggle}</div>`;
     return wire();
   }
+  const ownTab = `<a class="viewer-tab" href="${esc(url)}" target="_blank" rel="noopener">Open the 3D view in its own tab</a>`;
   const missing = (why) => {
     container.innerHTML = `<div class="viewer-missing" role="note"><div><strong>3D view not shown.</strong><br>${esc(why)}<br>
       <span class="small">Viewer address: <code>${esc(url)}</code>. Everything else on this page works without it.</span></div></div>`;
   };
   if (!cfg.viewer.enabled) return missing("The service runs without the viewer (--no-viewer).");
+  if (gl.kind === "none") return missing("This browser cannot draw 3D (WebGL is off or missing).");
   try {
     const ctl = new AbortController();
     const timer = setTimeout(() => ctl.abort(), 4000);
@@ -329,8 +365,14 @@ export async function embedViewer(container, cfg, which, title, query = "") {
   } catch {
     return missing("The viewer does not answer.");
   }
+  if (separate) {
+    if (panel) panel.classList.add("viewer-off");
+    container.innerHTML = `<div class="viewer-separate inline small muted" role="note"><span>${ownTab}: this device draws 3D
+      in software, which would slow this page and its stop button.</span> <button type="button" class="small viewer-embed">Embed here anyway</button></div>`;
+    return wire();
+  }
   container.innerHTML = `<iframe class="viewer-frame" title="${esc(title)}" src="${esc(url)}" allow="fullscreen"></iframe>
     <div class="inline small muted" style="justify-content:space-between;margin-top:.3rem">
-      <span>3D view served by the viewer on port ${esc(cfg.viewer.port)}. <a href="${esc(url)}" target="_blank" rel="noopener">Open in its own tab</a>.</span>${toggle}</div>`;
+      <span>3D view served by the viewer on port ${esc(cfg.viewer.port)}. <a class="viewer-tab" href="${esc(url)}" target="_blank" rel="noopener">Open in its own tab</a>.</span>${toggle}</div>`;
   wire();
 }

@@ -40,12 +40,14 @@ $("#c-compare").addEventListener("change", setCompare);
 setCompare();
 
 // stored prescriptions of the chosen patient can be compared as they are
+let storedSpecs = new Map();
 async function loadRx() {
   const pid = Number($("#c-patient").value);
   const sel = $("#c-rx");
   sel.innerHTML = `<option value="">Define here</option>`;
   if (!pid) return;
   const page = await get("/prescriptions", { patient_id: pid, limit: 100 });
+  storedSpecs = new Map(page.items.map((r) => [r.id, r.spec]));
   sel.innerHTML += page.items.map((r) => {
     const sp = r.spec;
     const rng = CLINICAL.filter((j) => sp[`${j}_min_deg`] != null).map((j) => `${fmt(sp[`${j}_min_deg`], 0)}…${fmt(sp[`${j}_max_deg`], 0)}°`).join(" ");
@@ -173,16 +175,17 @@ form.addEventListener("submit", async (ev) => {
   const t0 = performance.now();
   try {
     result = await post("/comparisons", bodyJson);
-    $("#run-status").textContent = `Done in ${((performance.now() - t0) / 1000).toFixed(1)} s (comparison ${result.id}).`;
     $("#results").hidden = false;
     let show = j;
-    if (stored) {
-      const r = await get(`/prescriptions/${stored}`);
-      const k = CLINICAL.findIndex((c) => r.spec[`${c}_min_deg`] != null);
+    if (stored) { // the first joint the stored prescription moves (its spec came with the list)
+      const spec = storedSpecs.get(stored) || {};
+      const k = CLINICAL.findIndex((c) => spec[`${c}_min_deg`] != null);
       show = k >= 0 ? k : null;
     }
     if (show !== null) document.querySelector(`input[name=joint][value="${show}"]`).checked = true;
     renderTable();
+    // "Done" once the table shows this comparison (it used to be said before, while the old one was shown)
+    $("#run-status").textContent = `Done in ${((performance.now() - t0) / 1000).toFixed(1)} s (comparison ${result.id}).`;
   } catch (e) {
     const aliases = {};
     if (j !== null) {

@@ -513,7 +513,12 @@ def test_3d_view_layout_and_hiding(service: Service, browser: Any, artifacts: Pa
         assert now_after > 0.9 * main_w and now_after >= now_before, (now_before, now_after, main_w)
         assert page.locator("#now-panel").bounding_box()["y"] < viewer_box["y"] + viewer_box["height"] + 40
         shot(page, artifacts, "view-hidden", size, full_page=False, docs=1024)
+        # shown again on this device, which draws WebGL in software: offered in its own tab, until a person
+        # embeds it anyway
         page.click(".viewer-toggle")
+        tab = page.wait_for_selector("#viewer .viewer-separate a.viewer-tab")
+        assert tab.get_attribute("href").endswith(f":{service.viewer_port}/?session={sid}")
+        page.click("#viewer .viewer-embed")
         page.wait_for_selector("#viewer iframe.viewer-frame")
         assert not page.locator("section.viewer-panel.viewer-off").count()
     finally:

@@ -204,12 +204,15 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
 
     # ---- live: start, numbers change, pause/resume, emergency stop, the event appears
     page.wait_for_selector("#btn-start:not([hidden])")
-    # the viser view is embedded for this session (it runs in the same service process)
+    # the viser view of this session: this headless Chromium draws WebGL in software, which would take the
+    # page's own thread (the iframe is the same site), so the page offers the view in its own tab
     viewer_up = service.api().get("/dashboard/config").json()["viewer"]["running"]
     if viewer_up:
-        frame_el = page.wait_for_selector("#viewer iframe.viewer-frame")
-        assert frame_el.get_attribute("src").endswith(f":{service.viewer_port}/?session={sid}")
-        frame_el.content_frame().wait_for_load_state("load")
+        tab = page.wait_for_selector("#viewer .viewer-separate a.viewer-tab")
+        assert tab.get_attribute("href").endswith(f":{service.viewer_port}/?session={sid}")
+        assert tab.get_attribute("rel") == "noopener" and tab.get_attribute("target") == "_blank"
+        assert "software" in page.inner_text("#viewer .viewer-separate")
+        assert not page.locator("#viewer iframe").count()
     else:  # the service says it runs without its viewer: the page must say so, and work on
         page.wait_for_selector("#viewer .viewer-missing")
     page.click("#btn-start")
@@ -321,13 +324,9 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     page.wait_for_selector("#metrics caption:has-text('Knee flexion')")
     page.check("input[name=joint][value='0']")
     # the live comparison demo is embedded (viser's comparison view)
-    if viewer_up:
-        demo = page.wait_for_selector("#demo iframe.viewer-frame")
-        assert demo.get_attribute("src").endswith(f":{service.viewer_port}/?view=comparison")
-        demo.content_frame().wait_for_selector("canvas", timeout=30000)
-        demo.scroll_into_view_if_needed()  # Chromium does not paint WebGL in off-screen iframes
-        time.sleep(3)  # let the software-rendered WebGL draw a few frames for the screenshot
-        shot(page, artifacts, "09-compare-demo", full_page=False)
+    if viewer_up:  # (offered in its own tab here, as on the live page)
+        demo = page.wait_for_selector("#demo .viewer-separate a.viewer-tab")
+        assert demo.get_attribute("href").endswith(f":{service.viewer_port}/?view=comparison")
     page.evaluate("window.scrollTo(0, 0)")
     shot(page, artifacts, "09-compare")
     # a rejected comparison shows the field message

@@ -132,12 +132,15 @@ def artifacts() -> Path:
     return ARTIFACTS
 
 
-def new_context(browser: object, width: int = 1280, height: int = 800, viewer: bool = True) -> object:
-    """A fresh browser context; ``viewer=False`` switches the embedded 3D view off (the dashboard's own
-    toggle), because software-rendered WebGL in headless Chromium costs a lot of CPU on a small CI machine."""
+def new_context(browser: object, width: int = 1280, height: int = 800, viewer: bool | None = None) -> object:
+    """A fresh browser context. ``viewer=None`` leaves the 3D view to the dashboard's rule: this headless
+    Chromium draws WebGL in software (SwiftShader), so the pages offer the view in its own tab instead of
+    embedding it. ``True`` is a person's *Embed here anyway* (the tests that need the iframe), ``False`` the
+    *Hide 3D view* switch."""
     ctx = browser.new_context(viewport={"width": width, "height": height}, accept_downloads=True)  # type: ignore[attr-defined]
-    if not viewer:
-        ctx.add_init_script("try { localStorage.setItem('rehab.viewer', 'off'); } catch (e) {}")
+    if viewer is not None:
+        choice = "embed" if viewer else "off"
+        ctx.add_init_script(f"try {{ localStorage.setItem('rehab.viewer', '{choice}'); }} catch (e) {{}}")
     ctx.set_default_timeout(30000)
     return ctx
 
