@@ -7,7 +7,7 @@
 import { frame, get, post, config, embedViewer, $, esc, fmt, fmtTime, fmtDate, fmtDuration, params, badge, eventText,
   parseNum, checkNumbers, ApiError, clearErrors, showErrors, CONTROLLER_LABEL, EXERCISE_LABEL, JOINTS, PLANT_LABEL, STATE_LABEL, rangeText, VOCAB } from "./api.js";
 import { RollingPlot, COLORS } from "./plots.js";
-import { setPageStop } from "./stopbar.js";
+import { setPageStop, showPageState } from "./stopbar.js";
 
 await frame("live");
 const cfg = await config();
@@ -82,6 +82,7 @@ function showSession(s) {
   session = s;
   const state = s.state;
   $("#state-badge").innerHTML = badge(state);
+  showPageState(s.id, state);
   $("#kpi-state").textContent = STATE_LABEL[state] || state;
   $("#btn-start").hidden = state !== "scheduled";
   $("#btn-cancel").hidden = state !== "scheduled";

@@ -35,6 +35,15 @@ export function setPageStop(sid, fn) {
   keepMine(m);
 }
 
+/** The live page knows its session's state before the next beat: the bar's label follows it at once (it
+ * said "(paused)" for up to a second after a resume). */
+let pageState = null;           // {sid, state, at}: the live page's latest word on its session
+export function showPageState(sid, state) {
+  pageState = { sid: Number(sid), state, at: performance.now() };
+  const s = shown.find((x) => x.id === pageState.sid);
+  if (s && s.state !== state) { s.state = state; render(); }
+}
+
 async function stopSession(s, source) {
   if (pageStop && pageStop.sid === s.id) return pageStop.fn(source);
   const b = slot && slot.querySelector(`button[data-id="${s.id}"]`);
@@ -79,12 +88,16 @@ async function beat() {
   if (document.visibilityState !== "visible") return;     // a hidden page supervises nothing
   const m = mine();
   const heard = shown.filter((s) => s.supervised && m.has(s.id)).map((s) => s.id);
+  const sentAt = performance.now();
   try {
     const r = await post("/supervision", { sessions: heard });
     failures = 0;
     timeoutS = r.timeout_s;
     const before = shown.map((s) => `${s.id}:${s.state}`).join();
     shown = r.live;
+    if (pageState && pageState.at > sentAt) {  // an answer older than what the live page said since
+      for (const s of shown) if (s.id === pageState.sid) s.state = pageState.state;
+    }
     const live = new Set(shown.map((s) => s.id));
     if ([...m].some((id) => !live.has(id))) keepMine(new Set([...m].filter((id) => live.has(id) || id === (pageStop && Number(pageStop.sid)))));
     if (shown.map((s) => `${s.id}:${s.state}`).join() !== before) render();

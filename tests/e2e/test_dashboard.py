@@ -227,8 +227,11 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     assert -5 < knee_angle < 65
     page.click("#btn-pause")
     page.wait_for_selector("#state-badge .badge.paused")
+    page.wait_for_selector("#stop-slot button:has-text('(paused)')")
     page.click("#btn-resume")
     page.wait_for_selector("#state-badge .badge.running")
+    # the stop bar's label follows at once (it said "(paused)" until its next beat, up to a second later)
+    assert "(paused)" not in page.inner_text("#stop-slot"), page.inner_text("#stop-slot")
     time.sleep(0.8)
     # the exercise clock the page shows from the telemetry (m:ss.s) is past 1 s
     wait_js(
