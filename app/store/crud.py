@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Sequence, TypeVar
 
 import numpy as np
-from sqlalchemy import case, func, select, update
+from sqlalchemy import Select, case, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session as DB
 
@@ -30,6 +30,22 @@ from app.store.models import (
     utcnow,
 )
 from app.store.credentials import hash_password, new_token, token_digest
+
+T = TypeVar("T")
+
+
+def _found(db: DB, model: type[T], key: int, what: str) -> T:
+    """The row of ``model`` with primary key ``key``, or :class:`NotFound` naming it as ``what``."""
+    row = db.get(model, key)
+    if row is None:
+        raise NotFound(f"{what} {key} not found")
+    return row
+
+
+def _page(db: DB, stmt: Select[Any], order: Any, offset: int, limit: int) -> tuple[int, Sequence[Any]]:
+    """The total count of ``stmt``'s rows and the page ``offset``…``offset + limit`` of them in ``order``."""
+    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
+    return int(total), db.scalars(stmt.order_by(order).offset(offset).limit(limit)).all()
 
 
 # ---------------------------------------------------------------- users and tokens
@@ -117,9 +133,7 @@ def list_audit(
         q = q.where(AuditEntry.entity_type == entity_type)
     if entity_id is not None:
         q = q.where(AuditEntry.entity_id == entity_id)
-    total = db.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = db.scalars(q.order_by(AuditEntry.id.desc()).offset(offset).limit(limit)).all()
-    return int(total), rows
+    return _page(db, q, AuditEntry.id.desc(), offset, limit)
 
 
 # ---------------------------------------------------------------- patients
@@ -139,10 +153,7 @@ def create_patient(db: DB, values: dict[str, Any], user: User) -> StoredPatient:
 
 def get_patient(db: DB, patient_id: int) -> StoredPatient:
     """Patient by id or :class:`NotFound`."""
-    p = db.get(StoredPatient, patient_id)
-    if p is None:
-        raise NotFound(f"patient {patient_id} not found")
-    return p
+    return _found(db, StoredPatient, patient_id, "patient")
 
 
 def list_patients(db: DB, q: str | None, offset: int, limit: int) -> tuple[int, Sequence[StoredPatient]]:
@@ -151,9 +162,7 @@ def list_patients(db: DB, q: str | None, offset: int, limit: int) -> tuple[int, 
     if q:
         esc = q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
         stmt = stmt.where(func.lower(StoredPatient.code).like(f"%{esc.lower()}%", escape="\\"))
-    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
-    rows = db.scalars(stmt.order_by(StoredPatient.code).offset(offset).limit(limit)).all()
-    return int(total), rows
+    return _page(db, stmt, StoredPatient.code, offset, limit)
 
 
 # ---------------------------------------------------------------- protocols
@@ -184,10 +193,7 @@ def create_protocol(
 
 def get_protocol(db: DB, pid: int) -> Protocol:
     """Protocol by id or :class:`NotFound`."""
-    p = db.get(Protocol, pid)
-    if p is None:
-        raise NotFound(f"protocol {pid} not found")
-    return p
+    return _found(db, Protocol, pid, "protocol")
 
 
 def list_protocols(db: DB, patient_id: int, archived: bool = False) -> Sequence[Protocol]:
@@ -240,10 +246,7 @@ def create_prescription(
 
 def get_prescription(db: DB, pid: int) -> Prescription:
     """Prescription by id or :class:`NotFound`."""
-    p = db.get(Prescription, pid)
-    if p is None:
-        raise NotFound(f"prescription {pid} not found")
-    return p
+    return _found(db, Prescription, pid, "prescription")
 
 
 def list_prescriptions(db: DB, patient_id: int | None, offset: int, limit: int) -> tuple[int, Sequence[Prescription]]:
@@ -251,8 +254,7 @@ def list_prescriptions(db: DB, patient_id: int | None, offset: int, limit: int) 
     stmt = select(Prescription)
     if patient_id is not None:
         stmt = stmt.where(Prescription.patient_id == patient_id)
-    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
-    return int(total), db.scalars(stmt.order_by(Prescription.id.desc()).offset(offset).limit(limit)).all()
+    return _page(db, stmt, Prescription.id.desc(), offset, limit)
 
 
 # ---------------------------------------------------------------- sessions
@@ -280,10 +282,7 @@ def create_session(db: DB, prescription: Prescription, user: User) -> Session:
 
 def get_session(db: DB, sid: int) -> Session:
     """Session by id or :class:`NotFound`."""
-    s = db.get(Session, sid)
-    if s is None:
-        raise NotFound(f"session {sid} not found")
-    return s
+    return _found(db, Session, sid, "session")
 
 
 #: The columns a session list shows (:class:`app.api.schemas.SessionOut`, and the lease to know if it is live).
@@ -472,8 +471,7 @@ def list_events(db: DB, sid: int, kind: str | None, offset: int, limit: int) -> 
     stmt = select(SessionEvent).where(SessionEvent.session_id == sid)
     if kind:
         stmt = stmt.where(SessionEvent.kind == kind)
-    total = db.scalar(select(func.count()).select_from(stmt.subquery())) or 0
-    return int(total), db.scalars(stmt.order_by(SessionEvent.id).offset(offset).limit(limit)).all()
+    return _page(db, stmt, SessionEvent.id, offset, limit)
 
 
 # ---------------------------------------------------------------- the therapist's note of a session
@@ -670,14 +668,9 @@ def create_comparison(
 
 def get_comparison(db: DB, cid: int) -> StoredComparison:
     """Comparison by id or :class:`NotFound`."""
-    c = db.get(StoredComparison, cid)
-    if c is None:
-        raise NotFound(f"comparison {cid} not found")
-    return c
+    return _found(db, StoredComparison, cid, "comparison")
 
 
 def list_comparisons(db: DB, offset: int, limit: int) -> tuple[int, Sequence[StoredComparison]]:
     """Comparisons, newest first."""
-    total = db.scalar(select(func.count(StoredComparison.id))) or 0
-    stmt = select(StoredComparison).order_by(StoredComparison.id.desc()).offset(offset).limit(limit)
-    return int(total), db.scalars(stmt).all()
+    return _page(db, select(StoredComparison), StoredComparison.id.desc(), offset, limit)
