@@ -40,7 +40,13 @@ class Feasibility:
 
 def required_torque(plant: Plant, reference: Trajectory, t: np.ndarray) -> np.ndarray:
     """τ_req(t) of the module docstring, shape (len(t), 3) [N m]."""
-    q, qd, qdd = reference.evaluate(np.asarray(t, dtype=float))
+    return needed_torque(plant, *reference.evaluate(np.asarray(t, dtype=float)))
+
+
+def needed_torque(plant: Plant, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """τ_req of the module docstring at the states (q, q̇, q̈), each (n, 3): the joint torque that makes the
+    plant move so [N m], shape (n, 3)."""
+    q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, qd, qdd))
     pp = plant.pack()
     body = np.ascontiguousarray(pp[kernels.P_BODY : kernels.P_BODY + 16])
     M, V, G = np.empty((3, 3)), np.empty(3), np.empty(3)

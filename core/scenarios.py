@@ -41,11 +41,25 @@ settles into an ankle limit cycle with the drives saturating at ±48 V.
 At rest the steep smoothed static friction hides this, which is why the
 check also linearises at speed. IDPD (ankle stiffness M̂33·Kp) and the fuzzy
 controller are stable there.
+
+Why CGPD's ankle derivative gain is 10, not the paper's 50, on ``patient``: with
+the patient's foot the ankle's inertia is larger and the paper's gains are
+stable at rest, but not along a motion. Linearised at speed (along the steady
+motion, :mod:`core.stability`) the sampled loop grows at 7.1/s, the ankle's gain
+margin is −0.8 dB with Ms = 23 (:mod:`core.margins`), and in simulation the
+ankle velocity oscillates by ±0.25 rad/s on a slow ramp: a limit cycle held only
+by the friction band. The check's boundary is Kd ≈ 48, the margins' 45.
+:data:`PATIENT_CGPD_GAINS` takes the largest of Kd = 5, 10, 15, 20 that meets the
+usual design margins (gain margin ≥ 6 dB, phase margin ≥ 45°, Ms ≤ 2): Kd = 10
+gives 11.8 dB, 53° and 1.9 (15 gives a 32° phase margin). The hip and the knee
+keep the paper's gains, and the paper's gains stay what every other scenario
+uses.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 from core.control import Controller, make_controller
 from core.params import LegParams
@@ -56,6 +70,8 @@ from core.simulate import DEFAULT_DT
 SCENARIOS = ("ideal", "realistic", "patient", "mismatch", "disturbance")
 REALISTIC_CONTROL_RATE = 1000.0
 MISMATCH_FACTOR = 1.3
+#: CGPD's gains on the ``patient`` scenario where they differ from the paper's (module docstring).
+PATIENT_CGPD_GAINS: dict[str, Any] = {"Kd": [50.0, 50.0, 10.0]}
 DISTURBANCE_PULSES = (TorquePulse(0, 20.0, 2.0, 0.2), TorquePulse(1, 10.0, 4.0, 0.2), TorquePulse(2, 1.0, 6.0, 0.2))
 
 
@@ -69,10 +85,17 @@ class Scenario:
     control_rate: float | None
     dt: float = DEFAULT_DT
     description: str = ""
+    #: Per controller, the gains this scenario uses where they differ from the controller's defaults.
+    gains: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def controller(self, name: str, gains: dict | None = None) -> Controller:
-        """A controller (``"cgpd"``, ``"idpd"``, ``"fuzzy"``) holding this scenario's nominal model."""
-        return make_controller(name, gains, model=self.nominal)
+        """A controller (``"cgpd"``, ``"idpd"``, ``"fuzzy"``) holding this scenario's nominal model, with
+        this scenario's gains for it (:attr:`gains`) under the given ``gains``."""
+        return make_controller(name, self.default_gains(name) | dict(gains or {}) or None, model=self.nominal)
+
+    def default_gains(self, name: str) -> dict[str, Any]:
+        """The gains this scenario gives the controller ``name`` beyond the controller's own defaults."""
+        return dict(self.gains.get(name, {}))
 
     def with_disturbances(self, *pulses: TorquePulse) -> "Scenario":
         """The same scenario with extra torque pulses on the plant."""
@@ -98,7 +121,14 @@ def scenario(name: str, patient: Patient | None = None) -> Scenario:
     if name == "patient":
         p = patient if patient is not None else Patient()
         plant = Plant(patient=p, friction=FrictionParams(), spasticity=Spasticity(), encoder=Encoder(noise_std=5e-5))
-        return Scenario(name, plant, plant.rigid_body, REALISTIC_CONTROL_RATE, description=_describe(name))
+        return Scenario(
+            name,
+            plant,
+            plant.rigid_body,
+            REALISTIC_CONTROL_RATE,
+            description=_describe(name),
+            gains={"cgpd": PATIENT_CGPD_GAINS},
+        )
     if name == "mismatch":
         nominal = robot if patient is None else attach_patient(robot, patient)
         plant = Plant(body=robot.scaled(MISMATCH_FACTOR), patient=patient)

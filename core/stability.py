@@ -26,6 +26,7 @@ import numpy as np
 
 from core import kernels
 from core.control import Controller
+from core.feasibility import needed_torque
 from core.plant import Encoder, Plant
 from core.simulate import DEFAULT_DT, Limits, _ctrl_every, state_size
 from core.trajectory import Step, Trajectory
@@ -64,11 +65,15 @@ def _one_period(
     ce: int,
     Z: np.ndarray,
     rows: np.ndarray,
-    q_ref: np.ndarray,
-    qd_ref: np.ndarray,
-) -> np.ndarray:
+    ref: np.ndarray,
+    dist: np.ndarray,
+    rows_kernel: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Apply the discrete map once to every row z = [x, mem] of ``Z``, row r with the configuration
-    ``items[rows[r]]`` (one call of the compiled loop over the rows), and return the new rows."""
+    ``items[rows[r]]`` (one call of the compiled loop over the rows), under the reference ``ref`` (the
+    period's half-step grid) and the constant external joint torque ``dist`` (1, 3). Returns the new rows,
+    and the joint torque the drive applied at the period's start (B, 3): the law's command, or with a motor
+    its current's torque."""
     controller, plant = items[0]
     n_x = state_size(controller, plant)
     B = Z.shape[0]
@@ -79,17 +84,14 @@ def _one_period(
         MEM[:, 3:6] = Z[:, n_x : n_x + 3]  # previous encoder reading
         MEM[:, 6:9] = Z[:, n_x + 3 : n_x + 6]  # velocity estimate
         MEM[:, 9] = 1.0
-    ref = np.zeros((2 * steps + 1, 9))
-    ref[:, 0:3] = q_ref
-    ref[:, 3:6] = qd_ref
     C = np.stack([c.pack() for c, _ in items])[rows]
     PP = np.stack([p.pack() for _, p in items])[rows]
     out_x = np.empty((B, 3, n_x))
     out_tau = np.empty((B, 3, 3))
     out_aux = np.empty((B, 3 if plant.motor is not None else 0, 6))
     status = np.zeros((B, 3), dtype=np.int64)
-    args = (ref, np.zeros((1, 3)), np.zeros((1, 3)), dt, steps, ce, steps, False, Limits().pack())
-    if len(items) == 1:
+    args = (ref, dist, np.zeros((1, 3)), dt, steps, ce, steps, False, Limits().pack())
+    if not (len(items) > 1 if rows_kernel is None else rows_kernel):
         # One configuration (what simulate() checks): the compiled loop the run itself uses, row by row,
         # so a first simulate() on a fresh machine compiles nothing more for its check.
         for b in range(B):
@@ -123,7 +125,52 @@ def _one_period(
             status,
             np.zeros(B, dtype=np.int64),
         )
-    return np.concatenate([X, MEM[:, 3:9]], axis=1) if ce else X
+    applied = out_aux[:, 0, 0:3] if plant.motor is not None else out_tau[:, 0, :]
+    return (np.concatenate([X, MEM[:, 3:9]], axis=1) if ce else X), applied
+
+
+def _steady_reference(pose: np.ndarray, vel: np.ndarray, dt: float, ce: int) -> np.ndarray:
+    """The reference along the steady motion q(t) = pose + vel t over one period of the map, on the
+    half-step grid t = k dt / 2 the compiled loop samples (positions, velocities, zero accelerations)."""
+    steps = ce if ce else 1
+    t = 0.5 * dt * np.arange(2 * steps + 1)
+    ref = np.zeros((2 * steps + 1, 9))
+    ref[:, 0:3] = pose + np.outer(t, vel)
+    ref[:, 3:6] = vel
+    return ref
+
+
+def _balancing_torque(
+    item: tuple[Controller, Plant], dt: float, ce: int, z0: np.ndarray, ref: np.ndarray, vel: np.ndarray
+) -> np.ndarray:
+    """The constant external joint torque d [N m] under which the motion at ``vel`` along ``ref`` is one of
+    the map's trajectories: started at z0, the map ends its period at the velocity ``vel`` again.
+
+    At speed the law's output at zero error is not what the motion needs (CGPD's -Kd qd brakes it, friction
+    and the patient's spasticity act on it), so without d the state would leave the operating point within
+    the period: on the patient plant CGPD's ankle crossed the smoothed friction's steep band in one 1 ms
+    period, and the Jacobian saw that band's damping instead of the motion's loop. The first guess is what
+    the motion needs (:func:`core.feasibility.needed_torque`) minus what the drive applies at z0; Newton's
+    method on the velocity after one period refines it (what the guess leaves out: the torque's change over
+    the period, the patient's passive torques). Started so, an adaptive law's error stays at zero, and so
+    does its adaptation."""
+    controller, plant = item
+    zero = np.zeros(1, dtype=np.int64)
+
+    def run(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out, applied = _one_period([item], dt, ce, z0[None, :], zero, ref, d[None, :], rows_kernel=False)
+        return out[0, 3:6] - vel, applied[0]
+
+    pose = z0[0:3]
+    r, applied = run(np.zeros(3))
+    d = needed_torque(plant, pose, vel, np.zeros(3))[0] - applied
+    r, _ = run(d)
+    h = 1e-2  # N m: above rounding, and small enough to leave an adaptive law's parameters where they are
+    S = np.column_stack([(run(d + h * np.eye(3)[k])[0] - r) / h for k in range(3)])
+    for _ in range(2):
+        d = d - np.linalg.solve(S, r)
+        r, _ = run(d)
+    return d
 
 
 def _start(controller: Controller, plant: Plant, ce: int, pose: np.ndarray, vel: np.ndarray) -> np.ndarray:
@@ -155,9 +202,15 @@ def _radii_at(
     items: list[tuple[Controller, Plant]], dt: float, ce: int, pose: np.ndarray, vel: np.ndarray
 ) -> list[float]:
     """Spectral radius of each configuration's one-period map at (pose, vel): central differences of
-    every configuration in one batch call (the configurations must model the same parts)."""
+    every configuration in one batch call (the configurations must model the same parts). At speed the
+    map is linearised along the steady motion pose + vel t, held by each configuration's balancing torque
+    (:func:`_balancing_torque`), so its Jacobian is that of the motion's loop, as the margins'
+    (:mod:`core.margins`) is."""
     Z0 = np.stack([_start(c, p, ce, pose, vel) for c, p in items])
     n_z = Z0.shape[1]
+    ref = _steady_reference(pose, vel, dt, ce)
+    moving = bool(np.any(vel))
+    D = [_balancing_torque(it, dt, ce, z0, ref, vel) if moving else np.zeros(3) for it, z0 in zip(items, Z0)]
     # The motor-current states are constant without a motor: leave them out.
     active = [k for k in range(n_z) if items[0][1].motor is not None or not 6 <= k < 9]
     # Rows 2k and 2k + 1 of each configuration's block perturb component k up and down.
@@ -167,7 +220,18 @@ def _radii_at(
     for i in range(len(items)):
         Z[i * 2 * n_z + 2 * k, k] += H[i]
         Z[i * 2 * n_z + 2 * k + 1, k] -= H[i]
-    out = _one_period(items, dt, ce, Z, np.repeat(np.arange(len(items)), 2 * n_z), pose, vel)
+    if not moving:  # one batch call: no configuration needs a torque of its own
+        out = _one_period(items, dt, ce, Z, np.repeat(np.arange(len(items)), 2 * n_z), ref, np.zeros((1, 3)))[0]
+    else:  # a call per configuration (the loop's external torque is one for all its rows)
+        block_rows = np.zeros(2 * n_z, dtype=np.int64)
+        out = np.concatenate(
+            [
+                _one_period(
+                    [it], dt, ce, Z[i * 2 * n_z : (i + 1) * 2 * n_z], block_rows, ref, D[i][None, :], len(items) > 1
+                )[0]
+                for i, it in enumerate(items)
+            ]
+        )
     radii = []
     for i in range(len(items)):
         block = out[i * 2 * n_z : (i + 1) * 2 * n_z]

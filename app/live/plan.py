@@ -680,14 +680,11 @@ def _control(
             f"The simulated {spec.plant} robot cannot carry this motion: {feas['message']}",
             source="core.feasibility",
         )
-    from core.control import make_controller
-
     gains = spec.gains or None
-    model = scen.nominal
     name = CONTROLLER_LABELS.get(spec.controller, spec.controller)
 
     def factory() -> Any:
-        return make_controller(spec.controller, gains, model=model)
+        return scen.controller(spec.controller, gains)
 
     try:
         ctrl = factory()

@@ -131,8 +131,12 @@ const GAIN_HELP = { Kp: "proportional gain [N·m/rad]", Kd: "derivative gain [N�
   K_D: "surface feedback [N·m·s/rad]", W: "robust term [N·m]", phi: "boundary layer [rad/s]", gamma: "adaptation rate",
   sigma: "leakage", theta_max: "parameter bound [N·m]", feedforward: "nominal-model feed-forward (0/1)" };
 function controller() { return form.querySelector("input[name=controller]:checked").value; }
+/** The controller's defaults, and what the chosen plant's scenario uses instead (CGPD's ankle on "patient"). */
+function gainDefaults() {
+  return { ...(cfg.controllers[controller()] || {}), ...((cfg.plant_gains[form.plant.value] || {})[controller()] || {}) };
+}
 function renderGains(values = null) {
-  const defs = cfg.controllers[controller()] || {};
+  const defs = gainDefaults();
   const shown = { ...defs, ...(values || {}) };
   $("#gain-fields").innerHTML = Object.entries(shown).filter(([k]) => k in defs).map(([k, v]) => `<div class="field">
       <label for="gain-${k}">${esc(k)} <span class="unit">${esc(GAIN_HELP[k] || "")}</span></label>
@@ -144,7 +148,7 @@ function renderGains(values = null) {
 function gains() {
   if (!$("#custom-gains").checked) return null;
   const out = {};
-  const defs = cfg.controllers[controller()] || {};
+  const defs = gainDefaults();
   for (const el of $$("#gain-fields input[data-gain]")) {
     const k = el.dataset.gain;
     const parts = el.value.split(/[;\s]+/).filter(Boolean).map(parseNum);
@@ -331,7 +335,7 @@ form.addEventListener("change", (ev) => {
   if (t.name === "pace") showPace();
   if (t.name === "length") showLength();
   if (t.name === "mode") showMode();
-  if (t.name === "controller" || t.id === "custom-gains") renderGains();
+  if (t.name === "controller" || t.name === "plant" || t.id === "custom-gains") renderGains();
   if (t.id === "patient") {
     setBounds();
     applyPreset(openingExercise(patient()));

@@ -7,8 +7,9 @@
 * the clinical norms and hardware limits (clinical degrees) that bound the
   dashboard's range sliders besides the patient's assessed limits;
 * the service's speed limit and longest session;
-* each controller's default gains (read from the ``core.control`` classes,
-  so the "advanced gains" form shows what the server would use);
+* each controller's default gains (read from the ``core.control`` classes)
+  and, per plant, the gains its scenario uses instead (``plant_gains``), so the
+  "advanced gains" form shows what the server would use;
 * the exercise types, plants and comparison scenarios the API accepts;
 * the product's words and colours (:mod:`app.vocabulary`): joint, motion,
   controller, exercise, plant and state labels and the one palette the
@@ -56,6 +57,19 @@ def controller_defaults() -> dict[str, dict[str, Any]]:
     return out
 
 
+def plant_gains() -> dict[str, dict[str, dict[str, Any]]]:
+    """Per plant, the gains its scenario gives a controller beyond the controller's defaults
+    (:attr:`core.scenarios.Scenario.gains`: CGPD's ankle on the patient plant)."""
+    from core.control import CONTROLLERS
+    from core.scenarios import scenario
+
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for plant in get_args(PlantName):
+        sc = scenario(plant)
+        out[plant] = {c: {k: _plain(v) for k, v in sc.default_gains(c).items()} for c in CONTROLLERS}
+    return out
+
+
 def _limits(arr: Any) -> dict[str, dict[str, float]]:
     from core.clinical import CLINICAL_NAMES
 
@@ -100,6 +114,7 @@ def dashboard_config(user: UserDep, s: SettingsDep, viewer: ViewerDep) -> dict:
         "max_torque_nm": s.max_torque_nm,
         "control_rate_hz": s.control_rate_hz,
         "controllers": controller_defaults(),
+        "plant_gains": plant_gains(),
         "exercise_types": list(get_args(ExerciseType)),
         "controller_names": list(get_args(ControllerName)),
         "plants": list(get_args(PlantName)),
