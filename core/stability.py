@@ -77,7 +77,7 @@ def _one_period(
     controller, plant = items[0]
     n_x = state_size(controller, plant)
     B = Z.shape[0]
-    X = np.ascontiguousarray(Z[:, :n_x])
+    X = np.array(Z[:, :n_x], order="C")  # a copy: the loop advances it in place, and Z is the caller's
     MEM = np.zeros((B, kernels.MEM_SIZE))
     steps = ce if ce else 1
     if ce:

@@ -118,11 +118,12 @@ def test_default_controllers_accepted_and_physical_on_every_scenario(request, na
 
 
 def test_patient_plant_without_friction_rejects_paper_cgpd_at_1khz():
-    """The mechanism behind the xfail above: without the friction's linearised damping the loop is unstable."""
+    """Without the friction's linearised damping the paper's gains (Kd = 50 at the ankle; the scenario's own
+    CGPD has 10) are unstable even at rest: the same mode the at-speed points find with friction."""
     sc = scenario("patient")
     assert sc.plant.motor is None
     r = check_stability(
-        sc.controller("cgpd"), replace(sc.plant, friction=None), dt=sc.dt, control_rate=sc.control_rate, reference=STEP
+        CGPD(model=sc.nominal), replace(sc.plant, friction=None), dt=sc.dt, control_rate=sc.control_rate, reference=STEP
     )
     assert not r.stable and "1000 Hz" in r.message
 
@@ -282,3 +283,68 @@ def test_check_many_equals_single_checks():
         check_stability_many([CGPD(), IDPD()], [scs[0].plant, scs[1].plant], control_rate=1000.0)
     with pytest.raises(ValueError, match="^controllers/plants:"):
         check_stability_many([CGPD()], [scs[0].plant, _replace(scs[0].plant, spasticity=None)], control_rate=1000.0)
+
+
+# ------------------------------------------------------------------ at speed: along the steady motion
+
+
+def test_at_speed_the_operating_point_is_a_steady_motion():
+    """At speed the check holds the motion q + v t with a constant torque: on the ideal plant CGPD's law at
+    zero error gives G(q) - Kd v, so the torque to add is what the motion needs beyond gravity, Kd v plus the
+    Coriolis and centrifugal V(q, v) (Eq. 1), to V's change over one period; and the period ends at v."""
+    from core import kernels
+    from core.plant import Plant
+    from core.stability import _balancing_torque, _one_period, _start, _steady_reference
+
+    c, plant, dt = CGPD(), Plant(), 2.5e-4
+    pose, vel = np.array([0.4, -0.6, 1.2]), np.array([0.5, -0.8, 1.0])
+    z0, ref = _start(c, plant, 0, pose, vel), _steady_reference(pose, vel, dt, 0)
+    d = _balancing_torque((c, plant), dt, 0, z0.copy(), ref, vel)
+    M, V, G = np.empty((3, 3)), np.empty(3), np.empty(3)
+    body = np.ascontiguousarray(plant.pack()[kernels.P_BODY : kernels.P_BODY + 16])
+    kernels.body_terms(body, 0, *pose, *vel, M, V, G)
+    assert np.allclose(d, 50.0 * vel + V, rtol=0, atol=2e-3 * np.abs(V).max()), (d, 50.0 * vel + V)
+    out, _ = _one_period([(c, plant)], dt, 0, z0[None, :], np.zeros(1, dtype=np.int64), ref, d[None, :])
+    assert np.allclose(out[0, 3:6], vel, atol=1e-9) and np.allclose(out[0, 0:3], pose + vel * dt, atol=1e-9)
+
+
+def test_at_speed_the_verdict_agrees_with_the_margins_at_the_boundary():
+    """CGPD's ankle on the patient plant sampled at 1 kHz: the paper's Kd = 50 is stable at rest but not along
+    a motion. Linearised along the steady motion the check's boundary is the margins' (core.margins, a
+    different linearisation: the plant's Jacobian, an exact ZOH, python-control): Kd = 45 has a gain margin
+    above 1 and is accepted, 46 below 1 and refused. (Linearised on a frozen reference, the check accepted
+    the paper's 50: the law's -Kd qd braked the state through the friction band within the period.)"""
+    from core.margins import loop_margins
+
+    sc = scenario("patient")
+    for kd, stable in ((45.0, True), (46.0, False), (50.0, False)):
+        c = sc.controller("cgpd", {"Kd": [50.0, 50.0, kd]})
+        r = check_stability(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate)
+        assert r.stable is stable, (kd, r.message)
+        m = loop_margins(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate)
+        assert (m.joints[2].gm > 1.0) is stable, (kd, m.joints[2])
+    assert "1000 Hz" in r.message and r.growth_rate > 10 * MAX_GROWTH_RATE
+
+
+def test_the_refused_ankle_gain_limit_cycles_and_the_patient_scenarios_does_not():
+    """What the refusal means: tracking a slow ankle motion (peak 0.25 rad/s), the paper's Kd = 50 leaves the
+    ankle's velocity oscillating about the plan's, while the patient scenario's Kd = 10
+    (core.scenarios.PATIENT_CGPD_GAINS) tracks it; and that gain meets the usual design margins."""
+    from core.margins import loop_margins
+    from core.scenarios import PATIENT_CGPD_GAINS
+    from core.trajectory import Sine
+
+    sc = scenario("patient")
+    ref = Sine(amplitude=(0.0, 0.0, 0.5), omega=(0.5, 0.5, 0.5), offset=(0.3, -0.3, 1.4))
+    wobble = {}
+    for kd in (50.0, 10.0):
+        c = sc.controller("cgpd", {"Kd": [50.0, 50.0, kd]})
+        res = simulate(c, ref, 4.0, plant=sc.plant, dt=sc.dt, control_rate=sc.control_rate, record_every=1, check=False)
+        last = res.t > 2.0
+        wobble[kd] = float(np.ptp((res.qd[:, 2] - res.qd_ref[:, 2])[last]))
+    assert wobble[50.0] > 0.2 and wobble[10.0] < wobble[50.0] / 4, wobble  # (measured 0.30 and 0.05 rad/s)
+    c = sc.controller("cgpd")
+    assert np.allclose(np.diag(c.Kd), PATIENT_CGPD_GAINS["Kd"]) and np.allclose(np.diag(c.Kp), 450.0)
+    assert check_stability(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate).stable
+    for j in loop_margins(c, sc.plant, dt=sc.dt, control_rate=sc.control_rate).joints:
+        assert 20 * np.log10(j.gm) >= 6.0 and j.pm >= 45.0 and j.ms <= 2.0, j
