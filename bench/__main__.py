@@ -245,7 +245,9 @@ def _core(args: argparse.Namespace) -> int:
     plants = [Plant(body=LegParams().scaled(s)) for s in scale]
     gains = rng.uniform(0.8, 1.2, B)
     controllers = [IDPD(Kp=156.25 * g * g, Kd=25.0 * g) for g in gains]
-    simulate_batch(controllers[:4], reference, 0.05, plants=plants[:4], dt=b_dt, record_every=10, keep_results=False)
+    # warm up with the whole batch: its size chooses the engine (SIMD lanes for many runs), and a warm-up of
+    # four rows left the lane kernel's first compile (35 s on a fresh cache) inside the timed run
+    simulate_batch(controllers, reference, 0.05, plants=plants, dt=b_dt, record_every=10, keep_results=False)
     b_wall = best_of(
         lambda: simulate_batch(
             controllers, reference, b_dur, plants=plants, dt=b_dt, record_every=10, keep_results=False
