@@ -536,3 +536,44 @@ def test_live_page_without_a_session_offers_the_picker_and_no_state(
     page.wait_for_selector("#state-wrap:not([hidden]) #state-badge:has-text('cheduled')")
     assert not [e for e in errors if "no session chosen" not in e], errors
     ctx.close()
+
+
+#: A GPU's name for WebGL's unmasked renderer (what a clinic's PC reports), set before the page's scripts run.
+HARDWARE_WEBGL = """(() => {
+  for (const C of [WebGLRenderingContext, WebGL2RenderingContext]) {
+    const get = C.prototype.getParameter;
+    C.prototype.getParameter = function (p) {
+      return p === 0x9246 ? "ANGLE (NVIDIA, NVIDIA GeForce RTX 3060 Direct3D11 vs_5_0 ps_5_0)" : get.call(this, p);
+    };
+  }
+})();"""
+
+
+def test_the_3d_view_is_embedded_only_where_webgl_has_hardware(service: Service, browser: Any) -> None:
+    """The viewer's iframe is the same site, so Chromium runs it on the dashboard's thread: drawn in software
+    (this Chromium: SwiftShader) it is offered in its own tab instead; with a GPU's renderer it is embedded."""
+    if not service.api().get("/dashboard/config").json()["viewer"]["running"]:
+        pytest.skip("the service runs without its viewer")
+    for hardware in (False, True):
+        ctx = new_context(browser)
+        if hardware:
+            ctx.add_init_script(HARDWARE_WEBGL)
+        page = ctx.new_page()
+        errors = watch_errors(page)
+        login(page, service)
+        page.goto(f"{service.base}/static/compare.html")
+        if hardware:
+            frame = page.wait_for_selector("#demo iframe.viewer-frame")
+            assert frame.get_attribute("src").endswith(f":{service.viewer_port}/?view=comparison")
+            assert not page.locator("#demo .viewer-separate").count()
+        else:
+            tab = page.wait_for_selector("#demo .viewer-separate a.viewer-tab")
+            assert tab.get_attribute("rel") == "noopener"
+            assert not page.locator("#demo iframe").count()
+            # embedding anyway is a person's choice, remembered on this device
+            page.click("#demo .viewer-embed")
+            page.wait_for_selector("#demo iframe.viewer-frame")
+            page.reload()
+            page.wait_for_selector("#demo iframe.viewer-frame")
+        assert not real_errors(errors), errors
+        ctx.close()
