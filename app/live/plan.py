@@ -303,6 +303,7 @@ def build_plan(
     their errors at once), the pace, the length, the planned speed, the plant and the controller (control
     rate, therapy-mode fields, feasibility, gains), the stability check; then the safety limits."""
     box = _Box.of(patient)
+    _check_placeable(box)
     errors = FieldErrors()
     ranges = _ranges(spec, box, errors)
     _check_fields(spec, errors)
@@ -376,6 +377,24 @@ def build_plan(
         mode=spec.mode,
         **mode_parts,
     )
+
+
+def _check_placeable(box: _Box) -> None:
+    """Every joint needs a place to be, moved or held: a patient whose assessed range has no part within the
+    clinical norm and the hardware stops cannot be placed there (the rest pose, clipped into an empty range,
+    was outside it, and a hip exercise held the knee there)."""
+    for i in np.flatnonzero(box.lo > box.hi):
+        label = CLINICAL_LABELS[JOINT_FIELDS[i]].lower()
+        a, b = box.assessed[i]
+        lo = max(CLINICAL_NORMS_DEG[i, 0], HARDWARE_LIMITS_DEG[i, 0])
+        hi = min(CLINICAL_NORMS_DEG[i, 1], HARDWARE_LIMITS_DEG[i, 1])
+        raise FieldError(
+            "patient_id",
+            f"The patient's assessed {label} range ({a:g}° to {b:g}°) has no part within the clinical norm "
+            f"and the hardware limits ({lo:g}° to {hi:g}°): the robot cannot hold the {label} there. Check "
+            f"the patient's assessment",
+            source="the patient's assessed limit",
+        )
 
 
 def _ranges(spec: PrescriptionCreate, box: _Box, errors: FieldErrors) -> _Ranges:

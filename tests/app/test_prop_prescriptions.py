@@ -175,3 +175,23 @@ def test_api_preview_and_store_agree_and_rejections_change_nothing(srv: Any, pro
     lo, hi, _, _ = _allowed(patient_rom_deg(p))
     clin = np.stack([pv.json()[f"{j}_deg"] for j in JOINT_FIELDS], axis=1)
     assert np.all(clin >= lo - 1e-3) and np.all(clin <= hi + 1e-3)  # rounded to 1e-3 deg
+
+
+def test_a_patient_with_no_placeable_range_is_refused_by_name() -> None:
+    """Found by the property above: a patient whose assessed knee range lies wholly below the clinical norm
+    (the intersection is empty) got a hip exercise that held the knee at the assessed maximum, outside the
+    norm. No joint can be placed there, so the plan is refused on the patient, in clinical words."""
+    lim = {}
+    for i, j in enumerate(JOINT_FIELDS):
+        lo_n, hi_n = CLINICAL_NORMS_DEG[i]
+        lim[f"{j}_min_deg"], lim[f"{j}_max_deg"] = float(lo_n), float(hi_n)
+    knee_lo = float(CLINICAL_NORMS_DEG[1, 0])
+    lim["knee_flexion_min_deg"], lim["knee_flexion_max_deg"] = knee_lo - 20.0, knee_lo - 1.0
+    patient = types.SimpleNamespace(body_mass_kg=70.0, height_m=1.7, **lim)
+    spec = PrescriptionCreate(
+        patient_id=1, exercise_type="hip_rom", hip_flexion_min_deg=0.0, hip_flexion_max_deg=1.0, plant="ideal"
+    )
+    with pytest.raises(FieldError) as err:
+        build_plan(spec, patient, SETTINGS)
+    (e,) = err.value.errors
+    assert e["loc"] == ["body", "patient_id"] and "knee flexion range" in e["msg"] and "_deg" not in e["msg"], e
