@@ -10,6 +10,15 @@ for the loop's stiffness, or the sampling too slow for the gains. The verdict
 uses the equivalent growth rate ln(ρ)/T (T the map's period) against
 :data:`MAX_GROWTH_RATE`.
 
+At a moving operating point (q, v) the map is linearised along the steady
+motion q + v t: the reference moves with it, and a constant external torque
+(:func:`_balancing_torque`) supplies what the motion needs beyond what the law
+and the drive give there, so the state stays on the motion over the period and
+the Jacobian is that of the moving loop, as :mod:`core.margins` linearises it.
+Without it the law's output at zero error (CGPD's -Kd qd) moved the state off
+the point within the period, through the smoothed friction's steep band, whose
+damping then hid an unstable ankle (docs/science.md, section 6).
+
 This is what refuses the paper's CGPD gains (Kd = 50) on the ankle
 (I3 ≈ 0.009 kg m²) with a 1 ms step or a 1 kHz controller, and accepts them at
 0.25 ms. Encoder quantisation and noise are left out of the linearisation

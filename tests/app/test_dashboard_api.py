@@ -22,6 +22,9 @@ def test_config_needs_login_and_describes_the_service(srv: Server) -> None:
     assert cfg["controllers"]["cgpd"] == {"Kp": 450.0, "Kd": 50.0}
     assert cfg["controllers"]["idpd"] == {"Kp": 156.25, "Kd": 25.0}
     assert "gamma" in cfg["controllers"]["fuzzy"] and "model" not in cfg["controllers"]["fuzzy"]
+    # what each plant's scenario uses instead: CGPD's ankle on the patient plant (core.scenarios), nothing else
+    assert cfg["plant_gains"]["patient"]["cgpd"] == {"Kd": [50.0, 50.0, 10.0]}
+    assert all(g == {} for p, by in cfg["plant_gains"].items() for c, g in by.items() if (p, c) != ("patient", "cgpd"))
     assert set(cfg["controller_names"]) == {"cgpd", "idpd", "fuzzy"}
     assert "gait" in cfg["exercise_types"] and "mismatch" in cfg["scenarios"]
     assert cfg["speed_limit_deg_s"] > 0
