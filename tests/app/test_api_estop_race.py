@@ -23,6 +23,24 @@ from tests.support.service import Server, hip_rom, new_patient, wait_ended
 pytestmark = pytest.mark.slow
 
 
+def _runner_and_ack(srv: Server, sid: int, wait_s: float = 10.0) -> tuple[bool, dict]:
+    """Whether a runner took the session's lease, and its answer to the emergency stop. The runner may answer
+    after the session shows ended: when the stop reached it down the pipe before the API stored the command,
+    it cut the drive, ended, and marks the command by its token once the row is there (app.live.runner
+    ``_ack``), so a runner's answer is waited for (its process waits for it too, ``ACK_WAIT_S``)."""
+    from app.store.models import Session, SessionCommand
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        with srv.store() as db:
+            runner = db.get(Session, sid).runner_pid is not None
+            estop = db.query(SessionCommand).filter_by(session_id=sid, kind="estop").one()
+            result = estop.result or {}
+        if not runner or result or time.monotonic() > deadline:
+            return runner, result
+        time.sleep(0.05)
+
+
 def test_an_emergency_stop_during_a_start_always_wins(srv: Server) -> None:
     c = srv.client
     rng = random.Random(11)
@@ -59,12 +77,9 @@ def test_an_emergency_stop_during_a_start_always_wins(srv: Server) -> None:
                 assert "aborted" in started[0].json()["detail"] or "emergency" in started[0].json()["detail"]
             # the runner's loop never runs past the stop by more than 0.25 s (its simulated time follows the wall
             # clock from started_wall); a runner that never took the lease simulated nothing
-            with srv.store() as db:
-                from app.store.models import SessionCommand
-
-                estop = db.query(SessionCommand).filter_by(session_id=sid, kind="estop").one()
-                result = estop.result or {}
-            if result:  # a runner acted: it cut the drive at most 0.25 s after the stop was sent
+            runner, result = _runner_and_ack(srv, sid)
+            if runner:  # a runner acted: it cut the drive at most 0.25 s after the stop was sent
+                assert result, "a runner took the lease but never acknowledged the emergency stop"
                 assert result.get("drive_cut") and result["drive_cut_wall"] - t_stop < 0.25, result
                 # (sim_t is the time of the cut; the leg's motion on its brakes after it is stored too)
                 end_wall = result["status"]["started_wall"] + s["sim_t"]

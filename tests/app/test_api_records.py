@@ -149,7 +149,13 @@ def test_unstable_gains_rejected_by_stability_check(srv: Server) -> None:
     )
     e = _err(r, "gains")
     assert "stability" in e["msg"]
-    # the same gains at 4 kHz on the leg with the patient's segments attached: accepted
+    # on the patient plant at its 1 kHz they are unstable along the motion (the ankle: core.scenarios), refused
     r = c.post("/api/v1/prescriptions", json=hip_rom(p["id"], plant="patient", gains={"Kp": 450, "Kd": 50}))
+    assert "stability" in _err(r, "gains")["msg"]
+    # the same gains at 4 kHz on the leg with the patient's segments attached: accepted
+    r = c.post(
+        "/api/v1/prescriptions",
+        json=hip_rom(p["id"], plant="patient", gains={"Kp": 450, "Kd": 50}, control_rate_hz=4000),
+    )
     assert r.status_code == 201, r.text
     assert r.json()["derived"]["stability"]["stable"] is True
