@@ -45,10 +45,11 @@ controller are stable there.
 Why CGPD's ankle derivative gain is 10, not the paper's 50, on ``patient``: with
 the patient's foot the ankle's inertia is larger and the paper's gains are
 stable at rest, but not along a motion. Linearised at speed (along the steady
-motion, :mod:`core.stability`) the sampled loop grows at 7.1/s, the ankle's gain
+motion, :mod:`core.stability`) the sampled loop grows at 17.5/s, the ankle's gain
 margin is −0.8 dB with Ms = 23 (:mod:`core.margins`), and in simulation the
-ankle velocity oscillates by ±0.25 rad/s on a slow ramp: a limit cycle held only
-by the friction band. The check's boundary is Kd ≈ 48, the margins' 45.
+ankle velocity ripples by 0.3 rad/s peak to peak about the plan's on a slow
+motion: a limit cycle held only by the friction band. The check and the margins
+put the boundary between Kd = 45 (accepted) and 46 (refused).
 :data:`PATIENT_CGPD_GAINS` takes the largest of Kd = 5, 10, 15, 20 that meets the
 usual design margins (gain margin ≥ 6 dB, phase margin ≥ 45°, Ms ≤ 2): Kd = 10
 gives 11.8 dB, 53° and 1.9 (15 gives a 32° phase margin). The hip and the knee
@@ -71,7 +72,7 @@ SCENARIOS = ("ideal", "realistic", "patient", "mismatch", "disturbance")
 REALISTIC_CONTROL_RATE = 1000.0
 MISMATCH_FACTOR = 1.3
 #: CGPD's gains on the ``patient`` scenario where they differ from the paper's (module docstring).
-PATIENT_CGPD_GAINS: dict[str, Any] = {"Kd": [50.0, 50.0, 10.0]}
+PATIENT_CGPD_GAINS: dict[str, Any] = {"Kd": (50.0, 50.0, 10.0)}
 DISTURBANCE_PULSES = (TorquePulse(0, 20.0, 2.0, 0.2), TorquePulse(1, 10.0, 4.0, 0.2), TorquePulse(2, 1.0, 6.0, 0.2))
 
 

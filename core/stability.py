@@ -76,11 +76,12 @@ def _one_period(
     rows: np.ndarray,
     ref: np.ndarray,
     dist: np.ndarray,
-    rows_kernel: bool | None = None,
+    rows_kernel: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Apply the discrete map once to every row z = [x, mem] of ``Z``, row r with the configuration
     ``items[rows[r]]`` (one call of the compiled loop over the rows), under the reference ``ref`` (the
-    period's half-step grid) and the constant external joint torque ``dist`` (1, 3). Returns the new rows,
+    period's half-step grid) and the constant external joint torque ``dist`` (1, 3); ``rows_kernel`` runs
+    them through :func:`core.kernels.integrate_rows` (a population), else row by row. Returns the new rows,
     and the joint torque the drive applied at the period's start (B, 3): the law's command, or with a motor
     its current's torque."""
     controller, plant = items[0]
@@ -100,7 +101,7 @@ def _one_period(
     out_aux = np.empty((B, 3 if plant.motor is not None else 0, 6))
     status = np.zeros((B, 3), dtype=np.int64)
     args = (ref, dist, np.zeros((1, 3)), dt, steps, ce, steps, False, Limits().pack())
-    if not (len(items) > 1 if rows_kernel is None else rows_kernel):
+    if not rows_kernel:
         # One configuration (what simulate() checks): the compiled loop the run itself uses, row by row,
         # so a first simulate() on a fresh machine compiles nothing more for its check.
         for b in range(B):
@@ -163,16 +164,15 @@ def _balancing_torque(
     method on the velocity after one period refines it (what the guess leaves out: the torque's change over
     the period, the patient's passive torques). Started so, an adaptive law's error stays at zero, and so
     does its adaptation."""
-    controller, plant = item
+    plant = item[1]
     zero = np.zeros(1, dtype=np.int64)
 
     def run(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out, applied = _one_period([item], dt, ce, z0[None, :], zero, ref, d[None, :], rows_kernel=False)
+        out, applied = _one_period([item], dt, ce, z0[None, :], zero, ref, d[None, :])
         return out[0, 3:6] - vel, applied[0]
 
-    pose = z0[0:3]
-    r, applied = run(np.zeros(3))
-    d = needed_torque(plant, pose, vel, np.zeros(3))[0] - applied
+    applied = run(np.zeros(3))[1]
+    d = needed_torque(plant, z0[0:3], vel, np.zeros(3))[0] - applied
     r, _ = run(d)
     h = 1e-2  # N m: above rounding, and small enough to leave an adaptive law's parameters where they are
     S = np.column_stack([(run(d + h * np.eye(3)[k])[0] - r) / h for k in range(3)])
@@ -230,7 +230,8 @@ def _radii_at(
         Z[i * 2 * n_z + 2 * k, k] += H[i]
         Z[i * 2 * n_z + 2 * k + 1, k] -= H[i]
     if not moving:  # one batch call: no configuration needs a torque of its own
-        out = _one_period(items, dt, ce, Z, np.repeat(np.arange(len(items)), 2 * n_z), ref, np.zeros((1, 3)))[0]
+        rows = np.repeat(np.arange(len(items)), 2 * n_z)
+        out = _one_period(items, dt, ce, Z, rows, ref, np.zeros((1, 3)), rows_kernel=len(items) > 1)[0]
     else:  # a call per configuration (the loop's external torque is one for all its rows)
         block_rows = np.zeros(2 * n_z, dtype=np.int64)
         out = np.concatenate(

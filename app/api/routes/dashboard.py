@@ -20,6 +20,7 @@ No physics here: every number comes from ``core`` or the settings.
 
 from __future__ import annotations
 
+import functools
 import inspect
 from typing import Any, get_args
 
@@ -57,9 +58,11 @@ def controller_defaults() -> dict[str, dict[str, Any]]:
     return out
 
 
+@functools.cache
 def plant_gains() -> dict[str, dict[str, dict[str, Any]]]:
     """Per plant, the gains its scenario gives a controller beyond the controller's defaults
-    (:attr:`core.scenarios.Scenario.gains`: CGPD's ankle on the patient plant)."""
+    (:attr:`core.scenarios.Scenario.gains`: CGPD's ankle on the patient plant). Built once: a scenario is
+    a plant and a leg's inertias, fixed in the code, and the page asks on every load."""
     from core.control import CONTROLLERS
     from core.scenarios import scenario
 
