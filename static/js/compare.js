@@ -40,14 +40,14 @@ $("#c-compare").addEventListener("change", setCompare);
 setCompare();
 
 // stored prescriptions of the chosen patient can be compared as they are
-let storedSpecs = new Map();
+let storedRx = new Map(); // id -> the stored prescription, as the list gave it
 async function loadRx() {
   const pid = Number($("#c-patient").value);
   const sel = $("#c-rx");
   sel.innerHTML = `<option value="">Define here</option>`;
   if (!pid) return;
   const page = await get("/prescriptions", { patient_id: pid, limit: 100 });
-  storedSpecs = new Map(page.items.map((r) => [r.id, r.spec]));
+  storedRx = new Map(page.items.map((r) => [r.id, r]));
   sel.innerHTML += page.items.map((r) => {
     const sp = r.spec;
     const rng = CLINICAL.filter((j) => sp[`${j}_min_deg`] != null).map((j) => `${fmt(sp[`${j}_min_deg`], 0)}…${fmt(sp[`${j}_max_deg`], 0)}°`).join(" ");
@@ -56,8 +56,19 @@ async function loadRx() {
   syncRx();
 }
 let wasStored = false;
+/** The fields a stored prescription fixes show its own numbers (they were left at "define here"'s). */
+function showStored(r) {
+  if (!r) return;
+  if (TYPES[r.exercise_type]) $("#c-type").value = r.exercise_type;
+  const [j] = TYPES[r.exercise_type] || [null];
+  $("#c-min").value = j === null ? "" : r.spec[`${CLINICAL[j]}_min_deg`];
+  $("#c-max").value = j === null ? "" : r.spec[`${CLINICAL[j]}_max_deg`];
+  $("#c-period").value = r.derived.period_s;
+  $("#c-reps").value = r.derived.cycles;
+}
 function syncRx() {
   const stored = !!$("#c-rx").value;
+  if (stored) showStored(storedRx.get(Number($("#c-rx").value)));
   for (const id of ["#c-type", "#c-min", "#c-max", "#c-period", "#c-reps"]) $(id).disabled = stored;
   if (!stored && wasStored) setType(); // back to "define here": the type's defaults
   if (!stored) { const [j] = TYPES[$("#c-type").value]; $("#c-min").disabled = $("#c-max").disabled = j === null; }
@@ -178,7 +189,7 @@ form.addEventListener("submit", async (ev) => {
     $("#results").hidden = false;
     let show = j;
     if (stored) { // the first joint the stored prescription moves (its spec came with the list)
-      const spec = storedSpecs.get(stored) || {};
+      const spec = (storedRx.get(stored) || {}).spec || {};
       const k = CLINICAL.findIndex((c) => spec[`${c}_min_deg`] != null);
       show = k >= 0 ? k : null;
     }

@@ -339,6 +339,8 @@ def test_therapist_flow(service: Service, browser: Any, artifacts: Path) -> None
     # the stored prescription of this patient can be compared as it is (knee ROM 5-60)
     page.select_option("#c-rx", index=1)
     assert page.locator("#c-max").is_disabled()
+    # the fields it fixes show its own numbers, not the ones typed for "define here" (200 was left there)
+    assert page.input_value("#c-type") == "knee_rom" and page.input_value("#c-max") == "60", page.input_value("#c-max")
     page.click("#run")
     try:  # (a loaded 2-core CI machine once took over 60 s here; the page's status line says what it saw)
         page.wait_for_selector("#metrics caption:has-text('Knee flexion')", timeout=120000)
